@@ -1,0 +1,37 @@
+# Two entry points, both self-contained on a fresh machine:
+#   make demo  -> venv + install + the main job (M-DeMoRL on a small task)
+#   make test  -> venv + install + the whole suite (pytest incl. doctests, ruff)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test test-slow lint bench clean
+
+$(PY):
+	python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+
+# torch is pinned first: the CPU wheel lies on disk, an unpinned torch pulls a CUDA build.
+$(STAMP): $(PY) pyproject.toml
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) recipes/demo.py
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check torchrl_demorl recipes tests benchmarks
+	WANDB_MODE=offline $(PY) -m pytest
+
+test-slow: $(STAMP)
+	WANDB_MODE=offline $(PY) -m pytest -m slow
+
+bench: $(STAMP)
+	$(PY) benchmarks/world_model.py
+
+clean:
+	rm -rf $(VENV) outputs .pytest_cache

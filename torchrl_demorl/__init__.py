@@ -1,0 +1,5 @@
+"""torchrl_demorl: M-DeMoRL (DMD-MPC accelerated SAC) as composable TorchRL parts."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
