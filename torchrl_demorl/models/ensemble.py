@@ -1,0 +1,218 @@
+"""Batched probabilistic ensemble: K Gaussian MLPs evaluated in one pass."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+#: MBPO / mbrl-lib weight decay per layer (4 hidden layers + output layer).
+DEFAULT_WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+
+
+class ProbabilisticEnsemble(nn.Module):
+    """K Gaussian MLP members evaluated together, one batched matmul per layer.
+
+    Each member maps an input ``x`` to the mean and log-variance of a
+    diagonal Gaussian over ``out_features`` targets. Weights of all members
+    are stacked as ``[K, in, out]`` tensors and applied with
+    :func:`torch.baddbmm`, so a forward costs ``num_layers`` batched matmuls
+    and no Python loop over members. TorchRL's ``MLP``/``EnsembleModule``
+    vmap over separate modules and have no learned variance bounds, hence
+    this module.
+
+    The log-variance is softly bounded by learned ``max_logvar`` and
+    ``min_logvar`` (PETS, Chua et al. 2018): ``logvar = max - softplus(max -
+    raw)`` then ``min + softplus(logvar - min)``. :meth:`loss` adds the
+    bound regulariser ``0.01 * (sum max_logvar - sum min_logvar)`` that keeps
+    the bounds tight. Per-layer weight decay is applied through
+    :meth:`param_groups` (an L2 term in the optimiser, as MBPO does).
+
+    A subset of members (e.g. the elites) can be evaluated alone by passing
+    ``members``: only their weights are used, so a ``[E, N, in]`` input costs
+    E member-forwards of N inputs.
+
+    Args:
+        in_features: input size.
+        out_features: number of predicted targets (the network outputs twice
+            as many numbers: means and log-variances).
+
+    Keyword Args:
+        num_members: ensemble size K.
+        num_elites: members used for prediction (chosen by holdout loss).
+        hidden_features: width of each hidden layer.
+        num_hidden_layers: number of hidden layers.
+        activation: activation class for hidden layers.
+        weight_decays: one L2 coefficient per layer (hidden layers then
+            output layer).
+        device: where parameters live.
+        dtype: parameter dtype.
+
+    Examples:
+        >>> import torch
+        >>> ens = ProbabilisticEnsemble(4, 3, num_members=5, num_elites=3, hidden_features=32)
+        >>> x = torch.randn(10, 4)
+        >>> mean, logvar = ens(x)  # broadcast to every member
+        >>> mean.shape, logvar.shape
+        (torch.Size([5, 10, 3]), torch.Size([5, 10, 3]))
+        >>> mean, _ = ens(torch.randn(3, 10, 4), members=ens.elites)  # elites only
+        >>> mean.shape
+        torch.Size([3, 10, 3])
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        *,
+        num_members: int = 7,
+        num_elites: int = 5,
+        hidden_features: int = 200,
+        num_hidden_layers: int = 4,
+        activation: type[nn.Module] = nn.SiLU,
+        weight_decays: Sequence[float] | None = None,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__()
+        if in_features < 1 or out_features < 1:
+            raise ValueError(
+                f"in_features and out_features must be >= 1, got {in_features}, {out_features}"
+            )
+        if num_members < 1:
+            raise ValueError(f"num_members must be >= 1, got {num_members}")
+        if not 1 <= num_elites <= num_members:
+            raise ValueError(
+                f"num_elites must be in [1, num_members={num_members}], got {num_elites}"
+            )
+        if num_hidden_layers < 1 or hidden_features < 1:
+            raise ValueError("num_hidden_layers and hidden_features must be >= 1")
+        if weight_decays is None:
+            weight_decays = (
+                DEFAULT_WEIGHT_DECAYS
+                if num_hidden_layers == 4
+                else (DEFAULT_WEIGHT_DECAYS[0],) * num_hidden_layers + (DEFAULT_WEIGHT_DECAYS[-1],)
+            )
+        weight_decays = tuple(float(w) for w in weight_decays)
+        if len(weight_decays) != num_hidden_layers + 1:
+            raise ValueError(
+                f"weight_decays needs one value per layer ({num_hidden_layers + 1}), "
+                f"got {len(weight_decays)}"
+            )
+        self.in_features = in_features
+        self.out_features = out_features
+        self.num_members = num_members
+        self.num_elites = num_elites
+        self.weight_decays = weight_decays
+        self.activation = activation()
+
+        sizes = [in_features] + [hidden_features] * num_hidden_layers + [2 * out_features]
+        factory = {"device": device, "dtype": dtype}
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            w = torch.empty(num_members, fan_in, fan_out, **factory)
+            # Truncated normal with std 1/(2 sqrt(fan_in)), as in MBPO/mbrl-lib.
+            nn.init.trunc_normal_(w, std=1.0 / (2.0 * math.sqrt(fan_in)))
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(torch.zeros(num_members, 1, fan_out, **factory)))
+        self.max_logvar = nn.Parameter(torch.full((out_features,), 0.5, **factory))
+        self.min_logvar = nn.Parameter(torch.full((out_features,), -10.0, **factory))
+        self.register_buffer("elites", torch.arange(num_elites, device=device))
+
+    def forward(self, x: Tensor, members: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Means and bounded log-variances.
+
+        Args:
+            x: ``[N, in]`` (the same inputs for every selected member) or
+                ``[K', N, in]`` with one slice per selected member.
+            members: optional indices of the members to evaluate (``K'`` of
+                them); all members when ``None``.
+
+        Returns:
+            ``(mean, logvar)``, each ``[K', N, out_features]``.
+        """
+        num = self.num_members if members is None else members.shape[0]
+        if x.shape[-1] != self.in_features or x.dim() not in (2, 3):
+            raise ValueError(
+                f"ProbabilisticEnsemble expects input [N, {self.in_features}] or "
+                f"[{num}, N, {self.in_features}], got {tuple(x.shape)}"
+            )
+        if x.dim() == 2:
+            x = x.expand(num, *x.shape)
+        elif x.shape[0] != num:
+            raise ValueError(f"input has {x.shape[0]} member slices but {num} members are selected")
+        h = x
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if members is not None:
+                w, b = w[members], b[members]
+            h = torch.baddbmm(b, h, w)
+            if i < last:
+                h = self.activation(h)
+        mean, raw_logvar = h.chunk(2, dim=-1)
+        logvar = self.max_logvar - F.softplus(self.max_logvar - raw_logvar)
+        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        return mean, logvar
+
+    def loss(self, x: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+        """Gaussian NLL training loss with the log-variance bound regulariser.
+
+        Args:
+            x: ``[K, N, in]`` (one mini-batch per member) or ``[N, in]``.
+            target: ``[K, N, out]`` or ``[N, out]`` normalised targets.
+
+        Returns:
+            ``(loss, nll_per_member)``: the scalar to minimise (NLL summed over
+            members, plus the bound term) and the detached ``[K]`` NLL.
+        """
+        mean, logvar = self(x)
+        nll = gaussian_nll(mean, logvar, target)  # [K]
+        bound = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
+        return nll.sum() + bound, nll.detach()
+
+    def param_groups(self, lr: float) -> list[dict]:
+        """Optimiser parameter groups carrying the per-layer weight decay."""
+        groups = [
+            {"params": [w, b], "weight_decay": wd, "lr": lr}
+            for w, b, wd in zip(self.weights, self.biases, self.weight_decays)
+        ]
+        groups.append({"params": [self.max_logvar, self.min_logvar], "weight_decay": 0.0, "lr": lr})
+        return groups
+
+    def set_elites(self, elites: Tensor | Sequence[int]) -> None:
+        """Set the elite members (exactly ``num_elites`` distinct indices)."""
+        elites = torch.as_tensor(elites, device=self.elites.device, dtype=torch.long).flatten()
+        if elites.numel() != self.num_elites or elites.unique().numel() != self.num_elites:
+            raise ValueError(
+                f"expected {self.num_elites} distinct elite indices, got {elites.tolist()}"
+            )
+        if elites.min() < 0 or elites.max() >= self.num_members:
+            raise ValueError(
+                f"elite indices must be in [0, {self.num_members}), got {elites.tolist()}"
+            )
+        self.elites.copy_(elites)
+
+    def extra_repr(self) -> str:
+        return (
+            f"in_features={self.in_features}, out_features={self.out_features}, "
+            f"num_members={self.num_members}, num_elites={self.num_elites}"
+        )
+
+
+def gaussian_nll(mean: Tensor, logvar: Tensor, target: Tensor) -> Tensor:
+    """Per-member Gaussian negative log-likelihood (constant dropped).
+
+    Averaged over samples and targets, one value per leading member slice.
+
+    Examples:
+        >>> import torch
+        >>> gaussian_nll(torch.zeros(2, 3, 1), torch.zeros(2, 3, 1), torch.zeros(2, 3, 1))
+        tensor([0., 0.])
+    """
+    inv_var = torch.exp(-logvar)
+    per_elem = (mean - target).pow(2) * inv_var + logvar
+    return per_elem.flatten(1).mean(-1)

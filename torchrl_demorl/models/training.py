@@ -1,0 +1,279 @@
+"""Fit a :class:`~torchrl_demorl.models.world_model.WorldModel` on real transitions."""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.data import ReplayBuffer
+
+from torchrl_demorl.models.ensemble import gaussian_nll
+from torchrl_demorl.models.world_model import WorldModel
+
+
+class WorldModelTrainer:
+    """Trains the ensemble of a world model on real transitions (MBPO recipe).
+
+    Each call to :meth:`fit` takes *all* transitions given (a TorchRL replay
+    buffer or a TensorDict), refits the input/target normalisers on the
+    training split, holds out ``holdout_ratio`` of the data, and trains every
+    member on its own shuffle of the training split with mini-batches of
+    ``batch_size`` (one batched forward for all members per step). After
+    each epoch the holdout MSE (normalised targets) of every member is
+    measured; a member's best weights are kept whenever it improves by more
+    than ``min_improvement`` (relative), and training stops after
+    ``patience`` epochs in which no member improved, or at ``max_epochs`` /
+    ``max_seconds``. The best weights are restored and the
+    ``num_elites`` members with the lowest holdout MSE become the elites.
+
+    Calls warm-start from the previous fit: the weights and the Adam state
+    (kept in this trainer, see :meth:`state_dict`) carry over.
+
+    Args:
+        world_model: the model to train (its ensemble and normalisers are
+            updated in place).
+
+    Keyword Args:
+        lr: Adam learning rate.
+        batch_size: mini-batch size per member.
+        holdout_ratio: fraction of transitions held out for early stopping
+            and elite selection.
+        max_holdout: cap on the number of held-out transitions (MBPO: 5000).
+        patience: epochs without improvement before stopping.
+        min_improvement: relative holdout improvement that counts.
+        max_epochs: optional cap on epochs per :meth:`fit`.
+        max_seconds: optional cap on wall time per :meth:`fit`.
+        generator: optional ``torch.Generator`` for splits and shuffles.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> obs = torch.randn(512, 2)
+        >>> act = torch.randn(512, 1)
+        >>> data = TensorDict({
+        ...     "observation": obs, "action": act,
+        ...     "next": {"observation": obs + 0.1 * act, "reward": obs[:, :1]},
+        ... }, [512])
+        >>> ens = ProbabilisticEnsemble(3, 3, num_members=3, num_elites=2, hidden_features=32)
+        >>> wm = WorldModel(ens, observation_dim=2, action_dim=1)
+        >>> metrics = WorldModelTrainer(wm, max_epochs=3).fit(data)
+        >>> metrics["epochs"], len(metrics["elites"])
+        (3, 2)
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Transition keys read from the data (rename with ``set_keys``)."""
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        next_observation: NestedKey = ("next", "observation")
+        reward: NestedKey = ("next", "reward")
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        world_model: WorldModel,
+        *,
+        lr: float = 1e-3,
+        batch_size: int = 256,
+        holdout_ratio: float = 0.2,
+        max_holdout: int = 5000,
+        patience: int = 5,
+        min_improvement: float = 0.01,
+        max_epochs: int | None = None,
+        max_seconds: float | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if not 0.0 < holdout_ratio < 1.0:
+            raise ValueError(f"holdout_ratio must be in (0, 1), got {holdout_ratio}")
+        if batch_size < 1 or patience < 1:
+            raise ValueError("batch_size and patience must be >= 1")
+        if max_epochs is not None and max_epochs < 1:
+            raise ValueError(f"max_epochs must be >= 1 or None, got {max_epochs}")
+        self.world_model = world_model
+        self.ensemble = world_model.ensemble
+        self.batch_size = batch_size
+        self.holdout_ratio = holdout_ratio
+        self.max_holdout = max_holdout
+        self.patience = patience
+        self.min_improvement = min_improvement
+        self.max_epochs = max_epochs
+        self.max_seconds = max_seconds
+        self.generator = generator
+        # The fused kernel is ~20% faster per step on CPU than the foreach one.
+        fused = self.ensemble.elites.device.type in ("cpu", "cuda")
+        self.optimizer = torch.optim.Adam(self.ensemble.param_groups(lr), fused=fused)
+        self.tensor_keys = self._AcceptedKeys()
+        self.total_epochs = 0
+
+    def set_keys(self, **kwargs: NestedKey) -> WorldModelTrainer:
+        """Rename the transition keys (see :class:`WorldModelTrainer._AcceptedKeys`)."""
+        from torchrl_demorl._utils import check_choice
+
+        for key, value in kwargs.items():
+            check_choice("trainer key", key, set(self._AcceptedKeys.__dataclass_fields__))
+            setattr(self.tensor_keys, key, value)
+        return self
+
+    # -- data -------------------------------------------------------------
+    def _inputs_targets(self, data: TensorDictBase | ReplayBuffer) -> tuple[Tensor, Tensor]:
+        if isinstance(data, ReplayBuffer):
+            if len(data) == 0:
+                raise ValueError("cannot fit the world model on an empty replay buffer")
+            data = data[: len(data)]
+        if not isinstance(data, TensorDictBase):
+            raise TypeError(
+                f"fit expects a TensorDict or a torchrl ReplayBuffer, got {type(data).__name__}"
+            )
+        k = self.tensor_keys
+        keys = [k.observation, k.action, k.next_observation, k.reward]
+        missing = [key for key in keys if key not in data.keys(True)]
+        if missing:
+            raise KeyError(f"transitions need keys {keys}; missing {missing}")
+        data = data.reshape(-1).to(self.world_model.device)
+        obs = data.get(k.observation).float()
+        act = data.get(k.action).float()
+        next_obs = data.get(k.next_observation).float()
+        reward = data.get(k.reward).float().reshape(-1, 1)
+        wm = self.world_model
+        if obs.shape[-1] != wm.observation_dim or act.shape[-1] != wm.action_dim:
+            raise ValueError(
+                f"world model expects observation dim {wm.observation_dim} and action dim "
+                f"{wm.action_dim}, data has {obs.shape[-1]} and {act.shape[-1]}"
+            )
+        inputs = torch.cat([obs, act], -1)
+        targets = torch.cat([next_obs - obs, reward], -1)
+        return inputs, targets
+
+    # -- evaluation -------------------------------------------------------
+    @torch.no_grad()
+    def _evaluate(self, x: Tensor, y: Tensor, chunk: int = 8192) -> tuple[Tensor, Tensor]:
+        """Per-member MSE and NLL on normalised targets, in chunks."""
+        mse = torch.zeros(self.ensemble.num_members, device=x.device)
+        nll = torch.zeros_like(mse)
+        for start in range(0, x.shape[0], chunk):
+            xb, yb = x[start : start + chunk], y[start : start + chunk]
+            mean, logvar = self.ensemble(xb)
+            weight = xb.shape[0] / x.shape[0]
+            mse += (mean - yb).pow(2).flatten(1).mean(-1) * weight
+            nll += gaussian_nll(mean, logvar, yb) * weight
+        return mse, nll
+
+    @torch.no_grad()
+    def elite_mean_mse(self, data: TensorDictBase | ReplayBuffer) -> float:
+        """MSE of the elites' mean prediction on ``data``, in normalised target units."""
+        x, y = self._inputs_targets(data)
+        x = self.world_model.input_normalizer.normalize(x)
+        y = self.world_model.target_normalizer.normalize(y)
+        mean, _ = self.ensemble(x, members=self.ensemble.elites)
+        return float((mean.mean(0) - y).pow(2).mean())
+
+    # -- training ---------------------------------------------------------
+    def fit(self, data: TensorDictBase | ReplayBuffer) -> dict:
+        """Train on all transitions in ``data``; returns metrics for logging.
+
+        Returns:
+            a dict with ``train_mse``, ``train_nll``, ``holdout_mse``,
+            ``holdout_nll`` (lists, one value per member, at the restored
+            best weights), ``elites``, ``elite_holdout_mse`` (mean over
+            elites), ``epochs``, ``seconds`` and ``num_transitions``.
+        """
+        start_time = time.perf_counter()
+        inputs, targets = self._inputs_targets(data)
+        n = inputs.shape[0]
+        num_holdout = min(int(n * self.holdout_ratio), self.max_holdout)
+        if n - num_holdout < 2 or num_holdout < 1:
+            raise ValueError(f"need at least 3 transitions to fit with a holdout, got {n}")
+        device = inputs.device
+        perm = torch.randperm(n, device=device, generator=self.generator)
+        train_idx, hold_idx = perm[num_holdout:], perm[:num_holdout]
+        wm = self.world_model
+        wm.input_normalizer.fit(inputs[train_idx])
+        wm.target_normalizer.fit(targets[train_idx])
+        x = wm.input_normalizer.normalize(inputs)
+        y = wm.target_normalizer.normalize(targets)
+        x_train, y_train = x[train_idx], y[train_idx]
+        x_hold, y_hold = x[hold_idx], y[hold_idx]
+
+        ens = self.ensemble
+        num_members = ens.num_members
+        best_mse, _ = self._evaluate(x_hold, y_hold)
+        # Per-member tensors (stacked on dim 0); the log-variance bounds are shared.
+        member_params = [n for n in ens.state_dict() if n.startswith(("weights.", "biases."))]
+        best_state = copy.deepcopy(ens.state_dict())
+        epochs = 0
+        epochs_since_improvement = 0
+        num_train = x_train.shape[0]
+        ens.train()
+        while True:
+            # One independent shuffle per member, so members see different batches.
+            order = torch.argsort(
+                torch.rand(num_members, num_train, device=device, generator=self.generator), dim=1
+            )
+            for start in range(0, num_train, self.batch_size):
+                idx = order[:, start : start + self.batch_size]
+                loss, _ = ens.loss(x_train[idx], y_train[idx])
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimizer.step()
+            epochs += 1
+            hold_mse, _ = self._evaluate(x_hold, y_hold)
+            improved = (best_mse - hold_mse) / best_mse.clamp_min(1e-12) > self.min_improvement
+            if improved.any():
+                state = ens.state_dict()
+                for name in member_params:
+                    best_state[name][improved] = state[name][improved]
+                best_mse = torch.where(improved, hold_mse, best_mse)
+                epochs_since_improvement = 0
+            else:
+                epochs_since_improvement += 1
+            elapsed = time.perf_counter() - start_time
+            if (
+                epochs_since_improvement >= self.patience
+                or (self.max_epochs is not None and epochs >= self.max_epochs)
+                or (self.max_seconds is not None and elapsed >= self.max_seconds)
+            ):
+                break
+        # Restore each member's best weights; shared log-variance bounds stay as trained.
+        state = ens.state_dict()
+        for name in member_params:
+            state[name] = best_state[name]
+        ens.load_state_dict(state)
+        ens.eval()
+        self.total_epochs += epochs
+
+        train_eval = min(num_train, 20000)
+        train_mse, train_nll = self._evaluate(x_train[:train_eval], y_train[:train_eval])
+        hold_mse, hold_nll = self._evaluate(x_hold, y_hold)
+        elites = torch.argsort(hold_mse)[: ens.num_elites]
+        ens.set_elites(elites)
+        return {
+            "train_mse": train_mse.tolist(),
+            "train_nll": train_nll.tolist(),
+            "holdout_mse": hold_mse.tolist(),
+            "holdout_nll": hold_nll.tolist(),
+            "elites": elites.tolist(),
+            "elite_holdout_mse": float(hold_mse[elites].mean()),
+            "epochs": epochs,
+            "seconds": time.perf_counter() - start_time,
+            "num_transitions": n,
+        }
+
+    def state_dict(self) -> dict:
+        """Optimiser state and epoch counter (the model saves its own weights)."""
+        return {"optimizer": self.optimizer.state_dict(), "total_epochs": self.total_epochs}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.total_epochs = int(state["total_epochs"])

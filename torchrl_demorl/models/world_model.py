@@ -1,0 +1,275 @@
+"""TensorDict-native world model over a probabilistic ensemble."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from torchrl_demorl._utils import check_choice
+from torchrl_demorl.models.ensemble import ProbabilisticEnsemble
+from torchrl_demorl.models.normalizer import Normalizer
+from torchrl_demorl.models.termination import TerminationFn, get_termination_fn
+
+PROPAGATIONS = ("ts1", "expectation", "member")
+
+
+class WorldModel(TensorDictModuleBase):
+    """``(observation, action) -> (next observation, reward, terminated)``.
+
+    The ensemble predicts normalised ``[delta_observation, reward]`` from
+    normalised ``[observation, action]``; both normalisers are fitted on real
+    data by :class:`~torchrl_demorl.models.training.WorldModelTrainer` and
+    live in this module's ``state_dict`` together with the elites.
+    ``terminated`` comes from a known termination function of the task
+    (see :func:`~torchrl_demorl.models.termination.get_termination_fn`).
+
+    Propagation (how a sample is drawn, chosen by ``propagation``):
+
+    - ``"ts1"`` (default): every trajectory keeps one random elite for the
+      whole rollout (PETS' TS1). The elite slot (``0..num_elites-1``) is read
+      from ``member_key`` in the input TensorDict; it is drawn (balanced over
+      elites) and written there when absent, so re-feeding the same
+      TensorDict keeps the members. Inputs are laid out as
+      ``[num_elites, ceil(N / num_elites)]`` so each input goes through its
+      own member only: a step costs one member forward per input.
+    - ``"expectation"``: the mean of the elites' predicted means
+      (deterministic; ``sample`` is ignored).
+    - ``"member"``: always member ``member`` (any member, elite or not).
+
+    With ``sample=True`` the next state is drawn from the member's Gaussian
+    (``mean + std * eps``, MBPO's default for imagined data); otherwise the
+    mean is used. Randomness comes from ``generator`` when given, so rollouts
+    are reproducible.
+
+    Args:
+        ensemble: the probabilistic ensemble; ``in_features`` must equal
+            ``observation_dim + action_dim`` and ``out_features``
+            ``observation_dim + 1``.
+
+    Keyword Args:
+        observation_dim: size of the observation vector.
+        action_dim: size of the action vector.
+        termination_fn: env id (e.g. ``"Hopper-v5"``), a callable
+            ``(obs, action, next_obs) -> bool[..., 1]``, or ``None`` (never
+            terminates).
+        propagation: ``"ts1"``, ``"expectation"`` or ``"member"``.
+        member: member index for ``propagation="member"``.
+        sample: sample from the predicted Gaussian instead of using its mean.
+        generator: optional ``torch.Generator`` for members and noise.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> ens = ProbabilisticEnsemble(3 + 1, 3 + 1, num_members=4, num_elites=2, hidden_features=16)
+        >>> wm = WorldModel(ens, observation_dim=3, action_dim=1, termination_fn="Pendulum-v1")
+        >>> td = TensorDict({"observation": torch.randn(6, 3), "action": torch.randn(6, 1)}, [6])
+        >>> td = wm(td)
+        >>> td["next", "observation"].shape, td["next", "reward"].shape, td["next", "terminated"].dtype
+        (torch.Size([6, 3]), torch.Size([6, 1]), torch.bool)
+        >>> td["model_member"].shape  # elite slot drawn per trajectory
+        torch.Size([6])
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read and written by :class:`WorldModel` (rename with ``set_keys``).
+
+        Attributes:
+            observation: input observation.
+            action: input action.
+            next_observation: predicted next observation.
+            reward: predicted reward.
+            terminated: predicted termination flag.
+            member: per-trajectory elite slot (TS1).
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        next_observation: NestedKey = ("next", "observation")
+        reward: NestedKey = ("next", "reward")
+        terminated: NestedKey = ("next", "terminated")
+        member: NestedKey = "model_member"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        ensemble: ProbabilisticEnsemble,
+        *,
+        observation_dim: int,
+        action_dim: int,
+        termination_fn: str | TerminationFn | None = None,
+        propagation: str = "ts1",
+        member: int | None = None,
+        sample: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        if ensemble.in_features != observation_dim + action_dim:
+            raise ValueError(
+                f"ensemble.in_features={ensemble.in_features} != observation_dim + action_dim "
+                f"= {observation_dim} + {action_dim}"
+            )
+        if ensemble.out_features != observation_dim + 1:
+            raise ValueError(
+                f"ensemble.out_features={ensemble.out_features} != observation_dim + 1 "
+                f"= {observation_dim + 1} (delta observation and reward)"
+            )
+        self.ensemble = ensemble
+        self.observation_dim = observation_dim
+        self.action_dim = action_dim
+        device = ensemble.elites.device
+        self.input_normalizer = Normalizer(observation_dim + action_dim, device=device)
+        self.target_normalizer = Normalizer(observation_dim + 1, device=device)
+        self.termination_fn = get_termination_fn(termination_fn)
+        self.sample = sample
+        self.generator = generator
+        self.set_propagation(propagation, member=member)
+        self._tensor_keys = self._AcceptedKeys()
+        self._refresh_keys()
+
+    # -- keys -------------------------------------------------------------
+    @property
+    def tensor_keys(self) -> _AcceptedKeys:
+        return self._tensor_keys
+
+    def set_keys(self, **kwargs: NestedKey) -> WorldModel:
+        """Rename keys (see :class:`WorldModel._AcceptedKeys`)."""
+        valid = set(self._AcceptedKeys.__dataclass_fields__)
+        for key, value in kwargs.items():
+            check_choice("world model key", key, valid)
+            setattr(self._tensor_keys, key, value)
+        self._refresh_keys()
+        return self
+
+    def _refresh_keys(self) -> None:
+        k = self._tensor_keys
+        self.in_keys = [k.observation, k.action]
+        self.out_keys = [k.next_observation, k.reward, k.terminated]
+
+    # -- configuration ----------------------------------------------------
+    def set_propagation(self, propagation: str, *, member: int | None = None) -> None:
+        """Change how samples are propagated (see class docstring)."""
+        check_choice("propagation", propagation, PROPAGATIONS)
+        if propagation == "member":
+            if member is None or not 0 <= member < self.ensemble.num_members:
+                raise ValueError(
+                    f"propagation='member' needs member in [0, {self.ensemble.num_members}), "
+                    f"got {member}"
+                )
+        self.propagation = propagation
+        self.member = member
+
+    @property
+    def device(self) -> torch.device:
+        return self.ensemble.elites.device
+
+    def draw_members(self, batch_shape: torch.Size | tuple[int, ...]) -> Tensor:
+        """Elite slots for a batch of trajectories, balanced over elites.
+
+        Slot ``i`` of a random permutation goes to elite ``i % num_elites``, so
+        every elite serves ``N / num_elites`` trajectories (up to one) and the
+        TS1 layout needs no padding when ``N`` is a multiple of the elites.
+        """
+        n = int(torch.Size(batch_shape).numel())
+        perm = torch.randperm(n, device=self.device, generator=self.generator)
+        return (perm % self.ensemble.num_elites).reshape(batch_shape)
+
+    # -- prediction -------------------------------------------------------
+    def _check_inputs(self, observation: Tensor, action: Tensor) -> None:
+        if observation.shape[-1] != self.observation_dim or action.shape[-1] != self.action_dim:
+            raise ValueError(
+                f"WorldModel expects observation [..., {self.observation_dim}] and action "
+                f"[..., {self.action_dim}], got {tuple(observation.shape)} and "
+                f"{tuple(action.shape)}"
+            )
+        if observation.shape[:-1] != action.shape[:-1]:
+            raise ValueError(
+                f"observation and action batch shapes differ: {tuple(observation.shape[:-1])} "
+                f"vs {tuple(action.shape[:-1])}"
+            )
+
+    def _ts1_forward(self, x: Tensor, slot: Tensor) -> tuple[Tensor, Tensor]:
+        """Each flat input through its own elite: ``[E, ceil(N/E)]`` layout."""
+        num_elites = self.ensemble.num_elites
+        n = x.shape[0]
+        order = torch.argsort(slot, stable=True)
+        sorted_slot = slot[order]
+        counts = torch.bincount(slot, minlength=num_elites)
+        starts = counts.cumsum(0) - counts
+        column = torch.arange(n, device=x.device) - starts[sorted_slot]
+        width = int(counts.max())
+        layout = x.new_zeros(num_elites, width, x.shape[-1])
+        layout[sorted_slot, column] = x[order]
+        mean, logvar = self.ensemble(layout, members=self.ensemble.elites)
+        out_mean = torch.empty(n, mean.shape[-1], device=x.device, dtype=mean.dtype)
+        out_logvar = torch.empty_like(out_mean)
+        out_mean[order] = mean[sorted_slot, column]
+        out_logvar[order] = logvar[sorted_slot, column]
+        return out_mean, out_logvar
+
+    def predict(
+        self, observation: Tensor, action: Tensor, *, member_slot: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Next observation, reward ``[..., 1]`` and terminated ``[..., 1]``.
+
+        Args:
+            observation: ``[..., observation_dim]``.
+            action: ``[..., action_dim]`` with the same leading shape.
+            member_slot: elite slot per trajectory (``propagation="ts1"``);
+                drawn when ``None``.
+        """
+        self._check_inputs(observation, action)
+        batch_shape = observation.shape[:-1]
+        dtype = self.input_normalizer.mean.dtype
+        observation, action = observation.to(dtype), action.to(dtype)
+        x = torch.cat([observation, action], -1).reshape(-1, self.observation_dim + self.action_dim)
+        x = self.input_normalizer.normalize(x)
+        if self.propagation == "ts1":
+            if member_slot is None:
+                member_slot = self.draw_members(batch_shape)
+            mean, logvar = self._ts1_forward(x, member_slot.reshape(-1))
+        elif self.propagation == "member":
+            members = torch.tensor([self.member], device=x.device)
+            mean, logvar = self.ensemble(x, members=members)
+            mean, logvar = mean[0], logvar[0]
+        else:  # expectation
+            mean, _ = self.ensemble(x, members=self.ensemble.elites)
+            mean, logvar = mean.mean(0), None
+        if self.sample and logvar is not None:
+            noise = torch.randn(
+                mean.shape, device=mean.device, dtype=mean.dtype, generator=self.generator
+            )
+            mean = mean + noise * torch.exp(0.5 * logvar)
+        target = self.target_normalizer.denormalize(mean).reshape(*batch_shape, -1)
+        next_observation = observation + target[..., :-1]
+        reward = target[..., -1:]
+        terminated = self.termination_fn(observation, action, next_observation)
+        return next_observation, reward, terminated.to(torch.bool)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self._tensor_keys
+        missing = [key for key in (k.observation, k.action) if key not in tensordict.keys(True)]
+        if missing:
+            raise KeyError(
+                f"WorldModel needs keys {[k.observation, k.action]}, missing {missing}; "
+                f"present: {sorted(map(str, tensordict.keys(True, True)))}"
+            )
+        observation = tensordict.get(k.observation)
+        action = tensordict.get(k.action)
+        member_slot = None
+        if self.propagation == "ts1":
+            member_slot = tensordict.get(k.member, None)
+            if member_slot is None:
+                member_slot = self.draw_members(observation.shape[:-1])
+                tensordict.set(k.member, member_slot)
+        next_obs, reward, terminated = self.predict(observation, action, member_slot=member_slot)
+        tensordict.set(k.next_observation, next_obs)
+        tensordict.set(k.reward, reward)
+        tensordict.set(k.terminated, terminated)
+        return tensordict
