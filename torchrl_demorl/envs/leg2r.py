@@ -1,0 +1,551 @@
+"""Planar 2R leg tracking a semi-elliptical foot path (MuJoCo), after the paper's test bench.
+
+The hardware experiment of M-DeMoRL (Mishra et al., ICRA 2022, Sec. "Hardware
+training and transfer") trains a torque-controlled two-link quadruped leg, hip
+fixed on a bench, to track a fixed elliptical end-foot trajectory at 500 Hz with
+the reward ``0.8 exp(-|p - p_d|^2) + 0.2 exp(-|v - v_d|^2)``. This module is the
+simulated counterpart.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from importlib import resources
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import torch
+
+__all__ = ["Leg2REnv", "leg2r_termination", "LEG2R_OBS_LAYOUT"]
+
+#: Name of each entry of the observation vector, in order (SI units: rad, rad/s, m, m/s).
+LEG2R_OBS_LAYOUT = (
+    "hip_angle",
+    "knee_angle",
+    "hip_velocity",
+    "knee_velocity",
+    "foot_x",
+    "foot_z",
+    "foot_vx",
+    "foot_vz",
+    "desired_x",
+    "desired_z",
+    "desired_vx",
+    "desired_vz",
+)
+
+
+def _check_range(name: str, value, *, low_bound: float = 0.0) -> tuple[float, float]:
+    """Validate a ``(low, high)`` range with ``low_bound <= low <= high``."""
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (low, high) pair of numbers, got {value!r}") from None
+    if not (low_bound <= low <= high):
+        raise ValueError(f"{name} must satisfy {low_bound} <= low <= high, got {value!r}")
+    return low, high
+
+
+def _glfw_without_display() -> bool:
+    """Whether MuJoCo picked GLFW (its default) on a Linux machine without a display.
+
+    MuJoCo chooses its OpenGL back-end once, when first imported (torchrl imports
+    it), from ``MUJOCO_GL``; GLFW cannot open a context headless and a second try
+    aborts the process.
+    """
+    module = getattr(getattr(mujoco, "GLContext", None), "__module__", "") or ""
+    return (
+        sys.platform.startswith("linux")
+        and module.endswith("glfw")
+        and not os.environ.get("DISPLAY")
+    )
+
+
+class _EGLRenderer:
+    """Minimal offscreen renderer on an EGL context (used where MuJoCo picked GLFW headless)."""
+
+    def __init__(self, model: mujoco.MjModel, height: int, width: int) -> None:
+        try:
+            from mujoco.egl import GLContext
+        except ImportError as err:  # PyOpenGL already bound to another platform, no libEGL, ...
+            raise RuntimeError(
+                "no display and no EGL for MuJoCo rendering; set MUJOCO_GL=egl or osmesa "
+                f"before mujoco is first imported ({err})"
+            ) from err
+        self._ctx = GLContext(width, height)
+        self._ctx.make_current()
+        self._scene = mujoco.MjvScene(model, maxgeom=1000)
+        self._option, self._perturb = mujoco.MjvOption(), mujoco.MjvPerturb()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "side")
+        self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._pixels = np.empty((height, width, 3), dtype=np.uint8)
+
+    def render(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+        self._ctx.make_current()
+        mujoco.mjv_updateScene(
+            model, data, self._option, self._perturb, self._camera,
+            mujoco.mjtCatBit.mjCAT_ALL, self._scene,
+        )  # fmt: skip
+        mujoco.mjr_render(self._rect, self._scene, self._mjr)
+        mujoco.mjr_readPixels(self._pixels, None, self._rect, self._mjr)
+        return np.flipud(self._pixels).copy()  # OpenGL rows run bottom-up
+
+    def close(self) -> None:
+        self._mjr.free()
+        self._ctx.free()
+
+
+def leg2r_termination(
+    observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor
+) -> torch.Tensor:
+    """Termination function of :class:`Leg2REnv`: the leg never terminates.
+
+    The episode only ends by time-limit truncation, so a world model should never
+    predict a termination.
+
+    Args:
+        observation: observations, shape ``[..., 12]`` (unused).
+        action: actions, shape ``[..., 2]`` (unused).
+        next_observation: next observations, shape ``[..., 12]``.
+
+    Returns:
+        A boolean tensor of shape ``[..., 1]``, all ``False``, on ``next_observation``'s device.
+
+    Examples:
+        >>> import torch
+        >>> leg2r_termination(torch.zeros(5, 12), torch.zeros(5, 2), torch.zeros(5, 12)).shape
+        torch.Size([5, 1])
+        >>> bool(leg2r_termination(None, None, torch.zeros(3, 4, 12)).any())
+        False
+    """
+    return torch.zeros(
+        (*next_observation.shape[:-1], 1), dtype=torch.bool, device=next_observation.device
+    )
+
+
+class Leg2REnv(gym.Env):
+    """Torque-controlled planar 2R leg, hip fixed in the air, tracking a semi-ellipse.
+
+    **Robot** (MJCF in ``assets/leg2r.xml``): a small Stoch-like quadruped leg.
+    Thigh 0.15 m, 0.20 kg; shank 0.15 m, 0.10 kg (the knee motor sits at the hip,
+    so the shank is light). Hip range [-pi/2, pi/2] rad, knee range [-2.6, 0] rad
+    (knee <= 0: the knee points forward). Motors: 3 N·m peak torque, rotor/gearbox
+    inertia (armature) 5e-4 kg·m², viscous damping 0.01 N·m·s/rad, dry friction
+    0.005 N·m. Frame: x forward, z up, origin at the hip; joint angles are measured
+    from the downward vertical, positive swings the foot forward.
+
+    **Control**: one MuJoCo step of 2 ms per env step (500 Hz torque control, as on
+    the hardware). ``action`` in ``[-1, 1]^2`` is (hip, knee) torque as a fraction of
+    the 3 N·m limit (scaled by the motor strength under domain randomisation).
+
+    **Desired path**: a semi-ellipse with centre ``c``, semi-axes ``(a, b)`` and
+    period ``T``. With phase ``phi = 2 pi t / T``::
+
+        x_d = c_x - a cos(phi),   z_d = c_z + b max(sin(phi), 0)
+
+    i.e. a swing that lifts the foot along the upper half-ellipse (moving forward)
+    and a stance along the flat chord (moving back); ``x_d`` is smooth throughout.
+
+    **Observation** (float32, 12 entries, SI units; see ``LEG2R_OBS_LAYOUT``):
+    ``[q_hip, q_knee, dq_hip, dq_knee, foot_x, foot_z, foot_vx, foot_vz,
+    desired_x, desired_z, desired_vx, desired_vz]``. The foot state is computed by
+    forward kinematics from the (possibly noisy) joint readings, as on hardware
+    where only the joint encoders are measured. The desired state fixes the gait
+    phase, so the observation is Markov.
+
+    **Reward** (exactly the paper's form, computed from the next observation)::
+
+        r = 0.8 exp(-|p - p_d|^2) + 0.2 exp(-|v - v_d|^2)
+
+    with ``p`` in centimetres and ``v`` in decimetres per second by default
+    (``position_scale=100``, ``velocity_scale=10`` from SI). Why: in metres the
+    exponent of a 1 cm error is 1e-4 and the reward is ~1 for any pose near the
+    path, so it cannot tell tracking from hanging still. The units are chosen so
+    that one unit is a meaningful error for this path: 1 cm against 4-6 cm
+    semi-axes, 0.1 m/s against foot speeds of up to ~0.75 m/s. With cm/s the
+    velocity term would be ~0 for any realistic controller (a 5 cm/s error gives
+    e^-25), so it would stop shaping the reward.
+
+    **Episodes** never terminate (a hanging leg cannot fall); they end by
+    truncation (``max_episode_steps``, 1000 steps = 2 s by default in the
+    registered ``torchrl_demorl/Leg2R-v0``).
+
+    **Domain randomisation** (``randomize=True``, off by default), drawn per episode
+    at ``reset``: link masses and inertias scaled by ``mass_scale_range``, joint
+    damping scaled by ``damping_scale_range``, dry friction drawn from
+    ``frictionloss_range`` (N·m), motor torque scaled by ``motor_strength_range``;
+    Gaussian sensor noise on joint angles (``angle_noise_std``, rad) and velocities
+    (``velocity_noise_std``, rad/s) at every step.
+
+    Args:
+        render_mode: ``None`` or ``"rgb_array"`` (MuJoCo offscreen renderer, side
+            camera; needs OpenGL: the ``MUJOCO_GL`` back-end, or EGL directly where
+            MuJoCo fell back to GLFW on a machine without a display).
+        centre: ellipse centre ``(x, z)`` in metres, relative to the hip.
+        semi_axes: ellipse semi-axes ``(a, b)`` in metres (x: half stride, z: lift).
+        period: gait period in seconds.
+        position_scale: factor from metres to the reward's position unit (100: cm).
+        velocity_scale: factor from m/s to the reward's velocity unit (10: dm/s).
+        init_noise: half-width of the uniform noise on the initial joint angles (rad)
+            and velocities (rad/s) around the start of the path.
+        randomize: whether to apply domain randomisation.
+        mass_scale_range: range of the per-link mass scale.
+        damping_scale_range: range of the per-joint damping scale.
+        frictionloss_range: range of the per-joint dry friction, N·m.
+        motor_strength_range: range of the per-motor torque scale.
+        angle_noise_std: std of the joint angle sensor noise, rad.
+        velocity_noise_std: std of the joint velocity sensor noise, rad/s.
+        width: rendered image width in pixels.
+        height: rendered image height in pixels.
+
+    Examples:
+        >>> env = Leg2REnv()
+        >>> obs, info = env.reset(seed=0)
+        >>> obs.shape, env.action_space.shape
+        ((12,), (2,))
+        >>> total = 0.0
+        >>> for _ in range(250):  # half a period under the PD baseline
+        ...     obs, reward, terminated, truncated, info = env.step(env.pd_action(obs))
+        ...     total += reward
+        >>> total / 250 > 0.8, terminated
+        (True, False)
+        >>> q = env.inverse_kinematics(np.array([0.0, -0.22]))
+        >>> np.allclose(env.forward_kinematics(q)[0], [0.0, -0.22])
+        True
+        >>> env.close()
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 500}
+
+    #: Link lengths (thigh, shank) in metres; must match ``assets/leg2r.xml``.
+    link_lengths = (0.15, 0.15)
+    #: Peak motor torque in N·m; must match the actuators' gear in ``assets/leg2r.xml``.
+    torque_limit = 3.0
+
+    def __init__(
+        self,
+        *,
+        render_mode: str | None = None,
+        centre: tuple[float, float] = (0.0, -0.22),
+        semi_axes: tuple[float, float] = (0.06, 0.04),
+        period: float = 0.5,
+        position_scale: float = 100.0,
+        velocity_scale: float = 10.0,
+        init_noise: float = 0.05,
+        randomize: bool = False,
+        mass_scale_range: tuple[float, float] = (0.8, 1.2),
+        damping_scale_range: tuple[float, float] = (0.5, 2.0),
+        frictionloss_range: tuple[float, float] = (0.0, 0.02),
+        motor_strength_range: tuple[float, float] = (0.8, 1.2),
+        angle_noise_std: float = 0.002,
+        velocity_noise_std: float = 0.05,
+        width: int = 480,
+        height: int = 480,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"unknown render_mode {render_mode!r}; valid choices: None, 'rgb_array'"
+            )
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
+        a, b = (float(v) for v in semi_axes)
+        if not (a > 0 and b > 0):
+            raise ValueError(f"semi_axes must both be > 0 (metres), got {semi_axes!r}")
+        cx, cz = (float(v) for v in centre)
+        for name, value in (
+            ("position_scale", position_scale),
+            ("velocity_scale", velocity_scale),
+        ):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+        if init_noise < 0 or angle_noise_std < 0 or velocity_noise_std < 0:
+            raise ValueError("init_noise, angle_noise_std and velocity_noise_std must be >= 0")
+        self._mass_range = _check_range("mass_scale_range", mass_scale_range, low_bound=1e-3)
+        self._damping_range = _check_range("damping_scale_range", damping_scale_range)
+        self._friction_range = _check_range("frictionloss_range", frictionloss_range)
+        self._strength_range = _check_range(
+            "motor_strength_range", motor_strength_range, low_bound=1e-3
+        )
+        self.centre = np.array([cx, cz])
+        self.semi_axes = np.array([a, b])
+        self.period = float(period)
+        # The whole path must stay inside the annulus the leg can reach, away from
+        # the singular straight-leg pose where IK and the PD baseline break down.
+        l1, l2 = self.link_lengths
+        phi = np.linspace(0.0, 2 * np.pi, 181)
+        radii = np.linalg.norm(self._path(phi)[0], axis=-1)
+        r_min, r_max = abs(l1 - l2) + 0.02, l1 + l2 - 0.02
+        if radii.min() < r_min or radii.max() > r_max:
+            raise ValueError(
+                f"desired path (centre={centre!r}, semi_axes={semi_axes!r}) leaves the "
+                f"reachable workspace: its distance to the hip must stay within "
+                f"[{r_min:.3f}, {r_max:.3f}] m, got [{radii.min():.3f}, {radii.max():.3f}] m"
+            )
+        self.position_scale = float(position_scale)
+        self.velocity_scale = float(velocity_scale)
+        self.init_noise = float(init_noise)
+        self.randomize = bool(randomize)
+        self.angle_noise_std = float(angle_noise_std)
+        self.velocity_noise_std = float(velocity_noise_std)
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+
+        xml = resources.files("torchrl_demorl.envs").joinpath("assets/leg2r.xml").read_text()
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        self.dt = float(self.model.opt.timestep)
+        self._link_ids = [
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("thigh", "shank")
+        ]
+        self._foot_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "foot")
+        self._target_mocap = self.model.body_mocapid[
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "target")
+        ]
+        # Nominal physical parameters, restored (then rescaled) at every reset.
+        self._nominal = {
+            "body_mass": self.model.body_mass.copy(),
+            "body_inertia": self.model.body_inertia.copy(),
+            "dof_damping": self.model.dof_damping.copy(),
+            "dof_frictionloss": self.model.dof_frictionloss.copy(),
+            "actuator_gear": self.model.actuator_gear.copy(),
+        }
+        self._motor_strength = np.ones(2)
+        self._step_count = 0
+        self._renderer = None
+
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(12,), dtype=np.float32)
+
+    # ------------------------------------------------------------------ kinematics
+    def _path(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Desired foot position and velocity at phase ``phi`` (any shape)."""
+        (cx, cz), (a, b) = self.centre, self.semi_axes
+        omega = 2 * np.pi / self.period
+        sin, cos = np.sin(phi), np.cos(phi)
+        swing = sin > 0
+        pos = np.stack([cx - a * cos, cz + b * np.where(swing, sin, 0.0)], axis=-1)
+        vel = np.stack([a * omega * sin, np.where(swing, b * omega * cos, 0.0)], axis=-1)
+        return pos, vel
+
+    def desired_state(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Desired foot position and velocity at time ``t`` (s) since the episode start.
+
+        Args:
+            t: time in seconds (scalar or array).
+
+        Returns:
+            ``(p_d, v_d)``, each of shape ``[..., 2]`` (m, m/s).
+
+        Examples:
+            >>> env = Leg2REnv(period=1.0)
+            >>> p, v = env.desired_state(0.25)  # top of the swing
+            >>> np.allclose(p, [0.0, -0.18]), np.allclose(v, [0.06 * 2 * np.pi, 0.0])
+            (True, True)
+        """
+        return self._path(2 * np.pi * np.asarray(t, dtype=np.float64) / self.period)
+
+    def forward_kinematics(
+        self, q: np.ndarray, dq: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Foot position and velocity from joint angles and velocities.
+
+        Args:
+            q: joint angles ``[..., 2]`` (hip, knee), rad.
+            dq: joint velocities ``[..., 2]``, rad/s (zeros if ``None``).
+
+        Returns:
+            ``(p, v)``: foot position (m) and velocity (m/s), each ``[..., 2]`` as (x, z).
+
+        Examples:
+            >>> env = Leg2REnv()
+            >>> p, v = env.forward_kinematics(np.zeros(2), np.array([1.0, 0.0]))
+            >>> np.round(p, 3), np.round(v, 3)
+            (array([ 0. , -0.3]), array([0.3, 0. ]))
+        """
+        q = np.asarray(q, dtype=np.float64)
+        dq = np.zeros_like(q) if dq is None else np.asarray(dq, dtype=np.float64)
+        l1, l2 = self.link_lengths
+        q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+        p = np.stack([l1 * np.sin(q1) + l2 * np.sin(q12), -l1 * np.cos(q1) - l2 * np.cos(q12)], -1)
+        v = (self._jacobian(q) @ dq[..., None])[..., 0]
+        return p, v
+
+    def _jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Foot Jacobian d(x, z)/d(q_hip, q_knee), shape ``[..., 2, 2]``."""
+        l1, l2 = self.link_lengths
+        q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+        c1, c12, s1, s12 = np.cos(q1), np.cos(q12), np.sin(q1), np.sin(q12)
+        row_x = np.stack([l1 * c1 + l2 * c12, l2 * c12], -1)
+        row_z = np.stack([l1 * s1 + l2 * s12, l2 * s12], -1)
+        return np.stack([row_x, row_z], -2)
+
+    def inverse_kinematics(
+        self, p: np.ndarray, v: np.ndarray | None = None
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Joint angles (and velocities) that put the foot at ``p`` (moving at ``v``).
+
+        Uses the knee-forward branch (``q_knee <= 0``) that matches the joint limits.
+        Points out of reach are clamped to the nearest reachable radius.
+
+        Args:
+            p: foot positions ``[..., 2]`` as (x, z) in metres, relative to the hip.
+            v: optional foot velocities ``[..., 2]`` in m/s.
+
+        Returns:
+            ``q`` of shape ``[..., 2]`` (rad), or ``(q, dq)`` when ``v`` is given.
+
+        Examples:
+            >>> env = Leg2REnv()
+            >>> q, dq = env.inverse_kinematics(np.array([0.05, -0.2]), np.array([0.1, 0.0]))
+            >>> p, v = env.forward_kinematics(q, dq)
+            >>> np.allclose(p, [0.05, -0.2]), np.allclose(v, [0.1, 0.0]), bool(q[1] < 0)
+            (True, True, True)
+        """
+        p = np.asarray(p, dtype=np.float64)
+        l1, l2 = self.link_lengths
+        x, z = p[..., 0], p[..., 1]
+        cos_knee = (x**2 + z**2 - l1**2 - l2**2) / (2 * l1 * l2)
+        knee = -np.arccos(np.clip(cos_knee, -1.0, 1.0))
+        hip = np.arctan2(x, -z) - np.arctan2(l2 * np.sin(knee), l1 + l2 * np.cos(knee))
+        q = np.stack([hip, knee], -1)
+        if v is None:
+            return q
+        dq = np.linalg.solve(self._jacobian(q), np.asarray(v, dtype=np.float64)[..., None])[..., 0]
+        return q, dq
+
+    def pd_action(
+        self, observation: np.ndarray, *, kp: float = 40.0, kd: float = 0.6
+    ) -> np.ndarray:
+        """Joint-space PD baseline on the IK of the desired state in ``observation``.
+
+        ``tau = kp (q_d - q) + kd (dq_d - dq)``, normalised by the torque limit and
+        clipped to ``[-1, 1]``. A pure function of the observation, so it can also be
+        used as a scripted policy on batches.
+
+        Args:
+            observation: observations ``[..., 12]`` (layout ``LEG2R_OBS_LAYOUT``).
+            kp: proportional gain, N·m/rad.
+            kd: derivative gain, N·m·s/rad.
+
+        Returns:
+            Normalised actions ``[..., 2]`` (float32).
+
+        Examples:
+            >>> env = Leg2REnv()
+            >>> obs, _ = env.reset(seed=1)
+            >>> env.pd_action(obs).shape
+            (2,)
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        q_d, dq_d = self.inverse_kinematics(obs[..., 8:10], obs[..., 10:12])
+        tau = kp * (q_d - obs[..., 0:2]) + kd * (dq_d - obs[..., 2:4])
+        return np.clip(tau / self.torque_limit, -1.0, 1.0).astype(np.float32)
+
+    # ------------------------------------------------------------------ gym API
+    def _apply_randomization(self) -> None:
+        m, nom, rng = self.model, self._nominal, self.np_random
+        m.body_mass[:] = nom["body_mass"]
+        m.body_inertia[:] = nom["body_inertia"]
+        m.dof_damping[:] = nom["dof_damping"]
+        m.dof_frictionloss[:] = nom["dof_frictionloss"]
+        m.actuator_gear[:] = nom["actuator_gear"]
+        self._motor_strength = np.ones(2)
+        if not self.randomize:
+            return
+        for body in self._link_ids:
+            scale = rng.uniform(*self._mass_range)
+            # Scale inertia with mass: the link keeps its shape, only its density changes.
+            m.body_mass[body] = nom["body_mass"][body] * scale
+            m.body_inertia[body] = nom["body_inertia"][body] * scale
+        m.dof_damping[:] = nom["dof_damping"] * rng.uniform(*self._damping_range, size=2)
+        m.dof_frictionloss[:] = rng.uniform(*self._friction_range, size=2)
+        self._motor_strength = rng.uniform(*self._strength_range, size=2)
+        m.actuator_gear[:, 0] = nom["actuator_gear"][:, 0] * self._motor_strength
+
+    def _observe(self) -> np.ndarray:
+        q, dq = self.data.qpos.copy(), self.data.qvel.copy()
+        if self.randomize:
+            q += self.np_random.normal(0.0, self.angle_noise_std, size=2)
+            dq += self.np_random.normal(0.0, self.velocity_noise_std, size=2)
+        p, v = self.forward_kinematics(q, dq)
+        p_d, v_d = self.desired_state(self._step_count * self.dt)
+        return np.concatenate([q, dq, p, v, p_d, v_d]).astype(np.float32)
+
+    def reward_from_observation(self, observation: np.ndarray) -> np.ndarray:
+        """The paper's tracking reward computed from (next) observations.
+
+        Args:
+            observation: observations ``[..., 12]``.
+
+        Returns:
+            Rewards ``[...]``.
+
+        Examples:
+            >>> env = Leg2REnv()
+            >>> obs = np.zeros(12, dtype=np.float32)
+            >>> float(env.reward_from_observation(obs))  # on the path, at the right speed
+            1.0
+            >>> obs[4] = 0.01  # 1 cm off
+            >>> round(float(env.reward_from_observation(obs)), 3)
+            0.494
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        pos_err = self.position_scale * (obs[..., 4:6] - obs[..., 8:10])
+        vel_err = self.velocity_scale * (obs[..., 6:8] - obs[..., 10:12])
+        return 0.8 * np.exp(-(pos_err**2).sum(-1)) + 0.2 * np.exp(-(vel_err**2).sum(-1))
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        mujoco.mj_resetData(self.model, self.data)
+        self._apply_randomization()
+        self._step_count = 0
+        q0, dq0 = self.inverse_kinematics(*self.desired_state(0.0))
+        noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
+        self.data.qpos[:] = q0 + noise[:2]
+        self.data.qvel[:] = dq0 + noise[2:]
+        mujoco.mj_forward(self.model, self.data)
+        return self._observe(), self._info()
+
+    def _info(self) -> dict[str, Any]:
+        return {"motor_strength": self._motor_strength.copy(), "time": self._step_count * self.dt}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        self.data.ctrl[:] = action
+        mujoco.mj_step(self.model, self.data)
+        self._step_count += 1
+        obs = self._observe()
+        reward = float(self.reward_from_observation(obs))
+        info = self._info()
+        info["tracking_error"] = float(np.linalg.norm(obs[4:6] - obs[8:10]))
+        return obs, reward, False, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            if _glfw_without_display():
+                self._renderer = _EGLRenderer(self.model, self.height, self.width)
+            else:
+                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+        p_d, _ = self.desired_state(self._step_count * self.dt)
+        self.data.mocap_pos[self._target_mocap] = [p_d[0], 0.0, p_d[1]]
+        mujoco.mj_forward(self.model, self.data)
+        if isinstance(self._renderer, _EGLRenderer):
+            return self._renderer.render(self.model, self.data)
+        self._renderer.update_scene(self.data, camera="side")
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,73 @@
+"""Register the robot tasks with gymnasium and their termination functions with the library."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+__all__ = ["LEG2R_ID", "QUADRUPED_TG_ID", "register_envs"]
+
+#: gymnasium id of :class:`~torchrl_demorl.envs.leg2r.Leg2REnv`.
+LEG2R_ID = "torchrl_demorl/Leg2R-v0"
+#: gymnasium id of :class:`~torchrl_demorl.envs.quadruped.QuadrupedTGEnv`.
+QUADRUPED_TG_ID = "torchrl_demorl/QuadrupedTG-v0"
+
+# id -> (entry point, max_episode_steps, termination function "module:name").
+# 1000 steps per episode, as in the paper's hardware runs (1000 interactions per
+# epoch / episode): 2 s of the 500 Hz leg, 20 s of the 50 Hz quadruped.
+_SPECS = {
+    LEG2R_ID: (
+        "torchrl_demorl.envs.leg2r:Leg2REnv",
+        1000,
+        "torchrl_demorl.envs.leg2r:leg2r_termination",
+    ),
+    QUADRUPED_TG_ID: (
+        "torchrl_demorl.envs.quadruped:QuadrupedTGEnv",
+        1000,
+        "torchrl_demorl.envs.quadruped:quadruped_termination",
+    ),
+}
+
+
+def _load(path: str):
+    import importlib
+
+    module, name = path.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def register_envs() -> list[str]:
+    """Register ``torchrl_demorl/Leg2R-v0`` and ``torchrl_demorl/QuadrupedTG-v0``.
+
+    Idempotent: ids already in gymnasium's registry are left as they are, and the
+    termination functions are (re-)registered with ``overwrite=True`` in
+    :mod:`torchrl_demorl.models.termination` under the same ids, so world models
+    can find them with ``get_termination_fn(env_id)``. Constructor kwargs passed to
+    ``gymnasium.make`` override the defaults; note the registered quadruped
+    termination function assumes the default fall thresholds.
+
+    Returns:
+        The registered ids.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> register_envs()
+        ['torchrl_demorl/Leg2R-v0', 'torchrl_demorl/QuadrupedTG-v0']
+        >>> register_envs() == register_envs()  # idempotent
+        True
+        >>> env = gym.make("torchrl_demorl/Leg2R-v0", period=1.0)
+        >>> env.spec.max_episode_steps
+        1000
+        >>> env.close()
+        >>> from torchrl_demorl.models.termination import get_termination_fn
+        >>> get_termination_fn("torchrl_demorl/Leg2R-v0").__name__
+        'leg2r_termination'
+    """
+    # Imported here: torchrl_demorl.models pulls in torch/torchrl modules that
+    # gymnasium-only users of the envs do not need at import time.
+    from torchrl_demorl.models.termination import register_termination_fn
+
+    for env_id, (entry_point, max_steps, termination) in _SPECS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
+        register_termination_fn(env_id, _load(termination), overwrite=True)
+    return list(_SPECS)
