@@ -26,10 +26,11 @@ class Normalizer(nn.Module):
     Examples:
         >>> import torch
         >>> norm = Normalizer(2)
-        >>> x = torch.tensor([[0.0, 10.0], [2.0, 30.0]])
+        >>> x = torch.tensor([[0.0, 10.0], [1.0, 20.0], [2.0, 30.0]])
         >>> norm.fit(x)
         >>> norm.normalize(x)
         tensor([[-1., -1.],
+                [ 0.,  0.],
                 [ 1.,  1.]])
         >>> torch.allclose(norm.denormalize(norm.normalize(x)), x)
         True
