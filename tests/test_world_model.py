@@ -33,7 +33,9 @@ def cheetah_data():
 def trained(cheetah_data):
     train, test = cheetah_data
     wm = make_world_model()
-    trainer = WorldModelTrainer(wm, max_epochs=25, generator=torch.Generator().manual_seed(0))
+    trainer = WorldModelTrainer(
+        wm, max_epochs=25, min_steps_per_epoch=1, generator=torch.Generator().manual_seed(0)
+    )
     metrics = trainer.fit(train)
     return wm, trainer, metrics
 
@@ -41,7 +43,9 @@ def trained(cheetah_data):
 def test_holdout_loss_falls_on_real_halfcheetah(cheetah_data):
     train, test = cheetah_data
     wm = make_world_model()
-    trainer = WorldModelTrainer(wm, max_epochs=1, generator=torch.Generator().manual_seed(0))
+    trainer = WorldModelTrainer(
+        wm, max_epochs=1, min_steps_per_epoch=1, generator=torch.Generator().manual_seed(0)
+    )
     first = trainer.fit(train)
     before = trainer.elite_mean_mse(test)
     trainer.max_epochs = 25
@@ -101,6 +105,9 @@ def test_propagation_modes(trained, cheetah_data):
         ts1 = wm.predict(obs, act, member_slot=slot)[0]
         expected = per_member[torch.tensor(elites)[slot], torch.arange(60)]
         torch.testing.assert_close(ts1, expected, rtol=1e-5, atol=1e-5)
+        # Fewer inputs than elites take the one-slot-each path: same answer.
+        few = wm.predict(obs[:3], act[:3], member_slot=slot[:3])[0]
+        torch.testing.assert_close(few, expected[:3], rtol=1e-5, atol=1e-5)
         wm.set_propagation("expectation")
         torch.testing.assert_close(
             wm.predict(obs, act)[0], per_member[elites].mean(0), rtol=1e-5, atol=1e-5
@@ -151,7 +158,7 @@ def test_replay_buffer_input_and_caps(cheetah_data):
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(5000))
     rb.extend(train[:1000])
     wm = make_world_model()
-    metrics = WorldModelTrainer(wm, max_epochs=2).fit(rb)
+    metrics = WorldModelTrainer(wm, max_epochs=2, min_steps_per_epoch=1).fit(rb)
     assert metrics["epochs"] == 2 and metrics["num_transitions"] == 1000
     metrics = WorldModelTrainer(wm, max_seconds=0.01).fit(rb)
     assert metrics["epochs"] == 1

@@ -3,5 +3,17 @@
 from __future__ import annotations
 
 from torchrl_demorl.data.collect import random_transitions
+from torchrl_demorl.data.mixed import (
+    TRANSITION_KEYS,
+    MixedReplayBuffer,
+    imagined_capacity,
+    make_transition_buffer,
+)
 
-__all__ = ["random_transitions"]
+__all__ = [
+    "TRANSITION_KEYS",
+    "MixedReplayBuffer",
+    "imagined_capacity",
+    "make_transition_buffer",
+    "random_transitions",
+]

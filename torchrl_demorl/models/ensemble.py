@@ -108,6 +108,11 @@ class ProbabilisticEnsemble(nn.Module):
         self.num_elites = num_elites
         self.weight_decays = weight_decays
         self.activation = activation()
+        # Without autograd, hidden activations can be overwritten (saves a copy per layer).
+        try:
+            self._activation_inplace = activation(inplace=True)
+        except TypeError:
+            self._activation_inplace = self.activation
 
         sizes = [in_features] + [hidden_features] * num_hidden_layers + [2 * out_features]
         factory = {"device": device, "dtype": dtype}
@@ -147,16 +152,37 @@ class ProbabilisticEnsemble(nn.Module):
             raise ValueError(f"input has {x.shape[0]} member slices but {num} members are selected")
         h = x
         last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            if members is not None:
-                w, b = w[members], b[members]
+        act = self.activation if torch.is_grad_enabled() else self._activation_inplace
+        for i, (w, b) in enumerate(self._member_params(members)):
             h = torch.baddbmm(b, h, w)
             if i < last:
-                h = self.activation(h)
+                h = act(h)
         mean, raw_logvar = h.chunk(2, dim=-1)
         logvar = self.max_logvar - F.softplus(self.max_logvar - raw_logvar)
         logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
         return mean, logvar
+
+    def _member_params(self, members: Tensor | None) -> list[tuple[Tensor, Tensor]]:
+        """Per-layer ``(weight, bias)`` of the selected members.
+
+        Gathering the elites' weights copies every layer; during imagination
+        the same elites are used for thousands of steps, so that gather is
+        cached and redone only when a weight or the elite set changes (tracked
+        by the tensors' version counters). Gradients never flow through the
+        cache: it is only used without autograd.
+        """
+        if members is None:
+            return list(zip(self.weights, self.biases))
+        cacheable = members is self.elites and not torch.is_grad_enabled()
+        if cacheable:
+            key = (self.elites._version, *(p._version for p in self.parameters()))
+            cache = self.__dict__.get("_elite_cache")
+            if cache is not None and cache[0] == key:
+                return cache[1]
+        params = [(w[members], b[members]) for w, b in zip(self.weights, self.biases)]
+        if cacheable:
+            self.__dict__["_elite_cache"] = (key, params)
+        return params
 
     def loss(self, x: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
         """Gaussian NLL training loss with the log-variance bound regulariser.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import time
 from dataclasses import dataclass
 
@@ -46,6 +47,11 @@ class WorldModelTrainer:
         max_holdout: cap on the number of held-out transitions (MBPO: 5000).
         patience: epochs without improvement before stopping.
         min_improvement: relative holdout improvement that counts.
+        min_steps_per_epoch: an "epoch" is at least this many mini-batch steps
+            (several passes over small data sets), so that early stopping
+            with ``patience`` epochs does not stop after a handful of
+            gradient steps when ``D_ENV`` is still small (MBPO's epochs are
+            never that small: it starts from 5,000 transitions).
         max_epochs: optional cap on epochs per :meth:`fit`.
         max_seconds: optional cap on wall time per :meth:`fit`.
         generator: optional ``torch.Generator`` for splits and shuffles.
@@ -90,6 +96,7 @@ class WorldModelTrainer:
         max_holdout: int = 5000,
         patience: int = 5,
         min_improvement: float = 0.01,
+        min_steps_per_epoch: int = 50,
         max_epochs: int | None = None,
         max_seconds: float | None = None,
         generator: torch.Generator | None = None,
@@ -107,6 +114,7 @@ class WorldModelTrainer:
         self.max_holdout = max_holdout
         self.patience = patience
         self.min_improvement = min_improvement
+        self.min_steps_per_epoch = min_steps_per_epoch
         self.max_epochs = max_epochs
         self.max_seconds = max_seconds
         self.generator = generator
@@ -216,11 +224,14 @@ class WorldModelTrainer:
         num_train = x_train.shape[0]
         ens.train()
         while True:
-            # One independent shuffle per member, so members see different batches.
+            # One independent shuffle per member (and per pass), so members see different
+            # batches; small data sets get several passes per epoch.
+            passes = max(1, math.ceil(self.min_steps_per_epoch * self.batch_size / num_train))
             order = torch.argsort(
-                torch.rand(num_members, num_train, device=device, generator=self.generator), dim=1
-            )
-            for start in range(0, num_train, self.batch_size):
+                torch.rand(num_members, passes, num_train, device=device, generator=self.generator),
+                dim=-1,
+            ).flatten(1)
+            for start in range(0, order.shape[1], self.batch_size):
                 idx = order[:, start : start + self.batch_size]
                 loss, _ = ens.loss(x_train[idx], y_train[idx])
                 self.optimizer.zero_grad(set_to_none=True)

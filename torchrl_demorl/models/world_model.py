@@ -198,6 +198,11 @@ class WorldModel(TensorDictModuleBase):
         """Each flat input through its own elite: ``[E, ceil(N/E)]`` layout."""
         num_elites = self.ensemble.num_elites
         n = x.shape[0]
+        if n < num_elites:
+            # Fewer inputs than elites (online planning from one state): one slot each,
+            # rather than a mostly empty [E, 1] layout that reads every elite's weights.
+            mean, logvar = self.ensemble(x.unsqueeze(1), members=self.ensemble.elites[slot])
+            return mean.squeeze(1), logvar.squeeze(1)
         order = torch.argsort(slot, stable=True)
         sorted_slot = slot[order]
         counts = torch.bincount(slot, minlength=num_elites)

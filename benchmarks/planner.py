@@ -1,0 +1,167 @@
+"""DMD-MPC planner benchmark on the 7-member ensemble (HalfCheetah-v5 sizes).
+
+    python benchmarks/planner.py [--start-states 10000] [--candidates 100] [--horizon 15]
+
+- ``round_seconds``: one planning round (``plan_rollout``) for ``start_states``
+  x ``candidates`` x ``horizon`` on the learned-model env, with the SAC
+  actor as the shift and its soft value as terminal cost;
+- ``imagined_per_s``: model transitions of that round per second (candidates,
+  the policy's nominal rollout and the final rollout of the optimised mean),
+  beside ``bare_forward_per_s``: the bare batched ensemble forward (TS1 layout,
+  plain ``torch.baddbmm``) on as many inputs, in the same run (target ratio
+  >= 0.7);
+- ``peak_memory_mb``: peak resident memory during the round (CPU) or peak
+  allocated CUDA memory;
+- ``online_latency_ms``: median latency of one online planning call for a
+  single real state (100 candidates, horizon 15, same ensemble). Target
+  <= 15 ms on CPU.
+
+Prints the figures last as one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import time
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+
+from torchrl_demorl.data import random_transitions
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
+from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner
+
+
+def peak_memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--start-states", type=int, default=10_000)
+    parser.add_argument("--candidates", type=int, default=100)
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--max-batch-elements", type=int, default=250_000)
+    parser.add_argument("--latency-repeats", type=int, default=50)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    device = torch.device(args.device)
+    torch.manual_seed(0)
+
+    # A briefly trained ensemble, so that rollouts stay in a realistic range.
+    data = random_transitions("HalfCheetah-v5", 5000).to(device)
+    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+    ensemble = ProbabilisticEnsemble(obs_dim + act_dim, obs_dim + 1, device=device)
+    world_model = WorldModel(
+        ensemble, observation_dim=obs_dim, action_dim=act_dim, termination_fn="HalfCheetah-v5"
+    )
+    WorldModelTrainer(world_model, max_epochs=5).fit(data)
+    real_env = TransformedEnv(GymEnv("HalfCheetah-v5", device=device), DoubleToFloat())
+    model_env = EnsembleModelEnv.from_env(real_env, world_model)
+    actor, qvalue = make_sac_modules(obs_dim, model_env.action_spec, device=device)
+    loss, _ = make_sac_loss(actor, qvalue)
+    planner = DMDMPCPlanner(
+        env=model_env,
+        policy=actor,
+        value=SoftStateValue.from_sac_loss(loss),
+        horizon=args.horizon,
+        alpha=0.5,
+        num_candidates=args.candidates,
+        utility=CEMEliteUtility(elite_fraction=0.1),
+        max_batch_elements=args.max_batch_elements,
+        device=device,
+    )
+
+    # --- One planning round over [B, M, H] ---------------------------------------
+    idx = torch.randint(len(data), (args.start_states,), device=device)
+    start = TensorDict({"observation": data["observation"][idx].float()}, [args.start_states])
+    planner.plan_rollout(start[:64])  # warm-up
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats(device)
+    t0 = time.perf_counter()
+    rollout, stats = planner.plan_rollout(start, return_stats=True)
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    round_s = time.perf_counter() - t0
+    peak_mb = peak_memory_mb(device)
+    b, m, h = args.start_states, args.candidates, args.horizon
+    transitions = b * m * h + 2 * b * h  # candidates + nominal policy rollout + final rollout
+
+    # Bare limit: the same number of member-per-input forwards, already laid out.
+    num_elites = ensemble.num_elites
+    chunk = args.max_batch_elements - args.max_batch_elements % num_elites
+    x = torch.randn(num_elites, chunk // num_elites, obs_dim + act_dim, device=device)
+    weights = [w[ensemble.elites].detach() for w in ensemble.weights]
+    biases = [bias[ensemble.elites].detach() for bias in ensemble.biases]
+
+    @torch.no_grad()
+    def bare_forward():
+        hidden = x
+        for i, (w, bias) in enumerate(zip(weights, biases)):
+            hidden = torch.baddbmm(bias, hidden, w)
+            if i < len(weights) - 1:
+                hidden = F.silu(hidden)
+        return hidden
+
+    bare_forward()
+    repeats = max(1, transitions // chunk)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        bare_forward()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    bare_per_s = repeats * chunk / (time.perf_counter() - t0)
+
+    # --- Online latency: one real state -----------------------------------------
+    online = DMDMPCPlanner(
+        env=model_env,
+        policy=actor,
+        value=SoftStateValue.from_sac_loss(loss),
+        horizon=15,
+        alpha=0.5,
+        num_candidates=100,
+        device=device,
+    )
+    state = TensorDict({"observation": data["observation"][0].float()}, [])
+    latencies = []
+    for i in range(args.latency_repeats + 5):
+        t0 = time.perf_counter()
+        online.planning(state)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        if i >= 5:
+            latencies.append(time.perf_counter() - t0)
+
+    result = {
+        "benchmark": "planner",
+        "start_states": b,
+        "candidates": m,
+        "horizon": h,
+        "round_seconds": round(round_s, 2),
+        "imagined_per_s": round(transitions / round_s),
+        "bare_forward_per_s": round(bare_per_s),
+        "ratio_to_bare": round(transitions / round_s / bare_per_s, 3),
+        "peak_memory_mb": round(peak_mb),
+        "online_latency_ms": round(1000 * statistics.median(latencies), 2),
+        "mean_improvement": round(float(stats["improvement"].mean()), 4),
+        "valid_fraction": round(float(rollout["valid"].float().mean()), 4),
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "machine": platform.processor() or platform.machine(),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+# M-DeMoRL recipe. Choose with task=..., preset=..., scale=...
+# _self_ first: the groups (task, preset, scale) override the values below.
+defaults:
+  - _self_
+  - task: pendulum
+  - preset: demorl
+  - scale: full
+
+seed: 0
+device: cpu
+resume: false
+# The planner picks the real actions (the authors' released code, LOOP-style).
+act_with_planner: false
+# torch.compile the SAC update (see benchmarks/throughput.py).
+compile: false
+run_dir: outputs/${task.name}/${preset.name}/seed${seed}
+
+logger:
+  backend: csv        # csv | wandb | tensorboard | none
+  project: torchrl_demorl
+  wandb_mode: offline
+
+sac:
+  hidden_sizes: [256, 256]
+  lr: 3.0e-4
+  alpha_lr: 3.0e-4
+  gamma: 0.99
+  polyak: 0.995
+
+model:
+  num_members: 7
+  num_elites: 5
+  hidden_features: 200
+  num_hidden_layers: 4
+  propagation: ts1
+  lr: 1.0e-3
+  batch_size: 256
+  holdout_ratio: 0.2
+  patience: 5
+  min_steps_per_epoch: 50
+  max_epochs: null
+  max_seconds: 60
+
+hydra:
+  run:
+    dir: ${run_dir}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${task.name}/${preset.name}/seed${seed}
+  job:
+    chdir: false

@@ -1,0 +1,2 @@
+# The task's own settings.
+# @package _global_

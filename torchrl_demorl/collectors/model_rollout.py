@@ -1,0 +1,150 @@
+"""Imagined-transition collector: start states from ``D_ENV``, rollouts on the model."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import ReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_demorl.data.mixed import TRANSITION_KEYS
+from torchrl_demorl.schedules import TruncatedLinearSchedule
+
+
+class ModelRolloutCollector:
+    """Yields batches of imagined transitions for ``D_MPC`` (Algorithm 1's inner loop).
+
+    Each batch samples ``num_start_states`` observations uniformly from the
+    real buffer ``D_ENV`` (``x_{t,0}``), then either
+
+    - plans with a :class:`~torchrl_demorl.planners.DMDMPCPlanner` on the
+      model env and rolls the optimised sequence ``mu_t`` out
+      (``planner.plan_rollout``: M-DeMoRL / MoPAC), or
+    - rolls the policy itself out on the model, sampling its actions
+      (``planner=None``: MBPO),
+
+    for ``horizon`` steps, and returns the transitions up to and including the
+    first predicted ``done`` of each trajectory, flattened to ``[N]`` and
+    restricted to :data:`~torchrl_demorl.data.TRANSITION_KEYS`. Horizon and
+    number of start states follow truncated-linear schedules over epochs
+    (:meth:`set_epoch`); the planner's horizon is set from the schedule. Like
+    TorchRL's collectors it is an iterator (``for batch in collector``,
+    ``total_batches`` of them, endless by default); :attr:`last_stats` holds
+    the statistics of the last batch (planner improvement, sizes).
+
+    Args:
+        model_env: the model env (e.g. :class:`~torchrl_demorl.envs.EnsembleModelEnv`).
+        real_buffer: ``D_ENV``, sampled for start states.
+
+    Keyword Args:
+        planner: the DMD-MPC planner (must plan on ``model_env``), or ``None``.
+        policy: the policy rolled out when ``planner`` is ``None``.
+        num_start_states: number or ``[epoch_a, epoch_b, y_a, y_b]``.
+        horizon: number or ``[epoch_a, epoch_b, y_a, y_b]``.
+        total_batches: stop after this many batches (``None``: endless).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl_demorl.data import make_transition_buffer
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> real = make_transition_buffer(100)
+        >>> _ = real.extend(TensorDict({"observation": torch.randn(20, 3)}, [20]))
+        >>> policy = TensorDictModule(lambda o: -0.5 * o[..., 2:], in_keys=["observation"],
+        ...     out_keys=["action"])
+        >>> collector = ModelRolloutCollector(PendulumDynamicsEnv(), real, policy=policy,
+        ...     num_start_states=8, horizon=[0, 2, 1, 3], total_batches=1)
+        >>> [batch.batch_size for batch in collector]  # 8 start states x horizon 1 at epoch 0
+        [torch.Size([8])]
+        >>> collector.set_epoch(5); collector.horizon
+        3
+    """
+
+    def __init__(
+        self,
+        model_env: EnvBase,
+        real_buffer: ReplayBuffer,
+        *,
+        planner: TensorDictModuleBase | None = None,
+        policy: TensorDictModuleBase | None = None,
+        num_start_states: int | list = 400,
+        horizon: int | list = 1,
+        total_batches: int | None = None,
+    ) -> None:
+        if planner is None and policy is None:
+            raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
+        if planner is not None and getattr(planner, "env", model_env) is not model_env:
+            raise ValueError("the planner must plan on the collector's model_env")
+        self.model_env = model_env
+        self.real_buffer = real_buffer
+        self.planner = planner
+        self.policy = policy
+        self.start_schedule = TruncatedLinearSchedule.from_spec(num_start_states, integer=True)
+        self.horizon_schedule = TruncatedLinearSchedule.from_spec(horizon, integer=True)
+        for name, sched in (
+            ("num_start_states", self.start_schedule),
+            ("horizon", self.horizon_schedule),
+        ):
+            if sched.bounds[0] < 1:
+                raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
+        self.total_batches = total_batches
+        self.last_stats: dict[str, float] = {}
+        self.set_epoch(0)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Move the schedules to ``epoch``."""
+        self.epoch = epoch
+        self.horizon = self.horizon_schedule(epoch)
+        self.num_start_states = self.start_schedule(epoch)
+        if self.planner is not None:
+            self.planner.horizon = self.horizon
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        produced = 0
+        while self.total_batches is None or produced < self.total_batches:
+            yield self.next_batch()
+            produced += 1
+
+    @torch.no_grad()
+    def next_batch(self) -> TensorDictBase:
+        """One batch of imagined transitions, ``[N]`` (N <= start states x horizon)."""
+        if len(self.real_buffer) == 0:
+            raise RuntimeError("the real buffer is empty: no start states to imagine from")
+        start = self.real_buffer.sample(self.num_start_states).select("observation")
+        start = TensorDict({"observation": start["observation"]}, start.batch_size)
+        start = start.to(self.model_env.device)
+        stats: dict[str, float] = {"horizon": self.horizon, "start_states": self.num_start_states}
+        if self.planner is not None:
+            rollout, plan_stats = self.planner.plan_rollout(start, return_stats=True)
+            valid = rollout.get("valid")
+            for key in ("plan_return", "policy_return", "improvement"):
+                if key in plan_stats.keys():
+                    stats[key] = float(plan_stats[key].float().nanmean())
+        else:
+            with set_exploration_type(ExplorationType.RANDOM):
+                rollout = self.model_env.rollout(
+                    self.horizon,
+                    self.policy,
+                    tensordict=self.model_env.reset(start),
+                    auto_reset=False,
+                    break_when_any_done=False,
+                )
+            valid = _valid_until_done(rollout.get(("next", "done")))
+        valid = valid.reshape(rollout.batch_size)
+        batch = rollout.select(*TRANSITION_KEYS)[valid]
+        stats["transitions"] = batch.numel()
+        stats["mean_reward"] = float(batch["next", "reward"].mean()) if batch.numel() else 0.0
+        self.last_stats = stats
+        return batch
+
+
+def _valid_until_done(done: torch.Tensor) -> torch.Tensor:
+    """``[*B, H]`` mask: steps up to and including the first ``done``."""
+    done = done.reshape(*done.shape[:-1]) if done.shape[-1] == 1 else done
+    done_int = done.to(torch.int64)
+    return (done_int.cumsum(-1) - done_int) == 0

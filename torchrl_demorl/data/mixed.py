@@ -1,0 +1,138 @@
+"""Mixed sampling from the real buffer ``D_ENV`` and the imagined buffer ``D_MPC``."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
+
+#: The keys SAC's loss reads; both buffers store (at least) these.
+TRANSITION_KEYS: tuple[NestedKey, ...] = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "terminated"),
+    ("next", "done"),
+)
+
+
+def make_transition_buffer(
+    capacity: int, *, device: torch.device | str = "cpu", batch_size: int | None = None
+) -> TensorDictReplayBuffer:
+    """A TorchRL ``TensorDictReplayBuffer`` over a ``LazyTensorStorage``.
+
+    Args:
+        capacity: maximum number of transitions (oldest are overwritten).
+
+    Keyword Args:
+        device: storage device.
+        batch_size: default sample size.
+
+    Examples:
+        >>> rb = make_transition_buffer(1000)
+        >>> len(rb)
+        0
+    """
+    if capacity < 1:
+        raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity, device=device), batch_size=batch_size
+    )
+
+
+def imagined_capacity(
+    *, start_states: int, horizon: int, rounds_per_epoch: int, retain_epochs: int
+) -> int:
+    """``D_MPC`` capacity as MBPO sizes it: transitions per epoch x epochs retained.
+
+    Examples:
+        >>> imagined_capacity(start_states=400, horizon=15, rounds_per_epoch=4, retain_epochs=5)
+        120000
+    """
+    return max(1, start_states * horizon * rounds_per_epoch * retain_epochs)
+
+
+class MixedReplayBuffer:
+    """Samples ``real_ratio`` of each batch from ``D_ENV``, the rest from ``D_MPC``.
+
+    MBPO trains SAC on 5% real and 95% imagined transitions; MoPAC on 80%
+    real. While ``D_MPC`` is empty (before the first imagined rollout, or in
+    the model-free preset) the whole batch comes from ``D_ENV``. Only
+    :data:`TRANSITION_KEYS` (or ``keys``) are returned, so extra keys of
+    either buffer (e.g. ``truncated``, the model's member index) don't clash.
+
+    Args:
+        real: the real-transition buffer ``D_ENV``.
+        imagined: the imagined-transition buffer ``D_MPC`` (or ``None``).
+
+    Keyword Args:
+        real_ratio: fraction in ``[0, 1]`` of each batch drawn from ``D_ENV``.
+        batch_size: total batch size.
+        keys: keys to return.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> def fake(n, value):
+        ...     return TensorDict({"observation": torch.full((n, 2), value), "action": torch.zeros(n, 1),
+        ...         "next": {"observation": torch.zeros(n, 2), "reward": torch.zeros(n, 1),
+        ...                  "terminated": torch.zeros(n, 1, dtype=torch.bool),
+        ...                  "done": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
+        >>> real, imagined = make_transition_buffer(100), make_transition_buffer(100)
+        >>> _ = real.extend(fake(50, 1.0)); _ = imagined.extend(fake(50, 0.0))
+        >>> batch = MixedReplayBuffer(real, imagined, real_ratio=0.25, batch_size=8).sample()
+        >>> int(batch["observation"][:, 0].sum())  # 2 of 8 are real
+        2
+    """
+
+    def __init__(
+        self,
+        real: ReplayBuffer,
+        imagined: ReplayBuffer | None,
+        *,
+        real_ratio: float,
+        batch_size: int,
+        keys: Sequence[NestedKey] = TRANSITION_KEYS,
+    ) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.real = real
+        self.imagined = imagined
+        self.batch_size = batch_size
+        self.keys = list(keys)
+        self.real_ratio = real_ratio
+
+    @property
+    def real_ratio(self) -> float:
+        return self._real_ratio
+
+    @real_ratio.setter
+    def real_ratio(self, value: float) -> None:
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"real_ratio must be in [0, 1], got {value}")
+        self._real_ratio = float(value)
+
+    def split(self) -> tuple[int, int]:
+        """``(real, imagined)`` counts of the next batch."""
+        if self.imagined is None or len(self.imagined) == 0:
+            return self.batch_size, 0
+        num_real = int(round(self.batch_size * self._real_ratio))
+        if len(self.real) == 0:
+            num_real = 0
+        return num_real, self.batch_size - num_real
+
+    def sample(self) -> TensorDictBase:
+        """One mixed batch of ``batch_size`` transitions."""
+        num_real, num_imagined = self.split()
+        parts = []
+        if num_real:
+            parts.append(self.real.sample(num_real).select(*self.keys))
+        if num_imagined:
+            parts.append(self.imagined.sample(num_imagined).select(*self.keys))
+        if not parts:
+            raise RuntimeError("both replay buffers are empty: nothing to sample")
+        return parts[0] if len(parts) == 1 else torch.cat(parts, 0)

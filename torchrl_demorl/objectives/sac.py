@@ -1,0 +1,120 @@
+"""SAC networks and loss, assembled from TorchRL parts."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+
+
+def make_sac_modules(
+    observation_dim: int,
+    action_spec: Bounded,
+    *,
+    hidden_sizes: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.ReLU,
+    device: torch.device | str | None = None,
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """SAC's tanh-Gaussian actor and a Q-network, as TorchRL modules.
+
+    The actor reads ``"observation"`` and writes ``"loc"``, ``"scale"`` and
+    ``"action"`` (bounded by ``action_spec`` through ``TanhNormal``); the
+    critic reads ``"observation"`` and ``"action"`` and writes
+    ``"state_action_value"``. Same layout as TorchRL's SAC example.
+
+    Args:
+        observation_dim: size of ``"observation"``.
+        action_spec: bounded action spec (no batch dims).
+
+    Keyword Args:
+        hidden_sizes: hidden layer widths of both networks.
+        activation: hidden activation class.
+        device: where the parameters live.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)))
+        >>> td = actor(TensorDict({"observation": torch.randn(4, 3)}, [4]))
+        >>> bool((td["action"].abs() <= 2).all()), qvalue(td)["state_action_value"].shape
+        (True, torch.Size([4, 1]))
+    """
+    action_dim = action_spec.shape[-1]
+    actor_mlp = MLP(
+        in_features=observation_dim,
+        out_features=2 * action_dim,
+        num_cells=list(hidden_sizes),
+        activation_class=activation,
+        device=device,
+    )
+    actor_net = nn.Sequential(
+        actor_mlp, NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4)
+    )
+    actor = ProbabilisticActor(
+        TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=action_spec.to(device) if device is not None else action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={
+            "low": action_spec.space.low.to(device),
+            "high": action_spec.space.high.to(device),
+        },
+        return_log_prob=False,
+    )
+    qvalue = ValueOperator(
+        MLP(
+            in_features=observation_dim + action_dim,
+            out_features=1,
+            num_cells=list(hidden_sizes),
+            activation_class=activation,
+            device=device,
+        ),
+        in_keys=["observation", "action"],
+    )
+    return actor, qvalue
+
+
+def make_sac_loss(
+    actor: ProbabilisticActor,
+    qvalue: ValueOperator,
+    *,
+    gamma: float = 0.99,
+    polyak: float = 0.995,
+    target_entropy: float | str = "auto",
+    alpha_init: float = 1.0,
+) -> tuple[SACLoss, SoftUpdate]:
+    """TorchRL's ``SACLoss`` (two critics, learned entropy) and its ``SoftUpdate``.
+
+    Args:
+        actor: the actor of :func:`make_sac_modules`.
+        qvalue: the critic of :func:`make_sac_modules`.
+
+    Keyword Args:
+        gamma: discount.
+        polyak: target-network averaging factor (``eps`` of ``SoftUpdate``).
+        target_entropy: a number, or ``"auto"`` for ``-|A|``.
+        alpha_init: initial entropy coefficient.
+
+    Examples:
+        >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(16,))
+        >>> loss, updater = make_sac_loss(actor, qvalue)
+        >>> float(loss.target_entropy)
+        -1.0
+    """
+    loss = SACLoss(
+        actor_network=actor,
+        qvalue_network=qvalue,
+        num_qvalue_nets=2,
+        loss_function="l2",
+        delay_actor=False,
+        delay_qvalue=True,
+        alpha_init=alpha_init,
+        target_entropy=target_entropy,
+    )
+    loss.make_value_estimator(gamma=gamma)
+    return loss, SoftUpdate(loss, eps=polyak)

@@ -1,0 +1,117 @@
+"""Soft state value ``V(x)`` from SAC's actor and critics (the planner's terminal cost)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SACLoss
+
+
+class SoftStateValue(TensorDictModuleBase):
+    """``V(x) = E_{a ~ pi(.|x)} [ min_i Q_i(x, a) - alpha log pi(a|x) ]``.
+
+    The soft value of SAC (Haarnoja et al. 2018), estimated with
+    ``num_samples`` actions per state, used as the terminal term
+    ``gamma^H V(x_H)`` of the DMD-MPC score. It reads the actor, the critic
+    parameters and the entropy coefficient straight from a TorchRL
+    :class:`~torchrl.objectives.SACLoss` (:meth:`from_sac_loss`), so it always
+    uses the current networks without copies. The critics are evaluated
+    together with ``torch.vmap`` over their stacked parameters, as
+    ``SACLoss`` itself does.
+
+    Args:
+        actor: probabilistic actor (reads ``"observation"``, ``get_dist``).
+        qvalue_network: critic module template (reads observation and action,
+            writes ``"state_action_value"``).
+        qvalue_params: critic parameters stacked on dim 0 (one slice per critic).
+        log_alpha: log entropy coefficient (tensor, read at call time).
+
+    Keyword Args:
+        actor_params: optional actor parameters to call the actor with.
+        num_samples: actions sampled per state.
+        value_key: output key.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_demorl.objectives import make_sac_modules
+        >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(32, 32))
+        >>> loss = SACLoss(actor, qvalue, num_qvalue_nets=2)
+        >>> value = SoftStateValue.from_sac_loss(loss)
+        >>> value(TensorDict({"observation": torch.randn(5, 4, 3)}, [5, 4]))["state_value"].shape
+        torch.Size([5, 4, 1])
+    """
+
+    def __init__(
+        self,
+        actor: TensorDictModuleBase,
+        qvalue_network: TensorDictModuleBase,
+        qvalue_params: TensorDictBase,
+        log_alpha: torch.Tensor,
+        *,
+        actor_params: TensorDictBase | None = None,
+        num_samples: int = 1,
+        value_key: NestedKey = "state_value",
+    ) -> None:
+        super().__init__()
+        if num_samples < 1:
+            raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+        # Plain attributes (not submodules): the SAC loss owns these parameters.
+        self.__dict__["_actor"] = actor
+        self.__dict__["_qvalue"] = qvalue_network
+        self.__dict__["_qvalue_params"] = qvalue_params
+        self.__dict__["_actor_params"] = actor_params
+        self.__dict__["_log_alpha"] = log_alpha
+        self.num_samples = num_samples
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = [value_key]
+        self.value_key = value_key
+
+    @classmethod
+    def from_sac_loss(cls, loss: SACLoss, *, use_target: bool = False, **kwargs) -> SoftStateValue:
+        """Soft value of a TorchRL ``SACLoss`` (current or target critics)."""
+        params = loss.target_qvalue_network_params if use_target else loss.qvalue_network_params
+        return cls(
+            loss.actor_network,
+            loss.qvalue_network,
+            params,
+            loss.log_alpha,
+            actor_params=loss.actor_network_params,
+            **kwargs,
+        )
+
+    def _q_min(self, td: TensorDictBase) -> torch.Tensor:
+        qvalue = self._qvalue
+
+        def one_critic(params, data):
+            with params.to_module(qvalue):
+                return qvalue(data).get("state_action_value")
+
+        q = torch.vmap(one_critic, (0, None), randomness="same")(self._qvalue_params, td)
+        return q.min(0).values
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size
+        td = tensordict.select(*self.in_keys)
+        if self.num_samples > 1:
+            td = td.unsqueeze(0).expand(self.num_samples, *batch).clone()
+        with set_exploration_type(ExplorationType.RANDOM):
+            if self._actor_params is not None:
+                with self._actor_params.to_module(self._actor):
+                    dist = self._actor.get_dist(td)
+            else:
+                dist = self._actor.get_dist(td)
+            action = dist.rsample()
+            log_prob = dist.log_prob(action)
+        td.set("action", action)
+        q = self._q_min(td)
+        value = q - self._log_alpha.exp() * log_prob.unsqueeze(-1)
+        if self.num_samples > 1:
+            value = value.mean(0)
+        tensordict.set(self.value_key, value)
+        return tensordict

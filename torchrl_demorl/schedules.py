@@ -1,0 +1,80 @@
+"""Truncated-linear schedules over epochs (MBPO's ``[epoch_a, epoch_b, y_a, y_b]``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+
+class TruncatedLinearSchedule:
+    """``y_a`` until ``epoch_a``, linear to ``y_b`` at ``epoch_b``, then ``y_b``.
+
+    MBPO schedules its rollout length this way; M-DeMoRL schedules the
+    horizon (5 -> 15), the number of start states (up to 10,000) and, here,
+    optionally the real-data ratio. A constant is ``TruncatedLinearSchedule.
+    constant(y)`` (or :meth:`from_spec` with a number).
+
+    Args:
+        epoch_a: last epoch at ``y_a``.
+        epoch_b: first epoch at ``y_b``.
+        y_a: start value.
+        y_b: end value.
+
+    Keyword Args:
+        integer: round to the nearest int (horizons, counts).
+
+    Examples:
+        >>> horizon = TruncatedLinearSchedule(1, 11, 5, 15, integer=True)
+        >>> [horizon(e) for e in (0, 1, 6, 11, 50)]
+        [5, 5, 10, 15, 15]
+        >>> TruncatedLinearSchedule.from_spec(0.05)(3)
+        0.05
+    """
+
+    def __init__(
+        self, epoch_a: float, epoch_b: float, y_a: float, y_b: float, *, integer: bool = False
+    ) -> None:
+        if epoch_b < epoch_a:
+            raise ValueError(f"epoch_b ({epoch_b}) must be >= epoch_a ({epoch_a})")
+        self.epoch_a, self.epoch_b = float(epoch_a), float(epoch_b)
+        self.y_a, self.y_b = float(y_a), float(y_b)
+        self.integer = integer
+
+    @classmethod
+    def constant(cls, value: float, *, integer: bool = False) -> TruncatedLinearSchedule:
+        """A schedule that is ``value`` at every epoch."""
+        return cls(0, 0, value, value, integer=integer)
+
+    @classmethod
+    def from_spec(
+        cls, spec: float | Sequence[float], *, integer: bool = False
+    ) -> TruncatedLinearSchedule:
+        """From a number (constant) or ``[epoch_a, epoch_b, y_a, y_b]``."""
+        if isinstance(spec, int | float):
+            return cls.constant(spec, integer=integer)
+        spec = list(spec)
+        if len(spec) != 4:
+            raise ValueError(
+                f"a schedule is a number or [epoch_a, epoch_b, y_a, y_b], got {spec!r}"
+            )
+        return cls(*spec, integer=integer)
+
+    def __call__(self, epoch: float) -> float | int:
+        if epoch <= self.epoch_a or self.epoch_b == self.epoch_a:
+            value = self.y_a if epoch <= self.epoch_a else self.y_b
+        elif epoch >= self.epoch_b:
+            value = self.y_b
+        else:
+            frac = (epoch - self.epoch_a) / (self.epoch_b - self.epoch_a)
+            value = self.y_a + frac * (self.y_b - self.y_a)
+        return int(round(value)) if self.integer else value
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """``(min, max)`` over all epochs."""
+        return min(self.y_a, self.y_b), max(self.y_a, self.y_b)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(epoch_a={self.epoch_a:g}, epoch_b={self.epoch_b:g}, "
+            f"y_a={self.y_a:g}, y_b={self.y_b:g}, integer={self.integer})"
+        )
