@@ -1,0 +1,267 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: -all
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # DMD-MPC on the pendulum (known dynamics)
+#
+# This tutorial introduces the inner loop of M-DeMoRL (Mishra et al., *Dynamic Mirror
+# Descent based MPC for Accelerating Robot Learning*, ICRA 2022): **dynamic-mirror-descent
+# MPC** (DMD-MPC, Wagener et al. 2019), as implemented by
+# `torchrl_demorl.planners.DMDMPCPlanner`.
+#
+# To look at the planner alone, the model here is *exact*: `PendulumDynamicsEnv` is a
+# TorchRL model env whose dynamics and reward are those of gymnasium's `Pendulum-v1`.
+# Notebook 02 swaps it for a learned ensemble.
+#
+# ## One DMD-MPC round
+#
+# The planner keeps a Gaussian over action sequences $U = (u_0, \dots, u_{H-1})$ with mean
+# $\mu_t \in \mathbb{R}^{H \times |A|}$ and a diagonal covariance $\Sigma$. At round $t$
+# (state $x_t$):
+#
+# 1. **Shift**: $\tilde\mu_t = \Phi_t(\mu_{t-1})$, the prior mean of this round;
+# 2. **Sample** $M$ sequences $U_i \sim \mathcal{N}(\tilde\mu_t, \Sigma)$, clipped to the action
+#    bounds, and roll them out on the model from $x_t$;
+# 3. **Score** them: $C_i = \sum_{h=0}^{H-1} \gamma^h r(x_h, u_h) + \gamma^H V(x_H)$
+#    (rewards here, higher is better; $V$ is optional);
+# 4. **Mirror-descent step**: with weights $w = \mathrm{utility}(C)$, $\sum_i w_i = 1$,
+#
+# $$ g_t = \sum_i w_i\, U_i, \qquad \mu_t = (1 - \alpha)\, \tilde\mu_t + \alpha\, g_t . $$
+#
+# Online MPC executes $u_t = \mu_{t,0}$ and starts again at $x_{t+1}$.
+#
+# ## The shift operator $\Phi_t$
+#
+# * `shift="previous"` (classical DMD-MPC): the previous mean shifted by one step,
+#   $\tilde\mu_{t,h} = \mu_{t-1,h+1}$, its last step repeated: a warm start;
+# * `shift="zero"`: $\tilde\mu_t = 0$, every round starts from scratch;
+# * `shift="policy"` (M-DeMoRL): $\tilde\mu_{t,h} = \pi_\theta(x_{t,h})$ along the model
+#   rollout of the RL policy. With $\alpha = 0$ the planner returns the policy's own
+#   rollout: model-based policy optimisation (MBPO) is the special case $\alpha = 0$.
+#
+# ## Utilities: CEM elites vs MPPI
+#
+# * `CEMEliteUtility(elite_fraction=p)` (the paper, $p = 0.1$): only the best
+#   $\lceil pM \rceil$ candidates get weight. The paper's return-weighted mean
+#   $g_t = \sum_{i \in \text{elites}} C_i U_i / \sum_{i \in \text{elites}} C_i$ is ill-defined
+#   for negative returns, so the library weights each elite by its margin over the best
+#   non-elite, $w_i \propto C_i - C_{\text{thr}}$ (plus a small floor);
+# * `MPPIUtility(temperature=λ)` (MPPI / MoPAC): $w_i \propto \exp(C_i / \lambda)$.
+
+# %%
+import math
+import time
+
+import matplotlib.pyplot as plt
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.envs import GymEnv, SerialEnv
+
+from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+from torchrl_demorl.planners import DMDMPCPlanner
+from torchrl_demorl.planners.utilities import CEMEliteUtility, MPPIUtility
+
+torch.set_num_threads(1)  # tiny batched problems: one thread is fastest
+torch.manual_seed(0)
+NOTEBOOK_START = time.perf_counter()
+
+# %% [markdown]
+# ## The known-dynamics model env
+#
+# `PendulumDynamicsEnv` is batch-unlocked: `reset(td)` starts one trajectory per
+# observation in `td`, of any batch shape. Observations are $[\cos\theta, \sin\theta,
+# \dot\theta]$, the torque lies in $[-2, 2]$. A quick check that it steps like the real
+# `Pendulum-v1` (wrapped by TorchRL's `GymEnv`) under the same random actions:
+
+# %%
+model = PendulumDynamicsEnv()
+real = GymEnv("Pendulum-v1")
+real.set_seed(0)
+real_traj = real.rollout(50)  # random actions
+model_next = model.step(real_traj.select("observation", "action").clone())
+gap = (model_next["next", "observation"] - real_traj["next", "observation"]).abs().max()
+print(f"max |model - gymnasium| next observation over 50 steps: {gap:.2e}")
+
+# %% [markdown]
+# ## Online DMD-MPC on the real Pendulum-v1
+#
+# Called on a tensordict of observations, the planner writes the first action of its
+# optimised mean, so it is directly the policy of `env.rollout` (or of a TorchRL
+# collector). Classical DMD-MPC: warm-start shift, $\alpha = 1$, CEM elites, $H = 20$,
+# $M = 100$ candidates and one optimisation step per control step.
+
+
+# %%
+def make_planner(**kwargs):
+    defaults = dict(env=model, horizon=20, num_candidates=100, alpha=1.0, shift="previous")
+    defaults.update(kwargs)
+    # a seeded generator draws the sampling noise: reproducible runs
+    return DMDMPCPlanner(generator=torch.Generator().manual_seed(0), **defaults)
+
+
+planner = make_planner(utility=CEMEliteUtility(elite_fraction=0.1))
+real.set_seed(0)
+t0 = time.perf_counter()
+episode = real.rollout(200, planner)
+episode_return = episode["next", "reward"].sum().item()
+print(f"DMD-MPC episode return: {episode_return:.1f} ({time.perf_counter() - t0:.1f} s)")
+
+real.set_seed(0)
+zero_episode = real.rollout(200, lambda td: td.set("action", torch.zeros(1)))
+zero_return = zero_episode["next", "reward"].sum().item()
+print(f"zero-torque episode return: {zero_return:.1f}")
+
+
+# %%
+def angle(observation):
+    """theta in (-pi, pi] from [cos, sin, thetadot], NaN where it wraps (for plotting)."""
+    theta = torch.atan2(observation[..., 1], observation[..., 0])
+    wraps = torch.zeros_like(theta, dtype=torch.bool)
+    wraps[1:] = (theta[1:] - theta[:-1]).abs() > math.pi
+    return theta.masked_fill(wraps, math.nan)
+
+
+fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
+ax0.plot(angle(episode["observation"]), label="DMD-MPC")
+ax0.plot(angle(zero_episode["observation"]), "--", label="zero torque")
+ax0.axhline(0.0, color="k", lw=0.5)
+ax0.set_ylabel(r"angle $\theta$ (rad, 0 = upright)")
+ax0.legend(loc="upper right")
+ax1.plot(episode["action"][:, 0])
+ax1.set_ylabel("torque")
+ax1.set_xlabel("step")
+fig.suptitle("Pendulum-v1 swing-up by online DMD-MPC on the known dynamics")
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## Shift, step size and utility
+#
+# Four real episodes per setting (a `SerialEnv` of four `GymEnv`s, seeds 0-3, so the
+# planner runs on a batch of four states at once), same planning budget for all.
+
+# %%
+settings = {
+    "previous, alpha=1.0, CEM": dict(shift="previous", alpha=1.0),
+    "previous, alpha=0.5, CEM": dict(shift="previous", alpha=0.5),
+    "previous, alpha=0.2, CEM": dict(shift="previous", alpha=0.2),
+    "zero,     alpha=1.0, CEM": dict(shift="zero", alpha=1.0),
+    "zero,     alpha=0.5, CEM": dict(shift="zero", alpha=0.5),
+    "previous, alpha=1.0, MPPI lambda=1": dict(utility=MPPIUtility(temperature=1.0)),
+    "previous, alpha=1.0, MPPI lambda=10": dict(utility=MPPIUtility(temperature=10.0)),
+}
+batch_env = SerialEnv(4, lambda: GymEnv("Pendulum-v1"))
+results = {}
+batch_env.set_seed(0)
+zeros = batch_env.rollout(200, lambda td: td.set("action", torch.zeros(4, 1)))
+results["zero torque (baseline)"] = zeros["next", "reward"].sum((-2, -1))
+for name, kwargs in settings.items():
+    batch_env.set_seed(0)
+    rollout = batch_env.rollout(200, make_planner(**kwargs))
+    results[name] = rollout["next", "reward"].sum((-2, -1))
+batch_env.close()
+
+print(f"{'setting':38s} {'mean return':>12s} {'min':>8s} {'max':>8s}")
+for name, returns in results.items():
+    print(f"{name:38s} {returns.mean():12.1f} {returns.min():8.1f} {returns.max():8.1f}")
+
+# %% [markdown]
+# What the table shows (one optimisation step per control step):
+#
+# * the **warm start** matters most: with `shift="previous"` the optimisation of past
+#   rounds carries over, with `shift="zero"` every round starts from zero;
+# * $\alpha < 1$ moves the mean only part of the way to $g_t$: slower with the warm start,
+#   and with the zero shift it shrinks every torque towards 0;
+# * **CEM elites and MPPI** behave alike once MPPI's temperature matches the scale of the
+#   returns (here tens); a large temperature averages over nearly all candidates.
+#
+# ## `plan_rollout`: whole optimised sequences, and the policy shift
+#
+# M-DeMoRL does not execute the planner on the robot: it calls `plan_rollout` on a batch
+# of start states, rolls the optimised mean $\mu_t$ out on the model and pushes those
+# transitions to the MPC buffer. With a policy and `shift="policy"`, the prior mean is the
+# policy's own closed-loop rollout, and the returned statistics compare the two on the
+# model: `improvement = plan_return - policy_return`.
+#
+# The policy below is a deliberately weak hand-written PD controller towards upright: its
+# gains are too low to hold the pole even close to the top, and no PD controller swings it
+# up from below within the torque limit.
+
+
+# %%
+def pd_controller(observation):
+    theta = torch.atan2(observation[..., 1], observation[..., 0])
+    return (-(2.0 * theta + 0.5 * observation[..., 2])).clamp(-2.0, 2.0).unsqueeze(-1)
+
+
+policy = TensorDictModule(pd_controller, in_keys=["observation"], out_keys=["action"])
+
+model.set_seed(0)
+starts = model.reset(TensorDict({}, [16]))  # 16 random start states
+print(f"{'alpha':>5s} {'policy return':>14s} {'plan return':>12s} {'improvement':>12s}")
+plan_stats = {}
+for alpha in (0.0, 0.2, 0.5, 1.0):
+    mbpo_or_dmd = make_planner(
+        policy=policy, shift="policy", alpha=alpha, horizon=30, num_candidates=200, optim_steps=3
+    )
+    data, stats = mbpo_or_dmd.plan_rollout(starts, return_stats=True)
+    plan_stats[alpha] = (data, stats)
+    print(
+        f"{alpha:5.1f} {stats['policy_return'].mean():14.2f} "
+        f"{stats['plan_return'].mean():12.2f} {stats['improvement'].mean():12.2f}"
+    )
+
+# %% [markdown]
+# The returns are discounted ($\gamma = 0.99$) model scores over $H = 30$ steps, averaged
+# over the 16 start states. $\alpha$ interpolates between the policy ($\alpha = 0$) and
+# the sample-based step. The improvement is an average: a single stochastic step can lose
+# a little on start states where the policy is already near-optimal.
+#
+# **$\alpha = 0$ is MBPO**: no candidate is sampled and the rollout *is* the policy's own
+# closed-loop rollout on the model, step for step:
+
+# %%
+mbpo_data, mbpo_stats = plan_stats[0.0]
+own = model.rollout(30, policy, auto_reset=False, tensordict=model.reset(starts.clone()))
+same = torch.equal(mbpo_data["next", "observation"], own["next", "observation"])
+print("alpha=0 rollout == policy rollout:", same)
+print("alpha=0 improvement:", mbpo_stats["improvement"].abs().max().item())
+
+# %%
+data, stats = plan_stats[1.0]
+i = int(stats["improvement"].argmax())
+fig, ax = plt.subplots(figsize=(7, 3))
+for traj, label in ((own[i], "PD policy (alpha=0)"), (data[i], "DMD-MPC plan (alpha=1)")):
+    ax.plot(angle(traj["next", "observation"]), label=label)
+ax.set_xlabel("model step")
+ax.set_ylabel(r"$\theta$ (rad)")
+ax.set_title(f"start state {i}: improvement {stats['improvement'][i]:.1f}")
+ax.legend()
+plt.show()
+print(f"notebook ran in {time.perf_counter() - NOTEBOOK_START:.1f} s")
+
+# %% [markdown]
+# ## Checks
+
+# %%
+assert gap < 1e-3, "the analytic model should step like gymnasium's Pendulum-v1"
+assert episode_return > -400, f"DMD-MPC failed to swing up: {episode_return:.1f}"
+assert episode_return > zero_return + 200, (episode_return, zero_return)
+warm, cold = results["previous, alpha=1.0, CEM"], results["zero,     alpha=1.0, CEM"]
+assert warm.mean() > cold.mean(), "the warm-start shift should beat the zero shift"
+assert same and mbpo_stats["improvement"].abs().max() == 0, "alpha=0 must reproduce the policy"
+assert plan_stats[1.0][1]["improvement"].mean() > 0, "DMD-MPC should improve on the PD policy"

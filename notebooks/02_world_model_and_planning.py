@@ -1,0 +1,321 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: -all
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # A learned world model, and DMD-MPC on it
+#
+# Notebook 01 ran DMD-MPC on the exact pendulum dynamics. M-DeMoRL plans on a **learned**
+# model instead: a probabilistic ensemble $f_\phi$ of $K$ Gaussian MLPs, fitted on the real
+# transitions $\mathcal{D}_{env}$, each member predicting the normalised
+# $[\Delta x, r]$ from $[x, u]$. This notebook
+#
+# 1. collects random transitions of the real `Pendulum-v1`;
+# 2. fits a small `ProbabilisticEnsemble` with `WorldModelTrainer` (holdout split, early
+#    stopping, elite selection);
+# 3. wraps it as a TorchRL model env, `EnsembleModelEnv`, and compares TS1 with expectation
+#    propagation and the spread of the ensemble;
+# 4. runs `DMDMPCPlanner` on the learned model from real start states (the inner loop of
+#    M-DeMoRL) and checks the plan against the policy, on the model and on the true system.
+
+# %%
+import time
+
+import matplotlib.pyplot as plt
+import torch
+from tensordict import TensorDict
+from torchrl.envs import GymEnv
+from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
+
+from torchrl_demorl.data import random_transitions
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
+from torchrl_demorl.planners import DMDMPCPlanner
+
+torch.set_num_threads(1)  # small networks: one thread is fastest
+torch.manual_seed(0)
+NOTEBOOK_START = time.perf_counter()
+
+# %% [markdown]
+# ## 1. Real transitions
+#
+# `random_transitions` runs a TorchRL `GymEnv` under uniformly random torques and returns a
+# flat tensordict of transitions with TorchRL's keys (`observation`, `action`,
+# `("next", "observation")`, `("next", "reward")`, ...): 15 episodes for training, 5 more
+# (another seed) as a test set.
+
+# %%
+data = random_transitions("Pendulum-v1", 3000, seed=0)
+test_data = random_transitions("Pendulum-v1", 1000, seed=1)
+print(data)
+print("reward range:", data["next", "reward"].min().item(), data["next", "reward"].max().item())
+
+# %% [markdown]
+# ## 2. Fit the ensemble
+#
+# Five members of three hidden layers of 64 units (the paper uses 7 members, 4 x 200;
+# this is a tutorial). The trainer holds out 20 % of the data, keeps each member's best
+# weights on the holdout, and makes the `num_elites` best members the elites that predict.
+# Losses and MSEs are in normalised target units.
+
+# %%
+ensemble = ProbabilisticEnsemble(
+    3 + 1, 3 + 1, num_members=5, num_elites=3, hidden_features=64, num_hidden_layers=3
+)
+world_model = WorldModel(
+    ensemble,
+    observation_dim=3,
+    action_dim=1,
+    termination_fn="Pendulum-v1",  # never terminates
+    generator=torch.Generator().manual_seed(0),
+)
+trainer = WorldModelTrainer(
+    world_model, batch_size=128, max_epochs=20, generator=torch.Generator().manual_seed(0)
+)
+metrics = trainer.fit(data)
+print(f"{metrics['epochs']} epochs in {metrics['seconds']:.1f} s")
+print(f"{'member':>6s} {'holdout MSE':>12s} {'holdout NLL':>12s}  elite")
+for k in range(ensemble.num_members):
+    mark = "*" if k in metrics["elites"] else ""
+    print(f"{k:6d} {metrics['holdout_mse'][k]:12.5f} {metrics['holdout_nll'][k]:12.2f}  {mark}")
+holdout_mse = metrics["elite_holdout_mse"]
+test_mse = trainer.elite_mean_mse(test_data)
+print(f"elite holdout MSE: {holdout_mse:.5f}, elite-mean MSE on the test episodes: {test_mse:.5f}")
+
+# %% [markdown]
+# ## 3. The learned model as a TorchRL env
+#
+# `EnsembleModelEnv` is a batch-unlocked `ModelBasedEnvBase`. `from_env` copies the specs
+# of the real env; `start_states` is the pool that `reset()` draws from when it is given
+# no observation (M-DeMoRL draws start states from $\mathcal{D}_{env}$). Each trajectory
+# also gets an elite member at reset (`"model_member"`), kept for the whole rollout: that
+# is PETS' **TS1** propagation, the default.
+
+# %%
+real = GymEnv("Pendulum-v1")
+model_env = EnsembleModelEnv.from_env(
+    real, world_model, start_states=data["observation"], generator=torch.Generator().manual_seed(0)
+)
+check_env_specs(model_env, seed=0)
+with torch.no_grad():
+    imagined = model_env.rollout(5, auto_reset=True)  # random actions from a pooled start state
+print(imagined["model_member"], imagined["next", "reward"].squeeze(-1))
+
+# %% [markdown]
+# ### TS1 vs expectation propagation
+#
+# Same start state and the same 40 random torques, open loop:
+#
+# * the **true** pendulum (`PendulumDynamicsEnv`, exact `Pendulum-v1` dynamics);
+# * **expectation**: the mean of the elites' predicted means, deterministic;
+# * **TS1**: 30 particles, each through its own elite all along, sampling the member's
+#   Gaussian at every step (`sample=True`, MBPO's setting for imagined data).
+
+# %%
+true_env = PendulumDynamicsEnv()
+gen = torch.Generator().manual_seed(1)
+start_obs = test_data["observation"][5]
+actions = 4 * torch.rand(40, 1, generator=gen) - 2
+
+
+@torch.no_grad()
+def open_loop(env, num_particles):
+    """Next observations ``[particles, H, 3]`` under ``actions`` from ``start_obs``."""
+    td = TensorDict({"observation": start_obs.expand(num_particles, 3).clone()}, [num_particles])
+    td = env.reset(td)
+    out = []
+    for action in actions:
+        td["action"] = action.expand(num_particles, 1).clone()
+        td = env.step(td)
+        out.append(td["next", "observation"])
+        td = env.step_mdp(td)
+    return torch.stack(out, 1)
+
+
+truth = open_loop(true_env, 1)
+world_model.set_propagation("expectation")
+expectation = open_loop(model_env, 1)
+world_model.set_propagation("ts1")
+ts1 = open_loop(model_env, 30)
+
+fig, axes = plt.subplots(1, 2, figsize=(10, 3.2), sharex=True)
+for ax, dim, label in ((axes[0], 0, r"$\cos\theta$ (tip height)"), (axes[1], 2, r"$\dot\theta$")):
+    ax.plot(ts1[..., dim].T, color="tab:orange", lw=0.5, alpha=0.5)
+    ax.plot(truth[0, :, dim], "k", lw=2, label="true dynamics")
+    ax.plot(expectation[0, :, dim], "--", color="tab:blue", label="expectation")
+    ax.plot([], [], color="tab:orange", lw=0.5, label="TS1 particles")
+    ax.set_xlabel("step")
+    ax.set_ylabel(label)
+axes[0].legend()
+fig.suptitle("open-loop predictions of the learned ensemble")
+fig.tight_layout()
+plt.show()
+
+expectation_error = (expectation - truth).norm(dim=-1)[0]
+ts1_spread = ts1.std(0).norm(dim=-1)
+print(f"{'step':>4s} {'|expectation - true|':>21s} {'TS1 spread':>11s}")
+for h in (0, 9, 19, 39):
+    print(f"{h + 1:4d} {expectation_error[h]:21.4f} {ts1_spread[h]:11.4f}")
+
+# %% [markdown]
+# Both the error of the mean prediction and the spread of the TS1 particles grow with the
+# horizon, by an order of magnitude or more over 40 steps: the spread is what tells a
+# planner how far ahead the model can be trusted.
+#
+# ### Ensemble spread: in and out of the data
+#
+# The elites agree where they saw data and disagree elsewhere (epistemic uncertainty). The
+# random-action data never exceeds the speed limit $|\dot\theta| \le 8$; inputs with
+# $\dot\theta = 12$ are out of distribution.
+
+
+# %%
+@torch.no_grad()
+def elite_disagreement(observation, action):
+    """Std across elites of the predicted ``[delta obs, reward]``, averaged over targets."""
+    x = world_model.input_normalizer.normalize(torch.cat([observation, action], -1))
+    mean, _ = ensemble(x, members=ensemble.elites)
+    return world_model.target_normalizer.denormalize(mean).std(0).mean(-1)
+
+
+theta = (2 * torch.rand(1000, generator=gen) - 1) * torch.pi
+fast_obs = torch.stack([theta.cos(), theta.sin(), torch.full_like(theta, 12.0)], -1)
+spread_in = elite_disagreement(test_data["observation"], test_data["action"]).mean().item()
+spread_out = elite_disagreement(fast_obs, test_data["action"]).mean().item()
+print(f"elite disagreement on test transitions: {spread_in:.4f}")
+print(f"elite disagreement at thetadot = 12:    {spread_out:.4f} ({spread_out / spread_in:.0f}x)")
+
+# %% [markdown]
+# ## 4. DMD-MPC on the learned model
+#
+# The M-DeMoRL inner loop: start states drawn from the real data, the policy shift
+# $\tilde\mu_{t,h} = \pi_\theta(x_{t,h})$, CEM elites (10 %), and
+# $\mu_t = (1 - \alpha)\tilde\mu_t + \alpha g_t$. The policy is SAC's tanh-Gaussian actor
+# from `make_sac_modules`, untrained here (the outer loop would train it); the shift uses
+# its deterministic action. `gamma=1` and no terminal value, so that the scores are plain
+# sums of rewards over $H = 30$ steps and can be compared with the true system.
+
+# %%
+actor, qvalue = make_sac_modules(3, model_env.action_spec, hidden_sizes=(64, 64))
+index = torch.randperm(data.shape[0], generator=gen)[:32]
+starts = TensorDict({"observation": data["observation"][index]}, [32])
+
+planner = DMDMPCPlanner(
+    env=model_env,
+    policy=actor,
+    shift="policy",
+    alpha=1.0,
+    horizon=30,
+    num_candidates=200,
+    optim_steps=3,
+    gamma=1.0,
+    generator=torch.Generator().manual_seed(0),
+)
+t0 = time.perf_counter()
+plan, stats = planner.plan_rollout(starts, return_stats=True)
+print(f"planned {starts.shape[0]} start states in {time.perf_counter() - t0:.2f} s")
+print(plan)
+
+# %% [markdown]
+# `plan` holds the optimised sequences rolled out on the model: the transitions M-DeMoRL
+# pushes to $\mathcal{D}_{MPC}$ (`"valid"` flags steps after a predicted termination,
+# none here). Is the improvement real? Replay the planned actions open loop on the true
+# pendulum, and run the policy closed loop on it, from the same start states:
+
+# %%
+with torch.no_grad():
+    true_plan = true_env.reset(starts.clone())
+    plan_true_return = torch.zeros(32)
+    for h in range(30):
+        true_plan["action"] = plan["action"][:, h]
+        true_plan = true_env.step(true_plan)
+        plan_true_return += true_plan["next", "reward"][:, 0]
+        true_plan = true_env.step_mdp(true_plan)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        own = true_env.rollout(
+            30, actor, auto_reset=False, tensordict=true_env.reset(starts.clone())
+        )
+    policy_true_return = own["next", "reward"].sum((-2, -1))
+
+model_improvement = stats["improvement"].mean().item()
+true_improvement = (plan_true_return - policy_true_return).mean().item()
+print(f"{'':22s} {'policy':>9s} {'plan':>9s} {'improvement':>12s}")
+print(
+    f"{'return on the model':22s} {stats['policy_return'].mean():9.1f} "
+    f"{stats['plan_return'].mean():9.1f} {model_improvement:12.1f}"
+)
+print(
+    f"{'return on true system':22s} {policy_true_return.mean():9.1f} "
+    f"{plan_true_return.mean():9.1f} {true_improvement:12.1f}"
+)
+
+# %% [markdown]
+# In M-DeMoRL the score also has SAC's soft value as the terminal term,
+# $C = \sum_h \gamma^h r_h + \gamma^H V(x_H)$ with
+# $V(x) = \mathbb{E}_{a \sim \pi}[\min_i Q_i(x, a) - \alpha_{SAC} \log \pi(a|x)]$.
+# `SoftStateValue.from_sac_loss` reads it from TorchRL's `SACLoss` (critics untrained here,
+# so only the wiring is shown):
+
+# %%
+sac_loss, _ = make_sac_loss(actor, qvalue)
+planner_v = DMDMPCPlanner(
+    env=model_env,
+    policy=actor,
+    value=SoftStateValue.from_sac_loss(sac_loss),
+    shift="policy",
+    alpha=1.0,
+    horizon=15,
+    num_candidates=100,
+    generator=torch.Generator().manual_seed(0),
+)
+_, stats_v = planner_v.plan_rollout(starts, return_stats=True)
+print("with terminal value: mean improvement", stats_v["improvement"].mean().item())
+
+# %% [markdown]
+# ### Closing the loop on the real pendulum
+#
+# Finally the learned model drives online DMD-MPC on the real `Pendulum-v1`, with the
+# classical warm-start shift of notebook 01 and the same budget.
+
+# %%
+online = DMDMPCPlanner(
+    env=model_env,
+    horizon=20,
+    alpha=1.0,
+    shift="previous",
+    num_candidates=100,
+    generator=torch.Generator().manual_seed(0),
+)
+real.set_seed(0)
+episode = real.rollout(200, online)
+online_return = episode["next", "reward"].sum().item()
+real.set_seed(0)
+zero_return = real.rollout(200, lambda td: td.set("action", torch.zeros(1)))["next", "reward"]
+zero_return = zero_return.sum().item()
+print(f"real episode return, DMD-MPC on the learned model: {online_return:.1f}")
+print(f"real episode return, zero torque:                  {zero_return:.1f}")
+print(f"notebook ran in {time.perf_counter() - NOTEBOOK_START:.1f} s")
+
+# %% [markdown]
+# ## Checks
+
+# %%
+assert holdout_mse < 0.05 and test_mse < 0.05, (holdout_mse, test_mse)
+assert spread_out > 2 * spread_in, "the elites should disagree more off the data"
+assert model_improvement >= 0, f"the planner should not lose to the policy: {model_improvement}"
+assert true_improvement > 0, f"the planned improvement should carry over: {true_improvement}"
+assert online_return > zero_return + 500, (online_return, zero_return)
