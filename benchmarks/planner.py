@@ -13,8 +13,10 @@
 - ``peak_memory_mb``: peak resident memory during the round (CPU) or peak
   allocated CUDA memory;
 - ``online_latency_ms``: median latency of one online planning call for a
-  single real state (100 candidates, horizon 15, same ensemble). Target
-  <= 15 ms on CPU.
+  single real state (100 candidates, horizon 15, same ensemble, policy
+  shift and soft-value terminal cost); ``online_latency_previous_shift_ms``
+  the same with the classical previous-mean shift (no policy rollout).
+  Target <= 15 ms on CPU.
 
 Prints the figures last as one JSON line.
 """
@@ -124,24 +126,27 @@ def main() -> None:
     bare_per_s = repeats * chunk / (time.perf_counter() - t0)
 
     # --- Online latency: one real state -----------------------------------------
-    online = DMDMPCPlanner(
-        env=model_env,
-        policy=actor,
-        value=SoftStateValue.from_sac_loss(loss),
-        horizon=15,
-        alpha=0.5,
-        num_candidates=100,
-        device=device,
-    )
-    state = TensorDict({"observation": data["observation"][0].float()}, [])
-    latencies = []
-    for i in range(args.latency_repeats + 5):
-        t0 = time.perf_counter()
-        online.planning(state)
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        if i >= 5:
-            latencies.append(time.perf_counter() - t0)
+    def online_latency_ms(shift: str) -> float:
+        online = DMDMPCPlanner(
+            env=model_env,
+            policy=actor if shift == "policy" else None,
+            value=SoftStateValue.from_sac_loss(loss),
+            horizon=15,
+            alpha=0.5,
+            num_candidates=100,
+            shift=shift,
+            device=device,
+        )
+        state = TensorDict({"observation": data["observation"][0].float()}, [])
+        latencies = []
+        for i in range(args.latency_repeats + 5):
+            t0 = time.perf_counter()
+            online.planning(state)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            if i >= 5:
+                latencies.append(time.perf_counter() - t0)
+        return round(1000 * statistics.median(latencies), 2)
 
     result = {
         "benchmark": "planner",
@@ -153,7 +158,9 @@ def main() -> None:
         "bare_forward_per_s": round(bare_per_s),
         "ratio_to_bare": round(transitions / round_s / bare_per_s, 3),
         "peak_memory_mb": round(peak_mb),
-        "online_latency_ms": round(1000 * statistics.median(latencies), 2),
+        # M-DeMoRL's shift (the policy's own rollout first) and the classical DMD-MPC one.
+        "online_latency_ms": online_latency_ms("policy"),
+        "online_latency_previous_shift_ms": online_latency_ms("previous"),
         "mean_improvement": round(float(stats["improvement"].mean()), 4),
         "valid_fraction": round(float(rollout["valid"].float().mean()), 4),
         "device": str(device),
