@@ -4,7 +4,10 @@
 
 Collects ``--transitions`` HalfCheetah-v5 transitions with uniformly random
 actions, fits the default ensemble (7 members, 5 elites, 4 x 200 SiLU) on 80%
-and reports on the other 20%:
+and reports on the other 20%. The fit uses Adam at ``--lr 3e-3`` (the
+library default is MBPO's 1e-3, which needs about twice the epochs to reach
+the same error: 0.0235 after 121 s on 2 cores) and stops at
+``--max-seconds 50`` if early stopping has not ended it before.
 
 - ``heldout_mse``: MSE of the elites' mean prediction on normalised
   ``[delta_obs, reward]`` targets (1.0 = explains nothing; target <= 0.03);
@@ -43,8 +46,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--transitions", type=int, default=20000)
     parser.add_argument("--pairs", type=int, default=100_000)
-    parser.add_argument("--max-seconds", type=float, default=120.0)
+    parser.add_argument("--max-seconds", type=float, default=50.0)
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -62,7 +66,10 @@ def main() -> None:
         ensemble, observation_dim=obs_dim, action_dim=act_dim, termination_fn="HalfCheetah-v5"
     )
     trainer = WorldModelTrainer(
-        world_model, max_seconds=args.max_seconds, generator=torch.Generator(device).manual_seed(0)
+        world_model,
+        lr=args.lr,
+        max_seconds=args.max_seconds,
+        generator=torch.Generator(device).manual_seed(0),
     )
     metrics = trainer.fit(train)
     heldout_mse = trainer.elite_mean_mse(test)

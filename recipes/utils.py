@@ -99,10 +99,16 @@ def make_sac(cfg: DictConfig, env, device: torch.device):
     loss, target_updater = make_sac_loss(
         actor, qvalue, gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, target_entropy=target_entropy
     )
+    # Fused Adam: one kernel per parameter group instead of a Python loop over tensors.
+    fused = {"fused": device.type in ("cpu", "cuda")}
     optimizers = {
-        "actor": torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.sac.lr),
-        "qvalue": torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=cfg.sac.lr),
-        "alpha": torch.optim.Adam([loss.log_alpha], lr=cfg.sac.alpha_lr),
+        "actor": torch.optim.Adam(
+            loss.actor_network_params.values(True, True), lr=cfg.sac.lr, **fused
+        ),
+        "qvalue": torch.optim.Adam(
+            loss.qvalue_network_params.values(True, True), lr=cfg.sac.lr, **fused
+        ),
+        "alpha": torch.optim.Adam([loss.log_alpha], lr=cfg.sac.alpha_lr, **fused),
     }
     return actor, loss, target_updater, optimizers
 

@@ -39,7 +39,7 @@ model:
   patience: 5
   min_steps_per_epoch: 50
   max_epochs: null
-  max_seconds: 60
+  max_seconds: ${task.model_max_seconds}
 
 hydra:
   run:

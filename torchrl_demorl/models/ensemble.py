@@ -175,7 +175,11 @@ class ProbabilisticEnsemble(nn.Module):
             return list(zip(self.weights, self.biases))
         cacheable = members is self.elites and not torch.is_grad_enabled()
         if cacheable:
-            key = (self.elites._version, *(p._version for p in self.parameters()))
+            key = (
+                self.elites._version,
+                *(w._version for w in self.weights),
+                *(b._version for b in self.biases),
+            )
             cache = self.__dict__.get("_elite_cache")
             if cache is not None and cache[0] == key:
                 return cache[1]

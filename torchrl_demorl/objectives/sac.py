@@ -111,6 +111,7 @@ def make_sac_loss(
         qvalue_network=qvalue,
         num_qvalue_nets=2,
         loss_function="l2",
+        deactivate_vmap=True,
         delay_actor=False,
         delay_qvalue=True,
         alpha_init=alpha_init,

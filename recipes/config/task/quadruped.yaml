@@ -15,3 +15,4 @@ num_start_states: [1, 10, 1000, 5000]
 horizon: [1, 10, 5, 15]
 retain_epochs: 5
 target_entropy: auto
+model_max_seconds: 60   # cap on each world-model fit

@@ -16,3 +16,4 @@ num_start_states: [1, 20, 2000, 10000]
 horizon: [1, 20, 5, 15]
 retain_epochs: 5
 target_entropy: -3
+model_max_seconds: 60   # cap on each world-model fit
