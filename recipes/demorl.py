@@ -45,7 +45,6 @@ from utils import (
 )
 
 from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer
-from torchrl_demorl.schedules import TruncatedLinearSchedule
 
 
 @hydra.main(config_path="config", config_name="config", version_base=None)
@@ -64,10 +63,7 @@ def main(cfg: DictConfig) -> float:
     sac_update = make_sac_update(loss, target_updater, optimizers, compile=cfg.compile)
     real_buffer = make_transition_buffer(task.buffer_size, device=device)  # D_ENV
     mb = make_model_based(cfg, env, actor, loss, real_buffer, device)
-    mixed = make_mixed_buffer(cfg, real_buffer, mb)
-    real_ratio = TruncatedLinearSchedule.from_spec(
-        OmegaConf.to_object(cfg.preset).get("real_ratio")
-    )
+    mixed, real_ratio = make_mixed_buffer(cfg, real_buffer, mb)
     progress = Progress()
 
     logger_state = None

@@ -176,6 +176,8 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
         max_seconds=m.max_seconds,
     )
     model_env = EnsembleModelEnv.from_env(env, world_model)
+    horizon = TruncatedLinearSchedule.from_spec(_plain(cfg.task.horizon), integer=True)
+    starts = TruncatedLinearSchedule.from_spec(_plain(cfg.task.num_start_states), integer=True)
     planner = None
     if cfg.preset.name in ("demorl", "mopac"):
         p = cfg.preset
@@ -188,7 +190,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
             env=model_env,
             policy=actor,
             value=value,
-            horizon=TruncatedLinearSchedule.from_spec(_plain(cfg.task.horizon), integer=True)(0),
+            horizon=horizon(0),
             alpha=p.alpha,
             num_candidates=p.num_candidates,
             utility=utility,
@@ -200,8 +202,6 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
             max_batch_elements=p.max_batch_elements,
             device=device,
         )
-    horizon = TruncatedLinearSchedule.from_spec(_plain(cfg.task.horizon), integer=True)
-    starts = TruncatedLinearSchedule.from_spec(_plain(cfg.task.num_start_states), integer=True)
     rounds = math.ceil(cfg.task.epoch_steps / cfg.task.model_train_every)
     capacity = imagined_capacity(
         start_states=int(starts.bounds[1]),
@@ -222,14 +222,18 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
     )
 
 
-def make_mixed_buffer(cfg: DictConfig, real_buffer, mb: ModelBased | None) -> MixedReplayBuffer:
-    real_ratio = TruncatedLinearSchedule.from_spec(_plain(cfg.preset.real_ratio))(0)
-    return MixedReplayBuffer(
+def make_mixed_buffer(
+    cfg: DictConfig, real_buffer, mb: ModelBased | None
+) -> tuple[MixedReplayBuffer, TruncatedLinearSchedule]:
+    """SAC's sampler over ``D_ENV`` and ``D_MPC``, and the schedule of its real ratio."""
+    real_ratio = TruncatedLinearSchedule.from_spec(_plain(cfg.preset.real_ratio))
+    mixed = MixedReplayBuffer(
         real_buffer,
         mb.imagined_buffer if mb is not None else None,
-        real_ratio=real_ratio,
+        real_ratio=real_ratio(0),
         batch_size=cfg.task.batch_size,
     )
+    return mixed, real_ratio
 
 
 def make_logger(cfg: DictConfig, run_dir: Path, state_dict: dict | None = None):
