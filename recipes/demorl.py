@@ -52,6 +52,11 @@ def main(cfg: DictConfig) -> float:
     validate_config(cfg)
     run_dir = Path(cfg.run_dir)
     ckpt_path = run_dir / "checkpoint.pt"
+    if ckpt_path.exists() and not (cfg.resume or cfg.overwrite):
+        raise FileExistsError(
+            f"{ckpt_path} exists: pass resume=true to continue that run, overwrite=true to "
+            "start over in the same directory, or another run_dir"
+        )
     device = torch.device(cfg.device)
     seed_everything(cfg.seed)
     task = cfg.task

@@ -65,6 +65,19 @@ def test_tiny_run_produces_curve_checkpoint_and_logs(tmp_path, preset):
         assert "world_model" in ckpt and "imagined_buffer" in ckpt
 
 
+@pytest.mark.parametrize("backend", ["wandb", "tensorboard"])
+def test_other_logger_backends(tmp_path, backend):
+    run_recipe(
+        "scale=tiny", "task.total_steps=40", f"logger.backend={backend}", f"run_dir={tmp_path}"
+    )
+    logged = (
+        list(tmp_path.rglob("*tfevents*"))
+        if backend == "tensorboard"
+        else list(tmp_path.rglob("*.wandb"))
+    )
+    assert logged, f"no {backend} files under {tmp_path}"
+
+
 def test_act_with_planner_and_mopac_run(tmp_path):
     run_recipe("scale=tiny", "preset=mopac", "act_with_planner=true", f"run_dir={tmp_path}")
     assert (tmp_path / "learning_curve.png").exists()
@@ -123,6 +136,13 @@ def test_missing_or_corrupt_checkpoint_fails_loudly(tmp_path):
     proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", "resume=true", check=False)
     assert proc.returncode != 0 and "unreadable" in proc.stderr
     assert "refusing to start fresh" in proc.stderr
+
+
+def test_existing_run_is_not_overwritten_silently(tmp_path):
+    (tmp_path / "checkpoint.pt").write_bytes(b"a previous run")
+    proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", check=False, timeout=120)
+    assert proc.returncode != 0 and "resume=true" in proc.stderr
+    assert (tmp_path / "checkpoint.pt").read_bytes() == b"a previous run"
 
 
 def test_same_seed_same_first_epoch_losses(tmp_path):

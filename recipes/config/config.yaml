@@ -9,6 +9,8 @@ defaults:
 seed: 0
 device: cpu
 resume: false
+# Start over in a run_dir that already holds a checkpoint (otherwise that is an error).
+overwrite: false
 # The planner picks the real actions (the authors' released code, LOOP-style).
 act_with_planner: false
 # torch.compile the SAC update (see benchmarks/throughput.py).
