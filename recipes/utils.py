@@ -200,6 +200,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
             optim_steps=p.optim_steps,
             gamma=cfg.sac.gamma,
             max_batch_elements=p.max_batch_elements,
+            sample_shift=p.sample_shift,
             device=device,
         )
     rounds = math.ceil(cfg.task.epoch_steps / cfg.task.model_train_every)

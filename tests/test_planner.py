@@ -704,3 +704,29 @@ def test_bad_planner_inputs_raise(kwargs, match):
 def test_bad_utility_inputs_raise(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_sample_shift_with_alpha_zero_is_the_stochastic_policy_rollout():
+    from tensordict.nn import NormalParamExtractor, TensorDictModule
+    from torchrl.modules import ProbabilisticActor, TanhNormal
+
+    env = PendulumDynamicsEnv()
+    net = TensorDictModule(
+        torch.nn.Sequential(torch.nn.Linear(3, 2), NormalParamExtractor()),
+        in_keys=["observation"],
+        out_keys=["loc", "scale"],
+    )
+    actor = ProbabilisticActor(
+        net,
+        in_keys=["loc", "scale"],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -2.0, "high": 2.0},
+        spec=env.action_spec,
+    )
+    start = TensorDict({"observation": torch.tensor([[1.0, 0.0, 0.0]]).repeat(64, 1)}, [64])
+    mean_shift = DMDMPCPlanner(env=env, policy=actor, horizon=4, alpha=0.0).plan_rollout(start)
+    sampled = DMDMPCPlanner(env=env, policy=actor, horizon=4, alpha=0.0, sample_shift=True)
+    sampled = sampled.plan_rollout(start)
+    # Same start state: the mean shift gives one action sequence, the sampled one many.
+    assert mean_shift["action"][:, 0].std() < 1e-6
+    assert sampled["action"][:, 0].std() > 0.05

@@ -44,7 +44,8 @@ class DMDMPCPlanner(MPCPlannerBase):
        - ``"policy"`` (M-DeMoRL): ``mu~_{t,h} = pi(x_{t,h})`` along the model
          rollout of the policy itself from ``x_{t,0}`` (closed loop, one
          nominal rollout per start state, deterministic policy:
-         :class:`~torchrl.envs.utils.ExplorationType` ``DETERMINISTIC``);
+         :class:`~torchrl.envs.utils.ExplorationType` ``DETERMINISTIC``, or
+         sampled with ``sample_shift=True``);
        - ``"previous"`` (classical DMD-MPC): the previous round's mean
          shifted by one step, its last step repeated (``previous_fill="repeat"``)
          or zero; zeros on the first round, after :meth:`reset`, when the batch
@@ -125,6 +126,11 @@ class DMDMPCPlanner(MPCPlannerBase):
             update (``0``: fixed covariance).
         previous_fill: how ``shift="previous"`` fills the last step: ``"repeat"``
             or ``"zero"``.
+        sample_shift: draw the policy's actions along its nominal rollout
+            (``ExplorationType.RANDOM``) instead of taking its mean, the paper's
+            footnote for stochastic policies (``mu~_{t,h} ~ pi(x_{t,h})``). The
+            imagined data then keeps the policy's exploration noise, and with
+            ``alpha = 0`` ``plan_rollout`` is MBPO's stochastic policy rollout.
         max_batch_elements: cap on start states x candidates per model pass.
         generator: ``torch.Generator`` (on the env's device) for the noise.
         device: device of the planner; defaults to the env's.
@@ -190,6 +196,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         num_policy_candidates: int = 0,
         covariance_step: float = 0.0,
         previous_fill: str = "repeat",
+        sample_shift: bool = False,
         max_batch_elements: int | None = None,
         generator: torch.Generator | None = None,
         device: torch.device | str | None = None,
@@ -247,6 +254,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.gamma = float(gamma)
         self.covariance_step = float(covariance_step)
         self.previous_fill = previous_fill
+        self.sample_shift = bool(sample_shift)
         self.max_batch_elements = max_batch_elements
         self.generator = generator
 
@@ -549,11 +557,13 @@ class DMDMPCPlanner(MPCPlannerBase):
         return act
 
     def _unroll_policy(self, td0: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor | None]:
-        """Closed-loop deterministic policy rollout, and the policy's scale along it."""
+        """Closed-loop policy rollout (mean, or sampled with ``sample_shift``) and its scale."""
         scales: list[torch.Tensor] = []
 
+        exploration = ExplorationType.RANDOM if self.sample_shift else ExplorationType.DETERMINISTIC
+
         def act(td: TensorDictBase, h: int) -> torch.Tensor:
-            with set_exploration_type(ExplorationType.DETERMINISTIC):
+            with set_exploration_type(exploration):
                 out = self.policy(td.copy())
             scale = out.get(self.tensor_keys.scale, None)
             if scale is not None:
