@@ -173,6 +173,10 @@ class ProbabilisticEnsemble(nn.Module):
         """
         if members is None:
             return list(zip(self.weights, self.biases))
+        if members.numel() == 1:
+            # One member (online planning from a single state): a slice is a view, no copy.
+            m = int(members)
+            return [(w[m : m + 1], b[m : m + 1]) for w, b in zip(self.weights, self.biases)]
         cacheable = members is self.elites and not torch.is_grad_enabled()
         if cacheable:
             key = (
