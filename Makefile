@@ -24,7 +24,8 @@ demo: $(STAMP)
 	$(PY) recipes/demorl.py task=pendulum preset=demorl run_dir=outputs/demo overwrite=true
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check torchrl_demorl recipes tests benchmarks
+	$(VENV)/bin/ruff check torchrl_demorl recipes tests benchmarks notebooks
+	$(VENV)/bin/ruff format --check torchrl_demorl recipes tests benchmarks notebooks
 	WANDB_MODE=offline $(PY) -m pytest
 
 test-slow: $(STAMP)
