@@ -35,7 +35,7 @@ model:
   hidden_features: 200
   num_hidden_layers: 4
   propagation: ts1
-  lr: 1.0e-3
+  lr: 3.0e-3             # MBPO uses 1e-3; 3e-3 reaches the same error in half the epochs on CPU
   batch_size: 256
   holdout_ratio: 0.2
   patience: 5

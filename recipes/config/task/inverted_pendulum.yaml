@@ -14,4 +14,4 @@ num_start_states: 1000
 horizon: [1, 6, 3, 10]
 retain_epochs: 5
 target_entropy: auto
-model_max_seconds: 10   # cap on each world-model fit
+model_max_seconds: 30   # cap on each world-model fit
