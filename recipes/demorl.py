@@ -124,7 +124,7 @@ def main(cfg: DictConfig) -> float:
         total=task.total_steps, initial=progress.env_steps, desc=f"{task.name}/{cfg.preset.name}"
     )
     last_eval = progress.eval_returns[-1] if progress.eval_returns else float("nan")
-    timers = {"env": 0.0, "model": 0.0, "imagine": 0.0, "sac": 0.0}
+    timers = progress.timers  # checkpointed with the counters
     tick = time.perf_counter()
 
     for data in collector:  # D_ENV <- D_ENV U {x, u, r, x'}, u ~ pi(x)
@@ -150,7 +150,6 @@ def main(cfg: DictConfig) -> float:
             metrics = mb.trainer.fit(real_buffer)
             timers["model"] += time.perf_counter() - t0
             progress.last_model_fit = progress.env_steps
-            mb.model_env.set_start_states(real_buffer[: len(real_buffer)]["observation"])
             t0 = time.perf_counter()
             mb.collector.set_epoch(epoch)
             imagined = mb.collector.next_batch()

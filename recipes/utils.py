@@ -277,6 +277,9 @@ class Progress:
     last_model_fit: int = -(10**9)
     eval_steps: list = field(default_factory=list)
     eval_returns: list = field(default_factory=list)
+    timers: dict = field(
+        default_factory=lambda: {"env": 0.0, "model": 0.0, "imagine": 0.0, "sac": 0.0}
+    )
 
     def state_dict(self) -> dict:
         return asdict(self)
