@@ -11,6 +11,7 @@ from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
@@ -134,17 +135,10 @@ class ModelRolloutCollector:
                     auto_reset=False,
                     break_when_any_done=False,
                 )
-            valid = _valid_until_done(rollout.get(("next", "done")))
+            valid = valid_until_done(rollout.get(("next", "done")).squeeze(-1))
         valid = valid.reshape(rollout.batch_size)
         batch = rollout.select(*TRANSITION_KEYS)[valid]
         stats["transitions"] = batch.numel()
         stats["mean_reward"] = float(batch["next", "reward"].mean()) if batch.numel() else 0.0
         self.last_stats = stats
         return batch
-
-
-def _valid_until_done(done: torch.Tensor) -> torch.Tensor:
-    """``[*B, H]`` mask: steps up to and including the first ``done``."""
-    done = done.reshape(*done.shape[:-1]) if done.shape[-1] == 1 else done
-    done_int = done.to(torch.int64)
-    return (done_int.cumsum(-1) - done_int) == 0

@@ -24,7 +24,7 @@ from torchrl.modules.planners.common import (
     _planning_done_keys,
 )
 
-from torchrl_demorl._utils import check_choice
+from torchrl_demorl._utils import check_choice, valid_until_done
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
 
 __all__ = ["DMDMPCPlanner"]
@@ -620,8 +620,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         done = torch.zeros(traj.batch_size, dtype=torch.bool, device=traj.device)
         for key in self._done_keys:
             done = done | traj.get(key).reshape(*traj.batch_size, -1).any(-1)
-        done = done.to(torch.int64)
-        return done.cumsum(-1) <= done
+        return valid_until_done(done)
 
     def _project(self, action: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(action, self._high), self._low)
