@@ -31,7 +31,7 @@ import statistics
 import time
 
 import torch
-import torch.nn.functional as F
+from bare import make_bare_forward
 from tensordict import TensorDict
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
@@ -104,17 +104,7 @@ def main() -> None:
     num_elites = ensemble.num_elites
     chunk = args.max_batch_elements - args.max_batch_elements % num_elites
     x = torch.randn(num_elites, chunk // num_elites, obs_dim + act_dim, device=device)
-    weights = [w[ensemble.elites].detach() for w in ensemble.weights]
-    biases = [bias[ensemble.elites].detach() for bias in ensemble.biases]
-
-    @torch.no_grad()
-    def bare_forward():
-        hidden = x
-        for i, (w, bias) in enumerate(zip(weights, biases)):
-            hidden = torch.baddbmm(bias, hidden, w)
-            if i < len(weights) - 1:
-                hidden = F.silu(hidden)
-        return hidden
+    bare_forward = make_bare_forward(ensemble, x, sample=False)
 
     bare_forward()
     repeats = max(1, transitions // chunk)

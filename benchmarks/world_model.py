@@ -28,7 +28,7 @@ import platform
 import time
 
 import torch
-import torch.nn.functional as F
+from bare import make_bare_forward
 
 from torchrl_demorl.data import random_transitions
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
@@ -91,18 +91,7 @@ def main() -> None:
     num_elites = ensemble.num_elites
     x = world_model.input_normalizer.normalize(torch.cat([obs, act], -1))
     layout = x[: args.pairs - args.pairs % num_elites].reshape(num_elites, -1, x.shape[-1])
-    weights = [w[ensemble.elites].detach() for w in ensemble.weights]
-    biases = [b[ensemble.elites].detach() for b in ensemble.biases]
-
-    @torch.no_grad()
-    def bare():
-        h = layout
-        for i, (w, b) in enumerate(zip(weights, biases)):
-            h = torch.baddbmm(b, h, w)
-            if i < len(weights) - 1:
-                h = F.silu(h)
-        mean, logvar = h.chunk(2, -1)
-        return mean + torch.randn_like(mean) * torch.exp(0.5 * logvar)
+    bare = make_bare_forward(ensemble, layout, sample=True)
 
     ours_s = timed(ours, args.repeats)
     bare_s = timed(bare, args.repeats)
