@@ -7,8 +7,10 @@ tanh-Gaussian policy, learned entropy coefficient, Polyak targets) and the
 same batch. ``recipe_updates_per_s`` is ``recipes/utils.py``'s
 ``make_sac_update`` (TorchRL ``SACLoss`` + ``SoftUpdate``, fused Adam);
 ``bare_updates_per_s`` is the same algorithm written with plain tensors,
-``nn.Linear`` and fused Adam, the limit for this model size. With
-``--compile`` the recipe's step is also measured under ``torch.compile``.
+``nn.Linear`` and fused Adam, the limit for this model size;
+``recipe_vmap_critics_updates_per_s`` the recipe's step with the critics
+through ``vmap`` instead of a loop. With ``--compile`` the recipe's step is
+also measured under ``torch.compile`` (compile time excluded, reported).
 
 Prints the figures last as one JSON line.
 """
@@ -137,18 +139,25 @@ def main() -> None:
 
     spec = Bounded(-1.0, 1.0, shape=(args.act_dim,))
     actor, qvalue = make_sac_modules(args.obs_dim, spec)
-    loss, target_updater = make_sac_loss(actor, qvalue)
-    opts = {
-        "actor": torch.optim.Adam(
-            loss.actor_network_params.values(True, True), lr=3e-4, fused=True
-        ),
-        "qvalue": torch.optim.Adam(
-            loss.qvalue_network_params.values(True, True), lr=3e-4, fused=True
-        ),
-        "alpha": torch.optim.Adam([loss.log_alpha], lr=3e-4, fused=True),
-    }
-    recipe_step = make_sac_update(loss, target_updater, opts)
-    recipe = rate(lambda: recipe_step(batch), args.updates)
+
+    def recipe_step(*, vmap: bool, compile: bool = False):
+        """The recipe's update (recipes/utils.py's make_sac_update) on a fresh SACLoss."""
+        loss, target_updater = make_sac_loss(actor, qvalue, deactivate_vmap=not vmap)
+        opts = {
+            "actor": torch.optim.Adam(
+                loss.actor_network_params.values(True, True), lr=3e-4, fused=True
+            ),
+            "qvalue": torch.optim.Adam(
+                loss.qvalue_network_params.values(True, True), lr=3e-4, fused=True
+            ),
+            "alpha": torch.optim.Adam([loss.log_alpha], lr=3e-4, fused=True),
+        }
+        return make_sac_update(loss, target_updater, opts, compile=compile)
+
+    step = recipe_step(vmap=False)  # the recipe's default (compile=false)
+    recipe = rate(lambda: step(batch), args.updates)
+    vmap_step = recipe_step(vmap=True)
+    recipe_vmap = rate(lambda: vmap_step(batch), args.updates)
 
     bare_sac = BareSAC(args.obs_dim, args.act_dim)
     tensors = (
@@ -165,14 +174,20 @@ def main() -> None:
         "act_dim": args.act_dim,
         "batch_size": args.batch_size,
         "recipe_updates_per_s": round(recipe, 1),
+        "recipe_vmap_critics_updates_per_s": round(recipe_vmap, 1),
         "bare_updates_per_s": round(bare, 1),
         "ratio_to_bare": round(recipe / bare, 3),
     }
     if args.compile:
-        compiled_step = make_sac_update(loss, target_updater, opts, compile=True)
+        # As the recipe does with compile=true: critics through vmap (see make_sac_loss).
+        compiled_step = recipe_step(vmap=True, compile=True)
+        t0 = time.perf_counter()
+        compiled_step(batch)
+        result["compile_seconds"] = round(time.perf_counter() - t0, 1)
         result["recipe_compiled_updates_per_s"] = round(
             rate(lambda: compiled_step(batch), args.updates), 1
         )
+        result["compiled_ratio_to_bare"] = round(result["recipe_compiled_updates_per_s"] / bare, 3)
     result.update(
         threads=torch.get_num_threads(), machine=platform.processor() or platform.machine()
     )

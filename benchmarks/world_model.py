@@ -15,7 +15,10 @@ the same error: 0.0235 after 121 s on 2 cores) and stops at
 - ``imagined_per_s``: TS1 transitions per second of ``WorldModel.predict`` on
   100,000 (observation, action) pairs, beside ``bare_bmm_per_s``, the same
   member-per-input forward written as plain ``torch.baddbmm`` calls on a batch
-  already laid out as ``[elites, N / elites]`` (target ratio >= 0.8).
+  already laid out as ``[elites, N / elites]`` (target ratio >= 0.8);
+- with ``--compile``: ``imagined_compiled_per_s``, the same prediction with
+  the ensemble's layer stack under ``torch.compile``
+  (:meth:`ProbabilisticEnsemble.compile_layers`), first call excluded.
 
 Prints the figures last as one JSON line.
 """
@@ -51,6 +54,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--compile", action="store_true", help="also time the compiled forward")
     args = parser.parse_args()
     device = torch.device(args.device)
     torch.manual_seed(args.seed)
@@ -107,6 +111,14 @@ def main() -> None:
         "ratio_to_bare": round(
             (args.pairs / ours_s) / (layout.shape[0] * layout.shape[1] / bare_s), 3
         ),
+    }
+    if args.compile:
+        ensemble.compile_layers()
+        t0 = time.perf_counter()
+        ours()  # compiles
+        result["compile_seconds"] = round(time.perf_counter() - t0, 1)
+        result["imagined_compiled_per_s"] = round(args.pairs / timed(ours, args.repeats))
+    result |= {
         "device": str(device),
         "threads": torch.get_num_threads(),
         "machine": platform.processor() or platform.machine(),

@@ -4,6 +4,7 @@
     python recipes/demorl.py task=hopper preset=mbpo seed=1
     python recipes/demorl.py task=pendulum preset=demorl scale=tiny    # smoke test
     python recipes/demorl.py ... resume=true                            # continue a stopped run
+    python recipes/demorl.py --multirun ... resume=auto                 # sweeps: resume what exists
 
 Outer loop: SAC on the real env, every real transition into ``D_ENV``.
 Every ``model_train_every`` real steps: fit the ensemble on ``D_ENV``, then
@@ -52,12 +53,16 @@ def main(cfg: DictConfig) -> float:
     validate_config(cfg)
     run_dir = Path(cfg.run_dir)
     ckpt_path = run_dir / "checkpoint.pt"
-    if ckpt_path.exists() and not (cfg.resume or cfg.overwrite):
+    # "auto" (for sweeps rerun after a stop): continue where a checkpoint exists, else start.
+    resume = ckpt_path.exists() if cfg.resume == "auto" else bool(cfg.resume)
+    if ckpt_path.exists() and not (resume or cfg.overwrite):
         raise FileExistsError(
             f"{ckpt_path} exists: pass resume=true to continue that run, overwrite=true to "
             "start over in the same directory, or another run_dir"
         )
     device = torch.device(cfg.device)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
     task = cfg.task
 
@@ -72,7 +77,7 @@ def main(cfg: DictConfig) -> float:
     progress = Progress()
 
     logger_state = None
-    if cfg.resume:
+    if resume:
         ckpt = load_checkpoint(ckpt_path)
         loss.load_state_dict(ckpt["sac"])
         for name, opt in optimizers.items():
@@ -86,6 +91,9 @@ def main(cfg: DictConfig) -> float:
         set_rng_state(ckpt["rng"])
         logger_state = ckpt.get("logger")
         print(f"resumed from {ckpt_path} at {progress.env_steps} env steps")
+    if progress.env_steps >= task.total_steps:
+        print(f"{run_dir} is complete ({progress.env_steps} env steps); nothing to do")
+        return progress.eval_returns[-1] if progress.eval_returns else float("nan")
     logger = make_logger(cfg, run_dir, logger_state)
 
     def log(metrics: dict) -> None:

@@ -42,6 +42,8 @@ def validate_config(cfg: DictConfig) -> None:
     problems = []
     if cfg.preset.name not in PRESETS:
         problems.append(f"preset.name={cfg.preset.name!r}; valid: {', '.join(PRESETS)}")
+    if cfg.resume not in (True, False, "auto"):
+        problems.append(f"resume={cfg.resume!r}; valid: true, false, auto")
     if cfg.logger.backend not in LOGGERS:
         problems.append(f"logger.backend={cfg.logger.backend!r}; valid: {', '.join(LOGGERS)}")
     for key in ("real_ratio",):
@@ -97,7 +99,12 @@ def make_sac(cfg: DictConfig, env, device: torch.device):
     )
     target_entropy = cfg.task.get("target_entropy", "auto")
     loss, target_updater = make_sac_loss(
-        actor, qvalue, gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, target_entropy=target_entropy
+        actor,
+        qvalue,
+        gamma=cfg.sac.gamma,
+        polyak=cfg.sac.polyak,
+        target_entropy=target_entropy,
+        deactivate_vmap=not cfg.compile,  # the loop path recompiles at every step
     )
     # Fused Adam: one kernel per parameter group instead of a Python loop over tensors.
     fused = {"fused": device.type in ("cpu", "cuda")}
@@ -158,6 +165,8 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
         num_hidden_layers=m.num_hidden_layers,
         device=device,
     )
+    if cfg.compile:
+        ensemble.compile_layers()
     world_model = WorldModel(
         ensemble,
         observation_dim=obs_dim,

@@ -161,6 +161,7 @@ def test_same_seed_same_first_epoch_losses(tmp_path):
         ("preset=cem", "demorl"),
         ("preset.real_ratio=1.5", "real_ratio"),
         ("task.horizon=0", "task.horizon"),
+        ("resume=maybe", "valid: true, false, auto"),
         ("logger.backend=mlflow", "valid: csv"),
     ],
 )

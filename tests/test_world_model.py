@@ -243,3 +243,23 @@ def test_bad_inputs_raise_clear_errors(trained):
         EnsembleModelEnv(wm, action_spec=Bounded(-1.0, 1.0, shape=(2,)))
     with pytest.raises(KeyError, match="missing"):
         WorldModelTrainer(wm).fit(TensorDict({"observation": torch.zeros(10, OBS)}, [10]))
+
+
+def test_compiled_layers_match_eager():
+    torch.manual_seed(0)
+    ens = ProbabilisticEnsemble(5, 4, num_members=3, num_elites=2, hidden_features=16)
+    x = torch.randn(3, 10, 5)
+    with torch.no_grad():
+        eager = ens(x)
+        ens.compile_layers()
+        compiled = ens(x)
+        # Another batch size and the elites' cached weights: no recompile needed to be right.
+        x2 = torch.randn(2, 7, 5)
+        compiled2 = ens(x2, ens.elites)
+    for a, b in zip(eager, compiled):
+        torch.testing.assert_close(a, b)
+    ens.__dict__.pop("_compiled_layers")
+    with torch.no_grad():
+        eager2 = ens(x2, ens.elites)
+    for a, b in zip(eager2, compiled2):
+        torch.testing.assert_close(a, b)

@@ -8,13 +8,16 @@ defaults:
 
 seed: 0
 device: cpu
-resume: false
+resume: false         # true: continue run_dir's checkpoint; auto: continue if one exists
 # Start over in a run_dir that already holds a checkpoint (otherwise that is an error).
 overwrite: false
 # The planner picks the real actions (the authors' released code, LOOP-style).
 act_with_planner: false
-# torch.compile the SAC update (see benchmarks/throughput.py).
+# torch.compile the SAC update and the world model's layers. Off: it does not pay on CPU
+# (benchmarks/throughput.py --compile, benchmarks/world_model.py --compile).
 compile: false
+# torch intra-op threads (null: torch's default); sweeps running jobs side by side set 1.
+threads: null
 run_dir: outputs/${task.name}/${preset.name}/seed${seed}
 
 logger:

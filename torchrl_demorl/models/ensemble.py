@@ -150,17 +150,21 @@ class ProbabilisticEnsemble(nn.Module):
             x = x.expand(num, *x.shape)
         elif x.shape[0] != num:
             raise ValueError(f"input has {x.shape[0]} member slices but {num} members are selected")
-        h = x
-        last = len(self.weights) - 1
         act = self.activation if torch.is_grad_enabled() else self._activation_inplace
-        for i, (w, b) in enumerate(self._member_params(members)):
-            h = torch.baddbmm(b, h, w)
-            if i < last:
-                h = act(h)
-        mean, raw_logvar = h.chunk(2, dim=-1)
-        logvar = self.max_logvar - F.softplus(self.max_logvar - raw_logvar)
-        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
-        return mean, logvar
+        layers = self.__dict__.get("_compiled_layers", _ensemble_layers)
+        return layers(x, self._member_params(members), act, self.min_logvar, self.max_logvar)
+
+    def compile_layers(self, **compile_kwargs) -> ProbabilisticEnsemble:
+        """``torch.compile`` the layer stack of :meth:`forward` (``dynamic=True`` by default).
+
+        Only the tensor part is compiled: the member selection and the elite
+        cache stay in Python, so changing batch sizes and elites do not
+        recompile. Measured in ``benchmarks/world_model.py --compile``.
+        Returns ``self``.
+        """
+        compile_kwargs.setdefault("dynamic", True)
+        self.__dict__["_compiled_layers"] = torch.compile(_ensemble_layers, **compile_kwargs)
+        return self
 
     def _member_params(self, members: Tensor | None) -> list[tuple[Tensor, Tensor]]:
         """Per-layer ``(weight, bias)`` of the selected members.
@@ -235,6 +239,26 @@ class ProbabilisticEnsemble(nn.Module):
             f"in_features={self.in_features}, out_features={self.out_features}, "
             f"num_members={self.num_members}, num_elites={self.num_elites}"
         )
+
+
+def _ensemble_layers(
+    x: Tensor,
+    params: list[tuple[Tensor, Tensor]],
+    activation: nn.Module,
+    min_logvar: Tensor,
+    max_logvar: Tensor,
+) -> tuple[Tensor, Tensor]:
+    """The stacked layers: one ``baddbmm`` per layer, then the soft log-variance bounds."""
+    h = x
+    last = len(params) - 1
+    for i, (w, b) in enumerate(params):
+        h = torch.baddbmm(b, h, w)
+        if i < last:
+            h = activation(h)
+    mean, raw_logvar = h.chunk(2, dim=-1)
+    logvar = max_logvar - F.softplus(max_logvar - raw_logvar)
+    logvar = min_logvar + F.softplus(logvar - min_logvar)
+    return mean, logvar
 
 
 def gaussian_nll(mean: Tensor, logvar: Tensor, target: Tensor) -> Tensor:

@@ -87,6 +87,7 @@ def make_sac_loss(
     polyak: float = 0.995,
     target_entropy: float | str = "auto",
     alpha_init: float = 1.0,
+    deactivate_vmap: bool = True,
 ) -> tuple[SACLoss, SoftUpdate]:
     """TorchRL's ``SACLoss`` (two critics, learned entropy) and its ``SoftUpdate``.
 
@@ -99,6 +100,10 @@ def make_sac_loss(
         polyak: target-network averaging factor (``eps`` of ``SoftUpdate``).
         target_entropy: a number, or ``"auto"`` for ``-|A|``.
         alpha_init: initial entropy coefficient.
+        deactivate_vmap: evaluate the two critics in a loop (default: as fast as ``vmap``
+            eagerly on CPU). Pass ``False`` under ``torch.compile``: the loop path changes
+            tensordict's pytree registry on every call, which makes dynamo recompile each
+            step (measured: ~30x slower than eager).
 
     Examples:
         >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(16,))
@@ -111,7 +116,7 @@ def make_sac_loss(
         qvalue_network=qvalue,
         num_qvalue_nets=2,
         loss_function="l2",
-        deactivate_vmap=True,
+        deactivate_vmap=deactivate_vmap,
         delay_actor=False,
         delay_qvalue=True,
         alpha_init=alpha_init,

@@ -1,0 +1,308 @@
+"""Learning comparisons of the paper's Results section: presets x tasks x seeds.
+
+    # run the sweep (Hydra multirun, joblib launcher, two jobs side by side, one thread each)
+    python benchmarks/learning.py run --tasks halfcheetah hopper --seeds 0 1 2 --scale cpu
+    # the elite-fraction ablation (demorl, p in 1..100 %)
+    python benchmarks/learning.py run --tasks halfcheetah --presets demorl --seeds 0 \\
+        --scale cpu --root runs/ablation \\
+        --run-dir 'runs/ablation/${task.name}/p${preset.elite_fraction}/seed${seed}' \\
+        -- preset.elite_fraction=0.01,0.05,0.1,0.2,0.5,1.0
+    # tables, CSV and pictures from whatever runs exist
+    python benchmarks/learning.py report --root runs/learning --out benchmarks/results/learning_cpu
+
+``run`` builds one ``recipes/demorl.py --multirun`` command (printed first, so
+that it can be rerun or sent elsewhere) with ``resume=auto``: a sweep stopped
+half-way continues each run from its last checkpoint and skips finished ones.
+On a cluster, swap the launcher for Hydra's submitit or Ray plugin and keep
+the rest (``hydra/launcher=submitit_slurm`` and its ``hydra.launcher.*``
+options; see README).
+
+``report`` reads every ``<root>/<task>/<variant>/seed<k>/eval.csv`` (the
+recipe's deterministic evaluation, one row per eval point) and writes:
+
+- ``evals.csv``: every eval point (task, variant, seed, env_steps, return);
+- ``<task>.png``: mean and min-max spread over seeds per variant;
+- ``table.md``: per task and variant the mean +- std return at fixed budgets,
+  the env steps to reach the task's threshold (first eval at or above it, the
+  paper's "epochs to reach"; median over seeds, "-" when a seed never does),
+  the env steps to reach ``mbpo``'s mean return at the budget, and the ratio
+  of ``demorl``'s steps to those of ``mbpo`` and ``sac``.
+
+Prints the table's figures last as one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import shlex
+import statistics
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "demorl.py"
+PRESETS = ("demorl", "mopac", "mbpo", "sac")
+# Fixed thresholds ("env steps to reach"), chosen before the runs from what the budget can
+# reach: Pendulum's swing-up and InvertedPendulum's balance (as in the recipe's tests); for
+# the cpu budget of the 1,000-step tasks, a return a random policy never gets.
+THRESHOLDS = {
+    "pendulum": -200.0,
+    "inverted_pendulum": 1000.0,
+    "halfcheetah": 200.0,
+    "hopper": 400.0,
+    "walker2d": 300.0,
+    "leg2r": 500.0,
+}
+
+
+def sweep_command(args: argparse.Namespace) -> list[str]:
+    """The Hydra multirun command of a sweep; seeds vary slowest so early results are spread."""
+    run_dir = "run_dir=" + (
+        args.run_dir or f"{args.root}/${{task.name}}/${{preset.name}}/seed${{seed}}"
+    )
+    return [
+        sys.executable,
+        str(RECIPE),
+        "--multirun",
+        "hydra/launcher=joblib",
+        f"hydra.launcher.n_jobs={args.jobs}",
+        f"hydra.sweep.dir={args.root}/.hydra",
+        f"seed={','.join(map(str, args.seeds))}",
+        f"task={','.join(args.tasks)}",
+        f"preset={','.join(args.presets)}",
+        f"scale={args.scale}",
+        f"threads={args.threads}",
+        "resume=auto",
+        "logger.backend=csv",
+        run_dir,
+        *args.overrides,
+    ]
+
+
+def run(args: argparse.Namespace) -> None:
+    cmd = sweep_command(args)
+    print(shlex.join(cmd), flush=True)
+    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "WANDB_MODE": "offline"}
+    subprocess.run(cmd, check=True, cwd=ROOT, env=env)
+
+
+# --- report -------------------------------------------------------------------------------
+
+
+def read_runs(root: Path) -> list[dict]:
+    """Every eval point under ``root/<task>/<variant>/seed<k>/eval.csv``."""
+    rows = []
+    for path in sorted(root.glob("*/*/seed*/eval.csv")):
+        task, variant, seed = path.parts[-4], path.parts[-3], int(path.parts[-2][4:])
+        with path.open() as f:
+            for rec in csv.DictReader(f):
+                rows.append(
+                    {
+                        "task": task,
+                        "variant": variant,
+                        "seed": seed,
+                        "env_steps": int(rec["env_steps"]),
+                        "return": float(rec["eval_return"]),
+                    }
+                )
+    return rows
+
+
+def steps_to_reach(curve: list[tuple[int, float]], threshold: float) -> int | None:
+    """Env steps of the first eval at or above ``threshold`` (None if never)."""
+    return next((step for step, ret in curve if ret >= threshold), None)
+
+
+def return_at(curve: list[tuple[int, float]], budget: int) -> float | None:
+    """Return of the last eval at or before ``budget`` env steps (None if none)."""
+    before = [ret for step, ret in curve if step <= budget]
+    return before[-1] if before else None
+
+
+def median_steps(values: list[int | None]) -> float | None:
+    """Median over seeds, a seed that never reaches counting as infinitely slow."""
+    ordered = sorted(math.inf if v is None else v for v in values)
+    med = statistics.median(ordered)
+    return None if math.isinf(med) else med
+
+
+def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str, list[int]]):
+    """Per task and variant: returns at budgets, steps to threshold and to mbpo's return."""
+    curves: dict[str, dict[str, dict[int, list]]] = defaultdict(lambda: defaultdict(dict))
+    for r in rows:
+        curves[r["task"]][r["variant"]].setdefault(r["seed"], []).append(
+            (r["env_steps"], r["return"])
+        )
+    summary = {}
+    for task, variants in curves.items():
+        for seeds in variants.values():
+            for curve in seeds.values():
+                curve.sort()
+        full_budget = min(c[-1][0] for seeds in variants.values() for c in seeds.values())
+        task_budgets = sorted({*budgets.get(task, []), full_budget})
+        mbpo_final = None
+        if "mbpo" in variants:
+            finals = [return_at(c, full_budget) for c in variants["mbpo"].values()]
+            mbpo_final = statistics.mean(f for f in finals if f is not None)
+        threshold = thresholds.get(task)
+        task_summary = {"budget": full_budget, "threshold": threshold, "mbpo_final": mbpo_final}
+        for variant, seeds in sorted(variants.items()):
+            entry = {"seeds": sorted(seeds)}
+            for budget in task_budgets:
+                values = [v for c in seeds.values() if (v := return_at(c, budget)) is not None]
+                entry[f"return@{budget}"] = (
+                    statistics.mean(values),
+                    statistics.stdev(values) if len(values) > 1 else 0.0,
+                )
+            if threshold is not None:
+                per_seed = [steps_to_reach(c, threshold) for c in seeds.values()]
+                entry["steps_to_threshold"] = median_steps(per_seed)
+                entry["steps_to_threshold_per_seed"] = per_seed
+            if mbpo_final is not None:
+                per_seed = [steps_to_reach(c, mbpo_final) for c in seeds.values()]
+                entry["steps_to_mbpo_final"] = median_steps(per_seed)
+                entry["steps_to_mbpo_final_per_seed"] = per_seed
+            task_summary[variant] = entry
+        for metric in ("steps_to_threshold", "steps_to_mbpo_final"):
+            demorl = task_summary.get("demorl", {}).get(metric)
+            for other in ("mbpo", "sac"):
+                theirs = task_summary.get(other, {}).get(metric)
+                key = f"ratio_{metric}_demorl_to_{other}"
+                task_summary[key] = demorl / theirs if demorl and theirs else None
+        summary[task] = task_summary
+    return summary
+
+
+def _fmt(value, digits=0) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, tuple):
+        return f"{value[0]:.{digits}f} +- {value[1]:.{digits}f}"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def table_markdown(summary: dict) -> str:
+    lines = []
+    for task, ts in summary.items():
+        variants = [v for v in ts if isinstance(ts[v], dict)]
+        budgets = sorted(
+            {int(k.split("@")[1]) for v in variants for k in ts[v] if k.startswith("return@")}
+        )
+        lines.append(
+            f"### {task} (budget {ts['budget']} env steps; threshold {_fmt(ts['threshold'])}; "
+            f"mbpo's mean return at the budget {_fmt(ts['mbpo_final'], 1)})\n"
+        )
+        head = ["variant", "seeds", *[f"return @ {b}" for b in budgets]]
+        head += ["steps to threshold (per seed)", "steps to mbpo's return (per seed)"]
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        for v in variants:
+            e = ts[v]
+            cells = [v, ",".join(map(str, e["seeds"]))]
+            cells += [_fmt(e.get(f"return@{b}")) for b in budgets]
+            for metric in ("steps_to_threshold", "steps_to_mbpo_final"):
+                per_seed = e.get(f"{metric}_per_seed")
+                detail = "/".join(_fmt(s) for s in per_seed) if per_seed else ""
+                cells.append(f"{_fmt(e.get(metric))} ({detail})" if per_seed else "-")
+            lines.append("| " + " | ".join(cells) + " |")
+        ratios = [
+            f"{k.removeprefix('ratio_')}: {_fmt(v, 2)}"
+            for k, v in ts.items()
+            if k.startswith("ratio")
+        ]
+        lines.append("\nRatios of median env steps: " + "; ".join(ratios) + "\n")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], out: Path) -> list[Path]:
+    """One picture per task: mean over seeds and the min-max band per variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pictures = []
+    by_task = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in rows:
+        by_task[r["task"]][r["variant"]][r["env_steps"]].append(r["return"])
+    for task, variants in by_task.items():
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for variant, points in sorted(variants.items()):
+            steps = sorted(points)
+            mean = [statistics.mean(points[s]) for s in steps]
+            seeds = max(len(points[s]) for s in steps)
+            ax.plot(steps, mean, label=f"{variant} ({seeds} seeds)")
+            ax.fill_between(
+                steps, [min(points[s]) for s in steps], [max(points[s]) for s in steps], alpha=0.2
+            )
+        ax.set(xlabel="env steps", ylabel="eval return", title=task)
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = out / f"{task}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        pictures.append(path)
+    return pictures
+
+
+def report(args: argparse.Namespace) -> None:
+    rows = read_runs(Path(args.root))
+    if not rows:
+        raise FileNotFoundError(f"no <task>/<variant>/seed<k>/eval.csv under {args.root}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "evals.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    thresholds = {**THRESHOLDS, **dict(args.threshold or [])}
+    budgets = defaultdict(list)
+    for task, budget in args.budget or []:
+        budgets[task].append(int(budget))
+    summary = summarise(rows, thresholds, budgets)
+    (out / "table.md").write_text(table_markdown(summary))
+    pictures = plot(rows, out)
+    print(table_markdown(summary))
+    print("pictures:", ", ".join(map(str, pictures)))
+    print(json.dumps({"benchmark": "learning", "machine": platform.machine(), "summary": summary}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_run = sub.add_parser("run", help="run a sweep through Hydra multirun")
+    p_run.add_argument("--tasks", nargs="+", default=["halfcheetah", "hopper"])
+    p_run.add_argument("--presets", nargs="+", default=list(PRESETS))
+    p_run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p_run.add_argument("--scale", default="cpu", help="recipe scale group (cpu, full, tiny)")
+    p_run.add_argument("--jobs", type=int, default=2, help="runs side by side")
+    p_run.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    p_run.add_argument("--root", default="runs/learning", help="where the runs live")
+    p_run.add_argument(
+        "--run-dir",
+        help="run_dir template (default <root>/${task.name}/${preset.name}/seed${seed})",
+    )
+    p_run.add_argument("overrides", nargs="*", help="extra recipe overrides (after --)")
+    p_rep = sub.add_parser("report", help="CSV, table and pictures of the runs under --root")
+    p_rep.add_argument("--root", default="runs/learning")
+    p_rep.add_argument("--out", default="benchmarks/results/learning_cpu")
+    p_rep.add_argument(
+        "--threshold", nargs=2, action="append", metavar=("TASK", "RETURN"), type=str
+    )
+    p_rep.add_argument("--budget", nargs=2, action="append", metavar=("TASK", "STEPS"))
+    args = parser.parse_args()
+    if args.command == "report" and args.threshold:
+        args.threshold = [(t, float(v)) for t, v in args.threshold]
+    run(args) if args.command == "run" else report(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""The learning-sweep driver (Hydra multirun + report) and the policy renderer, end to end."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import learning  # noqa: E402
+
+ENV = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
+
+
+def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=timeout
+    )
+    assert proc.returncode == 0, f"{args} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return proc
+
+
+def rows(task, variant, seed, curve):
+    return [
+        {"task": task, "variant": variant, "seed": seed, "env_steps": s, "return": r}
+        for s, r in curve
+    ]
+
+
+def test_steps_to_threshold_and_ratios():
+    data = (
+        rows("t", "demorl", 0, [(250, -5), (500, 40), (750, 90), (1000, 95)])
+        + rows("t", "demorl", 1, [(250, -5), (500, 10), (750, 60), (1000, 80)])
+        + rows("t", "mbpo", 0, [(250, -5), (500, 0), (750, 20), (1000, 50)])
+        + rows("t", "mbpo", 1, [(250, -5), (500, 0), (750, 30), (1000, 70)])
+        + rows("t", "sac", 0, [(250, -5), (500, 0), (750, 0), (1000, 10)])
+    )
+    s = learning.summarise(data, {"t": 55.0}, {"t": [500]})["t"]
+    assert s["budget"] == 1000 and s["mbpo_final"] == pytest.approx(60.0)
+    assert s["demorl"]["steps_to_threshold_per_seed"] == [750, 750]
+    assert s["mbpo"]["steps_to_threshold_per_seed"] == [None, 1000]
+    assert s["sac"]["steps_to_threshold"] is None  # never reached
+    # Median over seeds with a never-reaching seed counted as infinitely slow.
+    assert s["mbpo"]["steps_to_threshold"] is None
+    assert s["demorl"]["steps_to_mbpo_final_per_seed"] == [750, 750]
+    assert s["mbpo"]["steps_to_mbpo_final_per_seed"] == [None, 1000]
+    assert s["demorl"]["return@500"] == pytest.approx((25.0, 21.2132), rel=1e-4)
+    assert s["ratio_steps_to_mbpo_final_demorl_to_mbpo"] is None  # mbpo's median is inf
+    assert learning.median_steps([500, 1000, None]) == 1000
+    assert "| demorl | 0,1 |" in learning.table_markdown({"t": s})
+
+
+def test_sweep_through_hydra_multirun_then_report(tmp_path):
+    root = tmp_path / "runs"
+    common = ["--tasks", "pendulum", "--seeds", "0", "--scale", "tiny", "--root", str(root)]
+    proc = run("benchmarks/learning.py", "run", "--presets", "demorl", "sac", *common)
+    assert "--multirun" in proc.stdout and "hydra/launcher=joblib" in proc.stdout
+    for preset in ("demorl", "sac"):
+        assert (root / "pendulum" / preset / "seed0" / "checkpoint.pt").exists()
+    # Rerunning the sweep resumes: finished runs are skipped, not started over.
+    mtime = (root / "pendulum" / "sac" / "seed0" / "checkpoint.pt").stat().st_mtime
+    proc = run("benchmarks/learning.py", "run", "--presets", "sac", *common)
+    assert (root / "pendulum" / "sac" / "seed0" / "checkpoint.pt").stat().st_mtime == mtime
+
+    out = tmp_path / "results"
+    proc = run("benchmarks/learning.py", "report", "--root", str(root), "--out", str(out))
+    with (out / "evals.csv").open() as f:
+        evals = list(csv.DictReader(f))
+    assert {r["variant"] for r in evals} == {"demorl", "sac"}
+    assert max(int(r["env_steps"]) for r in evals) == 120  # the tiny budget
+    assert "### pendulum" in (out / "table.md").read_text()
+    assert (out / "pendulum.png").stat().st_size > 1000
+    assert proc.stdout.strip().splitlines()[-1].startswith('{"benchmark": "learning"')
+
+
+def test_render_policy_writes_gif_strip_and_foot_path(tmp_path):
+    run_dir = tmp_path / "leg"
+    run(
+        "recipes/demorl.py",
+        "task=leg2r",
+        "scale=tiny",
+        "preset=sac",
+        f"run_dir={run_dir}",
+        "logger.backend=none",
+    )
+    proc = run("recipes/render_policy.py", str(run_dir), "--every", "10", "--strip", "3")
+    assert "episode return" in proc.stdout
+    for name in ("leg2r_sac.gif", "leg2r_sac_strip.png", "leg2r_sac_foot_path.png"):
+        assert (run_dir / name).stat().st_size > 1000
