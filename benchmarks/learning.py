@@ -14,8 +14,10 @@
 that it can be rerun or sent elsewhere) with ``resume=auto``: a sweep stopped
 half-way continues each run from its last checkpoint and skips finished ones.
 On a cluster, swap the launcher for Hydra's submitit or Ray plugin and keep
-the rest (``hydra/launcher=submitit_slurm`` and its ``hydra.launcher.*``
-options; see README).
+the rest: ``--launcher submitit_slurm -- hydra.launcher.partition=...``
+(``pip install hydra-submitit-launcher``; ``submitit_local`` runs the same
+jobs through submitit on this machine) or ``--launcher ray``
+(``hydra-ray-launcher``); see README.
 
 ``report`` reads every ``<root>/<task>/<variant>/seed<k>/eval.csv`` (the
 recipe's deterministic evaluation, one row per eval point) and writes:
@@ -25,8 +27,11 @@ recipe's deterministic evaluation, one row per eval point) and writes:
 - ``table.md``: per task and variant the mean +- std return at fixed budgets,
   the env steps to reach the task's threshold (first eval at or above it, the
   paper's "epochs to reach"; median over seeds, "-" when a seed never does),
-  the env steps to reach ``mbpo``'s mean return at the budget, and the ratio
-  of ``demorl``'s steps to those of ``mbpo`` and ``sac``.
+  the env steps to reach ``mbpo``'s mean return at the budget (only where
+  that return is above the untrained policy's first eval: otherwise the
+  first eval "reaches" it and the figure says nothing), and the ratio of
+  ``demorl``'s steps to those of ``mbpo`` and ``sac``. Runs stopped before
+  the task's budget (the longest run) are listed and left out.
 
 Prints the table's figures last as one JSON line.
 """
@@ -71,8 +76,8 @@ def sweep_command(args: argparse.Namespace) -> list[str]:
         sys.executable,
         str(RECIPE),
         "--multirun",
-        "hydra/launcher=joblib",
-        f"hydra.launcher.n_jobs={args.jobs}",
+        f"hydra/launcher={args.launcher}",
+        *([f"hydra.launcher.n_jobs={args.jobs}"] if args.launcher == "joblib" else []),
         f"hydra.sweep.dir={args.root}/.hydra",
         f"seed={','.join(map(str, args.seeds))}",
         f"task={','.join(args.tasks)}",
@@ -145,14 +150,35 @@ def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str,
         for seeds in variants.values():
             for curve in seeds.values():
                 curve.sort()
-        full_budget = min(c[-1][0] for seeds in variants.values() for c in seeds.values())
+        # The budget is the longest run's; a run stopped before it is partial and left out.
+        full_budget = max(c[-1][0] for seeds in variants.values() for c in seeds.values())
+        partial = sorted(
+            f"{variant}/seed{seed} ({curve[-1][0]} steps)"
+            for variant, seeds in variants.items()
+            for seed, curve in seeds.items()
+            if curve[-1][0] < full_budget
+        )
+        variants = {
+            variant: kept
+            for variant, seeds in variants.items()
+            if (kept := {k: c for k, c in seeds.items() if c[-1][0] >= full_budget})
+        }
         task_budgets = sorted({*budgets.get(task, []), full_budget})
         mbpo_final = None
         if "mbpo" in variants:
             finals = [return_at(c, full_budget) for c in variants["mbpo"].values()]
             mbpo_final = statistics.mean(f for f in finals if f is not None)
+        # Reaching a return the untrained policy already has says nothing about learning speed.
+        untrained = max(c[0][1] for seeds in variants.values() for c in seeds.values())
+        mbpo_target = mbpo_final if mbpo_final is not None and mbpo_final > untrained else None
         threshold = thresholds.get(task)
-        task_summary = {"budget": full_budget, "threshold": threshold, "mbpo_final": mbpo_final}
+        task_summary = {
+            "budget": full_budget,
+            "threshold": threshold,
+            "mbpo_final": mbpo_final,
+            "untrained_return": untrained,
+            "partial_runs": partial,
+        }
         for variant, seeds in sorted(variants.items()):
             entry = {"seeds": sorted(seeds)}
             for budget in task_budgets:
@@ -165,8 +191,8 @@ def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str,
                 per_seed = [steps_to_reach(c, threshold) for c in seeds.values()]
                 entry["steps_to_threshold"] = median_steps(per_seed)
                 entry["steps_to_threshold_per_seed"] = per_seed
-            if mbpo_final is not None:
-                per_seed = [steps_to_reach(c, mbpo_final) for c in seeds.values()]
+            if mbpo_target is not None:
+                per_seed = [steps_to_reach(c, mbpo_target) for c in seeds.values()]
                 entry["steps_to_mbpo_final"] = median_steps(per_seed)
                 entry["steps_to_mbpo_final_per_seed"] = per_seed
             task_summary[variant] = entry
@@ -192,12 +218,14 @@ def table_markdown(summary: dict) -> str:
     lines = []
     for task, ts in summary.items():
         variants = [v for v in ts if isinstance(ts[v], dict)]
+        partial = ts.get("partial_runs")
         budgets = sorted(
             {int(k.split("@")[1]) for v in variants for k in ts[v] if k.startswith("return@")}
         )
         lines.append(
             f"### {task} (budget {ts['budget']} env steps; threshold {_fmt(ts['threshold'])}; "
-            f"mbpo's mean return at the budget {_fmt(ts['mbpo_final'], 1)})\n"
+            f"mbpo's mean return at the budget {_fmt(ts['mbpo_final'], 1)}; "
+            f"best first eval (untrained policy) {_fmt(ts['untrained_return'], 1)})\n"
         )
         head = ["variant", "seeds", *[f"return @ {b}" for b in budgets]]
         head += ["steps to threshold (per seed)", "steps to mbpo's return (per seed)"]
@@ -218,6 +246,8 @@ def table_markdown(summary: dict) -> str:
             if k.startswith("ratio")
         ]
         lines.append("\nRatios of median env steps: " + "; ".join(ratios) + "\n")
+        if partial:
+            lines.append("Stopped before the budget, left out: " + ", ".join(partial) + "\n")
     return "\n".join(lines)
 
 
@@ -283,7 +313,12 @@ def main() -> None:
     p_run.add_argument("--presets", nargs="+", default=list(PRESETS))
     p_run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p_run.add_argument("--scale", default="cpu", help="recipe scale group (cpu, full, tiny)")
-    p_run.add_argument("--jobs", type=int, default=2, help="runs side by side")
+    p_run.add_argument(
+        "--launcher",
+        default="joblib",
+        help="Hydra launcher: joblib (this machine), submitit_local, submitit_slurm, ray, ...",
+    )
+    p_run.add_argument("--jobs", type=int, default=2, help="runs side by side (joblib)")
     p_run.add_argument("--threads", type=int, default=1, help="torch threads per run")
     p_run.add_argument("--root", default="runs/learning", help="where the runs live")
     p_run.add_argument(

@@ -19,8 +19,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import cloudpickle
 import hydra
 import torch
+import utils
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import Collector
 from tqdm import tqdm
@@ -47,11 +49,16 @@ from utils import (
 
 from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer
 
+# Launchers that pickle ``main`` for other processes (submitit, Ray) must carry recipes/utils.py
+# with it: their workers do not have recipes/ on sys.path.
+cloudpickle.register_pickle_by_value(utils)
+
 
 @hydra.main(config_path="config", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> float:
     validate_config(cfg)
     run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)  # Hydra only makes it in single-run mode
     ckpt_path = run_dir / "checkpoint.pt"
     # "auto" (for sweeps rerun after a stop): continue where a checkpoint exists, else start.
     resume = ckpt_path.exists() if cfg.resume == "auto" else bool(cfg.resume)

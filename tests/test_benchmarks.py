@@ -39,12 +39,14 @@ def test_steps_to_threshold_and_ratios():
         + rows("t", "mbpo", 0, [(250, -5), (500, 0), (750, 20), (1000, 50)])
         + rows("t", "mbpo", 1, [(250, -5), (500, 0), (750, 30), (1000, 70)])
         + rows("t", "sac", 0, [(250, -5), (500, 0), (750, 0), (1000, 10)])
+        + rows("t", "sac", 1, [(250, -5), (500, 60)])  # stopped early: left out
     )
     s = learning.summarise(data, {"t": 55.0}, {"t": [500]})["t"]
     assert s["budget"] == 1000 and s["mbpo_final"] == pytest.approx(60.0)
     assert s["demorl"]["steps_to_threshold_per_seed"] == [750, 750]
     assert s["mbpo"]["steps_to_threshold_per_seed"] == [None, 1000]
     assert s["sac"]["steps_to_threshold"] is None  # never reached
+    assert s["sac"]["seeds"] == [0] and s["partial_runs"] == ["sac/seed1 (500 steps)"]
     # Median over seeds with a never-reaching seed counted as infinitely slow.
     assert s["mbpo"]["steps_to_threshold"] is None
     assert s["demorl"]["steps_to_mbpo_final_per_seed"] == [750, 750]
@@ -52,6 +54,12 @@ def test_steps_to_threshold_and_ratios():
     assert s["demorl"]["return@500"] == pytest.approx((25.0, 21.2132), rel=1e-4)
     assert s["ratio_steps_to_mbpo_final_demorl_to_mbpo"] is None  # mbpo's median is inf
     assert learning.median_steps([500, 1000, None]) == 1000
+    # mbpo ending below the untrained policy's first eval: "steps to reach it" is not reported.
+    worse = rows("u", "demorl", 0, [(250, -1), (500, -300)]) + rows(
+        "u", "mbpo", 0, [(250, -1), (500, -200)]
+    )
+    u = learning.summarise(worse, {}, {})["u"]
+    assert u["mbpo_final"] == -200 and "steps_to_mbpo_final" not in u["demorl"]
     assert "| demorl | 0,1 |" in learning.table_markdown({"t": s})
 
 
@@ -92,3 +100,29 @@ def test_render_policy_writes_gif_strip_and_foot_path(tmp_path):
     assert "episode return" in proc.stdout
     for name in ("leg2r_sac.gif", "leg2r_sac_strip.png", "leg2r_sac_foot_path.png"):
         assert (run_dir / name).stat().st_size > 1000
+
+
+def test_sweep_through_submitit_launcher(tmp_path):
+    """The cluster path: the same sweep through Hydra's submitit plugin (local executor)."""
+    root = tmp_path / "runs"
+    run(
+        "benchmarks/learning.py",
+        "run",
+        "--launcher",
+        "submitit_local",
+        "--tasks",
+        "pendulum",
+        "--presets",
+        "sac",
+        "--seeds",
+        "0",
+        "1",
+        "--scale",
+        "tiny",
+        "--root",
+        str(root),
+        "--",
+        "hydra.launcher.timeout_min=10",
+    )
+    for seed in (0, 1):
+        assert (root / "pendulum" / "sac" / f"seed{seed}" / "eval.csv").exists()
