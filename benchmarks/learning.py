@@ -43,13 +43,14 @@ import csv
 import json
 import math
 import os
-import platform
 import shlex
 import statistics
 import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
+
+from provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "demorl.py"
@@ -302,7 +303,7 @@ def report(args: argparse.Namespace) -> None:
     pictures = plot(rows, out)
     print(table_markdown(summary))
     print("pictures:", ", ".join(map(str, pictures)))
-    print(json.dumps({"benchmark": "learning", "machine": platform.machine(), "summary": summary}))
+    print(json.dumps({"benchmark": "learning", **provenance(), "summary": summary}))
 
 
 def main() -> None:

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import resource
 import statistics
 import time
 
 import torch
 from bare import make_bare_forward
+from provenance import provenance
 from tensordict import TensorDict
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
@@ -154,8 +154,7 @@ def main() -> None:
         "mean_improvement": round(float(stats["improvement"].mean()), 4),
         "valid_fraction": round(float(rollout["valid"].float().mean()), 4),
         "device": str(device),
-        "threads": torch.get_num_threads(),
-        "machine": platform.processor() or platform.machine(),
+        **provenance(),
     }
     print(json.dumps(result))
 

@@ -20,13 +20,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from provenance import provenance
 from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
@@ -188,9 +188,7 @@ def main() -> None:
             rate(lambda: compiled_step(batch), args.updates), 1
         )
         result["compiled_ratio_to_bare"] = round(result["recipe_compiled_updates_per_s"] / bare, 3)
-    result.update(
-        threads=torch.get_num_threads(), machine=platform.processor() or platform.machine()
-    )
+    result.update(provenance())
     print(json.dumps(result))
 
 

@@ -27,11 +27,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 
 import torch
 from bare import make_bare_forward
+from provenance import provenance
 
 from torchrl_demorl.data import random_transitions
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
@@ -120,8 +120,7 @@ def main() -> None:
         result["imagined_compiled_per_s"] = round(args.pairs / timed(ours, args.repeats))
     result |= {
         "device": str(device),
-        "threads": torch.get_num_threads(),
-        "machine": platform.processor() or platform.machine(),
+        **provenance(),
     }
     print(json.dumps(result))
 
