@@ -5,11 +5,12 @@
 Both sides use the same sizes (actor and two critics of 256 x 256, batch 256,
 tanh-Gaussian policy, learned entropy coefficient, Polyak targets) and the
 same batch. ``recipe_updates_per_s`` is ``recipes/utils.py``'s
-``make_sac_update`` (TorchRL ``SACLoss`` + ``SoftUpdate``, fused Adam);
+``make_sac_update`` (``FusedSACLoss``, i.e. TorchRL's ``SACLoss`` with a
+tensor-level forward, + ``SoftUpdate``, fused Adam);
 ``bare_updates_per_s`` is the same algorithm written with plain tensors,
 ``nn.Linear`` and fused Adam, the limit for this model size;
-``recipe_vmap_critics_updates_per_s`` the recipe's step with the critics
-through ``vmap`` instead of a loop. With ``--compile`` the recipe's step is
+``torchrl_sacloss_updates_per_s`` (and ``..._vmap_...``) the same step on
+TorchRL's ``SACLoss`` itself, critics in a loop (through ``vmap``). With ``--compile`` the recipe's step is
 also measured under ``torch.compile`` (compile time excluded, reported).
 
 Prints the figures last as one JSON line.
@@ -140,9 +141,9 @@ def main() -> None:
     spec = Bounded(-1.0, 1.0, shape=(args.act_dim,))
     actor, qvalue = make_sac_modules(args.obs_dim, spec)
 
-    def recipe_step(*, vmap: bool, compile: bool = False):
-        """The recipe's update (recipes/utils.py's make_sac_update) on a fresh SACLoss."""
-        loss, target_updater = make_sac_loss(actor, qvalue, deactivate_vmap=not vmap)
+    def recipe_step(*, fused: bool = True, vmap: bool = False, compile: bool = False):
+        """The recipe's update (recipes/utils.py's make_sac_update) on a fresh loss."""
+        loss, target_updater = make_sac_loss(actor, qvalue, fused=fused, deactivate_vmap=not vmap)
         opts = {
             "actor": torch.optim.Adam(
                 loss.actor_network_params.values(True, True), lr=3e-4, fused=True
@@ -154,10 +155,12 @@ def main() -> None:
         }
         return make_sac_update(loss, target_updater, opts, compile=compile)
 
-    step = recipe_step(vmap=False)  # the recipe's default (compile=false)
+    step = recipe_step()  # the recipe's default: FusedSACLoss, compile=false
     recipe = rate(lambda: step(batch), args.updates)
-    vmap_step = recipe_step(vmap=True)
-    recipe_vmap = rate(lambda: vmap_step(batch), args.updates)
+    torchrl_step = recipe_step(fused=False)  # TorchRL's SACLoss itself, critics in a loop
+    torchrl_loss = rate(lambda: torchrl_step(batch), args.updates)
+    vmap_step = recipe_step(fused=False, vmap=True)
+    torchrl_vmap = rate(lambda: vmap_step(batch), args.updates)
 
     bare_sac = BareSAC(args.obs_dim, args.act_dim)
     tensors = (
@@ -174,13 +177,13 @@ def main() -> None:
         "act_dim": args.act_dim,
         "batch_size": args.batch_size,
         "recipe_updates_per_s": round(recipe, 1),
-        "recipe_vmap_critics_updates_per_s": round(recipe_vmap, 1),
+        "torchrl_sacloss_updates_per_s": round(torchrl_loss, 1),
+        "torchrl_sacloss_vmap_updates_per_s": round(torchrl_vmap, 1),
         "bare_updates_per_s": round(bare, 1),
         "ratio_to_bare": round(recipe / bare, 3),
     }
     if args.compile:
-        # As the recipe does with compile=true: critics through vmap (see make_sac_loss).
-        compiled_step = recipe_step(vmap=True, compile=True)
+        compiled_step = recipe_step(compile=True)
         t0 = time.perf_counter()
         compiled_step(batch)
         result["compile_seconds"] = round(time.perf_counter() - t0, 1)

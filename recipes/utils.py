@@ -104,7 +104,6 @@ def make_sac(cfg: DictConfig, env, device: torch.device):
         gamma=cfg.sac.gamma,
         polyak=cfg.sac.polyak,
         target_entropy=target_entropy,
-        deactivate_vmap=not cfg.compile,  # the loop path recompiles at every step
     )
     # Fused Adam: one kernel per parameter group instead of a Python loop over tensors.
     fused = {"fused": device.type in ("cpu", "cuda")}

@@ -133,3 +133,63 @@ def test_collector_with_planner_and_schedule():
         ModelRolloutCollector(env, real)
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         ModelRolloutCollector(env, real, policy=policy, horizon=0)
+
+
+def _sac_batch(n: int, obs_dim: int, act_dim: int, high: float) -> TensorDict:
+    g = torch.Generator().manual_seed(3)
+    terminated = torch.rand(n, 1, generator=g) < 0.2
+    return TensorDict(
+        {
+            "observation": torch.randn(n, obs_dim, generator=g),
+            "action": (torch.rand(n, act_dim, generator=g) * 2 - 1) * high,
+            "next": {
+                "observation": torch.randn(n, obs_dim, generator=g),
+                "reward": torch.randn(n, 1, generator=g),
+                "terminated": terminated,
+                "done": terminated.clone(),
+            },
+        },
+        [n],
+    )
+
+
+@pytest.mark.parametrize("high", [1.0, 2.5])
+def test_fused_sac_loss_equals_torchrl_sacloss(high):
+    """Same parameters, same RNG state -> the same losses and gradients as TorchRL's SACLoss."""
+    torch.manual_seed(0)
+    actor, qvalue = make_sac_modules(5, Bounded(-high, high, shape=(3,)), hidden_sizes=(32, 32))
+    fused, _ = make_sac_loss(actor, qvalue, target_entropy=-2.0)
+    reference, _ = make_sac_loss(actor, qvalue, target_entropy=-2.0, fused=False)
+    assert type(reference).__name__ == "SACLoss" and type(fused).__name__ == "FusedSACLoss"
+    with torch.no_grad():
+        reference.log_alpha.fill_(-0.7)  # alpha != 1 so every term is exercised
+        for p in reference.target_qvalue_network_params.values(True, True):
+            p.add_(0.01 * torch.randn_like(p))  # targets differ from the online critics
+    fused.load_state_dict(reference.state_dict())  # checkpoints are interchangeable
+    batch = _sac_batch(64, 5, 3, high)
+
+    def losses_and_grads(loss):
+        torch.manual_seed(1)
+        out = loss(batch.clone())
+        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        params = [
+            *loss.actor_network_params.values(True, True),
+            *loss.qvalue_network_params.values(True, True),
+            loss.log_alpha,
+        ]
+        return out.detach(), torch.autograd.grad(total, params)
+
+    (ref_out, ref_grads), (out, grads) = losses_and_grads(reference), losses_and_grads(fused)
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
+        torch.testing.assert_close(out[key], ref_out[key], rtol=1e-5, atol=1e-5)
+    assert ref_out["loss_alpha"].abs() > 0
+    for g, ref_g in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, ref_g, rtol=1e-4, atol=1e-5)
+
+
+def test_fused_sac_loss_rejects_what_it_does_not_implement():
+    from torchrl_demorl.objectives import FusedSACLoss
+
+    actor, qvalue = make_sac_modules(3, Bounded(-1.0, 1.0, shape=(1,)), hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="loss_function='smooth_l1'.*Use torchrl's SACLoss"):
+        FusedSACLoss(actor_network=actor, qvalue_network=qvalue, loss_function="smooth_l1")

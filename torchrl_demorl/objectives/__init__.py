@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
+from torchrl_demorl.objectives.fused_sac import FusedSACLoss
 from torchrl_demorl.objectives.sac import make_sac_loss, make_sac_modules
 from torchrl_demorl.objectives.value import SoftStateValue
 
-__all__ = ["SoftStateValue", "make_sac_loss", "make_sac_modules"]
+__all__ = ["FusedSACLoss", "SoftStateValue", "make_sac_loss", "make_sac_modules"]

@@ -11,6 +11,8 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from torchrl_demorl.objectives.fused_sac import FusedSACLoss
+
 
 def make_sac_modules(
     observation_dim: int,
@@ -88,8 +90,14 @@ def make_sac_loss(
     target_entropy: float | str = "auto",
     alpha_init: float = 1.0,
     deactivate_vmap: bool = True,
+    fused: bool = True,
 ) -> tuple[SACLoss, SoftUpdate]:
     """TorchRL's ``SACLoss`` (two critics, learned entropy) and its ``SoftUpdate``.
+
+    By default the loss is :class:`FusedSACLoss`: ``SACLoss`` with the same
+    parameters, state and results, its forward written on tensors with both
+    critics batched (1.6x the updates per second on CPU; see its docstring).
+    ``fused=False`` gives TorchRL's ``SACLoss`` itself.
 
     Args:
         actor: the actor of :func:`make_sac_modules`.
@@ -100,10 +108,11 @@ def make_sac_loss(
         polyak: target-network averaging factor (``eps`` of ``SoftUpdate``).
         target_entropy: a number, or ``"auto"`` for ``-|A|``.
         alpha_init: initial entropy coefficient.
-        deactivate_vmap: evaluate the two critics in a loop (default: as fast as ``vmap``
-            eagerly on CPU). Pass ``False`` under ``torch.compile``: the loop path changes
-            tensordict's pytree registry on every call, which makes dynamo recompile each
-            step (measured: ~30x slower than eager).
+        deactivate_vmap: (``fused=False`` only) evaluate the two critics in a loop
+            (as fast as ``vmap`` eagerly on CPU). Pass ``False`` under ``torch.compile``:
+            the loop path changes tensordict's pytree registry on every call, which makes
+            dynamo recompile each step (measured: ~30x slower than eager).
+        fused: use :class:`FusedSACLoss` (default) rather than ``SACLoss``.
 
     Examples:
         >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(16,))
@@ -111,7 +120,7 @@ def make_sac_loss(
         >>> float(loss.target_entropy)
         -1.0
     """
-    loss = SACLoss(
+    loss = (FusedSACLoss if fused else SACLoss)(
         actor_network=actor,
         qvalue_network=qvalue,
         num_qvalue_nets=2,
