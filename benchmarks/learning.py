@@ -24,7 +24,8 @@ recipe's deterministic evaluation, one row per eval point) and writes:
 
 - ``evals.csv``: every eval point (task, variant, seed, env_steps, return);
 - ``<task>.png``: mean and min-max spread over seeds per variant;
-- ``table.md``: per task and variant the mean +- std return at fixed budgets,
+- ``table.md``: per task and variant the mean +- std return at fixed budgets
+  and of each run's mean over its evals (the area under its learning curve),
   the env steps to reach the task's threshold (first eval at or above it, the
   paper's "epochs to reach"; median over seeds, "-" when a seed never does),
   the env steps to reach ``mbpo``'s mean return at the budget (only where
@@ -188,6 +189,11 @@ def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str,
                     statistics.mean(values),
                     statistics.stdev(values) if len(values) > 1 else 0.0,
                 )
+            areas = [statistics.mean(r for _, r in c) for c in seeds.values()]
+            entry["curve_mean"] = (
+                statistics.mean(areas),
+                statistics.stdev(areas) if len(areas) > 1 else 0.0,
+            )
             if threshold is not None:
                 per_seed = [steps_to_reach(c, threshold) for c in seeds.values()]
                 entry["steps_to_threshold"] = median_steps(per_seed)
@@ -228,7 +234,7 @@ def table_markdown(summary: dict) -> str:
             f"mbpo's mean return at the budget {_fmt(ts['mbpo_final'], 1)}; "
             f"best first eval (untrained policy) {_fmt(ts['untrained_return'], 1)})\n"
         )
-        head = ["variant", "seeds", *[f"return @ {b}" for b in budgets]]
+        head = ["variant", "seeds", *[f"return @ {b}" for b in budgets], "mean over evals"]
         head += ["steps to threshold (per seed)", "steps to mbpo's return (per seed)"]
         lines.append("| " + " | ".join(head) + " |")
         lines.append("|" + "---|" * len(head))
@@ -236,6 +242,7 @@ def table_markdown(summary: dict) -> str:
             e = ts[v]
             cells = [v, ",".join(map(str, e["seeds"]))]
             cells += [_fmt(e.get(f"return@{b}")) for b in budgets]
+            cells.append(_fmt(e.get("curve_mean")))
             for metric in ("steps_to_threshold", "steps_to_mbpo_final"):
                 per_seed = e.get(f"{metric}_per_seed")
                 detail = "/".join(_fmt(s) for s in per_seed) if per_seed else ""
