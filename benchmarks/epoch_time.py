@@ -7,13 +7,14 @@ learning steps with the task's own settings (updates per step, start states,
 horizon, model), then reads the recipe's ``time/*`` logs:
 ``env`` (real interaction), ``model`` (world-model fits), ``imagine``
 (planner / policy rollouts on the model) and ``sac`` (gradient updates), so
-that the slowest stage is visible. ``per_epoch`` scales them to the task's
-epoch (``task.epoch_steps``, 1,000 for HalfCheetah): with the default 250
-steps the run holds exactly one model fit and one planner round, a quarter
-of an epoch's (MBPO's model period is 250 steps), so a quarter epoch times
-four is an epoch at the start-state and horizon settings of the first
-learning epoch (2,000 x 5 for HalfCheetah; the full 10,000 x 15 round is
-``benchmarks/planner.py``'s). Extra recipe overrides can follow ``--``.
+that the slowest stage is visible. ``per_epoch`` scales them to one of the
+task's epochs (``task.epoch_steps``, 1,000 real steps for HalfCheetah) from
+what the run did: seconds per SAC update x ``utd_ratio`` x epoch steps,
+seconds per model fit (each followed by one planner round) x fits per epoch
+(``epoch_steps / model_train_every``), env seconds per step x epoch steps.
+The planner's rounds here use the start-state and horizon settings of the
+first learning epoch (2,000 x 5 for HalfCheetah); the full 10,000 x 15 round
+is ``benchmarks/planner.py``'s. Extra recipe overrides can follow ``--``.
 
 Prints the figures last as one JSON line.
 """
@@ -28,6 +29,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+import torch
 from provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,7 +45,6 @@ def main() -> None:
     parser.add_argument("--task", default="halfcheetah")
     parser.add_argument("--presets", nargs="+", default=["demorl", "mopac", "mbpo", "sac"])
     parser.add_argument("--epoch-steps", type=int, default=250)
-    parser.add_argument("--task-epoch-steps", type=int, default=1000, help="to scale to")
     parser.add_argument("--init-steps", type=int, default=1000)
     parser.add_argument("overrides", nargs="*", help="extra recipe overrides")
     args = parser.parse_args()
@@ -66,11 +67,20 @@ def main() -> None:
             scalars = next((run_dir / "logs").glob("*/scalars"))
             split = {s: round(last_value(scalars / "time" / f"{s}.csv"), 2) for s in STAGES}
             split["slowest"] = max(STAGES, key=lambda s: split[s])
-            # env time covers the random steps too; the other stages only the learning steps.
-            steps = {"env": args.init_steps + args.epoch_steps}
+            # Scale by what the run did: updates, model fits (one planner round each), env steps.
+            ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+            task = ckpt["config"]["task"]
+            fits_csv = scalars / "model" / "epochs.csv"
+            fits = len(fits_csv.read_text().strip().splitlines()) if fits_csv.exists() else 0
+            updates, steps = ckpt["progress"]["updates"], ckpt["progress"]["env_steps"]
+            epoch, per_fit = task["epoch_steps"], task["epoch_steps"] / task["model_train_every"]
+            split["counts"] = {"env_steps": steps, "updates": updates, "model_fits": fits}
+            split["ms_per_update"] = round(1000 * split["sac"] / max(updates, 1), 2)
             split["per_epoch"] = {
-                s: round(split[s] * args.task_epoch_steps / steps.get(s, args.epoch_steps), 1)
-                for s in STAGES
+                "env": round(split["env"] / steps * epoch, 1),
+                "model": round(split["model"] / max(fits, 1) * per_fit, 1),
+                "imagine": round(split["imagine"] / max(fits, 1) * per_fit, 1),
+                "sac": round(split["sac"] / max(updates, 1) * task["utd_ratio"] * epoch, 1),
             }
             split["per_epoch"]["total"] = round(sum(split["per_epoch"].values()), 1)
             results[preset] = split

@@ -2,7 +2,9 @@
 
 Why: at SAC's usual sizes (two 256 x 256 critics, batch 256) on CPU, the
 recipe's update through ``SACLoss.forward`` ran at 0.61-0.75 of the same
-algorithm in plain PyTorch (``benchmarks/throughput.py``). The gap is not
+algorithm in plain PyTorch; through this class it runs at 0.93
+(``python benchmarks/throughput.py``, 2 threads: 139 updates/s vs 107 for
+``SACLoss`` and 149 for the bare update). The gap is not
 arithmetic: ``SACLoss`` swaps stacked critic parameters into a module per
 critic per call (``to_module``), builds a ``TanhNormal`` through
 ``ProbabilisticTensorDictModule`` twice, and routes every intermediate

@@ -96,7 +96,7 @@ def make_sac_loss(
 
     By default the loss is :class:`FusedSACLoss`: ``SACLoss`` with the same
     parameters, state and results, its forward written on tensors with both
-    critics batched (1.6x the updates per second on CPU; see its docstring).
+    critics batched (1.31x the updates per second on 2 CPU threads; see its docstring).
     ``fused=False`` gives TorchRL's ``SACLoss`` itself.
 
     Args:
