@@ -310,6 +310,7 @@ def test_policy_shift_dmd_step():
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
         generator=gen(11),
+        never_worse=False,  # the DMD step itself, not the selection
     )
     nominal, x = [], x0
     for _ in range(H):  # closed loop on the known dynamics
@@ -377,13 +378,17 @@ def test_good_policy_and_value_are_improved():
         own[:, -1]["next"].copy()
     )["state_value"][..., 0]
     torch.testing.assert_close(stats["policy_return"], own_score)
-    # plan_return is the score of the returned transitions
-    plan_score = (data["next", "reward"][..., 0] * disc).sum(-1) + 0.99**15 * value(
+    # data_return is the score of the returned transitions: the plan's where it won
+    data_score = (data["next", "reward"][..., 0] * disc).sum(-1) + 0.99**15 * value(
         data[:, -1]["next"].copy()
     )["state_value"][..., 0]
-    torch.testing.assert_close(stats["plan_return"], plan_score)
+    torch.testing.assert_close(stats["data_return"], data_score)
+    used = stats["used_plan"]
+    torch.testing.assert_close(stats["data_return"][used], stats["plan_return"][used])
+    torch.testing.assert_close(stats["data_return"][~used], stats["policy_return"][~used])
+    assert (stats["improvement"] >= 0).all()
     assert stats["improvement"].mean() > 1.0, stats["improvement"]
-    assert (stats["improvement"] > 0).float().mean() > 0.5
+    assert used.float().mean() > 0.5
 
 
 def _pendulum_returns(planner, episodes):
@@ -609,6 +614,7 @@ def test_policy_std_source_and_policy_candidates():
         action_std=2.0,
         utility=CEMEliteUtility(elite_fraction=1.0),
         generator=gen(1),
+        never_worse=False,  # the DMD step itself, not the selection
     )
     data = planner.plan_rollout(start)
     with set_exploration_type(ExplorationType.DETERMINISTIC):

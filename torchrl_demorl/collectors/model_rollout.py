@@ -37,6 +37,18 @@ class ModelRolloutCollector:
     ``total_batches`` of them, endless by default); :attr:`last_stats` holds
     the statistics of the last batch (planner improvement, sizes).
 
+    With a planner, each start state contributes the optimised sequence's
+    rollout only where it scores at least as well on the model as the
+    policy's own rollout from the same state (the planner's ``never_worse``
+    rule, on by default); :attr:`last_stats` then holds ``improvement >= 0``
+    and ``plan_used_fraction``, the share of start states whose plan was kept.
+    With ``true_gain`` (a :class:`~torchrl_demorl.evaluation.SimulatorReplay`
+    of the real task), the first ``true_gain_states`` start states of each
+    batch are replayed in the real simulator, plan and policy, and
+    :attr:`last_stats` adds ``true_gain`` (mean over those states of the plan's
+    true ``H``-step gain over the policy), ``true_data_gain`` (the same for the
+    data kept), ``predicted_gain`` and ``true_gain_sign_agreement``.
+
     Args:
         model_env: the model env (e.g. :class:`~torchrl_demorl.envs.EnsembleModelEnv`).
         real_buffer: ``D_ENV``, sampled for start states.
@@ -47,6 +59,9 @@ class ModelRolloutCollector:
         num_start_states: number or ``[epoch_a, epoch_b, y_a, y_b]``.
         horizon: number or ``[epoch_a, epoch_b, y_a, y_b]``.
         total_batches: stop after this many batches (``None``: endless).
+        true_gain: optional real-simulator replay for the true-gain statistics
+            (needs a planner with a policy).
+        true_gain_states: how many start states of each batch are replayed.
 
     Examples:
         >>> import torch
@@ -76,9 +91,19 @@ class ModelRolloutCollector:
         num_start_states: int | list = 400,
         horizon: int | list = 1,
         total_batches: int | None = None,
+        true_gain=None,
+        true_gain_states: int = 32,
     ) -> None:
         if planner is None and policy is None:
             raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
+        if true_gain is not None and (planner is None or planner.policy is None):
+            raise ValueError("true_gain needs a planner with a policy (the gain is over it)")
+        if isinstance(true_gain_states, bool) or not isinstance(true_gain_states, int):
+            raise ValueError(f"true_gain_states must be an integer >= 1; got {true_gain_states!r}")
+        if true_gain_states < 1:
+            raise ValueError(f"true_gain_states must be an integer >= 1; got {true_gain_states!r}")
+        self.true_gain = true_gain
+        self.true_gain_states = true_gain_states
         if planner is not None and getattr(planner, "env", model_env) is not model_env:
             raise ValueError("the planner must plan on the collector's model_env")
         self.model_env = model_env
@@ -124,8 +149,10 @@ class ModelRolloutCollector:
             rollout, plan_stats = self.planner.plan_rollout(start, return_stats=True)
             valid = rollout.get("valid")
             for key in ("plan_return", "policy_return", "improvement"):
-                if key in plan_stats.keys():
-                    stats[key] = float(plan_stats[key].float().nanmean())
+                stats[key] = float(plan_stats[key].float().nanmean())
+            stats["plan_used_fraction"] = float(plan_stats["used_plan"].float().mean())
+            if self.true_gain is not None:
+                stats.update(self._true_gain(start, plan_stats))
         else:
             with set_exploration_type(ExplorationType.RANDOM):
                 rollout = self.model_env.rollout(
@@ -142,3 +169,18 @@ class ModelRolloutCollector:
         stats["mean_reward"] = float(batch["next", "reward"].mean()) if batch.numel() else 0.0
         self.last_stats = stats
         return batch
+
+    def _true_gain(self, start: TensorDictBase, plan_stats: TensorDictBase) -> dict[str, float]:
+        from torchrl_demorl.evaluation import gain_summary, true_gain_of_round
+
+        k = min(self.true_gain_states, start.shape[0])
+        per_state = true_gain_of_round(
+            self.planner, start["observation"][:k], plan_stats[:k], self.true_gain
+        )
+        summary = gain_summary(per_state)
+        return {
+            "true_gain": summary["mean_true_gain"],
+            "true_data_gain": summary["mean_true_data_gain"],
+            "predicted_gain": summary["mean_predicted_gain"],
+            "true_gain_sign_agreement": summary["sign_agreement"],
+        }

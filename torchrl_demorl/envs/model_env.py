@@ -7,6 +7,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ModelBasedEnvBase
 
+from torchrl_demorl._utils import check_choice
 from torchrl_demorl.models.world_model import WorldModel
 
 
@@ -195,6 +196,80 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             tensordict.batch_size,
             device=self.device,
         )
+
+    # ------------------------------------------------------------------ tensor hot path
+    def draw_members(self, batch_shape: torch.Size | tuple[int, ...]) -> torch.Tensor:
+        """Elite slots for ``batch_shape`` trajectories, as :meth:`reset` draws them.
+
+        Examples:
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
+            >>> ens = ProbabilisticEnsemble(4, 4, num_members=3, num_elites=2, hidden_features=8)
+            >>> env = EnsembleModelEnv(WorldModel(ens, observation_dim=3, action_dim=1),
+            ...     action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+            >>> env.draw_members((2, 3)).shape
+            torch.Size([2, 3])
+        """
+        return self.world_model.draw_members(batch_shape)
+
+    def step_tensors(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        *,
+        member: torch.Tensor | None,
+        scoring: str = "sample",
+        noise: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One model step on plain tensors: ``(next_observation, reward, done)``.
+
+        The planner's hot path: the same prediction as :meth:`step`
+        (``world_model.predict`` with the trajectory's elite slot) without
+        building tensordicts, so that ``H`` steps of ``[B, M]`` candidates cost
+        the model's forward passes and little else. With the world model's own
+        settings (``scoring="sample"``) and the same generator state it returns
+        exactly what :meth:`step` writes under ``"next"``.
+
+        Args:
+            observation: ``[..., obs_dim]``.
+            action: ``[..., act_dim]``.
+            member: elite slot per trajectory ``[...]`` (TS1), or ``None``.
+            scoring: ``"sample"`` (the world model's own propagation and
+                sampling), ``"mean"`` (the member's mean: deterministic given
+                the member) or ``"elite_mean"`` (the mean of every elite's
+                mean, PETS' expectation: deterministic).
+            noise: optional standard-normal noise ``[..., obs_dim + 1]`` for
+                ``"sample"`` (common random numbers across rollouts).
+
+        Returns:
+            next observation ``[..., obs_dim]``, reward ``[..., 1]`` and done
+            ``[..., 1]`` (bool; the model's predicted termination).
+
+        Examples:
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
+            >>> ens = ProbabilisticEnsemble(4, 4, num_members=3, num_elites=2, hidden_features=8)
+            >>> env = EnsembleModelEnv(WorldModel(ens, observation_dim=3, action_dim=1),
+            ...     action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+            >>> obs, act = torch.randn(4, 3), torch.rand(4, 1)
+            >>> nxt, reward, done = env.step_tensors(obs, act, member=env.draw_members((4,)),
+            ...     scoring="mean")
+            >>> nxt.shape, reward.shape, done.dtype
+            (torch.Size([4, 3]), torch.Size([4, 1]), torch.bool)
+        """
+        if scoring == "sample":
+            kwargs = {"noise": noise}
+        elif scoring == "mean":
+            kwargs = {"sample": False}
+        elif scoring == "elite_mean":
+            kwargs = {"propagation": "expectation", "sample": False}
+        else:
+            check_choice("scoring", scoring, ("sample", "mean", "elite_mean"))
+        dtype = self.observation_spec["observation"].dtype
+        next_obs, reward, terminated = self.world_model.predict(
+            observation.to(dtype), action, member_slot=member, **kwargs
+        )
+        return next_obs, reward, terminated
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None and self.world_model.generator is not None:

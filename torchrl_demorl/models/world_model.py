@@ -203,15 +203,23 @@ class WorldModel(TensorDictModuleBase):
             # rather than a mostly empty [E, 1] layout that reads every elite's weights.
             mean, logvar = self.ensemble(x.unsqueeze(1), members=self.ensemble.elites[slot])
             return mean.squeeze(1), logvar.squeeze(1)
+        counts = torch.bincount(slot, minlength=num_elites)
+        members = self.ensemble.elites
+        if bool((counts == 0).any()):
+            # Some elites serve no input (e.g. a planner scoring all candidates of a start
+            # state on that state's elite): lay out the used ones only, not empty slices.
+            used = counts.nonzero().squeeze(-1)
+            remap = torch.full_like(counts, -1)
+            remap[used] = torch.arange(used.numel(), device=x.device)
+            slot, counts, members = remap[slot], counts[used], members[used]
         order = torch.argsort(slot, stable=True)
         sorted_slot = slot[order]
-        counts = torch.bincount(slot, minlength=num_elites)
         starts = counts.cumsum(0) - counts
         column = torch.arange(n, device=x.device) - starts[sorted_slot]
         width = int(counts.max())
-        layout = x.new_zeros(num_elites, width, x.shape[-1])
+        layout = x.new_zeros(members.numel(), width, x.shape[-1])
         layout[sorted_slot, column] = x[order]
-        mean, logvar = self.ensemble(layout, members=self.ensemble.elites)
+        mean, logvar = self.ensemble(layout, members=members)
         out_mean = torch.empty(n, mean.shape[-1], device=x.device, dtype=mean.dtype)
         out_logvar = torch.empty_like(out_mean)
         out_mean[order] = mean[sorted_slot, column]
@@ -219,7 +227,14 @@ class WorldModel(TensorDictModuleBase):
         return out_mean, out_logvar
 
     def predict(
-        self, observation: Tensor, action: Tensor, *, member_slot: Tensor | None = None
+        self,
+        observation: Tensor,
+        action: Tensor,
+        *,
+        member_slot: Tensor | None = None,
+        propagation: str | None = None,
+        sample: bool | None = None,
+        noise: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Next observation, reward ``[..., 1]`` and terminated ``[..., 1]``.
 
@@ -228,28 +243,50 @@ class WorldModel(TensorDictModuleBase):
             action: ``[..., action_dim]`` with the same leading shape.
             member_slot: elite slot per trajectory (``propagation="ts1"``);
                 drawn when ``None``.
+            propagation: overrides the module's propagation for this call.
+            sample: overrides the module's ``sample`` for this call (``False``:
+                the member's mean, a deterministic estimate).
+            noise: standard-normal noise ``[..., observation_dim + 1]`` to use
+                instead of drawing it (common random numbers across calls).
+
+        Examples:
+            >>> ens = ProbabilisticEnsemble(4, 4, num_members=3, num_elites=2, hidden_features=8)
+            >>> wm = WorldModel(ens, observation_dim=3, action_dim=1)
+            >>> obs, act = torch.randn(5, 3), torch.randn(5, 1)
+            >>> slot = torch.zeros(5, dtype=torch.long)
+            >>> a = wm.predict(obs, act, member_slot=slot, sample=False)[0]
+            >>> b = wm.predict(obs, act, member_slot=slot, noise=torch.zeros(5, 4))[0]
+            >>> torch.equal(a, b)
+            True
         """
         self._check_inputs(observation, action)
+        propagation = self.propagation if propagation is None else propagation
+        if propagation not in PROPAGATIONS:
+            check_choice("propagation", propagation, PROPAGATIONS)
+        sample = self.sample if sample is None else sample
         batch_shape = observation.shape[:-1]
         dtype = self.input_normalizer.mean.dtype
         observation, action = observation.to(dtype), action.to(dtype)
         x = torch.cat([observation, action], -1).reshape(-1, self.observation_dim + self.action_dim)
         x = self.input_normalizer.normalize(x)
-        if self.propagation == "ts1":
+        if propagation == "ts1":
             if member_slot is None:
                 member_slot = self.draw_members(batch_shape)
             mean, logvar = self._ts1_forward(x, member_slot.reshape(-1))
-        elif self.propagation == "member":
+        elif propagation == "member":
             members = torch.tensor([self.member], device=x.device)
             mean, logvar = self.ensemble(x, members=members)
             mean, logvar = mean[0], logvar[0]
         else:  # expectation
             mean, _ = self.ensemble(x, members=self.ensemble.elites)
             mean, logvar = mean.mean(0), None
-        if self.sample and logvar is not None:
-            noise = torch.randn(
-                mean.shape, device=mean.device, dtype=mean.dtype, generator=self.generator
-            )
+        if sample and logvar is not None:
+            if noise is None:
+                noise = torch.randn(
+                    mean.shape, device=mean.device, dtype=mean.dtype, generator=self.generator
+                )
+            else:
+                noise = noise.reshape(mean.shape).to(mean)
             mean = mean + noise * torch.exp(0.5 * logvar)
         target = self.target_normalizer.denormalize(mean).reshape(*batch_shape, -1)
         next_observation = observation + target[..., :-1]

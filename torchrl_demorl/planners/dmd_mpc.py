@@ -18,20 +18,17 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules.planners.common import (
-    MPCPlannerBase,
-    _mask_post_done_reward,
-    _planning_done_keys,
-)
+from torchrl.modules.planners.common import MPCPlannerBase, _planning_done_keys
 
 from torchrl_demorl._utils import check_choice, valid_until_done
+from torchrl_demorl.planners.shifts import DMDShift, PreviousMeanShift, make_shift
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
 
 __all__ = ["DMDMPCPlanner"]
 
-_SHIFTS = ("policy", "previous", "zero")
 _STD_SOURCES = ("fixed", "policy")
-_PREVIOUS_FILLS = ("repeat", "zero")
+_EXECUTIONS = ("open_loop", "feedback")
+_SCORINGS = ("sample", "mean", "elite_mean")
 
 
 class DMDMPCPlanner(MPCPlannerBase):
@@ -188,7 +185,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         value: TensorDictModuleBase | None = None,
         num_candidates: int = 100,
         utility: DMDUtility | None = None,
-        shift: str = "policy",
+        shift: str | DMDShift = "policy",
         action_std: float | torch.Tensor | None = None,
         std_source: str = "fixed",
         optim_steps: int = 1,
@@ -197,13 +194,19 @@ class DMDMPCPlanner(MPCPlannerBase):
         covariance_step: float = 0.0,
         previous_fill: str = "repeat",
         sample_shift: bool = False,
+        scoring: str | None = None,
+        execution: str = "open_loop",
+        never_worse: bool = True,
+        tensor_path: bool | None = None,
+        check_finite: bool = True,
         max_batch_elements: int | None = None,
         generator: torch.Generator | None = None,
         device: torch.device | str | None = None,
     ) -> None:
-        check_choice("shift", shift, _SHIFTS)
         check_choice("std_source", std_source, _STD_SOURCES)
-        check_choice("previous_fill", previous_fill, _PREVIOUS_FILLS)
+        check_choice("execution", execution, _EXECUTIONS)
+        shift_name = repr(shift)
+        shift = make_shift(shift, previous_fill=previous_fill)
         _check_int("horizon", horizon, 1)
         _check_int("num_candidates", num_candidates, 1)
         _check_int("optim_steps", optim_steps, 1)
@@ -223,17 +226,42 @@ class DMDMPCPlanner(MPCPlannerBase):
             needs = [
                 why
                 for why, bad in (
-                    ("shift='policy'", shift == "policy"),
+                    (f"shift={shift_name}", shift.uses_policy),
                     ("std_source='policy'", std_source == "policy"),
                     ("num_policy_candidates > 0", num_policy_candidates > 0),
+                    ("execution='feedback'", execution == "feedback"),
                 )
                 if bad
             ]
             if needs:
                 raise ValueError(
                     f"{' and '.join(needs)} needs a policy; pass policy= or use "
-                    "shift='previous' or 'zero', std_source='fixed', num_policy_candidates=0"
+                    "shift='previous' or 'zero', std_source='fixed', num_policy_candidates=0, "
+                    "execution='open_loop'"
                 )
+        if execution == "feedback":
+            if not shift.uses_policy or sample_shift or num_policy_candidates:
+                raise ValueError(
+                    "execution='feedback' plans offsets around the policy's mean: it needs "
+                    "shift='policy', sample_shift=False and num_policy_candidates=0"
+                )
+        supports_tensors = callable(getattr(env, "step_tensors", None))
+        if tensor_path is None:
+            tensor_path = supports_tensors
+        if tensor_path and not supports_tensors:
+            raise ValueError(
+                f"tensor_path=True needs a model env with step_tensors (EnsembleModelEnv); "
+                f"{type(env).__name__} has none"
+            )
+        if scoring is None:
+            scoring = "mean" if tensor_path else "sample"
+        check_choice("scoring", scoring, _SCORINGS)
+        if scoring != "sample" and not tensor_path:
+            raise ValueError(
+                f"scoring={scoring!r} needs the tensor path of a model env with step_tensors "
+                f"(EnsembleModelEnv); {type(env).__name__} is stepped through env.step: use "
+                "scoring='sample'"
+            )
         if utility is None:
             utility = CEMEliteUtility(elite_fraction=0.1)
         if not callable(utility):
@@ -253,10 +281,21 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.optim_steps = int(optim_steps)
         self.gamma = float(gamma)
         self.covariance_step = float(covariance_step)
-        self.previous_fill = previous_fill
         self.sample_shift = bool(sample_shift)
+        self.execution = execution
+        self.never_worse = bool(never_worse)
+        self.check_finite = bool(check_finite)
+        self._tensor_path = bool(tensor_path)
+        self._candidate_scoring = scoring
         self.max_batch_elements = max_batch_elements
         self.generator = generator
+        obs_keys = list(env.observation_spec.keys(True, True))
+        if self._tensor_path and obs_keys != ["observation"]:
+            raise ValueError(
+                f"the tensor path reads one 'observation' key; the env has {obs_keys}: "
+                "pass tensor_path=False"
+            )
+        self._obs_keys = obs_keys
 
         spec = self.action_spec
         low, high = getattr(spec, "low", None), getattr(spec, "high", None)
@@ -278,9 +317,17 @@ class DMDMPCPlanner(MPCPlannerBase):
             raise ValueError("action_std must be > 0")
         self.register_buffer("action_std", action_std)
         self._done_keys = _planning_done_keys(env)
-        self._prev_mean: torch.Tensor | None = None
-        self._prev_batch_size: torch.Size | None = None
         self.to(env.device if device is None else device)
+
+    @property
+    def scoring(self) -> str:
+        """How candidates are scored: ``"sample"``, ``"mean"`` or ``"elite_mean"``."""
+        return self._candidate_scoring
+
+    @property
+    def _prev_mean(self) -> torch.Tensor | None:
+        """The previous round's mean kept by a :class:`PreviousMeanShift` (``None`` otherwise)."""
+        return getattr(self.shift, "mean", None)
 
     # ------------------------------------------------------------------ keys / state
     @property
@@ -337,18 +384,19 @@ class DMDMPCPlanner(MPCPlannerBase):
             if value is None:
                 value = getattr(self.default_keys(), key)
             setattr(self.tensor_keys, key, value)
+            if key == "is_init" and isinstance(self.shift, PreviousMeanShift):
+                self.shift.is_init_key = value
         self.out_keys = [self.tensor_keys.action]
 
     def reset(self) -> None:
-        """Forget the previous round's mean (``shift="previous"``), e.g. at an episode start.
+        """Forget the shift's state (``shift="previous"``'s mean), e.g. at an episode start.
 
         Examples:
             >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
             >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0, shift="previous")
             >>> planner.reset()
         """
-        self._prev_mean = None
-        self._prev_batch_size = None
+        self.shift.reset()
 
     # ------------------------------------------------------------------ public API
     def planning(self, td: TensorDictBase) -> torch.Tensor:
@@ -363,8 +411,7 @@ class DMDMPCPlanner(MPCPlannerBase):
             >>> planner.planning(TensorDict({"observation": torch.tensor([1.0, 0.0, 0.0])})).shape
             torch.Size([1])
         """
-        mean = self._plan(td, rollout=False)["mean"]
-        return mean.select(-1 - self.action_spec.ndim, 0)
+        return self._plan(td, rollout=False)["first"]
 
     def plan_rollout(
         self, td: TensorDictBase, *, return_stats: bool = False
@@ -409,106 +456,301 @@ class DMDMPCPlanner(MPCPlannerBase):
             return out["rollout"], out["stats"]
         return out["rollout"]
 
+    def plan_controller(self, stats: TensorDictBase):
+        """The round's plans as an action rule ``(observation [N, O], h) -> action [N, A]``.
+
+        How the planner executes its optimised sequence ``mu`` (and so how its
+        ``D_MPC`` data was made): ``execution="open_loop"`` plays ``mu_h``
+        whatever the state; ``"feedback"`` plays ``clip(pi(x_h) + mu_h - mu~_h)``,
+        the plan's offsets around the policy's mean at the state reached. Used
+        to replay the plans in a real simulator
+        (:func:`~torchrl_demorl.evaluation.true_gain_of_round`).
+
+        Args:
+            stats: the round's statistics from ``plan_rollout(..., return_stats=True)``,
+                flattened to ``[N]``.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+            >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0, shift="zero")
+            >>> _, stats = planner.plan_rollout(TensorDict({"observation": torch.randn(2, 3)}, [2]),
+            ...     return_stats=True)
+            >>> act = planner.plan_controller(stats)
+            >>> torch.equal(act(torch.zeros(2, 3), 1), stats["plan_actions"][:, 1])
+            True
+        """
+        mean = stats.get("plan_actions")
+        t_dim = -1 - self.action_spec.ndim
+        if self.execution == "open_loop":
+            return lambda obs, h: mean.select(t_dim, h)
+        offset = mean - stats.get("prior_actions")
+        feedback = self._feedback_actions(offset)
+        return lambda obs, h: feedback(obs.to(offset.device), h)
+
+    def policy_controller(self):
+        """The policy as an action rule ``(observation [N, O], h) -> action [N, A]``.
+
+        Its mean (or a sample with ``sample_shift=True``, as in the shift),
+        projected on the action bounds: the baseline that the planner's data
+        must beat.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict.nn import TensorDictModule
+            >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+            >>> policy = TensorDictModule(lambda o: 5 * o[..., :1], ["observation"], ["action"])
+            >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=policy, horizon=3,
+            ...     alpha=0.5)
+            >>> planner.policy_controller()(torch.ones(2, 3), 0).tolist()  # clipped to [-2, 2]
+            [[2.0], [2.0]]
+        """
+        if self.policy is None:
+            raise ValueError("policy_controller needs a planner with a policy")
+        exploration = ExplorationType.RANDOM if self.sample_shift else ExplorationType.DETERMINISTIC
+        return lambda obs, h: self._policy_action(obs, exploration)[0]
+
     # ------------------------------------------------------------------ internals
+    @property
+    def uses_tensor_path(self) -> bool:
+        """Whether rounds step the model on tensors (:meth:`EnsembleModelEnv.step_tensors`).
+
+        True for a model env that has ``step_tensors`` (unless ``tensor_path=False``);
+        any other ``ModelBasedEnvBase`` is stepped through ``env.step``.
+        """
+        return self._tensor_path
+
     @torch.no_grad()
     def _plan(self, td: TensorDictBase, *, rollout: bool) -> dict:
         batch_size = td.batch_size
-        obs_keys = list(self.env.observation_spec.keys(True, True))
-        start = td.select(*obs_keys).reshape(-1).to(self.env.device).clone()
-        n = start.shape[0]
+        start_td = td.select(*self._obs_keys).reshape(-1).to(self.env.device).clone()
+        n = start_td.shape[0]
         act_shape = self.action_spec.shape
         horizon = self.horizon
-        need_nominal = self.policy is not None and (
-            self.shift == "policy" or self.std_source == "policy" or rollout
+        if self.check_finite:
+            _check_finite_inputs(start_td)
+        zeros = self._project(
+            torch.zeros(n, horizon, *act_shape, device=self._low.device, dtype=self._low.dtype)
         )
-
-        # one reset per start state, shared by the nominal and the final rollout
-        td0 = self.env.reset(start.clone()) if (need_nominal or rollout) else None
-        nominal = nominal_scale = None
+        has_policy = self.policy is not None
+        need_nominal = has_policy and (
+            self.shift.uses_policy
+            or self.std_source == "policy"
+            or self.execution == "feedback"
+            or rollout
+        )
+        # one start (reset / member draw / noise) per start state, shared by the policy's
+        # nominal rollout and the final rollout of the plan: both meet the same model
+        start = self._start(start_td) if (need_nominal or rollout) else None
+        nominal = None
         if need_nominal:
-            nominal, nominal_scale = self._unroll_policy(td0)
+            nominal = self._rollout_policy(start)
 
-        # --- shift: the prior mean mu~
-        if self.shift == "policy":
-            mean = nominal.get(self.tensor_keys.action)
-        elif self.shift == "previous":
-            mean = self._previous_mean(td, batch_size, n)
-        else:
-            mean = self._project(
-                torch.zeros(n, horizon, *act_shape, device=self._low.device, dtype=self._low.dtype)
-            )
-
+        # 1. shift: the prior mean mu~
+        prior = self.shift.prior(
+            td,
+            policy_actions=None if nominal is None else nominal.action,
+            zeros=zeros,
+        )
         std = self.action_std.expand(horizon, *act_shape).expand(n, horizon, *act_shape)
         if self.std_source == "policy":
-            if nominal_scale is None:
+            if nominal.scale is None:
                 raise ValueError(
                     f"std_source='policy' needs the policy to write "
                     f"{self.tensor_keys.scale!r} (e.g. a ProbabilisticActor's 'scale')"
                 )
-            std = std * nominal_scale
+            std = std * nominal.scale
 
-        skip = self.alpha == 0.0 and self.shift == "policy"
-        if not skip:
-            mean = self._optimise(start, mean, std)
-
-        if self.shift == "previous":
-            self._prev_mean = mean
-            self._prev_batch_size = batch_size
-
-        out_device = td.device if td.device is not None else self.env.device
-        out = {"mean": mean.reshape(*batch_size, horizon, *act_shape).to(out_device)}
-        if rollout:
-            if skip:
-                traj = nominal  # the policy's own closed-loop rollout (MBPO)
-            else:
-                traj = self._unroll(td0, lambda _, h: mean[:, h])
-            plan_return = self._score(traj)
-            if skip:
-                policy_return = plan_return
-            elif nominal is not None:
-                policy_return = self._score(nominal)
-            else:
-                policy_return = torch.full_like(plan_return, math.nan)
-            traj.set(self.tensor_keys.valid, self._valid_mask(traj))
-            stats = TensorDict(
-                {
-                    "plan_return": plan_return,
-                    "policy_return": policy_return,
-                    "improvement": plan_return - policy_return,
-                },
-                batch_size=[n],
+        # 2-4. sample, score, DMD step (skipped for alpha = 0 with the policy shift: MBPO)
+        skip = self.alpha == 0.0 and self.shift.uses_policy
+        mean = prior if skip else self._optimise(start_td, start, prior, std)
+        self.shift.observe(mean, batch_size)
+        if self.check_finite and not bool(torch.isfinite(mean).all()):
+            raise FloatingPointError(
+                "DMDMPCPlanner produced a non-finite action sequence (NaN/inf in the model, "
+                "the policy or the value?)"
             )
-            out["rollout"] = traj.reshape(*batch_size, horizon).to(out_device)
-            out["stats"] = stats.reshape(batch_size).to(out_device)
+        out_device = td.device if td.device is not None else self.env.device
+        # feedback: u_0 = pi(x_0) + (mu_0 - mu~_0) = mu_0 at the (real) start state itself
+        first = self._project(mean[:, 0])
+        out = {
+            "mean": mean.reshape(*batch_size, horizon, *act_shape).to(out_device),
+            "first": first.reshape(*batch_size, *act_shape).to(out_device),
+        }
+        if not rollout:
+            return out
+
+        # 5. roll the optimised sequence out (open loop, or around the policy) for D_MPC
+        if skip:
+            plan = nominal  # the policy's own closed-loop rollout (MBPO)
+        elif self.execution == "feedback":
+            offset = mean - prior
+            plan = self._rollout(start, self._feedback_actions(offset))
+        else:
+            plan = self._rollout(start, lambda _, h: mean[:, h])
+        plan_return, plan_reward_return = self._score(plan)
+        if nominal is not None:
+            policy_return, policy_reward_return = (
+                (plan_return, plan_reward_return) if skip else self._score(nominal)
+            )
+        else:
+            policy_return = policy_reward_return = torch.full_like(plan_return, math.nan)
+        # never worse than the policy on the model: keep its rollout where the plan loses
+        if skip or nominal is None:
+            use_plan = torch.full_like(plan_return, not skip, dtype=torch.bool)
+        elif self.never_worse:
+            use_plan = plan_return >= policy_return
+        else:
+            use_plan = torch.ones_like(plan_return, dtype=torch.bool)
+        data = self._select(use_plan, plan, nominal) if nominal is not None else plan
+        data_return = torch.where(use_plan, plan_return, policy_return)
+        data_td = self._to_tensordict(data)
+        data_td.set(self.tensor_keys.valid, valid_until_done(data.done))
+        stats = TensorDict(
+            {
+                "plan_return": plan_return,
+                "policy_return": policy_return,
+                "data_return": data_return,
+                "improvement": data_return - policy_return,
+                "plan_reward_return": plan_reward_return,
+                "policy_reward_return": policy_reward_return,
+                "used_plan": use_plan,
+                "plan_actions": mean,
+                "prior_actions": prior,
+            },
+            batch_size=[n],
+        )
+        out["rollout"] = data_td.reshape(*batch_size, horizon).to(out_device)
+        out["stats"] = stats.reshape(batch_size).to(out_device)
         return out
 
-    def _previous_mean(self, td: TensorDictBase, batch_size: torch.Size, n: int) -> torch.Tensor:
-        act_shape = self.action_spec.shape
-        zeros = self._project(
-            torch.zeros(n, self.horizon, *act_shape, device=self._low.device, dtype=self._low.dtype)
-        )
-        prev = self._prev_mean
-        if prev is None or self._prev_batch_size != batch_size:
-            return zeros
-        tail = prev[:, -1:] if self.previous_fill == "repeat" else zeros[:, -1:]
-        shifted = torch.cat([prev[:, 1:], tail], dim=1)
-        is_init = td.get(self.tensor_keys.is_init, None)
-        if is_init is not None:
-            is_init = is_init.reshape(n, -1).any(-1).to(shifted.device)
-            shifted = torch.where(is_init.view(n, *([1] * (shifted.ndim - 1))), zeros, shifted)
-        return shifted
+    # -- starts and rollouts --------------------------------------------------------
+    def _start(self, start_td: TensorDictBase):
+        """Per-start-state model state shared by the nominal and the final rollout."""
+        if not self._tensor_path:
+            return self.env.reset(start_td.clone())
+        obs = start_td.get("observation")
+        obs = obs.to(self.env.observation_spec["observation"].dtype)
+        n = obs.shape[0]
+        member = self.env.draw_members((n,))
+        noise = None
+        if getattr(self.env.world_model, "sample", False):
+            # common random numbers: the plan and the policy rollouts see the same noise,
+            # so "never worse" compares the two sequences, not two noise draws
+            noise = torch.randn(
+                (n, self.horizon, self.env.world_model.observation_dim + 1),
+                generator=self.env.world_model.generator,
+                device=obs.device,
+                dtype=obs.dtype,
+            )
+        return _TensorStart(obs, member, noise)
 
+    def _rollout(self, start, action_fn, *, scoring: str = "sample") -> _Trajectory:
+        """``H`` model steps from ``start`` (batch ``[*b]``) with ``action_fn(state, h)``."""
+        if isinstance(start, _TensorStart):
+            return self._rollout_tensors(start, action_fn, scoring)
+        return self._rollout_env(start, action_fn)
+
+    def _rollout_tensors(self, start: _TensorStart, action_fn, scoring: str) -> _Trajectory:
+        obs_t, act_t, rew_t, next_t, done_t = [], [], [], [], []
+        x = start.observation
+        for h in range(self.horizon):
+            a = action_fn(x, h)
+            noise = None if start.noise is None else start.noise[..., h, :]
+            x_next, r, d = self.env.step_tensors(
+                x, a, member=start.member, scoring=scoring, noise=noise
+            )
+            obs_t.append(x)
+            act_t.append(a)
+            rew_t.append(r)
+            next_t.append(x_next)
+            done_t.append(d)
+            x = x_next
+        dim = start.observation.ndim - 1
+        done = torch.stack(done_t, dim)
+        return _Trajectory(
+            observation=torch.stack(obs_t, dim),
+            action=torch.stack(act_t, dim),
+            reward=torch.stack(rew_t, dim),
+            next_observation=torch.stack(next_t, dim),
+            terminated=done,
+            done=done.reshape(*done.shape[: dim + 1], -1).any(-1),
+            member=start.member,
+        )
+
+    def _rollout_env(self, td: TensorDictBase, action_fn) -> _Trajectory:
+        steps = []
+        for h in range(self.horizon):
+            td = td.copy()  # shallow: never write into the caller's tensordict
+            td.set(self.tensor_keys.action, action_fn(td, h))
+            td = self.env.step(td)
+            steps.append(td)
+            if h + 1 < self.horizon:
+                td = self.env.step_mdp(td)
+        traj = torch.stack(steps, dim=td.batch_dims)
+        done = torch.zeros(traj.batch_size, dtype=torch.bool, device=traj.device)
+        for key in self._done_keys:
+            done = done | traj.get(key).reshape(*traj.batch_size, -1).any(-1)
+        return _Trajectory(
+            action=traj.get(self.tensor_keys.action),
+            reward=traj.get(("next", self.tensor_keys.reward)),
+            done=done,
+            td=traj,
+        )
+
+    def _policy_action(self, state, exploration: ExplorationType) -> tuple[torch.Tensor, ...]:
+        """The policy's (projected) action and its ``scale`` (or ``None``) at ``state``."""
+        if isinstance(state, torch.Tensor):
+            state = TensorDict({"observation": state}, state.shape[:-1])
+        else:
+            state = state.copy()
+        with set_exploration_type(exploration):
+            out = self.policy(state)
+        return self._project(out.get(self.tensor_keys.action)), out.get(
+            self.tensor_keys.scale, None
+        )
+
+    def _rollout_policy(self, start) -> _Trajectory:
+        """The policy's closed-loop rollout (mean, or sampled with ``sample_shift``)."""
+        scales: list[torch.Tensor] = []
+        exploration = ExplorationType.RANDOM if self.sample_shift else ExplorationType.DETERMINISTIC
+
+        def act(state, h):
+            action, scale = self._policy_action(state, exploration)
+            if scale is not None:
+                scales.append(scale)
+            return action
+
+        traj = self._rollout(start, act)
+        if len(scales) == self.horizon:
+            traj.scale = torch.stack(scales, -1 - self.action_spec.ndim)
+        return traj
+
+    def _feedback_actions(self, offset: torch.Tensor):
+        """``u_h = clip(pi(x_h) + offset_h)``: the plan executed around the policy."""
+        t_dim = -1 - self.action_spec.ndim
+
+        def act(state, h):
+            action, _ = self._policy_action(state, ExplorationType.DETERMINISTIC)
+            return self._project(action + offset.select(t_dim, h))
+
+        return act
+
+    # -- optimisation -----------------------------------------------------------------
     def _optimise(
-        self, start: TensorDictBase, mean: torch.Tensor, std: torch.Tensor
+        self, start_td: TensorDictBase, start, mean: torch.Tensor, std: torch.Tensor
     ) -> torch.Tensor:
-        n = start.shape[0]
+        n = start_td.shape[0]
         m, m_pol = self.num_candidates, self.num_policy_candidates
         m_open = m - m_pol
         act_shape = self.action_spec.shape
-        # [n, 1, 1...]-style views to broadcast a per-candidate weight over [H, *action_shape]
-        w_view = (n, m) + (1,) * (1 + len(act_shape))
+        # [n, M, 1, 1...]-style view to broadcast a per-candidate weight over [H, *action_shape]
+        w_view = (m,) + (1,) * (1 + len(act_shape))
         chunk = n if self.max_batch_elements is None else max(1, self.max_batch_elements // m)
         var = std.pow(2)
+        prior = mean
+        feedback = self.execution == "feedback"
         for _ in range(self.optim_steps):
             noise = torch.randn(
                 (n, m_open, self.horizon, *act_shape),
@@ -516,28 +758,57 @@ class DMDMPCPlanner(MPCPlannerBase):
                 device=mean.device,
                 dtype=mean.dtype,
             )
-            # reset the whole [n, M] candidate batch at once, before chunking, so
-            # that random per-trajectory state drawn by reset does not depend on it
-            cand0 = self.env.reset(start.unsqueeze(-1).expand(n, m).clone())
+            # draw per-candidate model state for the whole [n, M] batch before chunking, so
+            # that random per-trajectory state (e.g. an ensemble member) does not depend on it
+            candidates = self._candidate_start(start_td, start, n, m)
             std = var.sqrt()
             new_mean, new_var = torch.empty_like(mean), torch.empty_like(var)
             for lo in range(0, n, chunk):
                 sl = slice(lo, min(n, lo + chunk))
-                actions = self._project(mean[sl, None] + std[sl, None] * noise[sl])
-                traj = self._unroll(cand0[sl], self._candidate_actions(actions))
-                weights = self.utility(self._score(traj))  # [n_chunk, M]
-                executed = traj.get(self.tensor_keys.action)  # [n_chunk, M, H, *A]
-                weights = weights.reshape(-1, *w_view[1:])
-                g = (weights * executed).sum(1)
+                sampled = mean[sl, None] + std[sl, None] * noise[sl]
+                if feedback:
+                    offset = sampled - prior[sl, None]
+                    action_fn = self._feedback_actions(offset)
+                else:
+                    sampled = self._project(sampled)
+                    action_fn = self._candidate_actions(sampled)
+                traj = self._rollout(candidates[sl], action_fn, scoring=self._candidate_scoring)
+                weights = self.utility(self._score(traj)[0])  # [n_chunk, M]
+                weights = weights.reshape(-1, *w_view)
+                # feedback: average the sampled sequences (the parameters around the policy);
+                # open loop: the executed (projected, or policy-candidate) actions
+                params = sampled if feedback else traj.action
+                g = (weights * params).sum(1)
                 new_mean[sl] = (1 - self.alpha) * mean[sl] + self.alpha * g
                 if self.covariance_step > 0:
-                    spread = (weights * (executed - g.unsqueeze(1)).pow(2)).sum(1)
+                    spread = (weights * (params - g.unsqueeze(1)).pow(2)).sum(1)
                     beta = self.covariance_step
                     new_var[sl] = (1 - beta) * var[sl] + beta * spread
                 else:
                     new_var[sl] = var[sl]
             mean, var = new_mean, new_var
         return mean
+
+    def _candidate_start(self, start_td: TensorDictBase, start, n: int, m: int):
+        """Start of the ``[n, M]`` candidate rollouts (sliceable along the start states)."""
+        if not self._tensor_path:
+            return self.env.reset(start_td.unsqueeze(-1).expand(n, m).clone())
+        if start is None:
+            obs = start_td.get("observation").to(self.env.observation_spec["observation"].dtype)
+            member0 = None
+        else:
+            obs, member0 = start.observation, start.member
+        obs = obs.unsqueeze(1).expand(n, m, obs.shape[-1])
+        scoring = self._candidate_scoring
+        if scoring == "sample":  # each candidate its own random elite (TS1)
+            member = self.env.draw_members((n, m))
+        elif scoring == "mean":  # every candidate of a start state on that state's elite
+            if member0 is None:
+                member0 = self.env.draw_members((n,))
+            member = member0.unsqueeze(1).expand(n, m)
+        else:  # elite_mean: no member
+            member = None
+        return _TensorStart(obs, member, None)
 
     def _candidate_actions(self, open_loop: torch.Tensor):
         """Per-step action function of the candidate batch: open loop, then policy candidates."""
@@ -547,83 +818,134 @@ class DMDMPCPlanner(MPCPlannerBase):
         if m_pol == 0:
             return lambda _, h: open_loop.select(t_dim, h)
 
-        def act(td: TensorDictBase, h: int) -> torch.Tensor:
-            with set_exploration_type(ExplorationType.RANDOM):
-                pol = self._project(self.policy(td[:, m_open:].copy()).get(self.tensor_keys.action))
+        def act(state, h):
+            pol, _ = self._policy_action(state[:, m_open:], ExplorationType.RANDOM)
             if m_open == 0:
                 return pol
             return torch.cat([open_loop.select(t_dim, h), pol], dim=1)
 
         return act
 
-    def _unroll_policy(self, td0: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor | None]:
-        """Closed-loop policy rollout (mean, or sampled with ``sample_shift``) and its scale."""
-        scales: list[torch.Tensor] = []
+    # -- scores and outputs -------------------------------------------------------------
+    def _score(self, traj: _Trajectory) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``.
 
-        exploration = ExplorationType.RANDOM if self.sample_shift else ExplorationType.DETERMINISTIC
-
-        def act(td: TensorDictBase, h: int) -> torch.Tensor:
-            with set_exploration_type(exploration):
-                out = self.policy(td.copy())
-            scale = out.get(self.tensor_keys.scale, None)
-            if scale is not None:
-                scales.append(scale)
-            return self._project(out.get(self.tensor_keys.action))
-
-        traj = self._unroll(td0, act)
-        scale = torch.stack(scales, 1) if len(scales) == self.horizon else None
-        return traj, scale
-
-    def _unroll(self, td: TensorDictBase, action_fn) -> TensorDictBase:
-        """``H`` model steps from the reset ``td`` (batch ``[*b]``) -> transitions ``[*b, H]``."""
-        steps = []
-        for h in range(self.horizon):
-            td = td.copy()  # shallow: never write into the caller's tensordict
-            td.set(self.tensor_keys.action, action_fn(td, h))
-            td = self.env.step(td)
-            steps.append(td)
-            if h + 1 < self.horizon:
-                td = self.env.step_mdp(td)
-        return torch.stack(steps, dim=td.batch_dims)
-
-    def _score(self, traj: TensorDictBase) -> torch.Tensor:
-        """``sum_h gamma^h r_h (post-done masked) + gamma^H V(x_H) (if not done)``, ``[*b]``."""
-        time_dim = traj.batch_dims - 1
-        reward = _mask_post_done_reward(
-            traj,
-            reward_key=("next", self.tensor_keys.reward),
-            done_key=self._done_keys,
-            time_dim=time_dim,
-        )
+        Rewards after the first done are masked (TorchRL's planners do the same)
+        and the terminal value is dropped for trajectories that are done.
+        """
+        lead = traj.done.shape[:-1]
+        valid = valid_until_done(traj.done)
+        reward = traj.reward.reshape(*traj.done.shape, -1).sum(-1)
         disc = self.gamma ** torch.arange(self.horizon, device=reward.device, dtype=torch.float64)
-        disc = disc.to(reward.dtype).view(self.horizon, *([1] * (reward.ndim - time_dim - 1)))
-        ret = (reward * disc).sum(time_dim)
-        ret = ret.reshape(*traj.batch_size[:-1], -1).sum(-1)
-        if self.value is not None:
-            last = traj[..., -1].get("next").copy()
-            v = self.value(last).get(self.tensor_keys.state_value)
-            v = v.reshape(*traj.batch_size[:-1], -1).sum(-1)
-            done = self._any_done(traj)
-            ret = ret + torch.where(done, torch.zeros_like(v), self.gamma**self.horizon * v)
-        return ret
+        ret = (reward * valid * disc.to(reward.dtype)).sum(-1)
+        if self.value is None:
+            return ret, ret
+        if traj.td is not None:
+            last = traj.td[..., -1].get("next").copy()
+        else:
+            last = TensorDict({"observation": traj.next_observation[..., -1, :]}, lead)
+        v = self.value(last).get(self.tensor_keys.state_value)
+        v = v.reshape(*lead, -1).sum(-1)
+        done = traj.done.any(-1)
+        score = ret + torch.where(done, torch.zeros_like(v), self.gamma**self.horizon * v)
+        return score, ret
 
-    def _any_done(self, traj: TensorDictBase) -> torch.Tensor:
-        """Whether each trajectory hit ``done`` anywhere in the horizon, ``[*b]``."""
-        lead = traj.batch_size[:-1]
-        done = torch.zeros(lead, dtype=torch.bool, device=traj.device)
-        for key in self._done_keys:
-            done = done | traj.get(key).reshape(*lead, -1).any(-1)
-        return done
+    def _select(self, use_plan: torch.Tensor, plan: _Trajectory, nominal: _Trajectory):
+        """Per start state, the plan's trajectory where ``use_plan``, else the policy's."""
+        if plan is nominal or bool(use_plan.all()):
+            return plan
+        if not bool(use_plan.any()):
+            return nominal
+        if plan.td is not None:
+            td = nominal.td.clone(False)
+            td[use_plan] = plan.td[use_plan]
+            return _Trajectory(
+                action=td.get(self.tensor_keys.action),
+                reward=None,
+                done=torch.where(use_plan[:, None], plan.done, nominal.done),
+                td=td,
+            )
 
-    def _valid_mask(self, traj: TensorDictBase) -> torch.Tensor:
-        """``True`` up to and including the first ``done`` step, ``[*b, H]``."""
-        done = torch.zeros(traj.batch_size, dtype=torch.bool, device=traj.device)
-        for key in self._done_keys:
-            done = done | traj.get(key).reshape(*traj.batch_size, -1).any(-1)
-        return valid_until_done(done)
+        def pick(a, b):
+            cond = use_plan.view(-1, *([1] * (a.ndim - 1)))
+            return torch.where(cond, a, b)
+
+        return _Trajectory(
+            observation=pick(plan.observation, nominal.observation),
+            action=pick(plan.action, nominal.action),
+            reward=pick(plan.reward, nominal.reward),
+            next_observation=pick(plan.next_observation, nominal.next_observation),
+            terminated=pick(plan.terminated, nominal.terminated),
+            done=pick(plan.done, nominal.done),
+            member=plan.member,
+        )
+
+    def _to_tensordict(self, traj: _Trajectory) -> TensorDictBase:
+        if traj.td is not None:
+            return traj.td
+        n, horizon = traj.done.shape
+        keys = self.tensor_keys
+        data = {
+            "observation": traj.observation,
+            keys.action: traj.action,
+            "next": {
+                "observation": traj.next_observation,
+                keys.reward: traj.reward,
+                "terminated": traj.terminated,
+                "done": traj.terminated.clone(),
+            },
+        }
+        if traj.member is not None:
+            data[self.env.member_key] = traj.member.unsqueeze(-1).expand(n, horizon)
+        return TensorDict(data, [n, horizon], device=traj.done.device)
 
     def _project(self, action: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(action, self._high), self._low)
+
+
+@dataclass
+class _TensorStart:
+    """Start of tensor-path rollouts: observations, elite slots, step noise ``[.., H, O+1]``."""
+
+    observation: torch.Tensor
+    member: torch.Tensor | None
+    noise: torch.Tensor | None
+
+    def __getitem__(self, index) -> _TensorStart:
+        return _TensorStart(
+            self.observation[index],
+            None if self.member is None else self.member[index],
+            None if self.noise is None else self.noise[index],
+        )
+
+
+@dataclass
+class _Trajectory:
+    """A batch of ``H``-step model rollouts; tensors ``[*b, H, ...]``, ``done`` ``[*b, H]``.
+
+    The tensor path fills the tensors; the env path keeps the stacked
+    tensordict ``td`` (and ``action``, ``reward``, ``done`` read from it).
+    """
+
+    action: torch.Tensor
+    reward: torch.Tensor | None
+    done: torch.Tensor
+    observation: torch.Tensor | None = None
+    next_observation: torch.Tensor | None = None
+    terminated: torch.Tensor | None = None
+    member: torch.Tensor | None = None
+    td: TensorDictBase | None = None
+    scale: torch.Tensor | None = None
+
+
+def _check_finite_inputs(td: TensorDictBase) -> None:
+    bad = [
+        str(key)
+        for key, value in td.items(True, True)
+        if value.is_floating_point() and not bool(torch.isfinite(value).all())
+    ]
+    if bad:
+        raise ValueError(f"DMDMPCPlanner got non-finite start states in {bad}")
 
 
 def _check_int(name: str, value, minimum: int) -> None:

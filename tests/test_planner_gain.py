@@ -1,0 +1,352 @@
+"""The inner loop's guarantees: true gain measured, never worse than the policy, tensor hot path."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_demorl.collectors import ModelRolloutCollector
+from torchrl_demorl.data import make_transition_buffer, random_transitions
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
+from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
+from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
+from torchrl_demorl.planners import (
+    DMDMPCPlanner,
+    DMDShift,
+    DMDUtility,
+    PolicyShift,
+    PreviousMeanShift,
+    ZeroShift,
+)
+
+
+def damping_policy():
+    """A poor Pendulum controller: plenty of room for the planner to improve on it."""
+    return TensorDictModule(
+        lambda obs: (-0.3 * obs[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
+    )
+
+
+def pendulum_starts(n, seed=0):
+    env = PendulumDynamicsEnv()
+    env.set_seed(seed)
+    return env.reset(TensorDict({}, [n]))["observation"]
+
+
+def gen(seed=0):
+    return torch.Generator().manual_seed(seed)
+
+
+# ------------------------------------------------------------------ true gain
+@pytest.mark.parametrize("execution", ["open_loop", "feedback"])
+def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
+    """PendulumDynamicsEnv is gymnasium's Pendulum-v1: replay and model must agree."""
+    planner = DMDMPCPlanner(
+        env=PendulumDynamicsEnv(),
+        policy=damping_policy(),
+        horizon=10,
+        alpha=1.0,
+        optim_steps=2,
+        num_candidates=64,
+        execution=execution,
+        generator=gen(),
+    )
+    obs = pendulum_starts(40)
+    per_state, summary = measure_planner_gain(planner, obs, SimulatorReplay("Pendulum-v1"))
+    torch.testing.assert_close(
+        per_state["predicted_gain"], per_state["true_gain"], atol=2e-3, rtol=1e-3
+    )
+    # the comparison can fail: the planner did change the actions, and gained
+    assert summary["mean_true_gain"] > 0.5, summary
+    assert summary["sign_agreement"] > 0.95
+    assert (per_state["true_data_gain"] >= -2e-3).all()
+
+
+def test_alpha_zero_has_no_true_gain():
+    planner = DMDMPCPlanner(
+        env=PendulumDynamicsEnv(), policy=damping_policy(), horizon=8, alpha=0.0, generator=gen()
+    )
+    per_state, summary = measure_planner_gain(
+        planner, pendulum_starts(10), SimulatorReplay("Pendulum-v1")
+    )
+    assert summary["plan_used_fraction"] == 0.0
+    assert torch.equal(per_state["true_data_gain"], torch.zeros(10))
+
+
+@pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Hopper-v5", "InvertedPendulum-v5"])
+def test_simulator_replay_reproduces_a_real_rollout(env_id):
+    """Set the simulator from the first observation, replay the actions: same rewards."""
+    real = gym.make(env_id)
+    obs, _ = real.reset(seed=3)
+    rng = np.random.default_rng(0)
+    actions, rewards, terminated = [], [], False
+    for _ in range(12):
+        action = rng.uniform(real.action_space.low, real.action_space.high)
+        _, reward, terminated, _, _ = real.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        if terminated:
+            break
+    gamma = 0.9
+    expected = sum(gamma**h * r for h, r in enumerate(rewards))
+    replay = SimulatorReplay(env_id, gamma=gamma)
+    acts = torch.as_tensor(np.stack(actions), dtype=torch.float64)
+    obs_t = torch.as_tensor(obs, dtype=torch.float64).unsqueeze(0)
+    returns, steps = replay.returns(obs_t, lambda x, h: acts[h : h + 1], horizon=len(actions))
+    assert replay.last_reconstruction_error < 1e-9
+    assert steps.item() == len(actions)
+    assert returns.item() == pytest.approx(expected, rel=1e-6, abs=1e-6)
+
+
+def test_simulator_replay_stops_rewards_at_termination():
+    replay = SimulatorReplay("InvertedPendulum-v5", gamma=1.0)
+    # far from upright and falling: the episode terminates within a few steps
+    obs = torch.tensor([[0.0, 0.19, 0.0, 2.0], [0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    returns, steps = replay.returns(obs, lambda x, h: torch.zeros(2, 1), horizon=20)
+    assert steps[0] < 20 and steps[1] == 20
+    # v5 pays 1 per step and 0 on the terminating one, and nothing after it
+    assert returns[0].item() == steps[0].item() - 1 and returns[1].item() == 20
+    with pytest.raises(ValueError, match="valid choices"):
+        SimulatorReplay("Leg2R-v0")
+
+
+# ------------------------------------------------------------------ never worse
+class WorstCandidates(DMDUtility):
+    """An adversarial utility: all weight on the worst candidate."""
+
+    def __call__(self, returns):
+        return torch.nn.functional.one_hot(returns.argmin(-1), returns.shape[-1]).to(returns)
+
+
+def test_never_worse_keeps_the_policy_rollout_where_the_plan_loses():
+    env = PendulumDynamicsEnv()
+    policy = damping_policy()
+    start = TensorDict({"observation": pendulum_starts(16)}, [16])
+    kwargs = dict(env=env, policy=policy, horizon=6, alpha=1.0, utility=WorstCandidates())
+    data, stats = DMDMPCPlanner(**kwargs, generator=gen()).plan_rollout(start, return_stats=True)
+    own = env.rollout(6, policy, auto_reset=False, tensordict=env.reset(start.clone()))
+    assert not stats["used_plan"].any()  # the worst candidate never beats the policy
+    torch.testing.assert_close(data["action"], own["action"])
+    torch.testing.assert_close(data["next", "observation"], own["next", "observation"])
+    assert torch.equal(stats["improvement"], torch.zeros(16))
+    # without the rule the data is the (worse) plan: the rule is what made the difference
+    raw, raw_stats = DMDMPCPlanner(**kwargs, never_worse=False, generator=gen()).plan_rollout(
+        start, return_stats=True
+    )
+    assert (raw_stats["improvement"] < 0).all()
+    assert not torch.allclose(raw["action"], own["action"])
+
+
+def _ensemble_env(*, sample=True, seed=0, obs_dim=3, act_dim=1):
+    torch.manual_seed(seed)
+    ens = ProbabilisticEnsemble(
+        obs_dim + act_dim, obs_dim + 1, num_members=4, num_elites=3, hidden_features=32
+    )
+    wm = WorldModel(
+        ens, observation_dim=obs_dim, action_dim=act_dim, sample=sample, generator=gen(seed)
+    )
+    return EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(act_dim,)))
+
+
+def test_collector_improvement_is_never_negative():
+    env = _ensemble_env()
+    actor, qvalue = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
+    loss, _ = make_sac_loss(actor, qvalue)
+    planner = DMDMPCPlanner(
+        env=env,
+        policy=actor,
+        value=SoftStateValue.from_sac_loss(loss),
+        horizon=4,
+        alpha=0.5,
+        num_candidates=16,
+        sample_shift=True,
+    )
+    real = make_transition_buffer(100)
+    real.extend(TensorDict({"observation": torch.randn(50, 3)}, [50]))
+    collector = ModelRolloutCollector(
+        env, real, planner=planner, num_start_states=32, horizon=4, total_batches=5
+    )
+    fractions = []
+    for _ in collector:
+        assert collector.last_stats["improvement"] >= 0.0
+        fractions.append(collector.last_stats["plan_used_fraction"])
+    assert all(0.0 <= f <= 1.0 for f in fractions)
+
+
+def test_collector_logs_true_gain_on_a_subsample():
+    planner = DMDMPCPlanner(
+        env=PendulumDynamicsEnv(),
+        policy=damping_policy(),
+        horizon=5,
+        alpha=1.0,
+        num_candidates=32,
+        generator=gen(),
+    )
+    real = make_transition_buffer(500)
+    real.extend(random_transitions("Pendulum-v1", 200))
+    collector = ModelRolloutCollector(
+        planner.env,
+        real,
+        planner=planner,
+        num_start_states=40,
+        horizon=5,
+        true_gain=SimulatorReplay("Pendulum-v1"),
+        true_gain_states=8,
+    )
+    collector.next_batch()
+    stats = collector.last_stats
+    assert stats["true_gain"] == pytest.approx(stats["predicted_gain"], abs=1e-2)
+    assert stats["true_gain_sign_agreement"] > 0.8
+    with pytest.raises(ValueError, match="true_gain needs a planner"):
+        ModelRolloutCollector(
+            planner.env, real, policy=damping_policy(), true_gain=SimulatorReplay("Pendulum-v1")
+        )
+
+
+# ------------------------------------------------------------------ tensor hot path
+@pytest.mark.parametrize("num_policy_candidates", [0, 3])
+def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
+    """Same members, same noise stream: stepping on tensors gives the env.step results."""
+    start = TensorDict({"observation": torch.randn(7, 3)}, [7])
+    actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(16, 16))
+    loss, _ = make_sac_loss(actor, qvalue)
+    outs = []
+    for tensor_path in (True, False):
+        env = _ensemble_env(sample=False)  # the env path cannot share noise across rollouts
+        planner = DMDMPCPlanner(
+            env=env,
+            policy=actor,
+            value=SoftStateValue.from_sac_loss(loss),
+            horizon=5,
+            alpha=0.6,
+            num_candidates=12,
+            optim_steps=2,
+            covariance_step=0.3,
+            num_policy_candidates=num_policy_candidates,
+            scoring="sample",
+            tensor_path=tensor_path,
+            generator=gen(4),
+        )
+        assert planner.uses_tensor_path is tensor_path
+        torch.manual_seed(1)  # the value's and policy candidates' samples
+        data, stats = planner.plan_rollout(start, return_stats=True)
+        torch.manual_seed(2)
+        action = planner(start.clone())["action"]
+        outs.append((data, stats, action))
+    (d1, s1, a1), (d2, s2, a2) = outs
+    for key in [
+        "observation",
+        "action",
+        ("next", "observation"),
+        ("next", "reward"),
+        ("next", "done"),
+        "model_member",
+        "valid",
+    ]:
+        assert torch.equal(d1[key], d2[key]), key
+    for key in ["plan_return", "policy_return", "improvement", "used_plan"]:
+        assert torch.equal(s1[key], s2[key]), key
+    assert torch.equal(a1, a2)
+
+
+def test_tensor_path_alpha_zero_is_the_policy_rollout():
+    env = _ensemble_env(sample=False)
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
+    start = TensorDict({"observation": torch.randn(6, 3)}, [6])
+    planner = DMDMPCPlanner(env=env, policy=actor, horizon=4, alpha=0.0)
+    data, stats = planner.plan_rollout(start, return_stats=True)
+    td0 = env.reset(start.clone()).set("model_member", data["model_member"][:, 0])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        own = env.rollout(4, actor, auto_reset=False, tensordict=td0)
+    for key in ["observation", "action", ("next", "observation"), ("next", "reward")]:
+        torch.testing.assert_close(data[key], own[key])
+    assert not stats["used_plan"].any() and torch.equal(stats["improvement"], torch.zeros(6))
+
+
+def test_shared_elite_scoring_is_deterministic_given_the_members():
+    """`scoring="mean"`: all candidates of a start state on its elite, mean predictions."""
+    env = _ensemble_env(sample=True)
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
+    start = TensorDict({"observation": torch.randn(5, 3)}, [5])
+    planner = DMDMPCPlanner(
+        env=env, policy=actor, horizon=4, alpha=1.0, num_candidates=20, generator=gen(0)
+    )
+    assert planner.scoring == "mean"
+    # candidate returns with the same noise must not depend on the model's sampling noise:
+    # two rounds from the same planner seed and member draw give the same plan
+    env.world_model.generator.manual_seed(3)
+    planner.generator.manual_seed(0)
+    first = planner(start.clone())["action"]
+    env.world_model.generator.manual_seed(3)
+    planner.generator.manual_seed(0)
+    torch.randn(1000)  # the global stream is not used
+    assert torch.equal(planner(start.clone())["action"], first)
+    with pytest.raises(ValueError, match="scoring='mean' needs the tensor path"):
+        DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0, shift="zero", scoring="mean")
+
+
+def test_feedback_alpha_zero_is_the_policy_and_needs_the_policy_shift():
+    env = PendulumDynamicsEnv()
+    start = TensorDict({"observation": pendulum_starts(4)}, [4])
+    own = env.rollout(5, damping_policy(), auto_reset=False, tensordict=env.reset(start.clone()))
+    planner = DMDMPCPlanner(
+        env=env, policy=damping_policy(), horizon=5, alpha=0.0, execution="feedback"
+    )
+    torch.testing.assert_close(planner.plan_rollout(start)["action"], own["action"])
+    with pytest.raises(ValueError, match="execution='feedback'"):
+        DMDMPCPlanner(
+            env=env,
+            policy=damping_policy(),
+            horizon=5,
+            alpha=0.5,
+            execution="feedback",
+            shift="previous",
+        )
+    with pytest.raises(ValueError, match="execution='feedback'"):
+        DMDMPCPlanner(
+            env=env,
+            policy=damping_policy(),
+            horizon=5,
+            alpha=0.5,
+            execution="feedback",
+            sample_shift=True,
+        )
+
+
+# ------------------------------------------------------------------ shifts, bad input
+def test_shift_objects():
+    env = PendulumDynamicsEnv()
+    assert isinstance(
+        DMDMPCPlanner(env=env, policy=damping_policy(), horizon=3, alpha=1.0).shift, PolicyShift
+    )
+    planner = DMDMPCPlanner(
+        env=env, horizon=3, alpha=1.0, shift=PreviousMeanShift(fill="zero"), num_candidates=8
+    )
+    planner(TensorDict({"observation": pendulum_starts(2)}, [2]))
+    assert planner.shift.mean.shape == (2, 3, 1)
+
+    class ConstantShift(DMDShift):
+        def prior(self, td, *, policy_actions, zeros):
+            return torch.full_like(zeros, 1.5)
+
+    planner = DMDMPCPlanner(env=env, horizon=3, alpha=0.0, shift=ConstantShift(), num_candidates=8)
+    action = planner(TensorDict({"observation": pendulum_starts(2)}, [2]))["action"]
+    assert torch.equal(action, torch.full((2, 1), 1.5))  # alpha 0: the prior itself
+    with pytest.raises(ValueError, match="std_source=.policy. needs a policy"):
+        DMDMPCPlanner(env=env, horizon=3, alpha=1.0, shift=ZeroShift(), std_source="policy")
+
+
+def test_non_finite_start_state_is_refused():
+    planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0, shift="zero")
+    obs = pendulum_starts(3)
+    obs[1, 2] = float("nan")
+    with pytest.raises(ValueError, match="non-finite start states"):
+        planner(TensorDict({"observation": obs}, [3]))

@@ -1,0 +1,334 @@
+"""The planner's true gain: its sequences and the policy's, replayed in the real simulator.
+
+A planner on a learned model is judged by what its action sequences earn in
+the real system, not by its score on the model. For simulated tasks whose
+state can be set from an observation, :class:`SimulatorReplay` starts the
+real simulator at the start states of a planning round and replays, from
+each, the plan (open loop, or around the policy, as the planner executes it)
+and the policy's own closed-loop actions; :func:`true_gain_of_round` turns
+the two into the true gain per start state, beside the model's prediction of
+it.
+
+Supported ids (:data:`SIMULATOR_STATE_FROM_OBSERVATION`): gymnasium's
+``HalfCheetah``, ``Hopper``, ``Walker2d``, ``Ant``, ``Humanoid``,
+``InvertedPendulum``, ``InvertedDoublePendulum`` (v4 and v5) and
+``Pendulum-v1``. The observation misses what the reward does not need (the
+torso's ``x``, ``y``: set to 0) and, for ``Hopper``/``Walker2d``/
+``InvertedDoublePendulum``, velocities beyond the observation's clip at
+``+-10`` (restored at the clip value; :attr:`SimulatorReplay.last_reconstruction_error`
+reports the largest mismatch of the rebuilt observation).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from torchrl_demorl._utils import check_choice
+
+__all__ = [
+    "SIMULATOR_STATE_FROM_OBSERVATION",
+    "SimulatorReplay",
+    "gain_summary",
+    "measure_planner_gain",
+    "true_gain_of_round",
+]
+
+StateFromObservation = Callable[[np.ndarray, int, int], tuple[np.ndarray, np.ndarray]]
+
+
+def _positions_then_velocities(skip: int) -> StateFromObservation:
+    """Observation ``[qpos[skip:], qvel, ...]`` (gymnasium's locomotion tasks)."""
+
+    def state(obs: np.ndarray, nq: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
+        qpos = np.zeros(nq)
+        qpos[skip:] = obs[: nq - skip]
+        qvel = np.asarray(obs[nq - skip : nq - skip + nv], dtype=np.float64)
+        return qpos, qvel.copy()
+
+    return state
+
+
+def _inverted_double_pendulum(obs: np.ndarray, nq: int, nv: int):
+    """``[x, sin(th1), sin(th2), cos(th1), cos(th2), qvel (3), constraint force]``."""
+    qpos = np.array([obs[0], math.atan2(obs[1], obs[3]), math.atan2(obs[2], obs[4])])
+    return qpos, np.asarray(obs[5:8], dtype=np.float64).copy()
+
+
+SIMULATOR_STATE_FROM_OBSERVATION: dict[str, StateFromObservation | None] = {
+    **{f"HalfCheetah-v{v}": _positions_then_velocities(1) for v in (4, 5)},
+    **{f"Hopper-v{v}": _positions_then_velocities(1) for v in (4, 5)},
+    **{f"Walker2d-v{v}": _positions_then_velocities(1) for v in (4, 5)},
+    **{f"Ant-v{v}": _positions_then_velocities(2) for v in (4, 5)},
+    **{f"Humanoid-v{v}": _positions_then_velocities(2) for v in (4, 5)},
+    **{f"InvertedPendulum-v{v}": _positions_then_velocities(0) for v in (4, 5)},
+    **{f"InvertedDoublePendulum-v{v}": _inverted_double_pendulum for v in (4, 5)},
+    "Pendulum-v1": None,  # classic control: the state is (theta, thetadot), set directly
+}
+
+
+class SimulatorReplay:
+    """Runs action rules from given observations in a real gymnasium simulator.
+
+    One simulator serves every start state: the physics state of each
+    trajectory is saved after its step and restored before the next
+    (``mujoco.mj_getState``/``mj_setState`` with ``mjSTATE_FULLPHYSICS``), so
+    ``N`` start states advance in lockstep and the action rule is called once
+    per step on all of them (a batched policy call). Rewards are discounted
+    by ``gamma`` and stop at the simulator's own termination (the step that
+    terminates still counts); time limits do not apply (the unwrapped env).
+
+    Args:
+        env_id: a key of :data:`SIMULATOR_STATE_FROM_OBSERVATION`.
+
+    Keyword Args:
+        gamma: discount of the returns.
+        seed: seed of the simulator's reset (the start state is then overwritten).
+        env_kwargs: extra ``gymnasium.make`` arguments (e.g. the task's reward weights);
+            the observation layout must stay the default one.
+
+    Examples:
+        >>> import torch
+        >>> replay = SimulatorReplay("Pendulum-v1", gamma=1.0)
+        >>> obs = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # upright, horizontal
+        >>> returns, steps = replay.returns(obs, lambda x, h: torch.zeros(2, 1), horizon=3)
+        >>> returns.shape, steps.tolist(), bool(returns[0] > returns[1])
+        (torch.Size([2]), [3, 3], True)
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        *,
+        gamma: float = 0.99,
+        seed: int = 0,
+        env_kwargs: dict | None = None,
+    ) -> None:
+        check_choice("simulator id", env_id, SIMULATOR_STATE_FROM_OBSERVATION)
+        if not 0.0 < float(gamma) <= 1.0:
+            raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
+        import gymnasium as gym  # the simulators are optional at import time
+
+        self.env_id = env_id
+        self.gamma = float(gamma)
+        self.env = gym.make(env_id, **(env_kwargs or {})).unwrapped
+        self.env.reset(seed=seed)
+        self._state_from_obs = SIMULATOR_STATE_FROM_OBSERVATION[env_id]
+        self._mujoco = self._state_from_obs is not None
+        self.last_reconstruction_error = 0.0
+        if self._mujoco:
+            import mujoco
+
+            self._mj = mujoco
+            self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+            self._state_size = mujoco.mj_stateSize(self.env.model, self._spec)
+
+    @staticmethod
+    def supports(env_id: str | None) -> bool:
+        """Whether ``env_id``'s simulator state can be set from an observation.
+
+        Examples:
+            >>> SimulatorReplay.supports("Hopper-v5"), SimulatorReplay.supports("Leg2R-v0")
+            (True, False)
+        """
+        return env_id in SIMULATOR_STATE_FROM_OBSERVATION
+
+    # -- one trajectory's physics state --------------------------------------------------
+    def _set_from_observation(self, obs: np.ndarray) -> np.ndarray:
+        env = self.env
+        if not self._mujoco:
+            env.state = np.array([math.atan2(obs[1], obs[0]), obs[2]], dtype=np.float64)
+            return env.state.copy()
+        qpos, qvel = self._state_from_obs(obs, env.model.nq, env.model.nv)
+        env.set_state(qpos, qvel)
+        rebuilt = env._get_obs()
+        n = min(rebuilt.shape[0], obs.shape[0])
+        self._error = max(self._error, float(np.abs(rebuilt[:n] - obs[:n]).max()))
+        return self._save()
+
+    def _save(self) -> np.ndarray:
+        state = np.empty(self._state_size)
+        self._mj.mj_getState(self.env.model, self.env.data, state, self._spec)
+        return state
+
+    def _restore(self, state: np.ndarray) -> None:
+        if not self._mujoco:
+            self.env.state = state.copy()
+            return
+        self._mj.mj_setState(self.env.model, self.env.data, state, self._spec)
+        self._mj.mj_forward(self.env.model, self.env.data)
+
+    def returns(
+        self,
+        observations: torch.Tensor,
+        action_fn: Callable[[torch.Tensor, int], torch.Tensor],
+        *,
+        horizon: int,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Discounted ``horizon``-step true returns of ``action_fn`` from each observation.
+
+        Args:
+            observations: ``[N, obs_dim]`` start observations.
+            action_fn: ``(observation [N, obs_dim], h) -> action [N, act_dim]``,
+                called once per step with every trajectory's current real
+                observation (terminated ones keep their last one).
+            horizon: number of steps.
+
+        Returns:
+            ``(returns [N], steps [N])``: the discounted reward sum up to and
+            including the terminating step, and the number of steps taken.
+        """
+        obs_np = observations.detach().cpu().double().numpy()
+        n = obs_np.shape[0]
+        self._error = 0.0
+        states = [self._set_from_observation(o) for o in obs_np]
+        self.last_reconstruction_error = self._error
+        current = obs_np.copy()
+        returns = np.zeros(n)
+        steps = np.zeros(n, dtype=np.int64)
+        alive = np.ones(n, dtype=bool)
+        for h in range(horizon):
+            cur = torch.as_tensor(current, dtype=observations.dtype, device=observations.device)
+            actions = action_fn(cur, h).detach().cpu().double().numpy().reshape(n, -1)
+            for i in np.flatnonzero(alive):
+                self._restore(states[i])
+                obs, reward, terminated, _, _ = self.env.step(actions[i])
+                returns[i] += self.gamma**h * float(reward)
+                steps[i] += 1
+                current[i] = obs
+                states[i] = self._save() if self._mujoco else self.env.state.copy()
+                if terminated:
+                    alive[i] = False
+            if not alive.any():
+                break
+        return torch.as_tensor(returns), torch.as_tensor(steps)
+
+
+def true_gain_of_round(
+    planner, observations: torch.Tensor, stats: TensorDictBase, replay: SimulatorReplay
+) -> TensorDict:
+    """True gain per start state of a planning round already made (``plan_rollout`` stats).
+
+    The plan is replayed as the planner executes it
+    (:meth:`~torchrl_demorl.planners.DMDMPCPlanner.plan_controller`: the
+    sequence open loop, or its offsets around the policy), the policy closed
+    loop (:meth:`~torchrl_demorl.planners.DMDMPCPlanner.policy_controller`),
+    both from the same real states and for the planner's horizon.
+
+    Args:
+        planner: the :class:`~torchrl_demorl.planners.DMDMPCPlanner` that made the round.
+        observations: ``[N, obs_dim]`` start states of the round.
+        stats: the round's statistics ``[N]`` (``plan_rollout(..., return_stats=True)``).
+        replay: the real simulator.
+
+    Returns:
+        A tensordict ``[N]``: ``"true_plan_return"``, ``"true_policy_return"``,
+        ``"true_gain"`` (plan minus policy), ``"true_data_gain"`` (the gain of
+        what went into ``D_MPC``: the plan's where it was used, 0 where the
+        policy's rollout was kept), ``"predicted_gain"`` (the model's
+        reward-only ``H``-step gain of the plan, comparable with the true one)
+        and ``"used_plan"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> from torchrl_demorl.planners import DMDMPCPlanner
+        >>> from tensordict.nn import TensorDictModule
+        >>> damping = TensorDictModule(lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2),
+        ...     in_keys=["observation"], out_keys=["action"])
+        >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=damping, horizon=5,
+        ...     alpha=1.0, generator=torch.Generator().manual_seed(0))
+        >>> obs = PendulumDynamicsEnv().reset(TensorDict({}, [8]))["observation"]
+        >>> _, stats = planner.plan_rollout(TensorDict({"observation": obs}, [8]),
+        ...     return_stats=True)
+        >>> gain = true_gain_of_round(planner, obs, stats, SimulatorReplay("Pendulum-v1"))
+        >>> # the model is the true dynamics: predicted and true gains agree
+        >>> torch.allclose(gain["predicted_gain"], gain["true_gain"], atol=1e-3)
+        True
+    """
+    observations = observations.reshape(-1, observations.shape[-1])
+    stats = stats.reshape(-1)
+    horizon = stats["plan_actions"].shape[1]
+    plan_true, _ = replay.returns(observations, planner.plan_controller(stats), horizon=horizon)
+    policy_true, _ = replay.returns(observations, planner.policy_controller(), horizon=horizon)
+    used = stats["used_plan"].cpu()
+    gain = (plan_true - policy_true).float()
+    predicted = (stats["plan_reward_return"] - stats["policy_reward_return"]).float().cpu()
+    return TensorDict(
+        {
+            "true_plan_return": plan_true.float(),
+            "true_policy_return": policy_true.float(),
+            "true_gain": gain,
+            "true_data_gain": torch.where(used, gain, torch.zeros_like(gain)),
+            "predicted_gain": predicted,
+            "used_plan": used,
+        },
+        [observations.shape[0]],
+    )
+
+
+def measure_planner_gain(
+    planner, observations: torch.Tensor, replay: SimulatorReplay
+) -> tuple[TensorDict, dict[str, float]]:
+    """Plan from ``observations`` and measure the true gain: per-state table and summary.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> from torchrl_demorl.planners import DMDMPCPlanner
+        >>> from tensordict.nn import TensorDictModule
+        >>> damping = TensorDictModule(lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2),
+        ...     in_keys=["observation"], out_keys=["action"])
+        >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=damping, horizon=5,
+        ...     alpha=1.0, generator=torch.Generator().manual_seed(0))
+        >>> obs = PendulumDynamicsEnv().reset(TensorDict({}, [16]))["observation"]
+        >>> per_state, summary = measure_planner_gain(planner, obs, SimulatorReplay("Pendulum-v1"))
+        >>> summary["states"], summary["mean_true_data_gain"] >= 0
+        (16, True)
+    """
+    observations = observations.reshape(-1, observations.shape[-1])
+    start = TensorDict({"observation": observations}, [observations.shape[0]])
+    _, stats = planner.plan_rollout(start, return_stats=True)
+    per_state = true_gain_of_round(planner, observations, stats, replay)
+    return per_state, gain_summary(per_state, reconstruction_error=replay.last_reconstruction_error)
+
+
+def gain_summary(per_state: TensorDictBase, **extra: float) -> dict[str, float]:
+    """Mean true gain, its standard error, fraction improved, predicted gain and sign agreement.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"true_gain": torch.tensor([1.0, 2.0, -1.0]),
+        ...     "true_data_gain": torch.tensor([1.0, 2.0, 0.0]),
+        ...     "predicted_gain": torch.tensor([0.5, 1.0, 0.5]),
+        ...     "true_plan_return": torch.zeros(3), "true_policy_return": torch.zeros(3),
+        ...     "used_plan": torch.tensor([True, True, False])}, [3])
+        >>> s = gain_summary(td)
+        >>> [round(s[k], 3) for k in ("mean_true_gain", "sign_agreement", "plan_used_fraction")]
+        [0.667, 0.667, 0.667]
+    """
+    gain = per_state["true_gain"].double()
+    n = gain.numel()
+    stderr = float(gain.std() / math.sqrt(n)) if n > 1 else float("nan")
+    predicted = per_state["predicted_gain"].double()
+    agree = torch.sign(predicted) == torch.sign(gain)
+    return {
+        "states": n,
+        "mean_true_gain": float(gain.mean()),
+        "stderr_true_gain": stderr,
+        "fraction_improved": float((gain > 0).double().mean()),
+        "mean_true_data_gain": float(per_state["true_data_gain"].double().mean()),
+        "mean_predicted_gain": float(predicted.mean()),
+        "sign_agreement": float(agree.double().mean()),
+        "mean_true_policy_return": float(per_state["true_policy_return"].double().mean()),
+        "mean_true_plan_return": float(per_state["true_plan_return"].double().mean()),
+        "plan_used_fraction": float(per_state["used_plan"].double().mean()),
+        **{k: float(v) for k, v in extra.items()},
+    }
