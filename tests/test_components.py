@@ -58,10 +58,11 @@ def test_mixed_buffer_ratio_and_fallback():
         mixed.real_ratio = 1.2
 
 
-def test_soft_state_value_matches_definition():
+@pytest.mark.parametrize("fused", [True, False])  # the tensor path and the tensordict path
+def test_soft_state_value_matches_definition(fused):
     torch.manual_seed(0)
     actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(32, 32))
-    loss, _ = make_sac_loss(actor, qvalue)
+    loss, _ = make_sac_loss(actor, qvalue, fused=fused)
     with torch.no_grad():
         loss.log_alpha.fill_(-1.0)
     value = SoftStateValue.from_sac_loss(loss)

@@ -9,6 +9,8 @@ from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss
 
+from torchrl_demorl.objectives.fused_sac import FusedSACLoss
+
 
 class SoftStateValue(TensorDictModuleBase):
     """``V(x) = E_{a ~ pi(.|x)} [ min_i Q_i(x, a) - alpha log pi(a|x) ]``.
@@ -73,9 +75,15 @@ class SoftStateValue(TensorDictModuleBase):
 
     @classmethod
     def from_sac_loss(cls, loss: SACLoss, *, use_target: bool = False, **kwargs) -> SoftStateValue:
-        """Soft value of a TorchRL ``SACLoss`` (current or target critics)."""
+        """Soft value of a TorchRL ``SACLoss`` (current or target critics).
+
+        With a :class:`~torchrl_demorl.objectives.FusedSACLoss` the value is
+        computed on tensors by the loss's own sampler and batched critics (the
+        same law as the tensordict path, ~5x less overhead: it is the planner's
+        terminal cost on every candidate batch).
+        """
         params = loss.target_qvalue_network_params if use_target else loss.qvalue_network_params
-        return cls(
+        value = cls(
             loss.actor_network,
             loss.qvalue_network,
             params,
@@ -83,6 +91,9 @@ class SoftStateValue(TensorDictModuleBase):
             actor_params=loss.actor_network_params,
             **kwargs,
         )
+        if isinstance(loss, FusedSACLoss) and list(value.in_keys) == [loss._obs_key]:
+            value.__dict__["_fused"] = loss
+        return value
 
     def _q_min(self, td: TensorDictBase) -> torch.Tensor:
         qvalue = self._qvalue
@@ -94,9 +105,25 @@ class SoftStateValue(TensorDictModuleBase):
         q = torch.vmap(one_critic, (0, None), randomness="same")(self._qvalue_params, td)
         return q.min(0).values
 
+    def _fused_value(self, observation: torch.Tensor) -> torch.Tensor:
+        loss = self.__dict__["_fused"]
+        if self.num_samples > 1:
+            observation = observation.unsqueeze(0).expand(self.num_samples, *observation.shape)
+        action, log_prob = loss._sample(observation)
+        inputs = [action if k == "action" else observation for k in loss._critic_in_keys]
+        q = loss._critics(self._qvalue_params, inputs).min(0).values
+        value = q - self._log_alpha.exp() * log_prob.unsqueeze(-1)
+        return value.mean(0) if self.num_samples > 1 else value
+
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
+        if "_fused" in self.__dict__:
+            observation = tensordict.get(self.in_keys[0])
+            flat = observation.reshape(-1, observation.shape[-1])
+            value = self._fused_value(flat).reshape(*batch, 1)
+            tensordict.set(self.value_key, value)
+            return tensordict
         td = tensordict.select(*self.in_keys)
         if self.num_samples > 1:
             td = td.unsqueeze(0).expand(self.num_samples, *batch).clone()

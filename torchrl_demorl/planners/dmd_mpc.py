@@ -21,6 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.planners.common import MPCPlannerBase, _planning_done_keys
 
 from torchrl_demorl._utils import check_choice, valid_until_done
+from torchrl_demorl.planners._tensor_policy import tanh_normal_actor_on_tensors
 from torchrl_demorl.planners.shifts import DMDShift, PreviousMeanShift, make_shift
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
 
@@ -700,7 +701,16 @@ class DMDMPCPlanner(MPCPlannerBase):
         )
 
     def _policy_action(self, state, exploration: ExplorationType) -> tuple[torch.Tensor, ...]:
-        """The policy's (projected) action and its ``scale`` (or ``None``) at ``state``."""
+        """The policy's (projected) action and its ``scale`` (or ``None``) at ``state``.
+
+        A SAC actor of the usual layout is evaluated on tensors (same deterministic
+        action, ~4x less overhead per call; see ``_tensor_policy``), on both paths.
+        """
+        fast = self._policy_on_tensors()
+        if fast is not None:
+            obs = state if isinstance(state, torch.Tensor) else state.get("observation")
+            action, scale = fast(obs, exploration)
+            return self._project(action), scale
         if isinstance(state, torch.Tensor):
             state = TensorDict({"observation": state}, state.shape[:-1])
         else:
@@ -710,6 +720,14 @@ class DMDMPCPlanner(MPCPlannerBase):
         return self._project(out.get(self.tensor_keys.action)), out.get(
             self.tensor_keys.scale, None
         )
+
+    def _policy_on_tensors(self):
+        """The policy's tensor-level function, rebuilt when ``self.policy`` is replaced."""
+        cached = self.__dict__.get("_fast_policy")
+        if cached is None or cached[0] is not self.policy:
+            cached = (self.policy, tanh_normal_actor_on_tensors(self.policy))
+            self.__dict__["_fast_policy"] = cached
+        return cached[1]
 
     def _rollout_policy(self, start) -> _Trajectory:
         """The policy's closed-loop rollout (mean, or sampled with ``sample_shift``)."""

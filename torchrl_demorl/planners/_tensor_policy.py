@@ -1,0 +1,77 @@
+"""SAC's tanh-Gaussian actor evaluated on plain tensors (the planner's hot path).
+
+Calling a TorchRL ``ProbabilisticActor`` builds a tensordict, a distribution
+object and a transform chain on every call: ~0.19 ms for one state on the
+project's CPU, against ~0.05 ms for its network alone. The planner calls the
+policy ``H`` times per round for the shift (and per candidate step with
+feedback execution), so for the online latency target it reads the actor's
+network and bounds once and computes the same action itself. Only the layout
+:func:`~torchrl_demorl.objectives.make_sac_modules` builds (and TorchRL's SAC
+examples use) is recognised: a ``TensorDictModule`` ``observation -> (loc,
+scale)`` followed by a ``TanhNormal`` with ``low``/``high`` and no
+``tanh_loc``; any other policy goes through its tensordict interface.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import ProbabilisticActor, TanhNormal
+from torchrl.modules.distributions.utils import safetanh_noeps
+
+PolicyOnTensors = Callable[[torch.Tensor, ExplorationType], tuple[torch.Tensor, torch.Tensor]]
+
+
+def tanh_normal_actor_on_tensors(policy) -> PolicyOnTensors | None:
+    """``(observation, exploration) -> (action, scale)`` for a SAC actor, or ``None``.
+
+    ``DETERMINISTIC`` gives TanhNormal's deterministic sample
+    ``(high + low) / 2 + (high - low) / 2 * tanh(loc)`` (exactly what the
+    actor returns); ``RANDOM`` a reparameterised sample ``tanh(loc + scale *
+    eps)`` mapped on the bounds, ``eps`` from torch's global RNG (the same law
+    as the actor's sample, not the same draws).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.envs.utils import set_exploration_type
+        >>> from torchrl_demorl.objectives import make_sac_modules
+        >>> actor, _ = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(8,))
+        >>> fast = tanh_normal_actor_on_tensors(actor)
+        >>> obs = torch.randn(4, 3)
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     slow = actor(TensorDict({"observation": obs}, [4]))["action"]
+        >>> torch.equal(fast(obs, ExplorationType.DETERMINISTIC)[0], slow)
+        True
+    """
+    if not isinstance(policy, ProbabilisticActor) or len(policy.module) != 2:
+        return None
+    net_module, dist_module = policy.module[0], policy.module[1]
+    kwargs = dict(getattr(dist_module, "distribution_kwargs", {}) or {})
+    if (
+        not isinstance(net_module, TensorDictModule)
+        or list(net_module.in_keys) != ["observation"]
+        or list(net_module.out_keys) != ["loc", "scale"]
+        or getattr(dist_module, "distribution_class", None) is not TanhNormal
+        or kwargs.pop("tanh_loc", False)
+        or set(kwargs) - {"low", "high", "upscale", "safe_tanh"}
+        or "low" not in kwargs
+        or "high" not in kwargs
+    ):
+        return None
+    net = net_module.module
+    low = torch.as_tensor(kwargs["low"])
+    high = torch.as_tensor(kwargs["high"])
+    middle, half = (high + low) / 2, (high - low) / 2
+
+    def act(observation: torch.Tensor, exploration: ExplorationType):
+        loc, scale = net(observation)
+        if exploration == ExplorationType.RANDOM:
+            loc = loc + scale * torch.randn_like(loc)
+        # TanhNormal's transforms: safe tanh (|y| < 1), then the affine map onto the bounds
+        return middle.to(loc) + half.to(loc) * safetanh_noeps(loc), scale
+
+    return act
