@@ -299,8 +299,14 @@ def measure_planner_gain(
     return per_state, gain_summary(per_state, reconstruction_error=replay.last_reconstruction_error)
 
 
-def gain_summary(per_state: TensorDictBase, **extra: float) -> dict[str, float]:
+def gain_summary(
+    per_state: TensorDictBase, *, tie_tolerance: float = 1e-6, **extra: float
+) -> dict[str, float]:
     """Mean true gain, its standard error, fraction improved, predicted gain and sign agreement.
+
+    ``fraction_improved`` counts states whose true gain exceeds ``tie_tolerance``;
+    ``win_rate`` and ``sign_agreement`` (of the predicted and the true gain) are
+    taken over the ``states_changed`` whose true gain is not a tie.
 
     Examples:
         >>> import torch
@@ -313,20 +319,28 @@ def gain_summary(per_state: TensorDictBase, **extra: float) -> dict[str, float]:
         >>> s = gain_summary(td)
         >>> [round(s[k], 3) for k in ("mean_true_gain", "sign_agreement", "plan_used_fraction")]
         [0.667, 0.667, 0.667]
+        >>> s["fraction_improved"], s["states_changed"], round(s["win_rate"], 3)
+        (0.6666666666666666, 3, 0.667)
     """
     gain = per_state["true_gain"].double()
     n = gain.numel()
     stderr = float(gain.std() / math.sqrt(n)) if n > 1 else float("nan")
     predicted = per_state["predicted_gain"].double()
-    agree = torch.sign(predicted) == torch.sign(gain)
+    # States where plan and policy earn the same (e.g. both survive the whole horizon of a
+    # balancing task) carry no sign: agreement and win rate are over the others.
+    changed = gain.abs() > tie_tolerance
+    agree = (torch.sign(predicted) == torch.sign(gain))[changed]
     return {
         "states": n,
         "mean_true_gain": float(gain.mean()),
         "stderr_true_gain": stderr,
-        "fraction_improved": float((gain > 0).double().mean()),
+        "fraction_improved": float((gain > tie_tolerance).double().mean()),
+        "fraction_not_worse": float((gain >= -tie_tolerance).double().mean()),
+        "states_changed": int(changed.sum()),
+        "win_rate": float((gain[changed] > 0).double().mean()) if changed.any() else float("nan"),
         "mean_true_data_gain": float(per_state["true_data_gain"].double().mean()),
         "mean_predicted_gain": float(predicted.mean()),
-        "sign_agreement": float(agree.double().mean()),
+        "sign_agreement": float(agree.double().mean()) if changed.any() else float("nan"),
         "mean_true_policy_return": float(per_state["true_policy_return"].double().mean()),
         "mean_true_plan_return": float(per_state["true_plan_return"].double().mean()),
         "plan_used_fraction": float(per_state["used_plan"].double().mean()),
