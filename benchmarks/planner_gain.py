@@ -24,11 +24,13 @@ Prints one JSON line per result, then all of them as one JSON line last.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from pathlib import Path
 
 import torch
+import yaml
 from omegaconf import OmegaConf
 from provenance import ROOT, provenance
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
@@ -188,6 +190,23 @@ def train_policies(env_ids: list[str]) -> None:
         )
 
 
+def print_table(results: list[dict]) -> None:
+    """The results as a markdown table (before the JSON line)."""
+    print(
+        "| task | policy | variant | true gain (+- s.e.) | improved | win rate | D_MPC gain "
+        "| predicted | sign agreement | plan used | true score gain (with V) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        print(
+            f"| {r['task']} | {r['policy']} | {r['variant']} | {r['mean_true_gain']:+.3f} "
+            f"({r['stderr_true_gain']:.3f}) | {r['fraction_improved']:.0%} | {r['win_rate']:.0%} "
+            f"| {r['mean_true_data_gain']:+.3f} | {r['mean_predicted_gain']:+.3f} "
+            f"| {r['sign_agreement']:.0%} | {r['plan_used_fraction']:.0%} "
+            f"| {r['mean_true_score_gain']:+.3f} |"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["HalfCheetah-v5", "InvertedPendulum-v5"])
@@ -197,6 +216,13 @@ def main() -> None:
         nargs="+",
         default=["presets"],
         help="'presets' (demorl, mopac), 'diagnostic', or names of presets / diagnostic entries",
+    )
+    parser.add_argument(
+        "--grid",
+        nargs="+",
+        metavar="KEY=V1,V2",
+        help="product of planner settings on top of the demorl preset's, e.g. "
+        "alpha=0.5,1.0 optim_steps=1,5 (replaces --variants)",
     )
     parser.add_argument("--states", type=int, default=200)
     parser.add_argument("--horizon", type=int, default=5)
@@ -210,6 +236,17 @@ def main() -> None:
         return
 
     variants: dict[str, dict] = {}
+    if args.grid:
+        keys, values = [], []
+        for item in args.grid:
+            key, _, vals = item.partition("=")
+            keys.append(key)
+            values.append([yaml.safe_load(v) for v in vals.split(",")])
+        base = preset_planner_settings("demorl")
+        for combo in itertools.product(*values):
+            delta = dict(zip(keys, combo))
+            variants[" ".join(f"{k}={v}" for k, v in delta.items())] = {**base, **delta}
+        args.variants = []
     for name in args.variants:
         if name == "presets":
             names = ["demorl", "mopac"]
@@ -245,7 +282,10 @@ def main() -> None:
                 )
                 torch.manual_seed(args.seed)
                 t1 = time.perf_counter()
-                _, summary = measure_planner_gain(planner, observations, replay)
+                # every variant's real score with the same critic, value in the planner or not
+                _, summary = measure_planner_gain(
+                    planner, observations, replay, value=SoftStateValue.from_sac_loss(loss)
+                )
                 row = {
                     "task": env_id,
                     "policy": kind,
@@ -258,6 +298,7 @@ def main() -> None:
                 results.append(row)
                 print(json.dumps(row), flush=True)
         print(f"# {env_id}: model fit {fit_s:.1f} s {fit}", flush=True)
+    print_table(results)
     print(
         json.dumps(
             {

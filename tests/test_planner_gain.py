@@ -46,12 +46,22 @@ def gen(seed=0):
 
 
 # ------------------------------------------------------------------ true gain
+def upright_value():
+    """``V(x) = -5 theta^2``: a terminal value, so that the score has a value term."""
+    return TensorDictModule(
+        lambda obs: -5.0 * torch.atan2(obs[..., 1:2], obs[..., :1]) ** 2,
+        in_keys=["observation"],
+        out_keys=["state_value"],
+    )
+
+
 @pytest.mark.parametrize("execution", ["open_loop", "feedback"])
 def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
     """PendulumDynamicsEnv is gymnasium's Pendulum-v1: replay and model must agree."""
     planner = DMDMPCPlanner(
         env=PendulumDynamicsEnv(),
         policy=damping_policy(),
+        value=upright_value(),
         horizon=10,
         alpha=1.0,
         optim_steps=2,
@@ -61,13 +71,16 @@ def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
     )
     obs = pendulum_starts(40)
     per_state, summary = measure_planner_gain(planner, obs, SimulatorReplay("Pendulum-v1"))
-    torch.testing.assert_close(
-        per_state["predicted_gain"], per_state["true_gain"], atol=2e-3, rtol=1e-3
-    )
+    for predicted, true in [
+        ("predicted_gain", "true_gain"),
+        ("predicted_score_gain", "true_score_gain"),
+    ]:
+        torch.testing.assert_close(per_state[predicted], per_state[true], atol=2e-3, rtol=1e-3)
     # the comparison can fail: the planner did change the actions, and gained
     assert summary["mean_true_gain"] > 0.5, summary
     assert summary["sign_agreement"] > 0.95
-    assert (per_state["true_data_gain"] >= -2e-3).all()
+    # the plans kept for D_MPC never lose on the score the rule compares (rewards + value)
+    assert (per_state["true_score_gain"][per_state["used_plan"]] >= -2e-3).all()
 
 
 def test_alpha_zero_has_no_true_gain():
@@ -100,7 +113,7 @@ def test_simulator_replay_reproduces_a_real_rollout(env_id):
     replay = SimulatorReplay(env_id, gamma=gamma)
     acts = torch.as_tensor(np.stack(actions), dtype=torch.float64)
     obs_t = torch.as_tensor(obs, dtype=torch.float64).unsqueeze(0)
-    returns, steps = replay.returns(obs_t, lambda x, h: acts[h : h + 1], horizon=len(actions))
+    returns, steps, _, _ = replay.returns(obs_t, lambda x, h: acts[h : h + 1], horizon=len(actions))
     assert replay.last_reconstruction_error < 1e-9
     assert steps.item() == len(actions)
     assert returns.item() == pytest.approx(expected, rel=1e-6, abs=1e-6)
@@ -110,7 +123,8 @@ def test_simulator_replay_stops_rewards_at_termination():
     replay = SimulatorReplay("InvertedPendulum-v5", gamma=1.0)
     # far from upright and falling: the episode terminates within a few steps
     obs = torch.tensor([[0.0, 0.19, 0.0, 2.0], [0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
-    returns, steps = replay.returns(obs, lambda x, h: torch.zeros(2, 1), horizon=20)
+    returns, steps, _, terminated = replay.returns(obs, lambda x, h: torch.zeros(2, 1), horizon=20)
+    assert terminated.tolist() == [True, False]
     assert steps[0] < 20 and steps[1] == 20
     # v5 pays 1 per step and 0 on the terminating one, and nothing after it
     assert returns[0].item() == steps[0].item() - 1 and returns[1].item() == 20

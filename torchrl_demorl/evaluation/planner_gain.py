@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -71,6 +72,15 @@ SIMULATOR_STATE_FROM_OBSERVATION: dict[str, StateFromObservation | None] = {
 }
 
 
+class ReplayResult(NamedTuple):
+    """What :meth:`SimulatorReplay.returns` gives back, per start state."""
+
+    returns: torch.Tensor
+    steps: torch.Tensor
+    final_observation: torch.Tensor
+    terminated: torch.Tensor
+
+
 class SimulatorReplay:
     """Runs action rules from given observations in a real gymnasium simulator.
 
@@ -95,9 +105,10 @@ class SimulatorReplay:
         >>> import torch
         >>> replay = SimulatorReplay("Pendulum-v1", gamma=1.0)
         >>> obs = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # upright, horizontal
-        >>> returns, steps = replay.returns(obs, lambda x, h: torch.zeros(2, 1), horizon=3)
-        >>> returns.shape, steps.tolist(), bool(returns[0] > returns[1])
-        (torch.Size([2]), [3, 3], True)
+        >>> returns, steps, final, terminated = replay.returns(
+        ...     obs, lambda x, h: torch.zeros(2, 1), horizon=3)
+        >>> returns.shape, steps.tolist(), bool(returns[0] > returns[1]), final.shape
+        (torch.Size([2]), [3, 3], True, torch.Size([2, 3]))
     """
 
     def __init__(
@@ -168,7 +179,7 @@ class SimulatorReplay:
         action_fn: Callable[[torch.Tensor, int], torch.Tensor],
         *,
         horizon: int,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> ReplayResult:
         """Discounted ``horizon``-step true returns of ``action_fn`` from each observation.
 
         Args:
@@ -179,8 +190,10 @@ class SimulatorReplay:
             horizon: number of steps.
 
         Returns:
-            ``(returns [N], steps [N])``: the discounted reward sum up to and
-            including the terminating step, and the number of steps taken.
+            ``ReplayResult(returns, steps, final_observation, terminated)``: the
+            discounted reward sum ``[N]`` up to and including the terminating
+            step, the number of steps taken ``[N]``, the last real observation
+            ``[N, obs_dim]`` and whether the trajectory terminated ``[N]``.
         """
         obs_np = observations.detach().cpu().double().numpy()
         n = obs_np.shape[0]
@@ -205,11 +218,22 @@ class SimulatorReplay:
                     alive[i] = False
             if not alive.any():
                 break
-        return torch.as_tensor(returns), torch.as_tensor(steps)
+        return ReplayResult(
+            torch.as_tensor(returns),
+            torch.as_tensor(steps),
+            torch.as_tensor(current, dtype=observations.dtype, device=observations.device),
+            torch.as_tensor(~alive),
+        )
 
 
 def true_gain_of_round(
-    planner, observations: torch.Tensor, stats: TensorDictBase, replay: SimulatorReplay
+    planner,
+    observations: torch.Tensor,
+    stats: TensorDictBase,
+    replay: SimulatorReplay,
+    *,
+    value=None,
+    tail_steps: int = 0,
 ) -> TensorDict:
     """True gain per start state of a planning round already made (``plan_rollout`` stats).
 
@@ -224,6 +248,12 @@ def true_gain_of_round(
         observations: ``[N, obs_dim]`` start states of the round.
         stats: the round's statistics ``[N]`` (``plan_rollout(..., return_stats=True)``).
         replay: the real simulator.
+        value: the state value for ``"true_score_gain"`` (default: the planner's own
+            terminal value; pass one to score a planner that has none the same way).
+        tail_steps: with ``> 0``, also replay plan-then-policy: the ``H`` planned steps
+            followed by ``tail_steps`` steps of the policy, against the policy for all
+            ``H + tail_steps`` (``"true_tail_gain"``): whether the states the plans reach
+            are better for the policy afterwards, with no critic involved.
 
     Returns:
         A tensordict ``[N]``: ``"true_plan_return"``, ``"true_policy_return"``,
@@ -231,7 +261,9 @@ def true_gain_of_round(
         what went into ``D_MPC``: the plan's where it was used, 0 where the
         policy's rollout was kept), ``"predicted_gain"`` (the model's
         reward-only ``H``-step gain of the plan, comparable with the true one)
-        and ``"used_plan"``.
+        and ``"used_plan"``; with a value also ``"true_score_gain"`` (true
+        ``H``-step rewards plus ``gamma^H V`` at the real final state, plan minus
+        policy) and, if the planner scores with it, ``"predicted_score_gain"``.
 
     Examples:
         >>> import torch
@@ -254,28 +286,59 @@ def true_gain_of_round(
     observations = observations.reshape(-1, observations.shape[-1])
     stats = stats.reshape(-1)
     horizon = stats["plan_actions"].shape[1]
-    plan_true, _ = replay.returns(observations, planner.plan_controller(stats), horizon=horizon)
-    policy_true, _ = replay.returns(observations, planner.policy_controller(), horizon=horizon)
+    plan = replay.returns(observations, planner.plan_controller(stats), horizon=horizon)
+    policy = replay.returns(observations, planner.policy_controller(), horizon=horizon)
     used = stats["used_plan"].cpu()
-    gain = (plan_true - policy_true).float()
+    gain = (plan.returns - policy.returns).float()
     predicted = (stats["plan_reward_return"] - stats["policy_reward_return"]).float().cpu()
-    return TensorDict(
-        {
-            "true_plan_return": plan_true.float(),
-            "true_policy_return": policy_true.float(),
-            "true_gain": gain,
-            "true_data_gain": torch.where(used, gain, torch.zeros_like(gain)),
-            "predicted_gain": predicted,
-            "used_plan": used,
-        },
-        [observations.shape[0]],
-    )
+    out = {
+        "true_plan_return": plan.returns.float(),
+        "true_policy_return": policy.returns.float(),
+        "true_gain": gain,
+        "true_data_gain": torch.where(used, gain, torch.zeros_like(gain)),
+        "predicted_gain": predicted,
+        "used_plan": used,
+    }
+    if tail_steps > 0:
+        plan_then_policy = _plan_then_policy(planner, stats, horizon)
+        total = horizon + tail_steps
+        tail_plan = replay.returns(observations, plan_then_policy, horizon=total)
+        tail_policy = replay.returns(observations, planner.policy_controller(), horizon=total)
+        out["true_tail_gain"] = (tail_plan.returns - tail_policy.returns).float()
+    value = planner.value if value is None else value
+    if value is not None:
+        # The planner's own objective, evaluated for real: the true H-step rewards plus
+        # gamma^H V(x_H) at the *real* final state (0 once terminated), beside its model score.
+        def score(result):
+            v = value(
+                TensorDict({"observation": result.final_observation.float()}, [len(result.steps)])
+            ).get(planner.tensor_keys.state_value)
+            tail = (planner.gamma**horizon) * v.reshape(len(result.steps)).cpu().double()
+            return result.returns + torch.where(result.terminated, 0.0, tail)
+
+        out["true_score_gain"] = (score(plan) - score(policy)).float()
+        if planner.value is not None:
+            predicted_score = stats["plan_return"] - stats["policy_return"]
+            out["predicted_score_gain"] = predicted_score.float().cpu()
+    return TensorDict(out, [observations.shape[0]])
+
+
+def _plan_then_policy(planner, stats: TensorDictBase, horizon: int):
+    plan, policy = planner.plan_controller(stats), planner.policy_controller()
+    return lambda obs, h: plan(obs, h) if h < horizon else policy(obs, h)
 
 
 def measure_planner_gain(
-    planner, observations: torch.Tensor, replay: SimulatorReplay
+    planner,
+    observations: torch.Tensor,
+    replay: SimulatorReplay,
+    *,
+    value=None,
+    tail_steps: int = 0,
 ) -> tuple[TensorDict, dict[str, float]]:
     """Plan from ``observations`` and measure the true gain: per-state table and summary.
+
+    ``value`` and ``tail_steps`` as in :func:`true_gain_of_round`.
 
     Examples:
         >>> import torch
@@ -295,7 +358,9 @@ def measure_planner_gain(
     observations = observations.reshape(-1, observations.shape[-1])
     start = TensorDict({"observation": observations}, [observations.shape[0]])
     _, stats = planner.plan_rollout(start, return_stats=True)
-    per_state = true_gain_of_round(planner, observations, stats, replay)
+    per_state = true_gain_of_round(
+        planner, observations, stats, replay, value=value, tail_steps=tail_steps
+    )
     return per_state, gain_summary(per_state, reconstruction_error=replay.last_reconstruction_error)
 
 
@@ -330,7 +395,7 @@ def gain_summary(
     # balancing task) carry no sign: agreement and win rate are over the others.
     changed = gain.abs() > tie_tolerance
     agree = (torch.sign(predicted) == torch.sign(gain))[changed]
-    return {
+    summary = {
         "states": n,
         "mean_true_gain": float(gain.mean()),
         "stderr_true_gain": stderr,
@@ -346,3 +411,15 @@ def gain_summary(
         "plan_used_fraction": float(per_state["used_plan"].double().mean()),
         **{k: float(v) for k, v in extra.items()},
     }
+    if "true_tail_gain" in per_state.keys():
+        tail = per_state["true_tail_gain"].double()
+        summary["mean_true_tail_gain"] = float(tail.mean())
+        summary["stderr_true_tail_gain"] = float(tail.std() / math.sqrt(n)) if n > 1 else math.nan
+    if "true_score_gain" in per_state.keys():
+        score = per_state["true_score_gain"].double()
+        summary["mean_true_score_gain"] = float(score.mean())
+        summary["stderr_true_score_gain"] = float(score.std() / math.sqrt(n)) if n > 1 else math.nan
+        if "predicted_score_gain" in per_state.keys():
+            predicted_score = per_state["predicted_score_gain"].double()
+            summary["mean_predicted_score_gain"] = float(predicted_score.mean())
+    return summary
