@@ -18,7 +18,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, RewardSum, StepCounter, Transfor
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
-import torchrl_demorl.envs.registration  # noqa: F401  (registers the robot tasks with gymnasium)
+import torchrl_demorl.robots  # noqa: F401  (registers the robot tasks with gymnasium)
 from torchrl_demorl.collectors import ModelRolloutCollector
 from torchrl_demorl.data import MixedReplayBuffer, imagined_capacity, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv

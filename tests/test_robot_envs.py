@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -12,9 +14,14 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-from torchrl_demorl.envs.leg2r import Leg2REnv, leg2r_termination
-from torchrl_demorl.envs.quadruped import QuadrupedTGEnv, quadruped_termination
-from torchrl_demorl.envs.registration import LEG2R_ID, QUADRUPED_TG_ID, register_envs
+from torchrl_demorl.robots.leg2r import Leg2REnv, leg2r_termination
+from torchrl_demorl.robots.quadruped import QuadrupedTGEnv, quadruped_termination
+from torchrl_demorl.robots.registration import (
+    LEG2R_ID,
+    LEG2R_LINK_ID,
+    QUADRUPED_TG_ID,
+    register_envs,
+)
 
 # Warnings check_env may raise that are expected: unbounded observation spaces.
 _EXPECTED_WARNINGS = ("infinity",)
@@ -97,11 +104,12 @@ def test_torchrl_check_env_specs(env_id):
 def test_register_envs_is_idempotent_and_registers_terminations():
     from torchrl_demorl.models.termination import get_termination_fn
 
-    assert register_envs() == register_envs() == [LEG2R_ID, QUADRUPED_TG_ID]
+    assert register_envs() == register_envs() == [LEG2R_ID, QUADRUPED_TG_ID, LEG2R_LINK_ID]
     assert gym.spec(LEG2R_ID).max_episode_steps == 1000
     assert gym.spec(QUADRUPED_TG_ID).max_episode_steps == 1000
     assert get_termination_fn(LEG2R_ID) is leg2r_termination
     assert get_termination_fn(QUADRUPED_TG_ID) is quadruped_termination
+    assert get_termination_fn(LEG2R_LINK_ID) is leg2r_termination
     env = gym.make(LEG2R_ID)
     _, _ = env.reset(seed=0)
     truncated = False
@@ -359,3 +367,46 @@ def test_bad_arguments_through_gymnasium_make():
         gym.make(QUADRUPED_TG_ID, terrain="stairs")
     with pytest.raises(ValueError, match="period"):
         gym.make(LEG2R_ID, period=-0.5)
+
+
+@pytest.mark.parametrize(
+    "factory, size, owner",
+    [(Leg2REnv, 2, "Leg2REnv.step"), (QuadrupedTGEnv, 16, "QuadrupedTGEnv.step")],
+)
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_robot_envs_refuse_non_finite_actions(factory, size, owner, bad):
+    env = factory()
+    try:
+        env.reset(seed=0)
+        action = np.zeros(size, np.float32)
+        action[size - 1] = bad
+        with pytest.raises(ValueError, match=f"{owner} got a non-finite action"):
+            env.step(action)
+        # A finite action still steps (the refusal left the simulator usable).
+        obs, *_ = env.step(np.zeros(size, np.float32))
+        assert np.isfinite(obs).all()
+    finally:
+        env.close()
+
+
+def test_model_env_and_planner_import_no_simulator_and_register_nothing():
+    # A fresh interpreter: this test process has imported the robots already.
+    # torchrl.envs itself imports mujoco (torchrl.envs.custom.mujoco), so the check is
+    # that our model-side packages add no simulator module beyond what torchrl loads.
+    code = """
+import sys
+import torchrl.envs, torchrl.collectors, torchrl.objectives
+before = set(sys.modules)
+import gymnasium as gym
+import torchrl_demorl.envs, torchrl_demorl.planners, torchrl_demorl.models
+import torchrl_demorl.collectors, torchrl_demorl.data, torchrl_demorl.objectives
+added = set(sys.modules) - before
+print(sorted(m for m in added if m.split(".")[0] in ("mujoco", "pybullet", "pybullet_data")))
+print(sorted(m for m in sys.modules if m.startswith("torchrl_demorl.robots")))
+print(sorted(k for k in gym.registry if k.startswith("torchrl_demorl/")))
+print("pybullet" in sys.modules)
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    ).stdout.splitlines()[-4:]
+    assert out == ["[]", "[]", "[]", "False"], out

@@ -20,6 +20,7 @@ import pybullet_data
 import torch
 
 from torchrl_demorl._utils import check_choice
+from torchrl_demorl.robots._actions import checked_action
 
 __all__ = [
     "QuadrupedTGEnv",
@@ -527,6 +528,7 @@ class QuadrupedTGEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         cid, robot = self._client, self._robot
+        action = checked_action(action, size=16, owner="QuadrupedTGEnv.step")
         self._params = self.action_to_params(action)
         energy = 0.0
         for _ in range(self.n_substeps):

@@ -19,7 +19,9 @@ import mujoco
 import numpy as np
 import torch
 
-__all__ = ["Leg2REnv", "leg2r_termination", "LEG2R_OBS_LAYOUT"]
+from torchrl_demorl.robots._actions import checked_action
+
+__all__ = ["Leg2REnv", "leg2r_reward", "leg2r_termination", "LEG2R_OBS_LAYOUT"]
 
 #: Name of each entry of the observation vector, in order (SI units: rad, rad/s, m, m/s).
 LEG2R_OBS_LAYOUT = (
@@ -128,6 +130,37 @@ def leg2r_termination(
     return torch.zeros(
         (*next_observation.shape[:-1], 1), dtype=torch.bool, device=next_observation.device
     )
+
+
+def leg2r_reward(
+    observation: np.ndarray, *, position_scale: float = 100.0, velocity_scale: float = 10.0
+) -> np.ndarray:
+    """The paper's tracking reward of :class:`Leg2REnv`, from (next) observations alone.
+
+    ``0.8 exp(-|p - p_d|^2) + 0.2 exp(-|v - v_d|^2)`` with positions in
+    ``1 / position_scale`` m and velocities in ``1 / velocity_scale`` m/s (see
+    :class:`Leg2REnv` for why). A function of the observation only, so the training
+    side of a robot link computes it from the states the robot sends.
+
+    Args:
+        observation: observations ``[..., 12]`` (layout ``LEG2R_OBS_LAYOUT``).
+
+    Keyword Args:
+        position_scale: factor from metres to the reward's position unit.
+        velocity_scale: factor from m/s to the reward's velocity unit.
+
+    Returns:
+        Rewards ``[...]``.
+
+    Examples:
+        >>> obs = np.zeros((3, 12))
+        >>> leg2r_reward(obs).tolist()
+        [1.0, 1.0, 1.0]
+    """
+    obs = np.asarray(observation, dtype=np.float64)
+    pos_err = position_scale * (obs[..., 4:6] - obs[..., 8:10])
+    vel_err = velocity_scale * (obs[..., 6:8] - obs[..., 10:12])
+    return 0.8 * np.exp(-(pos_err**2).sum(-1)) + 0.2 * np.exp(-(vel_err**2).sum(-1))
 
 
 class Leg2REnv(gym.Env):
@@ -297,7 +330,7 @@ class Leg2REnv(gym.Env):
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
 
-        xml = resources.files("torchrl_demorl.envs").joinpath("assets/leg2r.xml").read_text()
+        xml = resources.files("torchrl_demorl.robots").joinpath("assets/leg2r.xml").read_text()
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
@@ -496,10 +529,9 @@ class Leg2REnv(gym.Env):
             >>> round(float(env.reward_from_observation(obs)), 3)
             0.494
         """
-        obs = np.asarray(observation, dtype=np.float64)
-        pos_err = self.position_scale * (obs[..., 4:6] - obs[..., 8:10])
-        vel_err = self.velocity_scale * (obs[..., 6:8] - obs[..., 10:12])
-        return 0.8 * np.exp(-(pos_err**2).sum(-1)) + 0.2 * np.exp(-(vel_err**2).sum(-1))
+        return leg2r_reward(
+            observation, position_scale=self.position_scale, velocity_scale=self.velocity_scale
+        )
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -519,7 +551,7 @@ class Leg2REnv(gym.Env):
         return {"motor_strength": self._motor_strength.copy(), "time": self._step_count * self.dt}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        action = np.clip(checked_action(action, size=2, owner="Leg2REnv.step"), -1.0, 1.0)
         self.data.ctrl[:] = action
         mujoco.mj_step(self.model, self.data)
         self._step_count += 1

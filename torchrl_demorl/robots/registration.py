@@ -4,26 +4,34 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["LEG2R_ID", "QUADRUPED_TG_ID", "register_envs"]
+__all__ = ["LEG2R_ID", "LEG2R_LINK_ID", "QUADRUPED_TG_ID", "register_envs"]
 
-#: gymnasium id of :class:`~torchrl_demorl.envs.leg2r.Leg2REnv`.
+#: gymnasium id of :class:`~torchrl_demorl.robots.leg2r.Leg2REnv`.
 LEG2R_ID = "torchrl_demorl/Leg2R-v0"
-#: gymnasium id of :class:`~torchrl_demorl.envs.quadruped.QuadrupedTGEnv`.
+#: gymnasium id of :class:`~torchrl_demorl.robots.quadruped.QuadrupedTGEnv`.
 QUADRUPED_TG_ID = "torchrl_demorl/QuadrupedTG-v0"
+#: gymnasium id of the 2R leg behind the UDP robot link
+#: (:func:`~torchrl_demorl.robots.link.client.make_leg2r_link_env`).
+LEG2R_LINK_ID = "torchrl_demorl/Leg2RLink-v0"
 
 # id -> (entry point, max_episode_steps, termination function "module:name").
 # 1000 steps per episode, as in the paper's hardware runs (1000 interactions per
 # epoch / episode): 2 s of the 500 Hz leg, 20 s of the 50 Hz quadruped.
 _SPECS = {
     LEG2R_ID: (
-        "torchrl_demorl.envs.leg2r:Leg2REnv",
+        "torchrl_demorl.robots.leg2r:Leg2REnv",
         1000,
-        "torchrl_demorl.envs.leg2r:leg2r_termination",
+        "torchrl_demorl.robots.leg2r:leg2r_termination",
     ),
     QUADRUPED_TG_ID: (
-        "torchrl_demorl.envs.quadruped:QuadrupedTGEnv",
+        "torchrl_demorl.robots.quadruped:QuadrupedTGEnv",
         1000,
-        "torchrl_demorl.envs.quadruped:quadruped_termination",
+        "torchrl_demorl.robots.quadruped:quadruped_termination",
+    ),
+    LEG2R_LINK_ID: (
+        "torchrl_demorl.robots.link.client:make_leg2r_link_env",
+        1000,
+        "torchrl_demorl.robots.leg2r:leg2r_termination",
     ),
 }
 
@@ -36,8 +44,10 @@ def _load(path: str):
 
 
 def register_envs() -> list[str]:
-    """Register ``torchrl_demorl/Leg2R-v0`` and ``torchrl_demorl/QuadrupedTG-v0``.
+    """Register the robot tasks: ``torchrl_demorl/Leg2R-v0``, ``QuadrupedTG-v0``, ``Leg2RLink-v0``.
 
+    Importing :mod:`torchrl_demorl.robots` calls this; nothing else in the library
+    does, so the model env and the planner stay free of MuJoCo and PyBullet.
     Idempotent: ids already in gymnasium's registry are left as they are, and the
     termination functions are (re-)registered with ``overwrite=True`` in
     :mod:`torchrl_demorl.models.termination` under the same ids, so world models
@@ -51,7 +61,7 @@ def register_envs() -> list[str]:
     Examples:
         >>> import gymnasium as gym
         >>> register_envs()
-        ['torchrl_demorl/Leg2R-v0', 'torchrl_demorl/QuadrupedTG-v0']
+        ['torchrl_demorl/Leg2R-v0', 'torchrl_demorl/QuadrupedTG-v0', 'torchrl_demorl/Leg2RLink-v0']
         >>> register_envs() == register_envs()  # idempotent
         True
         >>> env = gym.make("torchrl_demorl/Leg2R-v0", period=1.0)
