@@ -9,8 +9,12 @@ from torchrl_demorl.data.mixed import (
     imagined_capacity,
     make_transition_buffer,
 )
+from torchrl_demorl.data.persistent import LOG_KEYS, DiskTransitionLog, DiskTransitionReader
 
 __all__ = [
+    "LOG_KEYS",
+    "DiskTransitionLog",
+    "DiskTransitionReader",
     "TRANSITION_KEYS",
     "MixedReplayBuffer",
     "imagined_capacity",
