@@ -48,15 +48,17 @@ class RobotLinkClient:
         max_age: staleness bound of the packet filter, seconds.
 
     Examples:
-        >>> from torchrl_demorl.robots.link.server import start_server_process
-        >>> with start_server_process(idle_exit=1.0, max_duration=30) as server:
-        ...     client = RobotLinkClient(*server.address, observation_dim=12, action_dim=2)
-        ...     state = client.reset(timeout=5.0)
-        ...     seq = client.command([0.1, 0.0])
-        ...     state = client.wait_state(min_ack=seq, timeout=0.5)
-        ...     client.close()
+        >>> import threading
+        >>> from torchrl_demorl.robots.link.server import Leg2RRobotServer
+        >>> server = Leg2RRobotServer(port=0, idle_exit=0.2, max_duration=30)
+        >>> thread = threading.Thread(target=server.run); thread.start()
+        >>> client = RobotLinkClient(server.host, server.port, observation_dim=12, action_dim=2)
+        >>> state = client.reset(timeout=5.0)
+        >>> seq = client.command([0.1, 0.0])
+        >>> state = client.wait_state(min_ack=seq, timeout=0.5)
         >>> state.ack == seq, state.payload.shape
         (True, (14,))
+        >>> client.close(); thread.join()
     """
 
     def __init__(
@@ -245,14 +247,16 @@ class RobotLinkEnv(gym.Env):
         estop_on_close: latch the robot's e-stop when the env closes.
 
     Examples:
-        >>> from torchrl_demorl.robots.link.server import start_server_process
-        >>> with start_server_process(idle_exit=1.0, max_duration=30) as server:
-        ...     env = make_leg2r_link_env(port=server.port)
-        ...     obs, info = env.reset()
-        ...     obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
-        ...     env.close()
+        >>> import threading
+        >>> from torchrl_demorl.robots.link.server import Leg2RRobotServer
+        >>> server = Leg2RRobotServer(port=0, idle_exit=0.2, max_duration=30)
+        >>> thread = threading.Thread(target=server.run); thread.start()
+        >>> env = make_leg2r_link_env(port=server.port)
+        >>> obs, info = env.reset()
+        >>> obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
         >>> obs.shape, 0.0 <= reward <= 1.0, info["round_trip_s"] < 0.1
         ((12,), True, True)
+        >>> env.close(); thread.join()
     """
 
     metadata = {"render_modes": []}

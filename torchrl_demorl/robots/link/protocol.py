@@ -139,18 +139,21 @@ def encode(packet: Packet) -> bytes:
     """
     if packet.payload.size > MAX_PAYLOAD:
         raise ValueError(f"payload of {packet.payload.size} entries exceeds {MAX_PAYLOAD}")
-    body = HEADER.pack(
-        MAGIC,
-        PROTOCOL_VERSION,
-        int(packet.kind),
-        int(packet.flags),
-        int(packet.session) & 0xFFFFFFFF,
-        int(packet.seq),
-        int(packet.ack),
-        float(packet.sent_time),
-        float(packet.echo_time),
-        packet.payload.size,
-    ) + packet.payload.astype("<f4").tobytes()
+    body = (
+        HEADER.pack(
+            MAGIC,
+            PROTOCOL_VERSION,
+            int(packet.kind),
+            int(packet.flags),
+            int(packet.session) & 0xFFFFFFFF,
+            int(packet.seq),
+            int(packet.ack),
+            float(packet.sent_time),
+            float(packet.echo_time),
+            packet.payload.size,
+        )
+        + packet.payload.astype("<f4").tobytes()
+    )
     return body + _CRC.pack(zlib.crc32(body))
 
 

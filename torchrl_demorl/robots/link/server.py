@@ -60,8 +60,11 @@ class Leg2RRobotServer:
     - **watchdog**: no valid command within ``watchdog`` seconds: zero torques.
     - **torque clamp**: commands are clamped to ``[-max_torque, max_torque]``
       (fraction of the motors' peak torque).
-    - **joint-limit clamp**: a torque that pushes a joint further when it is
-      within ``joint_limit_margin`` of its range is zeroed.
+    - **joint-limit clamp**: each joint has a soft limit ``joint_limit_margin``
+      inside its range. Where the joint would pass it even when braking at
+      ``limit_decel`` (rad/s², a conservative bound on what the motor achieves),
+      torque pushing outward is zeroed and a joint still moving outward gets the
+      full braking torque: the leg stops at its limits instead of hitting the stops.
 
     Args:
         host: address to bind.
@@ -71,7 +74,8 @@ class Leg2RRobotServer:
         control_hz: control rate, Hz; must match the model's timestep (500 Hz).
         watchdog: seconds without a valid command before the torques are zeroed.
         max_torque: torque limit as a fraction of the peak torque, in ``(0, 1]``.
-        joint_limit_margin: distance to a joint's limit where outward torque stops, rad.
+        joint_limit_margin: distance of the soft limits inside the joint ranges, rad.
+        limit_decel: deceleration assumed when braking for a soft limit, rad/s².
         reset_tolerance: joint angle / velocity error that ends the reset routine.
         reset_timeout: longest reset routine, seconds.
         max_age: staleness bound of the packet filter, seconds.
@@ -98,6 +102,7 @@ class Leg2RRobotServer:
         watchdog: float = 0.02,
         max_torque: float = 1.0,
         joint_limit_margin: float = 0.05,
+        limit_decel: float = 100.0,
         reset_tolerance: float = 0.05,
         reset_timeout: float = 2.0,
         max_age: float = 0.05,
@@ -122,6 +127,7 @@ class Leg2RRobotServer:
         self.watchdog = float(watchdog)
         self.max_torque = float(max_torque)
         self.reset_tolerance = float(reset_tolerance)
+        self.limit_decel = float(limit_decel)
         self.reset_timeout = float(reset_timeout)
         self.idle_exit = idle_exit
         self.max_duration = max_duration
@@ -264,9 +270,17 @@ class Leg2RRobotServer:
                 tau = np.clip(command, -self.max_torque, self.max_torque)
                 if not np.array_equal(tau, command):
                     flags |= StateFlags.TORQUE_CLAMPED
-            outward = ((q >= self.joint_high) & (tau > 0)) | ((q <= self.joint_low) & (tau < 0))
-            if outward.any():
-                tau = np.where(outward, 0.0, tau)
+            # Joint limits: where the joint would pass its soft limit even braking at
+            # limit_decel, outward torque is cut, and a joint moving outward is braked.
+            stop = dq * np.abs(dq) / (2.0 * self.limit_decel)  # signed stopping distance
+            high = (q + np.maximum(stop, 0.0) >= self.joint_high) & (tau > 0)
+            low = (q + np.minimum(stop, 0.0) <= self.joint_low) & (tau < 0)
+            high |= (q + np.maximum(stop, 0.0) >= self.joint_high) & (dq > 0)
+            low |= (q + np.minimum(stop, 0.0) <= self.joint_low) & (dq < 0)
+            if high.any() or low.any():
+                brake = np.where(dq > 0, -self.max_torque, self.max_torque)
+                moving_out = (high & (dq > 0)) | (low & (dq < 0))
+                tau = np.where(moving_out, brake, np.where(high | low, 0.0, tau))
                 flags |= StateFlags.JOINT_LIMIT
             if reset_failed:
                 flags |= StateFlags.RESET_FAILED

@@ -1,0 +1,357 @@
+"""Hardware-in-the-loop: the robot link against the reference server in a subprocess on 127.0.0.1.
+
+Every loop here is bounded in steps and time, and every server stops by itself
+(``idle_exit``, ``max_duration``) if a test dies before stopping it.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torch import multiprocessing as mp
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_demorl.data import DiskTransitionLog, DiskTransitionReader
+from torchrl_demorl.robots import LEG2R_LINK_ID, Leg2REnv
+from torchrl_demorl.robots.link import (
+    MessageKind,
+    Packet,
+    PacketFilter,
+    RobotLinkClient,
+    RobotLinkTimeout,
+    StateFlags,
+    decode,
+    encode,
+    start_server_process,
+)
+from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
+from torchrl_demorl.robots.link.client import make_leg2r_link_torchrl_env
+
+WATCHDOG = 0.05  # s
+MAX_TORQUE = 0.8  # fraction of peak: distinguishable from the client's [-1, 1] clip
+OBS, ACT = 12, 2
+
+
+@pytest.fixture(scope="module")
+def server():
+    with start_server_process(
+        watchdog=WATCHDOG, max_torque=MAX_TORQUE, idle_exit=20.0, max_duration=240.0
+    ) as running:
+        yield running
+
+
+def _client(server) -> RobotLinkClient:
+    return RobotLinkClient(*server.address, observation_dim=OBS, action_dim=ACT)
+
+
+def _states_for(client, seconds: float):
+    """Every valid state received during ``seconds`` (no commands sent)."""
+    out, deadline = [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            out.append((time.monotonic(), client.wait_state(min_ack=0, timeout=0.05)))
+        except RobotLinkTimeout:
+            pass
+    return out
+
+
+# ---------------------------------------------------------------- protocol (in-process)
+def test_packets_round_trip_and_every_malformation_has_its_counter():
+    packet = Packet(MessageKind.STATE, seq=9, sent_time=1.5, payload=np.arange(14), ack=4,
+                    echo_time=1.25, flags=int(StateFlags.WATCHDOG), session=77)  # fmt: skip
+    back = decode(encode(packet))
+    assert (back.kind, back.seq, back.ack, back.session, back.flags) == (
+        MessageKind.STATE, 9, 4, 77, int(StateFlags.WATCHDOG))  # fmt: skip
+    assert back.sent_time == 1.5 and back.echo_time == 1.25
+    np.testing.assert_array_equal(back.payload, np.arange(14, dtype=np.float32))
+
+    good = encode(Packet(MessageKind.COMMAND, seq=1, sent_time=0.0, payload=[0.1, 0.2]))
+    flipped = bytearray(good)
+    flipped[50] ^= 0xFF  # a payload bit: only the checksum can tell
+    wrong_version = bytearray(good)
+    wrong_version[4] = 99
+    nan = encode(Packet(MessageKind.COMMAND, seq=1, sent_time=0.0, payload=[np.nan, 0]))
+    cases = {
+        "truncated": good[:-3],
+        "bad_magic": b"XXXX" + good[4:],
+        "bad_version": bytes(wrong_version),
+        "bad_checksum": bytes(flipped),
+        "bad_length": good + b"\x00",
+        "non_finite": nan,
+    }
+    for reason, data in cases.items():
+        f = PacketFilter([MessageKind.COMMAND])
+        assert f.accept(data, receive_time=0.0) is None, reason
+        assert f.counts[reason] == 1 and f.rejected == 1, (reason, f.counts)
+
+
+def test_filter_rejects_duplicate_out_of_order_stale_and_foreign_packets():
+    f = PacketFilter(
+        [MessageKind.COMMAND, MessageKind.RESET],
+        payload_sizes={MessageKind.COMMAND: 2},
+        max_age=0.05,
+        session_starters=[MessageKind.RESET],
+    )
+
+    def cmd(seq, sent, session=1, payload=(0.0, 0.0), kind=MessageKind.COMMAND):
+        return encode(Packet(kind, seq=seq, sent_time=sent, payload=payload, session=session))
+
+    assert f.accept(cmd(1, 10.0), receive_time=10.001) is not None
+    assert f.accept(cmd(1, 10.0), receive_time=10.002) is None  # replayed: duplicate
+    assert f.accept(cmd(3, 10.01), receive_time=10.011) is not None
+    assert f.accept(cmd(2, 10.005), receive_time=10.012) is None  # overtaken: out of order
+    assert f.accept(cmd(4, 10.02), receive_time=10.2) is None  # 180 ms late: stale
+    assert f.accept(cmd(5, 10.3, session=2), receive_time=10.301) is None  # other client
+    assert f.accept(cmd(6, 10.3, payload=(0.0,)), receive_time=10.301) is None
+    assert f.accept(encode(Packet(MessageKind.STATE, seq=7, sent_time=10.3)), receive_time=10.3) is None  # fmt: skip
+    # A reset from a new session (a restarted client) starts a new sequence.
+    assert f.accept(cmd(1, 10.4, session=2, payload=(), kind=MessageKind.RESET), receive_time=10.401)  # fmt: skip
+    assert f.accept(cmd(2, 10.41, session=2), receive_time=10.411) is not None
+    expected = {"accepted": 4, "duplicate": 1, "out_of_order": 1, "stale": 1,
+                "wrong_session": 1, "bad_payload_size": 1, "unexpected_kind": 1}  # fmt: skip
+    assert {k: v for k, v in f.counts.items() if v} == expected
+
+
+# ---------------------------------------------------------------- against the server
+def test_full_episodes_through_the_link_track_like_the_simulator(server):
+    # PD on the IK of the desired path, closed over the link at 500 Hz: it must track
+    # as in the simulator (0.97 per step there), i.e. the link keeps the loop real-time.
+    pd = Leg2REnv()
+    env = gym.make(LEG2R_LINK_ID, port=server.port, max_episode_steps=300, timeout=0.2)
+    try:
+        for _ in range(2):
+            obs, _ = env.reset()
+            rewards, truncated, steps = [], False, 0
+            while not truncated:
+                obs, reward, terminated, truncated, info = env.step(pd.pd_action(obs))
+                assert not terminated
+                rewards.append(reward)
+                steps += 1
+            assert steps == 300
+            assert np.mean(rewards[100:]) > 0.8, np.mean(rewards[100:])
+        latency = env.unwrapped.latency_stats()
+        assert latency["count"] == 600 and latency["p50_ms"] < 10.0, latency
+    finally:
+        env.close()
+    pd.close()
+
+
+def test_torchrl_gymenv_over_the_link_crosses_episode_boundaries(server):
+    env = make_leg2r_link_torchrl_env(port=server.port, max_episode_steps=60, timeout=0.2)
+    try:
+        check_env_specs(env)
+        rollout = env.rollout(130, break_when_any_done=False)
+        assert rollout.batch_size == torch.Size([130])
+        assert int(rollout["next", "truncated"].sum()) == 2  # steps 60 and 120
+        assert torch.isfinite(rollout["next", "observation"]).all()
+    finally:
+        env.close()
+
+
+def test_garbage_truncated_and_replayed_packets_are_rejected_counted_and_not_acted_on(server):
+    client = _client(server)
+    try:
+        client.reset(timeout=5.0)
+        before = client.stats()
+        big = client.command([0.7, 0.0])
+        client.wait_state(min_ack=big, timeout=0.5)
+        replay = encode(
+            Packet(MessageKind.COMMAND, big, time.monotonic(), [0.7, 0.0], client.session)
+        )  # fmt: skip  (the same seq as `big`)
+        small = client.command([0.1, 0.0])
+        client.wait_state(min_ack=small, timeout=0.5)
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            client.send_raw(rng.bytes(64))  # garbage
+        for _ in range(2):
+            client.send_raw(replay[:-7])  # truncated
+        client.send_raw(replay)  # replayed: overtaken by `small`
+        client.send_raw(replay)
+        state = client.wait_state(min_ack=small, timeout=0.5)
+        # The robot still applies the last valid command, not the replayed one.
+        np.testing.assert_allclose(state.payload[OBS:], [0.1, 0.0], atol=1e-6)
+        after = client.stats()
+    finally:
+        client.close()
+    delta = {k: after[k] - before[k] for k in PacketFilter.REASONS}
+    assert delta["bad_magic"] == 3
+    assert delta["truncated"] == 2
+    assert delta["out_of_order"] == 2
+    assert delta["accepted"] == 3  # the two commands and the stats request
+    assert sum(delta.values()) == 10
+
+
+def test_a_client_that_stops_sending_sees_torques_zeroed_within_twice_the_watchdog(server):
+    client = _client(server)
+    try:
+        client.reset(timeout=5.0)
+        for _ in range(25):  # 50 ms of commands
+            seq = client.command([0.1, -0.1])
+            state = client.wait_state(min_ack=seq, timeout=0.5)
+        last_sent = time.monotonic()
+        np.testing.assert_allclose(state.payload[OBS:], [0.1, -0.1], atol=1e-6)
+        assert not state.flags & StateFlags.WATCHDOG
+        zeroed_at = None
+        for received, state in _states_for(client, 4 * WATCHDOG):
+            if state.flags & StateFlags.WATCHDOG:
+                np.testing.assert_array_equal(state.payload[OBS:], 0.0)
+                zeroed_at = zeroed_at or received
+            elif not state.flags & StateFlags.JOINT_LIMIT:  # before the trip, it still acts
+                np.testing.assert_allclose(state.payload[OBS:], [0.1, -0.1], atol=1e-6)
+        assert zeroed_at is not None, "the watchdog never tripped"
+        assert zeroed_at - last_sent < 2 * WATCHDOG, zeroed_at - last_sent
+        assert zeroed_at - last_sent > 0.5 * WATCHDOG  # not before the period ran out
+    finally:
+        client.close()
+
+
+def test_limits_clamp_out_of_range_commands_and_stop_joints_at_their_range(server):
+    client = _client(server)
+    try:
+        client.reset(timeout=5.0)
+        seq = client.command([5.0, -5.0])  # raw link: no client-side clip
+        state = client.wait_state(min_ack=seq, timeout=0.5)
+        np.testing.assert_allclose(state.payload[OBS:], [MAX_TORQUE, -MAX_TORQUE], atol=1e-6)
+        assert state.flags & StateFlags.TORQUE_CLAMPED
+        # Full hip torque forward for 0.4 s: the hip must stop at its limit (1.5708 rad;
+        # the soft limit is 0.05 rad inside it). MuJoCo's own stop alone lets it reach 1.78.
+        hip, at_limit = [], 0
+        for _ in range(200):
+            seq = client.command([1.0, 0.0])
+            state = client.wait_state(min_ack=seq, timeout=0.5)
+            hip.append(state.payload[0])
+            if state.flags & StateFlags.JOINT_LIMIT:
+                at_limit += 1
+                assert state.payload[OBS] <= 0.0  # no outward hip torque: zeroed or braking
+        assert at_limit > 0, f"the hip never reached its limit (max {max(hip):.3f} rad)"
+        assert max(hip) < np.pi / 2 + 0.02
+        with pytest.raises(ValueError, match="non-finite action"):
+            client.command([np.nan, 0.0])
+    finally:
+        client.close()
+
+
+def test_estop_latches_zero_torque_until_the_next_reset(server):
+    client = _client(server)
+    try:
+        client.reset(timeout=5.0)
+        client.estop()
+        for _ in range(10):
+            seq = client.command([0.5, 0.5])
+            state = client.wait_state(min_ack=0, timeout=0.5)
+        assert state.flags & StateFlags.ESTOP
+        np.testing.assert_array_equal(state.payload[OBS:], 0.0)
+        client.reset(timeout=5.0)
+        seq = client.command([0.5, 0.5])
+        state = client.wait_state(min_ack=seq, timeout=0.5)
+        assert not state.flags & StateFlags.ESTOP
+        np.testing.assert_allclose(state.payload[OBS:], [0.5, 0.5], atol=1e-6)
+    finally:
+        client.close()
+
+
+def _check_log_is_a_real_trajectory(rows):
+    """Consecutive logged transitions chain up: next observation = following observation."""
+    obs, nxt, done = rows["observation"], rows["next", "observation"], rows["next", "done"]
+    assert torch.isfinite(obs).all() and obs.abs().sum(-1).gt(0).all()  # no empty rows
+    cont = ~done[:-1, 0]
+    torch.testing.assert_close(nxt[:-1][cont], obs[1:][cont])
+
+
+def test_server_killed_mid_episode_gives_the_clear_error_and_every_transition_is_on_disk(
+    tmp_path, server
+):
+    timeout = 0.2
+    doomed = start_server_process(watchdog=WATCHDOG, idle_exit=10.0, max_duration=60.0)
+    log_path = tmp_path / "log"
+    killed_at = {}
+
+    def kill_mid_episode():
+        DiskTransitionReader(log_path).wait(150, timeout=30.0)
+        killed_at["t"] = time.monotonic()
+        doomed.kill()
+
+    killer = threading.Thread(target=kill_mid_episode)
+    killer.start()
+    factory = functools.partial(
+        make_leg2r_link_torchrl_env, port=doomed.port, timeout=timeout, max_episode_steps=1000
+    )
+    result = run_acting_loop(
+        factory, None, log_path=log_path, capacity=5000, total_steps=3000, max_seconds=30.0
+    )
+    ended = time.monotonic()
+    killer.join()
+    assert result["error"] is not None and "did not answer" in result["error"], result
+    assert "RobotLinkTimeout" in result["error"]
+    assert ended - killed_at["t"] < timeout + 0.3  # the clear error came within the timeout
+    assert 150 <= result["steps"] < 1000  # mid-episode
+    rows = DiskTransitionReader(log_path).read_new()
+    assert len(rows) == result["steps"] == result["committed"]
+    _check_log_is_a_real_trajectory(rows)
+
+    # A restarted run picks the log up and appends after it (against a live robot).
+    factory = functools.partial(make_leg2r_link_torchrl_env, port=server.port, timeout=timeout)
+    again = run_acting_loop(
+        factory, None, log_path=log_path, capacity=5000, total_steps=len(rows) + 50
+    )
+    assert again["error"] is None and again["steps"] == 50
+    reader = DiskTransitionReader(log_path)
+    all_rows = reader.read_new()
+    assert len(all_rows) == len(rows) + 50
+    torch.testing.assert_close(all_rows[: len(rows)].to_dict(), rows.to_dict())
+
+
+def test_acting_process_takes_fresh_weights_without_pausing_and_a_kill_loses_nothing(
+    tmp_path, server
+):
+    # The policy's action is its bias: which weights acted is visible in the log.
+    linear = torch.nn.Linear(OBS, ACT)
+    torch.nn.init.zeros_(linear.weight)
+    torch.nn.init.zeros_(linear.bias)
+    policy = TensorDictModule(linear, in_keys=["observation"], out_keys=["action"])
+    ctx = mp.get_context("spawn")
+    weights = SharedPolicyWeights(policy, context=ctx)
+    log_path = tmp_path / "log"
+    factory = functools.partial(make_leg2r_link_torchrl_env, port=server.port, timeout=0.5)
+    actor = ctx.Process(
+        target=run_acting_loop,
+        args=(factory, policy),
+        kwargs=dict(
+            log_path=log_path,
+            capacity=10_000,
+            total_steps=10_000,
+            weights=weights,
+            max_seconds=60.0,
+        ),
+        daemon=True,
+    )
+    actor.start()
+    reader = DiskTransitionReader(log_path)
+    try:
+        assert reader.wait(100, timeout=60.0), "the acting process logged nothing"
+        published = reader.committed  # logged before the new weights exist
+        with torch.no_grad():
+            linear.bias.fill_(0.25)
+        weights.publish(policy)
+        assert reader.wait(published + 200, timeout=10.0)
+    finally:
+        os.kill(actor.pid, 9)  # SIGKILL: the acting side crashes
+        actor.join(timeout=10)
+    rows = reader.read_new()
+    assert len(rows) == reader.committed >= published + 200
+    _check_log_is_a_real_trajectory(rows)
+    actions = rows["action"][:, 0]
+    assert (actions[:published] == 0).all()  # the old weights before the publication
+    switched = int((actions == 0.25).nonzero()[0])
+    assert published <= switched <= published + 25  # picked up within a few steps
+    assert (actions[switched:] == 0.25).all()
+    # Reopening the log after the crash continues it where it stopped.
+    assert DiskTransitionLog(log_path, capacity=10_000).committed == len(rows)
