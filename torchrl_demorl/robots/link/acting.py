@@ -101,7 +101,9 @@ class SharedPolicyWeights:
         return True
 
 
-def period_stats(starts: np.ndarray, *, period: float) -> dict[str, float]:
+def period_stats(
+    starts: np.ndarray, *, period: float, exclude: np.ndarray | None = None
+) -> dict[str, float]:
     """Jitter of a loop from its step start times: ``|interval - period|`` percentiles (ms).
 
     Args:
@@ -109,13 +111,20 @@ def period_stats(starts: np.ndarray, *, period: float) -> dict[str, float]:
 
     Keyword Args:
         period: the intended period, seconds.
+        exclude: per interval (``len(starts) - 1``), ``True`` to leave it out (an
+            interval that holds an episode reset is not a control period).
 
     Examples:
         >>> stats = period_stats(np.array([0.0, 0.002, 0.004, 0.0065]), period=0.002)
         >>> stats["periods"], round(stats["jitter_max_ms"], 3), round(stats["interval_max_ms"], 3)
         (3, 0.5, 2.5)
+        >>> period_stats(np.array([0.0, 0.002, 0.5]), period=0.002,
+        ...              exclude=np.array([False, True]))["jitter_max_ms"]
+        0.0
     """
     intervals = np.diff(np.asarray(starts, dtype=np.float64))
+    if exclude is not None:
+        intervals = intervals[~np.asarray(exclude, dtype=bool)]
     if intervals.size == 0:
         return {"periods": 0}
     jitter = np.abs(intervals - period) * 1e3
@@ -173,7 +182,8 @@ def run_acting_loop(
 
     Returns:
         ``steps`` (logged by this call), ``committed`` (the log's total), ``weight_updates``,
-        ``episodes``, the loop's period jitter (:func:`period_stats`) and ``error`` (the
+        ``episodes``, the loop's period jitter (:func:`period_stats`, intervals that hold a
+        reset left out) and ``error`` (the
         message of the exception that ended the loop, if one did: e.g. the robot link's
         timeout; the transitions before it are on disk).
 
@@ -191,6 +201,7 @@ def run_acting_loop(
     env = env_factory()
     env.set_seed(seed)
     starts: list[float] = []
+    resets: list[bool] = []
     result = {"steps": 0, "committed": log.committed, "weight_updates": 0, "episodes": 0}
     error = None
     began = time.perf_counter()
@@ -213,7 +224,9 @@ def run_acting_loop(
             td, next_root = env.step_and_maybe_reset(td)
             result["committed"] = log.append(td)
             result["steps"] += 1
-            result["episodes"] += int(td["next", "done"].any())
+            done = bool(td["next", "done"].any())
+            result["episodes"] += int(done)
+            resets.append(done)  # the interval after this step holds a reset
             td = next_root
     except Exception as err:  # the robot stopped answering, ...: report, keep the log
         error = f"{type(err).__name__}: {err}"
@@ -223,7 +236,8 @@ def run_acting_loop(
             env.close()
         except Exception:
             pass
-    result.update(period_stats(np.asarray(starts), period=period))
+    exclude = np.asarray(resets[: max(len(starts) - 1, 0)], dtype=bool)
+    result.update(period_stats(np.asarray(starts), period=period, exclude=exclude))
     result["error"] = error
     result["committed"] = log.committed
     if result_queue is not None:

@@ -1,0 +1,35 @@
+# The paper's 2R leg trained over the robot link (hardware in the loop): recipes/hil.py.
+# With link.spawn_server=true the recipe starts the reference robot server (the Leg2R
+# MuJoCo model at 500 Hz in real time); for a real robot, set link.spawn_server=false and
+# env_kwargs.host / env_kwargs.port to its controller's address.
+name: leg2r_link
+env_id: torchrl_demorl/Leg2RLink-v0
+env_kwargs:
+  host: 127.0.0.1
+  port: 0              # 0 with spawn_server: the port the spawned server picked
+  timeout: 0.1         # s without an answer before the acting side stops with an error
+total_steps: 20000
+epoch_steps: 1000
+init_random_steps: 1000
+frames_per_batch: 250  # (recipes/demorl.py only)
+model_train_every: 250
+utd_ratio: 20          # an upper bound here: the learner does what it can beside the robot
+batch_size: 256
+buffer_size: 1000000
+eval_episodes: 0       # no separate evaluation episodes on a robot: training returns are logged
+max_episode_steps: 1000
+num_start_states: [1, 10, 1000, 5000]
+horizon: [1, 10, 5, 15]
+retain_epochs: 5
+target_entropy: auto
+model_max_seconds: 60
+link:
+  spawn_server: true
+  watchdog: 0.02        # s (the server's)
+  max_torque: 1.0       # fraction of peak torque (the server's clamp)
+  control_period: 0.002 # s, 500 Hz
+  weight_sync_seconds: 0.5  # how often fresh policy weights are published to the acting side
+  updates_per_round: 20     # SAC updates between two looks at the transition log
+  log_capacity: 1000000     # transitions kept on disk (circular)
+  learner_nice: 10          # the learner's niceness increment (0: none), after spawning
+  acting_timeout: 600       # s the learner waits for the acting process to finish at the end

@@ -1,0 +1,257 @@
+"""Hardware-in-the-loop M-DeMoRL: acting at the robot's rate in one process, learning in this one.
+
+    python recipes/hil.py task=leg2r_link preset=demorl             # spawns the reference server
+    python recipes/hil.py task=leg2r_link preset=demorl scale=tiny  # smoke test
+    python recipes/hil.py task=leg2r_link link.spawn_server=false \\
+        task.env_kwargs.host=192.168.0.7 task.env_kwargs.port=5600  # a robot's controller
+    python recipes/hil.py ... resume=true                           # continue a stopped run
+
+The acting process (``torchrl_demorl.robots.link.acting.run_acting_loop``) steps
+the robot through TorchRL's ``GymEnv`` over the UDP link and appends every real
+transition to a memory-mapped log in ``<run_dir>/real_transitions`` as it arrives.
+This process reads the log into ``D_ENV``, fits the world model, fills ``D_MPC``
+with DMD-MPC rollouts and runs SAC updates, exactly as ``recipes/demorl.py`` (same
+factories from ``utils``), and publishes the actor's weights every
+``link.weight_sync_seconds``; the acting side picks them up between two steps,
+never waiting. A crash of either side loses no transition: ``resume=true``
+reopens the log (the acting side appends after it, this side reads it all back)
+and the networks' last checkpoint.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import os
+import shutil
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import multiprocessing as mp
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from utils import (
+    Progress,
+    load_checkpoint,
+    make_env,
+    make_logger,
+    make_mixed_buffer,
+    make_model_based,
+    make_sac,
+    make_sac_update,
+    save_checkpoint,
+    seed_everything,
+    validate_config,
+)
+
+from torchrl_demorl.data import TRANSITION_KEYS, DiskTransitionReader, make_transition_buffer
+from torchrl_demorl.robots.link import start_server_process
+from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
+
+LINK_TASKS = ("leg2r_link",)
+
+
+def spec_env(cfg: DictConfig, env_kwargs: dict, device: torch.device) -> TransformedEnv:
+    """The task's specs without talking to the robot (no reset: a second client would
+    take the robot's session from the acting process)."""
+    return TransformedEnv(GymEnv(cfg.task.env_id, device=device, **env_kwargs), DoubleToFloat())
+
+
+@hydra.main(config_path="config", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> dict:
+    validate_config(cfg)
+    if "link" not in cfg.task:
+        raise ValueError(
+            f"task={cfg.task.name!r} has no robot link; valid tasks for recipes/hil.py: "
+            + ", ".join(LINK_TASKS)
+        )
+    task, link = cfg.task, cfg.task.link
+    run_dir = Path(cfg.run_dir)
+    log_path = run_dir / "real_transitions"
+    ckpt_path = run_dir / "checkpoint.pt"
+    resume = (log_path.exists() or ckpt_path.exists()) if cfg.resume == "auto" else cfg.resume
+    if (log_path.exists() or ckpt_path.exists()) and not resume:
+        if not cfg.overwrite:
+            raise FileExistsError(
+                f"{run_dir} holds a run: pass resume=true to continue it, overwrite=true to "
+                "start over in the same directory, or another run_dir"
+            )
+        shutil.rmtree(log_path, ignore_errors=True)
+        ckpt_path.unlink(missing_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    device = torch.device(cfg.device)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+
+    server = None
+    env_kwargs = dict(task.get("env_kwargs", {}) or {})
+    if link.spawn_server:
+        server = start_server_process(
+            host=env_kwargs.get("host", "127.0.0.1"),
+            port=int(env_kwargs.get("port", 0)),
+            watchdog=link.watchdog,
+            max_torque=link.max_torque,
+            idle_exit=max(30.0, 10 * float(env_kwargs.get("timeout", 0.1))),
+            seed=cfg.seed,
+        )
+        env_kwargs["port"] = server.port
+        print(f"reference robot server on {server.host}:{server.port}")
+    env_kwargs["max_episode_steps"] = task.max_episode_steps
+    acting_cfg = OmegaConf.to_container(cfg, resolve=True)
+    acting_cfg["task"]["env_kwargs"] = env_kwargs
+    acting_cfg = OmegaConf.create(acting_cfg)
+
+    # --- Initialise SAC, model and buffers (the same factories as recipes/demorl.py) ---
+    env = spec_env(cfg, env_kwargs, device)
+    actor, loss, target_updater, optimizers = make_sac(cfg, env, device)
+    sac_update = make_sac_update(loss, target_updater, optimizers, compile=cfg.compile)
+    real_buffer = make_transition_buffer(task.buffer_size, device=device)  # D_ENV
+    mb = make_model_based(cfg, env, actor, loss, real_buffer, device)
+    mixed, real_ratio = make_mixed_buffer(cfg, real_buffer, mb)
+    progress = Progress()
+    if resume and ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path)
+        loss.load_state_dict(ckpt["sac"])
+        for name, opt in optimizers.items():
+            opt.load_state_dict(ckpt["optimizers"][name])
+        if mb is not None:
+            mb.world_model.load_state_dict(ckpt["world_model"])
+            mb.trainer.load_state_dict(ckpt["trainer"])
+        progress = Progress(**ckpt["progress"])
+        print(f"resumed networks from {ckpt_path} ({progress.updates} updates)")
+    logger = make_logger(cfg, run_dir)
+
+    def log(metrics: dict) -> None:
+        if logger is not None:
+            for name, value in metrics.items():
+                logger.log_scalar(name, float(value), step=progress.env_steps)
+
+    def checkpoint() -> None:
+        payload = {
+            "sac": loss.state_dict(),
+            "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
+            "progress": progress.state_dict(),
+            "config": OmegaConf.to_container(cfg),
+        }  # D_ENV is not in it: the transition log on disk is D_ENV's durable copy
+        if mb is not None:
+            payload["world_model"] = mb.world_model.state_dict()
+            payload["trainer"] = mb.trainer.state_dict()
+        save_checkpoint(ckpt_path, payload)
+
+    # --- The acting process ------------------------------------------------------------
+    ctx = mp.get_context("spawn")
+    acting_policy = copy.deepcopy(actor).cpu()
+    weights = SharedPolicyWeights(acting_policy, context=ctx)
+    weights.publish(actor)
+    stop, results = ctx.Event(), ctx.Queue()
+    acting = ctx.Process(
+        target=run_acting_loop,
+        args=(functools.partial(make_env, acting_cfg, seed=cfg.seed, device="cpu"), acting_policy),
+        kwargs=dict(
+            log_path=log_path,
+            capacity=link.log_capacity,
+            total_steps=task.total_steps,
+            random_steps=task.init_random_steps,
+            weights=weights,
+            stop_event=stop,
+            result_queue=results,
+            period=link.control_period,
+            seed=cfg.seed,
+        ),
+        daemon=True,
+    )
+    acting.start()
+    if link.learner_nice:
+        # The server and the acting process keep their priority; this one yields to them.
+        os.nice(int(link.learner_nice))
+
+    # --- The learner: D_ENV from the log, model, imagination, SAC ------------------------
+    reader = DiskTransitionReader(log_path)
+    episode_return, returns = 0.0, []
+    last_publish = time.monotonic()
+    timers = progress.timers
+    acting_result = None
+    try:
+        while True:
+            new = reader.read_new()
+            if len(new):
+                real_buffer.extend(new.select(*TRANSITION_KEYS).to(device))
+                progress.env_steps = reader.position
+                for reward, done in zip(
+                    new["next", "reward"].view(-1).tolist(), new["next", "done"].view(-1).tolist()
+                ):
+                    episode_return += reward
+                    if done:
+                        returns.append((progress.env_steps, episode_return))
+                        log({"train/return": episode_return})
+                        episode_return = 0.0
+            finished = not acting.is_alive()
+            learning = progress.env_steps >= task.init_random_steps
+            epoch = progress.env_steps // task.epoch_steps
+            owed_updates = task.utd_ratio * max(0, progress.env_steps - task.init_random_steps)
+            owes_fit = (
+                mb is not None
+                and learning
+                and progress.env_steps - progress.last_model_fit >= task.model_train_every
+            )
+            if owes_fit:
+                t0 = time.perf_counter()
+                metrics = mb.trainer.fit(real_buffer)
+                timers["model"] += time.perf_counter() - t0
+                progress.last_model_fit = progress.env_steps
+                t0 = time.perf_counter()
+                mb.collector.set_epoch(epoch)
+                mb.imagined_buffer.extend(mb.collector.next_batch())
+                timers["imagine"] += time.perf_counter() - t0
+                log({"model/holdout_mse": metrics["elite_holdout_mse"]})
+            if learning and progress.updates < owed_updates:
+                t0 = time.perf_counter()
+                mixed.real_ratio = real_ratio(epoch)
+                for _ in range(min(link.updates_per_round, owed_updates - progress.updates)):
+                    losses = sac_update(mixed.sample().to(device))
+                    progress.updates += 1
+                timers["sac"] += time.perf_counter() - t0
+                log({f"train/{k}": v for k, v in losses.items()})
+            elif not len(new):
+                if finished and reader.committed <= reader.position:
+                    break
+                time.sleep(0.005)  # nothing to learn from yet
+            if time.monotonic() - last_publish > link.weight_sync_seconds:
+                weights.publish(actor)
+                last_publish = time.monotonic()
+            if epoch > progress.epoch:
+                progress.epoch = epoch
+                checkpoint()
+                log({"train/updates_per_real_step": progress.updates / max(progress.env_steps, 1)})
+    finally:
+        stop.set()
+        try:
+            acting_result = results.get(timeout=link.acting_timeout)
+        except Exception:
+            acting_result = None
+        acting.join(timeout=10)
+        if acting.is_alive():
+            acting.kill()
+        if server is not None:
+            server_stats = server.stop()
+            print(f"robot server counters: {server_stats}")
+    checkpoint()
+    lines = ["env_steps,train_return"] + [f"{s},{r:.6g}" for s, r in returns]
+    (run_dir / "train_returns.csv").write_text("\n".join(lines) + "\n")
+    summary = {
+        "env_steps": progress.env_steps,
+        "updates": progress.updates,
+        "episodes": len(returns),
+        "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
+    }
+    print(f"hil run: {summary}")
+    if acting_result and acting_result.get("error"):
+        raise RuntimeError(f"the acting process stopped: {acting_result['error']}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,50 @@
+"""recipes/hil.py end to end: reference server, acting process and learner on 127.0.0.1."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_demorl.data import DiskTransitionReader
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+def _run(run_dir: Path, *overrides: str) -> str:
+    cmd = [sys.executable, str(RECIPES / "hil.py"), "task=leg2r_link", "preset=demorl",
+           "scale=tiny", f"run_dir={run_dir}", "logger.backend=none", "threads=1", *overrides]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=RECIPES.parent)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+@pytest.mark.slow  # three processes start (server, acting, learner): ~25 s per run on 2 cores
+def test_hil_recipe_trains_over_the_link_and_a_restart_picks_up_the_log(tmp_path):
+    run_dir = tmp_path / "run"
+    out = _run(run_dir, "task.total_steps=80")
+    assert "hil run: {'env_steps': 80" in out, out
+    first = DiskTransitionReader(run_dir / "real_transitions").read_new()
+    assert len(first) == 80
+    assert (run_dir / "checkpoint.pt").exists()
+    ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert ckpt["progress"]["updates"] == 40  # utd 1 x (80 - 40 random steps)
+    assert ckpt["progress"]["last_model_fit"] >= 40  # the world model was fitted
+
+    out = _run(run_dir, "task.total_steps=120", "resume=true")
+    assert "hil run: {'env_steps': 120" in out, out
+    both = DiskTransitionReader(run_dir / "real_transitions").read_new()
+    assert len(both) == 120
+    torch.testing.assert_close(both[:80].to_dict(), first.to_dict())
+    ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert ckpt["progress"]["updates"] == 80
+
+
+def test_hil_recipe_refuses_a_task_without_a_link(tmp_path):
+    cmd = [sys.executable, str(RECIPES / "hil.py"), "task=pendulum", f"run_dir={tmp_path}"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=RECIPES.parent)
+    assert done.returncode != 0
+    assert "valid tasks for recipes/hil.py: leg2r_link" in done.stderr
