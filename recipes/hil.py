@@ -160,6 +160,7 @@ def main(cfg: DictConfig) -> dict:
             result_queue=results,
             period=link.control_period,
             seed=cfg.seed,
+            threads=1,
         ),
         daemon=True,
     )

@@ -139,6 +139,13 @@ def period_stats(
     }
 
 
+def _latency_stats(env) -> dict | None:
+    """The robot link's round-trip figures, if ``env`` is (a TorchRL wrapper of) one."""
+    base = getattr(getattr(env, "base_env", env), "_env", None)
+    stats = getattr(getattr(base, "unwrapped", None), "latency_stats", None)
+    return stats() if callable(stats) else None
+
+
 def run_acting_loop(
     env_factory: Callable[[], EnvBase],
     policy: nn.Module | None,
@@ -153,6 +160,7 @@ def run_acting_loop(
     max_seconds: float | None = None,
     period: float = 0.002,
     seed: int = 0,
+    threads: int | None = None,
     device: torch.device | str = "cpu",
 ) -> dict:
     """Act on the robot until ``total_steps`` transitions are logged; every one goes to disk.
@@ -178,11 +186,15 @@ def run_acting_loop(
         max_seconds: wall-clock limit of the loop.
         period: the robot's control period, seconds (for the jitter figures).
         seed: seed of the env and of the random actions.
+        threads: torch intra-op threads of this process (None: unchanged); an acting
+            process wants 1: a small policy gains nothing from more, and spare
+            threads would compete with the learner for the cores.
         device: device of the policy.
 
     Returns:
         ``steps`` (logged by this call), ``committed`` (the log's total), ``weight_updates``,
-        ``episodes``, the loop's period jitter (:func:`period_stats`, intervals that hold a
+        ``episodes``, ``round_trip`` (the link's latency figures, where the env has
+        them), the loop's period jitter (:func:`period_stats`, intervals that hold a
         reset left out) and ``error`` (the
         message of the exception that ended the loop, if one did: e.g. the robot link's
         timeout; the transitions before it are on disk).
@@ -197,6 +209,8 @@ def run_acting_loop(
         (20, 20, None)
     """
     torch.manual_seed(seed)
+    if threads is not None:
+        torch.set_num_threads(threads)
     log = DiskTransitionLog(log_path, capacity=capacity, keys=LOG_KEYS)
     env = env_factory()
     env.set_seed(seed)
@@ -232,6 +246,7 @@ def run_acting_loop(
         error = f"{type(err).__name__}: {err}"
         result["traceback"] = traceback.format_exc()
     finally:
+        result["round_trip"] = _latency_stats(env)
         try:
             env.close()
         except Exception:

@@ -329,6 +329,8 @@ class RobotServerProcess:
     process: subprocess.Popen
     host: str
     port: int
+    _stopped: bool = False
+    _final: dict | None = None
 
     @property
     def address(self) -> tuple[str, int]:
@@ -342,9 +344,13 @@ class RobotServerProcess:
         if self.alive():
             self.process.kill()
         self.process.wait(timeout=10)
+        self._stopped = True
 
     def stop(self, timeout: float = 5.0) -> dict | None:
         """Terminate it and return its final counters (``None`` if it printed none)."""
+        if self._stopped:
+            return self._final
+        self._stopped = True
         if self.alive():
             self.process.terminate()
         try:
@@ -354,8 +360,9 @@ class RobotServerProcess:
             out, _ = self.process.communicate()
         for line in reversed((out or "").splitlines()):
             if line.startswith("{"):
-                return json.loads(line)
-        return None
+                self._final = json.loads(line)
+                break
+        return self._final
 
     def __enter__(self) -> RobotServerProcess:
         return self
