@@ -225,7 +225,8 @@ class RobotLinkEnv(gym.Env):
     """A gymnasium env whose steps are a round trip to a robot server.
 
     ``step(action)`` sends the (clipped) normalised torques and returns the first
-    state that acknowledges them: the observation after the robot applied them
+    state that acknowledges them (resending them every ``resend_every`` seconds
+    while unanswered, and raising :class:`RobotLinkTimeout` after ``timeout``): the observation after the robot applied them
     for one control period. The robot keeps its own clock (the server ticks at its
     control rate whether or not commands come), so the acting loop must keep up
     with it. ``info`` carries the round-trip time, the torques the robot actually
@@ -245,6 +246,8 @@ class RobotLinkEnv(gym.Env):
         reset_timeout: seconds a reset may take.
         max_age: staleness bound of the packet filter, seconds.
         estop_on_close: latch the robot's e-stop when the env closes.
+        resend_every: seconds after which an unanswered command is sent again (as a
+            new packet) until ``timeout``.
 
     Examples:
         >>> import threading
@@ -273,6 +276,7 @@ class RobotLinkEnv(gym.Env):
         reset_timeout: float = 5.0,
         max_age: float = 0.05,
         estop_on_close: bool = True,
+        resend_every: float = 0.01,
     ) -> None:
         if not timeout > 0 or not reset_timeout > 0:
             raise ValueError(f"timeouts must be > 0 s, got {timeout!r}, {reset_timeout!r}")
@@ -289,6 +293,8 @@ class RobotLinkEnv(gym.Env):
             -np.inf, np.inf, shape=(observation_dim,), dtype=np.float32
         )
         self.round_trip_times: deque[float] = deque(maxlen=100_000)
+        self.resend_every = float(resend_every)
+        self.resent = 0  # commands sent again because the first went unanswered
 
     def _split(self, packet: Packet) -> tuple[np.ndarray, dict[str, Any]]:
         obs = packet.payload[: self.observation_dim].copy()
@@ -307,9 +313,25 @@ class RobotLinkEnv(gym.Env):
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = checked_action(action, size=self.action_dim, owner="RobotLinkEnv.step")
-        seq = self.client.command(np.clip(action, -1.0, 1.0))
-        sent = time.monotonic()
-        packet = self.client.wait_state(min_ack=seq, timeout=self.timeout)
+        action = np.clip(action, -1.0, 1.0)
+        deadline = time.monotonic() + self.timeout
+        first = None
+        while True:
+            # A command can be lost, or dropped as stale by a robot that stalled; resend
+            # it (a new packet: new seq, new timestamp) until one is acknowledged.
+            seq = self.client.command(action)
+            first = first or seq
+            sent = time.monotonic()
+            wait = min(self.resend_every, deadline - sent)
+            try:
+                packet = self.client.wait_state(min_ack=first, timeout=max(wait, 1e-4))
+                break
+            except RobotLinkTimeout as err:
+                if time.monotonic() >= deadline:
+                    raise self.client._timeout_error(
+                        f"command {first} (resent up to {seq})", self.timeout, "closed" in str(err)
+                    ) from None
+                self.resent += 1
         rtt = time.monotonic() - sent
         self.round_trip_times.append(rtt)
         obs, info = self._split(packet)
@@ -331,6 +353,7 @@ class RobotLinkEnv(gym.Env):
             return {"count": 0}
         return {
             "count": int(rtt.size),
+            "resent": self.resent,
             "p50_ms": float(np.percentile(rtt, 50)),
             "p99_ms": float(np.percentile(rtt, 99)),
             "max_ms": float(rtt.max()),

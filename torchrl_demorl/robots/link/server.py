@@ -145,7 +145,8 @@ class Leg2RRobotServer:
             ),
             payload_sizes={MessageKind.COMMAND: self.act_dim},
             max_age=max_age,
-            session_starters=(MessageKind.RESET, MessageKind.STATS_REQUEST),
+            # Only a reset (an operator's deliberate act) hands the robot to a new client.
+            session_starters=(MessageKind.RESET,),
         )
         self.session = int.from_bytes(os.urandom(4), "little")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
