@@ -2,7 +2,7 @@
 
     python recipes/hil.py task=leg2r_link preset=demorl             # spawns the reference server
     python recipes/hil.py task=leg2r_link preset=demorl scale=tiny  # smoke test
-    python recipes/hil.py task=leg2r_link link.spawn_server=false \\
+    python recipes/hil.py task=leg2r_link task.link.spawn_server=false \\
         task.env_kwargs.host=192.168.0.7 task.env_kwargs.port=5600  # a robot's controller
     python recipes/hil.py ... resume=true                           # continue a stopped run
 

@@ -1,6 +1,6 @@
 # The paper's 2R leg trained over the robot link (hardware in the loop): recipes/hil.py.
 # With link.spawn_server=true the recipe starts the reference robot server (the Leg2R
-# MuJoCo model at 500 Hz in real time); for a real robot, set link.spawn_server=false and
+# MuJoCo model at 500 Hz in real time); for a real robot, set task.link.spawn_server=false and
 # env_kwargs.host / env_kwargs.port to its controller's address.
 name: leg2r_link
 env_id: torchrl_demorl/Leg2RLink-v0
