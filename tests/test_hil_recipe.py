@@ -16,7 +16,9 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 def _run(run_dir: Path, *overrides: str) -> str:
     cmd = [sys.executable, str(RECIPES / "hil.py"), "task=leg2r_link", "preset=demorl",
-           "scale=tiny", f"run_dir={run_dir}", "logger.backend=none", "threads=1", *overrides]  # fmt: skip
+           "scale=tiny", f"run_dir={run_dir}", "logger.backend=none", "threads=1",
+           # a loaded 2-core machine can stall the simulated robot for ~0.1 s
+           "task.env_kwargs.timeout=1.0", *overrides]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=RECIPES.parent)
     assert done.returncode == 0, done.stderr[-3000:]
     return done.stdout

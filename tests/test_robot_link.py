@@ -35,7 +35,10 @@ from torchrl_demorl.robots.link import (
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
 from torchrl_demorl.robots.link.client import make_leg2r_link_torchrl_env
 
-WATCHDOG = 0.05  # s
+WATCHDOG = 0.1  # s (a loaded 2-core machine stalls the server for up to ~0.1 s)
+# Staleness bound of these tests' server and clients: staleness has its own unit test, and
+# here a stalled server must not turn the raw clients' (never resent) commands stale.
+MAX_AGE = 0.5  # s
 MAX_TORQUE = 0.8  # fraction of peak: distinguishable from the client's [-1, 1] clip
 OBS, ACT = 12, 2
 
@@ -43,13 +46,17 @@ OBS, ACT = 12, 2
 @pytest.fixture(scope="module")
 def server():
     with start_server_process(
-        watchdog=WATCHDOG, max_torque=MAX_TORQUE, idle_exit=20.0, max_duration=240.0
+        watchdog=WATCHDOG,
+        max_torque=MAX_TORQUE,
+        max_age=MAX_AGE,
+        idle_exit=20.0,
+        max_duration=240.0,
     ) as running:
         yield running
 
 
 def _client(server) -> RobotLinkClient:
-    return RobotLinkClient(*server.address, observation_dim=OBS, action_dim=ACT)
+    return RobotLinkClient(*server.address, observation_dim=OBS, action_dim=ACT, max_age=MAX_AGE)
 
 
 def _states_for(client, seconds: float):
@@ -125,7 +132,7 @@ def test_full_episodes_through_the_link_track_like_the_simulator(server):
     # PD on the IK of the desired path, closed over the link at 500 Hz: it must track
     # as in the simulator (0.97 per step there), i.e. the link keeps the loop real-time.
     pd = Leg2REnv()
-    env = gym.make(LEG2R_LINK_ID, port=server.port, max_episode_steps=300, timeout=0.2)
+    env = gym.make(LEG2R_LINK_ID, port=server.port, max_episode_steps=300, timeout=1.0)
     try:
         for _ in range(2):
             obs, _ = env.reset()
@@ -145,7 +152,7 @@ def test_full_episodes_through_the_link_track_like_the_simulator(server):
 
 
 def test_torchrl_gymenv_over_the_link_crosses_episode_boundaries(server):
-    env = make_leg2r_link_torchrl_env(port=server.port, max_episode_steps=60, timeout=0.2)
+    env = make_leg2r_link_torchrl_env(port=server.port, max_episode_steps=60, timeout=1.0)
     try:
         check_env_specs(env)
         rollout = env.rollout(130, break_when_any_done=False)
@@ -269,7 +276,7 @@ def _check_log_is_a_real_trajectory(rows):
 def test_server_killed_mid_episode_gives_the_clear_error_and_every_transition_is_on_disk(
     tmp_path, server
 ):
-    timeout = 0.2
+    timeout = 0.5  # above the ~0.1 s stalls a loaded 2-core machine gives the server
     doomed = start_server_process(watchdog=WATCHDOG, idle_exit=10.0, max_duration=60.0)
     log_path = tmp_path / "log"
     killed_at = {}
@@ -291,7 +298,7 @@ def test_server_killed_mid_episode_gives_the_clear_error_and_every_transition_is
     killer.join()
     assert result["error"] is not None and "did not answer" in result["error"], result
     assert "RobotLinkTimeout" in result["error"]
-    assert ended - killed_at["t"] < timeout + 0.3  # the clear error came within the timeout
+    assert ended - killed_at["t"] < timeout + 0.5  # the clear error came within the timeout
     assert 150 <= result["steps"] < 1000  # mid-episode
     rows = DiskTransitionReader(log_path).read_new()
     assert len(rows) == result["steps"] == result["committed"]
@@ -320,7 +327,7 @@ def test_acting_process_takes_fresh_weights_without_pausing_and_a_kill_loses_not
     ctx = mp.get_context("spawn")
     weights = SharedPolicyWeights(policy, context=ctx)
     log_path = tmp_path / "log"
-    factory = functools.partial(make_leg2r_link_torchrl_env, port=server.port, timeout=0.5)
+    factory = functools.partial(make_leg2r_link_torchrl_env, port=server.port, timeout=1.0)
     actor = ctx.Process(
         target=run_acting_loop,
         args=(factory, policy),

@@ -65,6 +65,8 @@ class Leg2RRobotServer:
       ``limit_decel`` (rad/s², a conservative bound on what the motor achieves),
       torque pushing outward is zeroed and a joint still moving outward gets the
       full braking torque: the leg stops at its limits instead of hitting the stops.
+      Not while the watchdog or the e-stop holds the torques at zero: then the
+      leg goes limp, the state a robot without a controller must fall back to.
 
     Args:
         host: address to bind.
@@ -278,7 +280,9 @@ class Leg2RRobotServer:
             low = (q + np.minimum(stop, 0.0) <= self.joint_low) & (tau < 0)
             high |= (q + np.maximum(stop, 0.0) >= self.joint_high) & (dq > 0)
             low |= (q + np.minimum(stop, 0.0) <= self.joint_low) & (dq < 0)
-            if high.any() or low.any():
+            # Zeroed torques stay zero: a robot whose watchdog or e-stop tripped goes limp.
+            limp = bool(flags & (StateFlags.WATCHDOG | StateFlags.ESTOP)) or just_reset
+            if not limp and (high.any() or low.any()):
                 brake = np.where(dq > 0, -self.max_torque, self.max_torque)
                 moving_out = (high & (dq > 0)) | (low & (dq < 0))
                 tau = np.where(moving_out, brake, np.where(high | low, 0.0, tau))
