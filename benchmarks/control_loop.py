@@ -9,10 +9,10 @@ acting process (``run_acting_loop``: SAC's 256x256 actor through TorchRL's
 ``--seconds``:
 
 - ``training_off``: this process only waits.
-- ``training_on``: this process runs ``recipes/hil.py``'s learner beside it, built
-  by the recipe's own factories (``task=leg2r_link preset=demorl``): the log read
-  into ``D_ENV``, world-model fits and DMD-MPC imagination every 250 new real
-  steps, SAC updates without pause, weights published every 0.5 s.
+- ``training_on``: this process runs ``recipes/hil.py``'s ``Learner`` beside it,
+  built by the recipe's own factories (``task=leg2r_link preset=demorl``): the log
+  read into ``D_ENV``, world-model fits and DMD-MPC imagination (at most half the
+  learner's time), SAC updates, weights published every 0.5 s.
 - ``training_on_nice10``: the same with the learner at niceness +10, as the
   recipe runs it (``task.link.learner_nice``).
 
@@ -38,14 +38,17 @@ from torch import multiprocessing as mp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
+from hil import Learner  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
-from utils import make_mixed_buffer, make_model_based, make_sac, make_sac_update  # noqa: E402
-
-from torchrl_demorl.data import (  # noqa: E402
-    TRANSITION_KEYS,
-    DiskTransitionReader,
-    make_transition_buffer,
+from utils import (  # noqa: E402
+    Progress,
+    make_mixed_buffer,
+    make_model_based,
+    make_sac,
+    make_sac_update,
 )
+
+from torchrl_demorl.data import DiskTransitionReader, make_transition_buffer  # noqa: E402
 from torchrl_demorl.robots.link import start_server_process  # noqa: E402
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop  # noqa: E402
 from torchrl_demorl.robots.link.client import make_leg2r_link_torchrl_env  # noqa: E402
@@ -102,37 +105,28 @@ def run_condition(name, args, cfg, server, *, train: bool, nice: int) -> dict:
     niceness = os.nice(0)
     if nice:
         os.nice(nice)  # after the spawn: the acting process keeps its priority
-    learner = {"updates": 0, "model_fits": 0, "imagined": 0, "weight_publications": 0}
+    figures = {}
     if train:
-        sac_update = make_sac_update(loss, target_updater, optimizers)
-        real_buffer = make_transition_buffer(cfg.task.buffer_size, device=device)
-        mb = make_model_based(cfg, spec, actor, loss, real_buffer, device)
-        mixed, _ = make_mixed_buffer(cfg, real_buffer, mb)
-        reader = DiskTransitionReader(log_path)
-        last_fit, last_publish = 0, time.monotonic()
+        learner = Learner(
+            cfg,
+            reader=DiskTransitionReader(log_path),
+            real_buffer=(real_buffer := make_transition_buffer(cfg.task.buffer_size)),
+            mb=(mb := make_model_based(cfg, spec, actor, loss, real_buffer, device)),
+            **dict(zip(("mixed", "real_ratio"), make_mixed_buffer(cfg, real_buffer, mb))),
+            sac_update=make_sac_update(loss, target_updater, optimizers),
+            actor=actor,
+            weights=weights,
+            progress=(progress := Progress()),
+            device=device,
+        )
         while acting.is_alive():
-            new = reader.read_new()
-            if len(new):
-                real_buffer.extend(new.select(*TRANSITION_KEYS))
-            steps = reader.position
-            if steps < args.random_steps:
-                time.sleep(0.01)
-                continue
-            if steps - last_fit >= cfg.task.model_train_every:
-                mb.trainer.fit(real_buffer)
-                mb.collector.set_epoch(0)
-                imagined = mb.collector.next_batch()
-                mb.imagined_buffer.extend(imagined)
-                learner["model_fits"] += 1
-                learner["imagined"] += imagined.numel()
-                last_fit = steps
-            for _ in range(cfg.task.link.updates_per_round):
-                sac_update(mixed.sample())
-                learner["updates"] += 1
-            if time.monotonic() - last_publish > cfg.task.link.weight_sync_seconds:
-                weights.publish(actor)
-                learner["weight_publications"] += 1
-                last_publish = time.monotonic()
+            if not learner.step():
+                time.sleep(0.005)
+        figures = {
+            "updates": progress.updates,
+            "model_rounds": learner.model_rounds,
+            "seconds": {k: round(v, 1) for k, v in progress.timers.items()},
+        }
     result = results.get(timeout=args.seconds + 600)
     acting.join(timeout=30)
     out = {k: round(result[k], 4) for k in FIGURES if k in result}
@@ -145,7 +139,7 @@ def run_condition(name, args, cfg, server, *, train: bool, nice: int) -> dict:
         learner_niceness=niceness + nice,
     )
     if train:
-        out["learner"] = learner
+        out["learner"] = figures
     print(name, json.dumps(out), flush=True)
     return out
 
@@ -153,7 +147,7 @@ def run_condition(name, args, cfg, server, *, train: bool, nice: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=25.0, help="per condition")
-    parser.add_argument("--random-steps", type=int, default=1000)
+    parser.add_argument("--random-steps", type=int, default=250, help="before learning starts")
     parser.add_argument("--utd-ratio", type=int, default=20)
     parser.add_argument("--model-seconds", type=float, default=10.0, help="cap per model fit")
     parser.add_argument(

@@ -59,6 +59,117 @@ def spec_env(cfg: DictConfig, env_kwargs: dict, device: torch.device) -> Transfo
     return TransformedEnv(GymEnv(cfg.task.env_id, device=device, **env_kwargs), DoubleToFloat())
 
 
+class Learner:
+    """The learning side of the hil recipe, one round per :meth:`step`.
+
+    A round reads the transitions the acting process logged since the last one
+    into ``D_ENV``; runs a model round (fit, then DMD-MPC imagination into
+    ``D_MPC``) when ``task.model_train_every`` new real steps arrived since the
+    last one; runs up to ``task.link.updates_per_round`` SAC updates while fewer
+    than ``utd_ratio`` per learning step were made; and publishes the actor's
+    weights every ``task.link.weight_sync_seconds``.
+
+    Why a time share: the robot does not wait for the learner, so on a slow
+    machine a model round is owed again as soon as one ends, and SAC would never
+    update. A model round starts only while model rounds have taken at most
+    ``task.link.model_time_share`` of the learner's time (the first one always).
+    """
+
+    def __init__(
+        self,
+        cfg: DictConfig,
+        *,
+        reader,
+        real_buffer,
+        mb,
+        mixed,
+        real_ratio,
+        sac_update,
+        actor,
+        weights: SharedPolicyWeights,
+        progress: Progress,
+        device: torch.device,
+        log=None,
+    ) -> None:
+        self.task, self.link = cfg.task, cfg.task.link
+        share = float(self.link.model_time_share)
+        if not 0.0 < share < 1.0:
+            raise ValueError(f"task.link.model_time_share={share} must lie in (0, 1)")
+        self.share = share
+        self.reader, self.real_buffer, self.mb = reader, real_buffer, mb
+        self.mixed, self.real_ratio, self.sac_update = mixed, real_ratio, sac_update
+        self.actor, self.weights, self.progress = actor, weights, progress
+        self.device, self.log = device, log or (lambda metrics: None)
+        self.timers = progress.timers
+        self.returns: list[tuple[int, float]] = []
+        self._episode_return = 0.0
+        self._last_publish = time.monotonic()
+        self.model_rounds = 0
+
+    def owed_updates(self) -> int:
+        learning_steps = max(0, self.progress.env_steps - self.task.init_random_steps)
+        return self.task.utd_ratio * learning_steps - self.progress.updates
+
+    def caught_up(self) -> bool:
+        """Everything logged is read and every owed SAC update is made."""
+        return self.reader.committed <= self.reader.position and self.owed_updates() <= 0
+
+    def _read(self) -> int:
+        new = self.reader.read_new()
+        if not len(new):
+            return 0
+        self.real_buffer.extend(new.select(*TRANSITION_KEYS).to(self.device))
+        self.progress.env_steps = self.reader.position
+        rewards = new["next", "reward"].view(-1).tolist()
+        for reward, done in zip(rewards, new["next", "done"].view(-1).tolist()):
+            self._episode_return += reward
+            if done:
+                self.returns.append((self.progress.env_steps, self._episode_return))
+                self.log({"train/return": self._episode_return})
+                self._episode_return = 0.0
+        return len(new)
+
+    def step(self) -> bool:
+        """One round; returns whether it did anything."""
+        progress, timers, task = self.progress, self.timers, self.task
+        worked = self._read() > 0
+        learning = progress.env_steps >= task.init_random_steps
+        epoch = progress.env_steps // task.epoch_steps
+        model_time = timers["model"] + timers["imagine"]
+        owes_model = (
+            self.mb is not None
+            and learning
+            and progress.env_steps - progress.last_model_fit >= task.model_train_every
+            and (self.model_rounds == 0 or model_time <= self.share * (model_time + timers["sac"]))
+        )
+        if owes_model:
+            t0 = time.perf_counter()
+            metrics = self.mb.trainer.fit(self.real_buffer)
+            timers["model"] += time.perf_counter() - t0
+            progress.last_model_fit = progress.env_steps
+            t0 = time.perf_counter()
+            self.mb.collector.set_epoch(epoch)
+            self.mb.imagined_buffer.extend(self.mb.collector.next_batch())
+            timers["imagine"] += time.perf_counter() - t0
+            self.model_rounds += 1
+            self.log({"model/holdout_mse": metrics["elite_holdout_mse"]})
+            worked = True
+        owed = self.owed_updates()
+        if learning and owed > 0:
+            t0 = time.perf_counter()
+            self.mixed.real_ratio = self.real_ratio(epoch)
+            for _ in range(min(self.link.updates_per_round, owed)):
+                losses = self.sac_update(self.mixed.sample().to(self.device))
+                progress.updates += 1
+            timers["sac"] += time.perf_counter() - t0
+            self.log({f"train/{k}": v for k, v in losses.items()})
+            worked = True
+        if time.monotonic() - self._last_publish > self.link.weight_sync_seconds:
+            self.weights.publish(self.actor)
+            self._last_publish = time.monotonic()
+        return worked
+
+
 @hydra.main(config_path="config", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> dict:
     validate_config(cfg)
@@ -170,61 +281,30 @@ def main(cfg: DictConfig) -> dict:
         os.nice(int(link.learner_nice))
 
     # --- The learner: D_ENV from the log, model, imagination, SAC ------------------------
-    reader = DiskTransitionReader(log_path)
-    episode_return, returns = 0.0, []
-    last_publish = time.monotonic()
-    timers = progress.timers
+    learner = Learner(
+        cfg,
+        reader=DiskTransitionReader(log_path),
+        real_buffer=real_buffer,
+        mb=mb,
+        mixed=mixed,
+        real_ratio=real_ratio,
+        sac_update=sac_update,
+        actor=actor,
+        weights=weights,
+        progress=progress,
+        device=device,
+        log=log,
+    )
     acting_result = None
     try:
         while True:
-            new = reader.read_new()
-            if len(new):
-                real_buffer.extend(new.select(*TRANSITION_KEYS).to(device))
-                progress.env_steps = reader.position
-                for reward, done in zip(
-                    new["next", "reward"].view(-1).tolist(), new["next", "done"].view(-1).tolist()
-                ):
-                    episode_return += reward
-                    if done:
-                        returns.append((progress.env_steps, episode_return))
-                        log({"train/return": episode_return})
-                        episode_return = 0.0
-            finished = not acting.is_alive()
-            learning = progress.env_steps >= task.init_random_steps
-            epoch = progress.env_steps // task.epoch_steps
-            owed_updates = task.utd_ratio * max(0, progress.env_steps - task.init_random_steps)
-            owes_fit = (
-                mb is not None
-                and learning
-                and progress.env_steps - progress.last_model_fit >= task.model_train_every
-            )
-            if owes_fit:
-                t0 = time.perf_counter()
-                metrics = mb.trainer.fit(real_buffer)
-                timers["model"] += time.perf_counter() - t0
-                progress.last_model_fit = progress.env_steps
-                t0 = time.perf_counter()
-                mb.collector.set_epoch(epoch)
-                mb.imagined_buffer.extend(mb.collector.next_batch())
-                timers["imagine"] += time.perf_counter() - t0
-                log({"model/holdout_mse": metrics["elite_holdout_mse"]})
-            if learning and progress.updates < owed_updates:
-                t0 = time.perf_counter()
-                mixed.real_ratio = real_ratio(epoch)
-                for _ in range(min(link.updates_per_round, owed_updates - progress.updates)):
-                    losses = sac_update(mixed.sample().to(device))
-                    progress.updates += 1
-                timers["sac"] += time.perf_counter() - t0
-                log({f"train/{k}": v for k, v in losses.items()})
-            elif not len(new):
-                if finished and reader.committed <= reader.position:
+            worked = learner.step()
+            if not worked:
+                if not acting.is_alive() and learner.caught_up():
                     break
                 time.sleep(0.005)  # nothing to learn from yet
-            if time.monotonic() - last_publish > link.weight_sync_seconds:
-                weights.publish(actor)
-                last_publish = time.monotonic()
-            if epoch > progress.epoch:
-                progress.epoch = epoch
+            if progress.env_steps // task.epoch_steps > progress.epoch:
+                progress.epoch = progress.env_steps // task.epoch_steps
                 checkpoint()
                 log({"train/updates_per_real_step": progress.updates / max(progress.env_steps, 1)})
     finally:
@@ -240,12 +320,12 @@ def main(cfg: DictConfig) -> dict:
             server_stats = server.stop()
             print(f"robot server counters: {server_stats}")
     checkpoint()
-    lines = ["env_steps,train_return"] + [f"{s},{r:.6g}" for s, r in returns]
+    lines = ["env_steps,train_return"] + [f"{s},{r:.6g}" for s, r in learner.returns]
     (run_dir / "train_returns.csv").write_text("\n".join(lines) + "\n")
     summary = {
         "env_steps": progress.env_steps,
         "updates": progress.updates,
-        "episodes": len(returns),
+        "episodes": len(learner.returns),
         "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
     }
     print(f"hil run: {summary}")

@@ -30,6 +30,7 @@ link:
   control_period: 0.002 # s, 500 Hz
   weight_sync_seconds: 0.5  # how often fresh policy weights are published to the acting side
   updates_per_round: 20     # SAC updates between two looks at the transition log
+  model_time_share: 0.5     # most of the learner's time model rounds may take (SAC gets the rest)
   log_capacity: 1000000     # transitions kept on disk (circular)
   learner_nice: 10          # the learner's niceness increment (0: none), after spawning
   acting_timeout: 600       # s the learner waits for the acting process to finish at the end
