@@ -13,10 +13,15 @@
 - ``peak_memory_mb``: peak resident memory during the round (CPU) or peak
   allocated CUDA memory;
 - ``online_latency_ms``: median latency of one online planning call for a
-  single real state (100 candidates, horizon 15, same ensemble, policy
-  shift and soft-value terminal cost); ``online_latency_previous_shift_ms``
-  the same with the classical previous-mean shift (no policy rollout).
-  Target <= 15 ms on CPU.
+  single real state (100 candidates, horizon 15, one DMD iteration, same
+  ensemble, policy shift and soft-value terminal cost);
+  ``online_latency_previous_shift_ms`` the same with the classical
+  previous-mean shift (no policy rollout); ``online_latency_5_iterations_ms``
+  with the ``demorl`` preset's 5 iterations. Target <= 15 ms on CPU (one
+  iteration).
+
+The planner steps the model on tensors (``EnsembleModelEnv.step_tensors``)
+and scores candidates with its default ``scoring="mean"``.
 
 Prints the figures last as one JSON line.
 """
@@ -116,7 +121,7 @@ def main() -> None:
     bare_per_s = repeats * chunk / (time.perf_counter() - t0)
 
     # --- Online latency: one real state -----------------------------------------
-    def online_latency_ms(shift: str) -> float:
+    def online_latency_ms(shift: str, optim_steps: int = 1) -> float:
         online = DMDMPCPlanner(
             env=model_env,
             policy=actor if shift == "policy" else None,
@@ -124,6 +129,7 @@ def main() -> None:
             horizon=15,
             alpha=0.5,
             num_candidates=100,
+            optim_steps=optim_steps,
             shift=shift,
             device=device,
         )
@@ -151,6 +157,10 @@ def main() -> None:
         # M-DeMoRL's shift (the policy's own rollout first) and the classical DMD-MPC one.
         "online_latency_ms": online_latency_ms("policy"),
         "online_latency_previous_shift_ms": online_latency_ms("previous"),
+        # the demorl preset's 5 DMD iterations (imagination setting; online use may take 1)
+        "online_latency_5_iterations_ms": online_latency_ms("policy", optim_steps=5),
+        "scoring": planner.scoring,
+        "tensor_path": planner.uses_tensor_path,
         "mean_improvement": round(float(stats["improvement"].mean()), 4),
         "valid_fraction": round(float(rollout["valid"].float().mean()), 4),
         "device": str(device),

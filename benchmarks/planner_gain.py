@@ -194,16 +194,18 @@ def print_table(results: list[dict]) -> None:
     """The results as a markdown table (before the JSON line)."""
     print(
         "| task | policy | variant | true gain (+- s.e.) | improved | win rate | D_MPC gain "
-        "| predicted | sign agreement | plan used | true score gain (with V) |"
+        "| predicted | sign agreement | plan used | true score gain (with V) "
+        "| plan-then-policy gain (+- s.e.) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(
             f"| {r['task']} | {r['policy']} | {r['variant']} | {r['mean_true_gain']:+.3f} "
             f"({r['stderr_true_gain']:.3f}) | {r['fraction_improved']:.0%} | {r['win_rate']:.0%} "
             f"| {r['mean_true_data_gain']:+.3f} | {r['mean_predicted_gain']:+.3f} "
             f"| {r['sign_agreement']:.0%} | {r['plan_used_fraction']:.0%} "
-            f"| {r['mean_true_score_gain']:+.3f} |"
+            f"| {r['mean_true_score_gain']:+.3f} "
+            f"| {r.get('mean_true_tail_gain', float('nan')):+.2f} ({r.get('stderr_true_tail_gain', float('nan')):.2f}) |"
         )
 
 
@@ -223,6 +225,12 @@ def main() -> None:
         metavar="KEY=V1,V2",
         help="product of planner settings on top of the demorl preset's, e.g. "
         "alpha=0.5,1.0 optim_steps=1,5 (replaces --variants)",
+    )
+    parser.add_argument(
+        "--tail-steps",
+        type=int,
+        default=50,
+        help="policy steps after the H planned ones for the plan-then-policy gain (0: off)",
     )
     parser.add_argument("--states", type=int, default=200)
     parser.add_argument("--horizon", type=int, default=5)
@@ -284,7 +292,11 @@ def main() -> None:
                 t1 = time.perf_counter()
                 # every variant's real score with the same critic, value in the planner or not
                 _, summary = measure_planner_gain(
-                    planner, observations, replay, value=SoftStateValue.from_sac_loss(loss)
+                    planner,
+                    observations,
+                    replay,
+                    value=SoftStateValue.from_sac_loss(loss),
+                    tail_steps=args.tail_steps,
                 )
                 row = {
                     "task": env_id,
@@ -307,6 +319,7 @@ def main() -> None:
                 "horizon": args.horizon,
                 "transitions": args.transitions,
                 "model_epochs": MODEL_EPOCHS,
+                "tail_steps": args.tail_steps,
                 "results": results,
                 **provenance(),
             }
