@@ -7,7 +7,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3 (ipykernel)
 #     language: python
@@ -63,6 +63,7 @@
 
 # %%
 import math
+import os
 import time
 
 import matplotlib.pyplot as plt
@@ -70,6 +71,8 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs import GymEnv, SerialEnv
+from torchrl.modules import CEMPlanner, MPPIPlanner
+from torchrl.objectives.value import TDLambdaEstimator
 
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.planners import DMDMPCPlanner
@@ -78,6 +81,7 @@ from torchrl_demorl.planners.utilities import CEMEliteUtility, MPPIUtility
 torch.set_num_threads(1)  # tiny batched problems: one thread is fastest
 torch.manual_seed(0)
 NOTEBOOK_START = time.perf_counter()
+ON_CI = bool(os.environ.get("CI"))  # CI runs fewer episodes
 
 # %% [markdown]
 # ## The known-dynamics model env
@@ -189,6 +193,91 @@ for name, returns in results.items():
 # * **CEM elites and MPPI** behave alike once MPPI's temperature matches the scale of the
 #   returns (here tens); a large temperature averages over nearly all candidates.
 #
+# ## `optim_steps`, and TorchRL's `CEMPlanner` and `MPPIPlanner` at equal evaluations
+#
+# `optim_steps = K` repeats sample-score-update $K$ times per control step, each round
+# re-centred on the new mean: $M \times H \times K$ model steps per action. TorchRL ships two
+# sampling planners on the same `MPCPlannerBase`: `CEMPlanner` (mean and std of the top-k
+# candidates) and `MPPIPlanner` (exponentially weighted top-k; its `temperature`
+# *multiplies* the advantage, $w_i \propto \exp(\text{temperature} \cdot A_i)$, and the advantage
+# comes from a TorchRL value estimator: here TD($\lambda = 1$) over a zero value, i.e. the
+# sum of rewards). Both start every control step from a zero mean and unit std, so the
+# fair DMD-MPC counterpart of their update is `shift="zero"`; `shift="previous"` adds
+# DMD-MPC's warm start. All four get the same model (the exact dynamics), $M = 100$,
+# $H = 20$, 10 % elites and the same $K$, i.e. the same number of model evaluations.
+
+# %%
+zero_value = TensorDictModule(
+    lambda observation: torch.zeros(*observation.shape[:-1], 1),
+    in_keys=["observation"],
+    out_keys=["state_value"],
+)
+reward_to_go = TDLambdaEstimator(gamma=1.0, lmbda=1.0, value_network=zero_value)
+
+
+def same_budget_planners(optim_steps, M=100, H=20):
+    return {
+        "DMD-MPC, previous shift": make_planner(optim_steps=optim_steps),
+        "DMD-MPC, zero shift": make_planner(optim_steps=optim_steps, shift="zero"),
+        "TorchRL CEMPlanner": CEMPlanner(
+            model, planning_horizon=H, optim_steps=optim_steps, num_candidates=M, top_k=M // 10
+        ),
+        "TorchRL MPPIPlanner": MPPIPlanner(
+            model,
+            reward_to_go,
+            temperature=0.1,
+            planning_horizon=H,
+            optim_steps=optim_steps,
+            num_candidates=M,
+            top_k=M // 10,
+        ),
+    }
+
+
+num_episodes = 2 if ON_CI else 4
+batch_env = SerialEnv(num_episodes, lambda: GymEnv("Pendulum-v1"))
+planner_returns = {}  # (name, optim_steps) -> mean return over the episodes
+for optim_steps in (1, 3):
+    for name, candidate_planner in same_budget_planners(optim_steps).items():
+        torch.manual_seed(0)  # TorchRL's planners draw from the global RNG
+        batch_env.set_seed(0)
+        rollout = batch_env.rollout(200, candidate_planner)
+        planner_returns[name, optim_steps] = rollout["next", "reward"].sum((-2, -1)).mean().item()
+batch_env.close()
+
+names = list(same_budget_planners(1))
+print(
+    f"{'planner (M=100, H=20)':26s} {'K=1':>8s} {'K=3':>8s}   mean return, {num_episodes} episodes"
+)
+for name in names:
+    print(f"{name:26s} {planner_returns[name, 1]:8.1f} {planner_returns[name, 3]:8.1f}")
+
+fig, ax = plt.subplots(figsize=(7, 3.2))
+width = 0.38
+for i, optim_steps in enumerate((1, 3)):
+    ax.bar(
+        [j + (i - 0.5) * width for j in range(len(names))],
+        [planner_returns[name, optim_steps] for name in names],
+        width,
+        label=f"optim_steps = {optim_steps} ({100 * 20 * optim_steps:,} model steps / action)",
+    )
+ax.set_xticks(range(len(names)), [name.replace(", ", ",\n") for name in names])
+ax.set_ylabel("episode return (higher is better)")
+ax.set_title("Pendulum-v1 online MPC at equal model evaluations")
+ax.legend(loc="lower right", fontsize=8)
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# With one optimisation step, the warm start is worth more than any update rule: the three
+# planners that restart from a zero mean do far worse than DMD-MPC's shifted mean. With
+# three steps per action the zero-mean planners catch up part of the way (CEM, MPPI and
+# DMD-MPC's zero shift then land close together: the same elite fraction and nearly the
+# same update), while the warm-started DMD-MPC gains little from the extra steps, having
+# already carried its optimisation over from the previous control steps. More
+# `optim_steps` cost proportionally more model evaluations; where a policy or the previous
+# plan gives a good prior, one step is usually the better use of the budget.
+#
 # ## `plan_rollout`: whole optimised sequences, and the policy shift
 #
 # M-DeMoRL does not execute the planner on the robot: it calls `plan_rollout` on a batch
@@ -265,3 +354,5 @@ warm, cold = results["previous, alpha=1.0, CEM"], results["zero,     alpha=1.0, 
 assert warm.mean() > cold.mean(), "the warm-start shift should beat the zero shift"
 assert same and mbpo_stats["improvement"].abs().max() == 0, "alpha=0 must reproduce the policy"
 assert plan_stats[1.0][1]["improvement"].mean() > 0, "DMD-MPC should improve on the PD policy"
+warm_k1 = planner_returns["DMD-MPC, previous shift", 1]
+assert warm_k1 > planner_returns["TorchRL CEMPlanner", 1], "warm start should beat CEM at K=1"

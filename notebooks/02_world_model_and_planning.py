@@ -7,7 +7,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3 (ipykernel)
 #     language: python
@@ -36,12 +36,14 @@ import time
 import matplotlib.pyplot as plt
 import torch
 from tensordict import TensorDict
-from torchrl.envs import GymEnv
+from tensordict.nn import TensorDictModule
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 
 from torchrl_demorl.data import random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain, true_gain_of_round
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import DMDMPCPlanner
@@ -308,6 +310,193 @@ zero_return = real.rollout(200, lambda td: td.set("action", torch.zeros(1)))["ne
 zero_return = zero_return.sum().item()
 print(f"real episode return, DMD-MPC on the learned model: {online_return:.1f}")
 print(f"real episode return, zero torque:                  {zero_return:.1f}")
+
+# %% [markdown]
+# ## 5. Choosing `action_std` and `alpha` by the true gain
+#
+# The two knobs of the DMD step: `action_std` ($\sigma$, how far candidates stray from the
+# prior $\tilde\mu$) and `alpha` (how far the mean moves towards their weighted average).
+# Judge them where it counts, in the real system: `measure_planner_gain` plans one round
+# from given start states and replays both the plan and the policy in the real simulator
+# (`SimulatorReplay` sets gymnasium's `Pendulum-v1` to each start state), returning the
+# mean **true gain** (plan's $H$-step discounted return minus the policy's) beside the gain
+# the model predicted. The prior here is a hand-written PD controller towards upright
+# (decent near the top, useless below), so that there is something to lose by straying
+# too far from it. 200 start states from the real data, $H = 20$, $M = 100$, the default
+# `never_worse=True` (the kept data falls back to the policy's rollout wherever the plan
+# scores lower on the model: `true_data_gain`).
+
+
+# %%
+def pd_controller(observation):
+    theta = torch.atan2(observation[..., 1], observation[..., 0])
+    return (-(2.0 * theta + 0.5 * observation[..., 2])).clamp(-2.0, 2.0).unsqueeze(-1)
+
+
+pd_policy = TensorDictModule(pd_controller, in_keys=["observation"], out_keys=["action"])
+sweep_starts = data["observation"][torch.randperm(data.shape[0], generator=gen)[:200]]
+replay = SimulatorReplay("Pendulum-v1", gamma=0.99)
+
+
+def sweep_planner(**kwargs):
+    settings = dict(env=model_env, policy=pd_policy, shift="policy", horizon=20)
+    settings.update(kwargs)
+    return DMDMPCPlanner(num_candidates=100, generator=torch.Generator().manual_seed(0), **settings)
+
+
+stds, alphas = (0.3, 1.0, 3.0), (0.1, 0.25, 0.5, 1.0)
+sweep = {}
+for std in stds:
+    for alpha in alphas:
+        _, sweep[std, alpha] = measure_planner_gain(
+            sweep_planner(action_std=std, alpha=alpha), sweep_starts, replay
+        )
+print(
+    f"{'std':>4s} {'alpha':>5s} {'true gain':>9s} {'+- s.e.':>7s} {'predicted':>9s} {'data gain':>9s}"
+)
+for (std, alpha), summary in sweep.items():
+    print(
+        f"{std:4.1f} {alpha:5.2f} {summary['mean_true_gain']:9.2f} "
+        f"{summary['stderr_true_gain']:7.2f} {summary['mean_predicted_gain']:9.2f} "
+        f"{summary['mean_true_data_gain']:9.2f}"
+    )
+
+fig, ax = plt.subplots(figsize=(7, 3.6))
+for std, color in zip(stds, ("tab:blue", "tab:orange", "tab:green")):
+    true_gain = [sweep[std, a]["mean_true_gain"] for a in alphas]
+    stderr = [sweep[std, a]["stderr_true_gain"] for a in alphas]
+    ax.errorbar(alphas, true_gain, yerr=stderr, marker="o", color=color, label=f"std {std}: true")
+    predicted = [sweep[std, a]["mean_predicted_gain"] for a in alphas]
+    ax.plot(alphas, predicted, "--", color=color, alpha=0.6, label=f"std {std}: predicted")
+ax.axhline(0.0, color="k", lw=0.6)
+ax.set_xlabel(r"DMD step size $\alpha$")
+ax.set_ylabel("gain over the PD policy")
+ax.set_title("one planning round on the learned model, judged in the real Pendulum-v1")
+ax.legend(fontsize=8, ncol=2)
+fig.tight_layout()
+plt.show()
+best_std, best_alpha = max(sweep, key=lambda key: sweep[key]["mean_true_gain"])
+print(f"largest true gain: action_std={best_std}, alpha={best_alpha}")
+
+# %% [markdown]
+# How to read it. At the two smaller $\sigma$ the true gain grows with `alpha`: one round
+# from a fixed prior, on a model accurate enough over 20 steps that following the elites
+# all the way pays, and the predicted gain tracks the true one. At $\sigma = 3$ (beyond the
+# torque limit of 2) most candidates are clipped to bang-bang sequences far from the prior,
+# and the plans do little better than the PD controller, or worse: a large $\sigma$ is not
+# free. The last column is the true gain of the data actually kept: `never_worse` drops the
+# plans that score below the policy on the model, and with them most of the losers, which
+# is why it grows with $\sigma$ even where the plans themselves do not gain.
+#
+# A rule of thumb: start from the default, a quarter of the action range (1.0 here), sweep
+# $\sigma$ by factors of 3 and keep the largest *true* gain (`measure_planner_gain`, or the
+# collector's `true_gain=` during training, notebook 03). Read `alpha` with the outer loop in
+# mind: one round rewards `alpha = 1`, but the data of $\mathcal{D}_{MPC}$ should stay close
+# enough to the policy for SAC to learn from it, and the model is young early in training,
+# so the `demorl` preset uses `alpha = 0.5`.
+#
+# `optim_steps` at the chosen $\sigma$: more DMD iterations per round, each re-centred on
+# the new mean ($M \times H \times K$ model steps):
+
+# %%
+optim_gain = {}
+for optim_steps in (1, 2, 4):
+    planner_k = sweep_planner(action_std=best_std, alpha=0.5, optim_steps=optim_steps)
+    _, optim_gain[optim_steps] = measure_planner_gain(planner_k, sweep_starts, replay)
+    print(
+        f"optim_steps={optim_steps}: true gain {optim_gain[optim_steps]['mean_true_gain']:.2f}, "
+        f"predicted {optim_gain[optim_steps]['mean_predicted_gain']:.2f}"
+    )
+
+# %% [markdown]
+# With `alpha = 0.5`, $K$ steps move the mean $1 - 0.5^K$ of the way to a fixed target, so
+# more steps act like a larger step size, refined on the way; they cost $K$ times the model
+# evaluations.
+#
+# ## 6. A terminating task: InvertedPendulum-v5
+#
+# Pendulum never ends. On tasks that do, the model must say when a trajectory ends:
+# `WorldModel(termination_fn="InvertedPendulum-v5")` applies gymnasium's own rule (the
+# pole's angle beyond 0.2 rad) to the predicted next observation, `EnsembleModelEnv` writes
+# it to `("next", "terminated")`, and the planner masks every reward after the first
+# predicted `done` and marks the transitions that still count with `"valid"` (what
+# `ModelRolloutCollector` pushes to $\mathcal{D}_{MPC}$). The reward is 1 per step alive, so
+# with `gamma=1` a score is the number of steps the pole stays up. MuJoCo's observations
+# are float64: TorchRL's `DoubleToFloat` makes them float32 for the model.
+
+# %%
+balance_env = TransformedEnv(GymEnv("InvertedPendulum-v5"), DoubleToFloat())
+balance_data = random_transitions(balance_env, 3000, seed=0)
+print(f"episodes in the random data: {int(balance_data['next', 'terminated'].sum())}")
+balance_model = WorldModel(
+    ProbabilisticEnsemble(4 + 1, 4 + 1, num_members=5, num_elites=3, hidden_features=64),
+    observation_dim=4,
+    action_dim=1,
+    termination_fn="InvertedPendulum-v5",
+    generator=torch.Generator().manual_seed(0),
+)
+balance_fit = WorldModelTrainer(
+    balance_model, batch_size=128, max_epochs=20, generator=torch.Generator().manual_seed(0)
+).fit(balance_data)
+balance_model_env = EnsembleModelEnv.from_env(balance_env, balance_model)
+balance_actor, _ = make_sac_modules(4, balance_model_env.action_spec, hidden_sizes=(64, 64))
+balance_starts = balance_data["observation"][
+    torch.randperm(balance_data.shape[0], generator=gen)[:64]
+]
+
+
+def balance_planner(alpha):
+    return DMDMPCPlanner(
+        env=balance_model_env,
+        policy=balance_actor,  # untrained: it lets the pole fall within a few steps
+        shift="policy",
+        alpha=alpha,
+        horizon=20,
+        num_candidates=100,
+        gamma=1.0,
+        generator=torch.Generator().manual_seed(0),
+    )
+
+
+balance_start_td = TensorDict({"observation": balance_starts}, [64])
+dmd_planner = balance_planner(alpha=1.0)
+plan, plan_stats = dmd_planner.plan_rollout(balance_start_td, return_stats=True)
+policy_rollout = balance_planner(alpha=0.0).plan_rollout(balance_start_td)  # alpha=0: the policy
+true_balance = true_gain_of_round(
+    dmd_planner, balance_starts, plan_stats, SimulatorReplay("InvertedPendulum-v5", gamma=1.0)
+)
+model_steps = {"policy": policy_rollout["valid"].sum(-1), "plan": plan["valid"].sum(-1)}
+true_steps = {
+    "policy": true_balance["true_policy_return"],
+    "plan": true_balance["true_plan_return"],
+}
+print(f"{'steps up (of 20)':18s} {'on the model':>12s} {'in the simulator':>16s}")
+for who in ("policy", "plan"):
+    print(
+        f"{who:18s} {model_steps[who].float().mean():12.1f} {true_steps[who].float().mean():16.1f}"
+    )
+
+fig, ax = plt.subplots(figsize=(7, 3.2))
+h = torch.arange(1, 21)
+for who, color in (("policy", "tab:blue"), ("plan", "tab:orange")):
+    alive_model = (model_steps[who][:, None] >= h).float().mean(0)
+    alive_true = (true_steps[who][:, None] >= h).float().mean(0)
+    ax.plot(h, alive_model, "--", color=color, label=f"{who}: model (valid)")
+    ax.plot(h, alive_true, "-", color=color, label=f"{who}: real simulator")
+ax.set_xlabel("step h")
+ax.set_ylabel("share of start states still up")
+ax.set_title("InvertedPendulum-v5: predicted vs real termination, 64 start states")
+ax.legend(fontsize=8)
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# The dashed lines are the model's `valid` masks, the solid ones what the simulator does
+# with the same actions from the same states. Where they agree, the termination function
+# and the model together predict when the pole falls, and the plan's extra steps up are
+# real; the transitions after a predicted fall never reach $\mathcal{D}_{MPC}$.
+
+# %%
 print(f"notebook ran in {time.perf_counter() - NOTEBOOK_START:.1f} s")
 
 # %% [markdown]
@@ -319,3 +508,10 @@ assert spread_out > 2 * spread_in, "the elites should disagree more off the data
 assert model_improvement >= 0, f"the planner should not lose to the policy: {model_improvement}"
 assert true_improvement > 0, f"the planned improvement should carry over: {true_improvement}"
 assert online_return > zero_return + 500, (online_return, zero_return)
+assert sweep[best_std, best_alpha]["mean_true_gain"] > 0, "some setting should gain for real"
+mean_gain_at = {std: sum(sweep[std, a]["mean_true_gain"] for a in alphas) / 4 for std in stds}
+assert mean_gain_at[3.0] < mean_gain_at[1.0], (
+    f"a std beyond the torque limit should lose: {mean_gain_at}"
+)
+assert (plan["valid"].sum(-1) < 20).any(), "some imagined trajectories should terminate"
+assert true_steps["plan"].float().mean() > true_steps["policy"].float().mean(), true_steps
