@@ -1,12 +1,13 @@
 # Two entry points, both self-contained on a fresh machine:
 #   make demo  -> venv + install + the main job (M-DeMoRL on a small task)
 #   make test  -> venv + install + the whole suite (pytest incl. doctests, ruff)
+# and: make notebooks -> execute the tutorials, write notebooks/rendered/ (markdown + PNGs)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-slow lint bench clean
+.PHONY: install demo test test-slow lint bench notebooks clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -30,6 +31,11 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	WANDB_MODE=offline $(PY) -m pytest -m slow
+
+# The rendered copies that readers see (full budget: a few minutes on 2 CPU cores);
+# tests/test_notebooks.py checks they are in sync with notebooks/*.py.
+notebooks: $(STAMP)
+	$(PY) notebooks/render.py
 
 bench: $(STAMP)
 	$(PY) benchmarks/world_model.py
