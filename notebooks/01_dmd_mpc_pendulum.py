@@ -234,20 +234,21 @@ def same_budget_planners(optim_steps, M=100, H=20):
     }
 
 
-num_episodes = 2 if ON_CI else 4
+num_episodes, episode_steps = (2, 100) if ON_CI else (4, 200)  # CI: the swing-up phase only
 batch_env = SerialEnv(num_episodes, lambda: GymEnv("Pendulum-v1"))
 planner_returns = {}  # (name, optim_steps) -> mean return over the episodes
 for optim_steps in (1, 3):
     for name, candidate_planner in same_budget_planners(optim_steps).items():
         torch.manual_seed(0)  # TorchRL's planners draw from the global RNG
         batch_env.set_seed(0)
-        rollout = batch_env.rollout(200, candidate_planner)
+        rollout = batch_env.rollout(episode_steps, candidate_planner)
         planner_returns[name, optim_steps] = rollout["next", "reward"].sum((-2, -1)).mean().item()
 batch_env.close()
 
 names = list(same_budget_planners(1))
 print(
-    f"{'planner (M=100, H=20)':26s} {'K=1':>8s} {'K=3':>8s}   mean return, {num_episodes} episodes"
+    f"{'planner (M=100, H=20)':26s} {'K=1':>8s} {'K=3':>8s}   "
+    f"mean return of {num_episodes} episodes, {episode_steps} steps"
 )
 for name in names:
     print(f"{name:26s} {planner_returns[name, 1]:8.1f} {planner_returns[name, 3]:8.1f}")
@@ -356,3 +357,5 @@ assert same and mbpo_stats["improvement"].abs().max() == 0, "alpha=0 must reprod
 assert plan_stats[1.0][1]["improvement"].mean() > 0, "DMD-MPC should improve on the PD policy"
 warm_k1 = planner_returns["DMD-MPC, previous shift", 1]
 assert warm_k1 > planner_returns["TorchRL CEMPlanner", 1], "warm start should beat CEM at K=1"
+cem_k1, cem_k3 = planner_returns["TorchRL CEMPlanner", 1], planner_returns["TorchRL CEMPlanner", 3]
+assert cem_k3 > cem_k1, f"more optimisation steps should help a cold-started CEM: {cem_k1, cem_k3}"

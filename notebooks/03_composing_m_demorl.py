@@ -152,7 +152,8 @@ def make_model_half(env, actor, loss, real_buffer):
         true_gain=SimulatorReplay("Pendulum-v1", gamma=planner.gamma),
         true_gain_states=32,
     )
-    imagined_buffer = make_transition_buffer(20 * BUDGET["start_states"] * 10)  # ~5 epochs
+    # D_MPC keeps the last 5 rounds (start states x the longest horizon each), as MBPO does
+    imagined_buffer = make_transition_buffer(5 * BUDGET["start_states"] * BUDGET["horizon"][3])
     return trainer, rollout_collector, imagined_buffer
 
 
