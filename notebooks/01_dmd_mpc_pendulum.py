@@ -262,10 +262,11 @@ for i, optim_steps in enumerate((1, 3)):
         width,
         label=f"optim_steps = {optim_steps} ({100 * 20 * optim_steps:,} model steps / action)",
     )
-ax.set_xticks(range(len(names)), [name.replace(", ", ",\n") for name in names])
+ax.set_xticks(range(len(names)), [name.replace(" ", "\n", 1) for name in names])
 ax.set_ylabel("episode return (higher is better)")
+ax.set_ylim(1.5 * min(planner_returns.values()), 0)  # room below the bars for the legend
 ax.set_title("Pendulum-v1 online MPC at equal model evaluations")
-ax.legend(loc="lower right", fontsize=8)
+ax.legend(loc="lower left", fontsize=8)
 fig.tight_layout()
 plt.show()
 

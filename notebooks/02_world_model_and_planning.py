@@ -43,7 +43,7 @@ from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration
 from torchrl_demorl.data import random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain, true_gain_of_round
+from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import DMDMPCPlanner
@@ -454,6 +454,9 @@ def balance_planner(alpha):
         horizon=20,
         num_candidates=100,
         gamma=1.0,
+        # keep every optimised sequence (no fallback to the policy's rollout), so that
+        # `plan` is what `plan_controller` replays in the simulator below
+        never_worse=False,
         generator=torch.Generator().manual_seed(0),
     )
 
@@ -462,14 +465,17 @@ balance_start_td = TensorDict({"observation": balance_starts}, [64])
 dmd_planner = balance_planner(alpha=1.0)
 plan, plan_stats = dmd_planner.plan_rollout(balance_start_td, return_stats=True)
 policy_rollout = balance_planner(alpha=0.0).plan_rollout(balance_start_td)  # alpha=0: the policy
-true_balance = true_gain_of_round(
-    dmd_planner, balance_starts, plan_stats, SimulatorReplay("InvertedPendulum-v5", gamma=1.0)
-)
-model_steps = {"policy": policy_rollout["valid"].sum(-1), "plan": plan["valid"].sum(-1)}
+# the same actions in the real simulator, from the same states: the plan as the planner
+# executes it, the policy closed loop; `steps` counts up to and including the terminating one
+balance_replay = SimulatorReplay("InvertedPendulum-v5", gamma=1.0)
 true_steps = {
-    "policy": true_balance["true_policy_return"],
-    "plan": true_balance["true_plan_return"],
+    who: balance_replay.returns(balance_starts, controller, horizon=20)[1]
+    for who, controller in (
+        ("policy", dmd_planner.policy_controller()),
+        ("plan", dmd_planner.plan_controller(plan_stats)),
+    )
 }
+model_steps = {"policy": policy_rollout["valid"].sum(-1), "plan": plan["valid"].sum(-1)}
 print(f"{'steps up (of 20)':18s} {'on the model':>12s} {'in the simulator':>16s}")
 for who in ("policy", "plan"):
     print(

@@ -131,7 +131,8 @@ def make_model_half(env, actor, loss, real_buffer):
     world_model = WorldModel(
         ensemble, observation_dim=obs_dim, action_dim=act_dim, termination_fn="Pendulum-v1"
     )
-    trainer = WorldModelTrainer(world_model, lr=3e-3, max_seconds=4.0)
+    # capped in epochs, not seconds, so that the run is the same on any machine
+    trainer = WorldModelTrainer(world_model, lr=3e-3, max_epochs=8)
     model_env = EnsembleModelEnv.from_env(env, world_model)
     planner = DMDMPCPlanner(
         env=model_env,
@@ -265,7 +266,7 @@ ax.axvline(BUDGET["random_steps"], color="grey", lw=0.8, ls=":", label="end of r
 ax.set_xlabel("real env steps")
 ax.set_ylabel("eval return (3 episodes)")
 ax.set_title(f"Pendulum-v1, seed {SEED}, {BUDGET['updates_per_step']} SAC updates per step")
-ax.legend(loc="lower right")
+ax.legend(loc="upper left")
 ax.grid(alpha=0.3)
 fig.tight_layout()
 plt.show()
