@@ -411,7 +411,8 @@ for optim_steps in (1, 2, 4):
 # %% [markdown]
 # With `alpha = 0.5`, $K$ steps move the mean $1 - 0.5^K$ of the way to a fixed target, so
 # more steps act like a larger step size, refined on the way; they cost $K$ times the model
-# evaluations.
+# evaluations. (`optim_steps=1` repeats one setting of the sweep; its gain differs from the
+# table's by the noise of a round: each round draws new elite members and candidates.)
 #
 # ## 6. A terminating task: InvertedPendulum-v5
 #
