@@ -139,10 +139,12 @@ def make_model_half(env, actor, loss, real_buffer):
         policy=actor,  # the shift: mu~_{t,h} = pi_theta(x_{t,h}) along the model rollout
         value=SoftStateValue.from_sac_loss(loss),  # terminal term gamma^H V(x_H)
         horizon=3,  # set by the collector's schedule every round
-        alpha=0.5,
+        # the `demorl` preset's settings, chosen on benchmarks/planner_gain.py's diagnostic:
+        alpha=1.0,  # the full DMD step
+        optim_steps=5,  # five DMD iterations per round
         num_candidates=100,
-        action_std=1.0,  # a quarter of the torque range: notebook 02's sweep picks it by true gain
-        sample_shift=True,  # mu~ ~ pi(x): the paper's footnote for stochastic policies
+        action_std=1.0,  # a quarter of the torque range (the preset's rule, 0.5 on [-1, 1])
+        sample_shift=False,  # the policy's mean as the shift: less noise in the comparison
     )
     rollout_collector = ModelRolloutCollector(
         model_env,
