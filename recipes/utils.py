@@ -14,60 +14,34 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig
+from schema import resolve_termination
+from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import DoubleToFloat, GymEnv, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
 import torchrl_demorl.envs.registration  # noqa: F401  (registers the robot tasks with gymnasium)
-from torchrl_demorl.collectors import ModelRolloutCollector
-from torchrl_demorl.data import MixedReplayBuffer, imagined_capacity, make_transition_buffer
+from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.model_based import (
+    ModelBasedImagination,
+    filled_buffer_state,
+    load_filled_buffer_state,
+)
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
-PRESETS = ("demorl", "mopac", "mbpo", "sac")
-LOGGERS = ("csv", "wandb", "tensorboard", "none")
+#: Version of the checkpoint layout; older checkpoints are refused with a message.
+CHECKPOINT_FORMAT = 2
+
 CONFIG_DIR = Path(__file__).parent / "config"
 
 
 def available(group: str) -> list[str]:
     """Names of the config files of a Hydra group (the valid choices)."""
     return sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
-
-
-def validate_config(cfg: DictConfig) -> None:
-    """Fail before training with one message naming the valid values."""
-    problems = []
-    if cfg.preset.name not in PRESETS:
-        problems.append(f"preset.name={cfg.preset.name!r}; valid: {', '.join(PRESETS)}")
-    if cfg.resume not in (True, False, "auto"):
-        problems.append(f"resume={cfg.resume!r}; valid: true, false, auto")
-    if cfg.logger.backend not in LOGGERS:
-        problems.append(f"logger.backend={cfg.logger.backend!r}; valid: {', '.join(LOGGERS)}")
-    for key in ("real_ratio",):
-        value = cfg.preset[key]
-        values = [value] if isinstance(value, int | float) else list(value)[2:]
-        if any(not 0.0 <= float(v) <= 1.0 for v in values):
-            problems.append(f"preset.{key}={value} must lie in [0, 1]")
-    for key in ("horizon", "num_start_states"):
-        try:
-            sched = TruncatedLinearSchedule.from_spec(_plain(cfg.task[key]), integer=True)
-        except ValueError as err:
-            problems.append(f"task.{key}: {err}")
-            continue
-        if sched.bounds[0] < 1:
-            problems.append(f"task.{key}={cfg.task[key]} must be >= 1 at every epoch")
-    if cfg.preset.name in ("demorl", "mopac") and not 0.0 <= cfg.preset.alpha <= 1.0:
-        problems.append(f"preset.alpha={cfg.preset.alpha} must lie in [0, 1]")
-    for key in ("total_steps", "epoch_steps", "utd_ratio", "batch_size"):
-        if cfg.task[key] < 1:
-            problems.append(f"task.{key}={cfg.task[key]} must be >= 1")
-    if cfg.act_with_planner and cfg.preset.name not in ("demorl", "mopac"):
-        problems.append("act_with_planner=true needs a planning preset (demorl or mopac)")
-    if problems:
-        raise ValueError("invalid configuration:\n  " + "\n  ".join(problems))
 
 
 def _plain(value):
@@ -136,21 +110,41 @@ def make_sac_update(loss, target_updater, optimizers, *, compile: bool = False):
     return torch.compile(update) if compile else update
 
 
-@dataclass
-class ModelBased:
-    """The model-based half of the recipe (absent in the ``sac`` preset)."""
+def planner_kwargs(planner: DictConfig, *, gamma: float) -> dict:
+    """The preset's planner block -> :class:`DMDMPCPlanner` keyword arguments (the one place).
 
-    world_model: WorldModel
-    trainer: WorldModelTrainer
-    model_env: EnsembleModelEnv
-    planner: DMDMPCPlanner | None
-    collector: ModelRolloutCollector
-    imagined_buffer: object
+    A new planner option is one more line here and one field in
+    ``recipes/schema.py``'s ``PlannerSchema``.
+    """
+    p = planner
+    if p.utility == "cem":
+        utility = CEMEliteUtility(elite_fraction=p.elite_fraction, weighting=p.weighting)
+    else:
+        utility = MPPIUtility(temperature=p.temperature)
+    return {
+        "alpha": p.alpha,
+        "num_candidates": p.num_candidates,
+        "utility": utility,
+        "shift": "policy",
+        "action_std": p.action_std,
+        "std_source": p.std_source,
+        "optim_steps": p.optim_steps,
+        "gamma": gamma,
+        "max_batch_elements": p.max_batch_elements,
+        "sample_shift": p.sample_shift,
+    }
 
 
-def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> ModelBased | None:
-    """World model, trainer, model env, planner, rollout collector and ``D_MPC``."""
-    if cfg.preset.name == "sac":
+def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedImagination | None:
+    """World model, trainer, model env and inner loop (planner or policy) with its ``D_MPC``.
+
+    Built from the preset's values only: ``preset.inner_loop`` says whether
+    there is a model (``none``: no) and what fills ``D_MPC`` (``planner``:
+    DMD-MPC with the ``preset.planner`` block; ``policy``: the policy's own
+    rollouts, MBPO).
+    """
+    p = cfg.preset
+    if p.inner_loop == "none":
         return None
     m = cfg.model
     obs_dim = env.observation_spec["observation"].shape[-1]
@@ -170,7 +164,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
         ensemble,
         observation_dim=obs_dim,
         action_dim=act_dim,
-        termination_fn=cfg.task.get("termination", None) or cfg.task.env_id,
+        termination_fn=resolve_termination(cfg.task.termination),
         propagation=m.propagation,
     )
     trainer = WorldModelTrainer(
@@ -184,68 +178,59 @@ def make_model_based(cfg: DictConfig, env, actor, loss, real_buffer, device) -> 
         max_seconds=m.max_seconds,
     )
     model_env = EnsembleModelEnv.from_env(env, world_model)
-    horizon = TruncatedLinearSchedule.from_spec(_plain(cfg.task.horizon), integer=True)
-    starts = TruncatedLinearSchedule.from_spec(_plain(cfg.task.num_start_states), integer=True)
     planner = None
-    if cfg.preset.name in ("demorl", "mopac"):
-        p = cfg.preset
-        if p.utility == "cem":
-            utility = CEMEliteUtility(elite_fraction=p.elite_fraction, weighting=p.weighting)
-        else:
-            utility = MPPIUtility(temperature=p.temperature)
-        value = SoftStateValue.from_sac_loss(loss) if p.terminal_value else None
+    if p.inner_loop == "planner":
+        value = SoftStateValue.from_sac_loss(loss) if p.planner.terminal_value else None
+        horizon0 = TruncatedLinearSchedule.from_spec(_plain(p.horizon), integer=True)(0)
         planner = DMDMPCPlanner(
             env=model_env,
             policy=actor,
             value=value,
-            horizon=horizon(0),
-            alpha=p.alpha,
-            num_candidates=p.num_candidates,
-            utility=utility,
-            shift="policy",
-            action_std=p.action_std,
-            std_source=p.std_source,
-            optim_steps=p.optim_steps,
-            gamma=cfg.sac.gamma,
-            max_batch_elements=p.max_batch_elements,
-            sample_shift=p.sample_shift,
+            horizon=horizon0,
             device=device,
+            **planner_kwargs(p.planner, gamma=cfg.sac.gamma),
         )
-    rounds = math.ceil(cfg.task.epoch_steps / cfg.task.model_train_every)
-    capacity = imagined_capacity(
-        start_states=int(starts.bounds[1]),
-        horizon=int(horizon.bounds[1]),
-        rounds_per_epoch=rounds,
-        retain_epochs=cfg.task.retain_epochs,
-    )
-    collector = ModelRolloutCollector(
+    t = cfg.task
+    return ModelBasedImagination(
+        trainer,
         model_env,
-        real_buffer,
         planner=planner,
         policy=actor,
-        num_start_states=_plain(cfg.task.num_start_states),
-        horizon=_plain(cfg.task.horizon),
-    )
-    return ModelBased(
-        world_model, trainer, model_env, planner, collector, make_transition_buffer(capacity)
+        horizon=_plain(p.horizon),
+        start_states=_plain(p.start_states),
+        max_start_states=p.planner.max_start_states if planner is not None else None,
+        retain_epochs=p.retain_epochs,
+        rounds_per_epoch=math.ceil(t.epoch_steps / p.model_train_every),
+        last_epoch=t.total_steps // t.epoch_steps,
+        reinitialize=p.reinit_d_mpc,
+        device=device,
     )
 
 
 def make_mixed_buffer(
-    cfg: DictConfig, real_buffer, mb: ModelBased | None
+    cfg: DictConfig, real_buffer, mb: ModelBasedImagination | None
 ) -> tuple[MixedReplayBuffer, TruncatedLinearSchedule]:
     """SAC's sampler over ``D_ENV`` and ``D_MPC``, and the schedule of its real ratio."""
     real_ratio = TruncatedLinearSchedule.from_spec(_plain(cfg.preset.real_ratio))
     mixed = MixedReplayBuffer(
         real_buffer,
-        mb.imagined_buffer if mb is not None else None,
+        mb.d_mpc if mb is not None else None,
         real_ratio=real_ratio(0),
         batch_size=cfg.task.batch_size,
     )
     return mixed, real_ratio
 
 
+LOG_DIR = "logs"  # relative to the run dir, in the checkpoint too
+
+
 def make_logger(cfg: DictConfig, run_dir: Path, state_dict: dict | None = None):
+    """TorchRL's logger under ``<run_dir>/logs``, wherever the run dir is now.
+
+    ``state_dict`` (from :func:`logger_state`) restores the logger's counters
+    (and wandb's run id); its directory is always the current run dir's, so a
+    moved or copied run logs in place, never into the directory it came from.
+    """
     if cfg.logger.backend == "none":
         return None
     kwargs = {}
@@ -255,13 +240,58 @@ def make_logger(cfg: DictConfig, run_dir: Path, state_dict: dict | None = None):
             "project": cfg.logger.project,
             "dir": str(run_dir),
         }
+    if state_dict is not None:
+        state_dict = {**state_dict, "log_dir": str(run_dir / LOG_DIR)}
     return get_logger(
         cfg.logger.backend,
-        logger_name=str(run_dir / "logs"),
+        logger_name=str(run_dir / LOG_DIR),
         experiment_name=f"{cfg.task.name}-{cfg.preset.name}-seed{cfg.seed}",
         state_dict=state_dict,
         **kwargs,
     )
+
+
+def logger_state(logger) -> dict | None:
+    """The logger's state for a checkpoint, its directory relative to the run dir."""
+    if logger is None or not hasattr(logger, "state_dict"):
+        return None
+    return {**logger.state_dict(), "log_dir": LOG_DIR}
+
+
+def truncate_logs(run_dir: Path, step: int) -> int:
+    """Drop the CSV log rows written after ``step`` (a checkpoint's); returns how many.
+
+    A run killed after its last checkpoint has logged rows the resumed run
+    will log again; without this they would appear twice. (TensorBoard and
+    wandb files are not rewritten: wandb drops steps below its current one.)
+    """
+    dropped = 0
+    for path in (run_dir / LOG_DIR).rglob("*.csv"):
+        lines = path.read_text().splitlines()
+        keep = []
+        for line in lines:
+            head = line.split(",", 1)[0]
+            try:
+                if int(float(head)) > step:
+                    dropped += 1
+                    continue
+            except ValueError:
+                pass
+            keep.append(line)
+        if len(keep) != len(lines):
+            path.write_text("".join(f"{line}\n" for line in keep))
+    return dropped
+
+
+def clear_run_dir(run_dir: Path) -> None:
+    """``overwrite=true``: remove the previous run's checkpoint, logs, curve and eval table."""
+    import shutil
+
+    shutil.rmtree(run_dir / LOG_DIR, ignore_errors=True)
+    for name in ("checkpoint.pt", "checkpoint.tmp", "eval.csv", "learning_curve.png"):
+        (run_dir / name).unlink(missing_ok=True)
+    for wandb_dir in run_dir.glob("wandb"):
+        shutil.rmtree(wandb_dir, ignore_errors=True)
 
 
 @torch.no_grad()
@@ -294,41 +324,55 @@ class Progress:
 
 
 def rng_state() -> dict:
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),
-        "python": random.getstate(),
-    }
+    """Python, NumPy, torch CPU and (when initialised) CUDA RNG states (TorchRL's ``GlobalRNGState``)."""
+    return GlobalRNGState().state_dict()
 
 
 def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+    GlobalRNGState().load_state_dict(state)
 
 
 def buffer_state(buffer) -> dict:
-    """The filled part of a replay buffer and its write cursor (not the whole capacity)."""
-    return {
-        "data": buffer[: len(buffer)].clone() if len(buffer) else None,
-        "writer": buffer._writer.state_dict(),
-    }
+    """The filled part of a replay buffer (see :func:`~torchrl_demorl.model_based.filled_buffer_state`)."""
+    return filled_buffer_state(buffer)
 
 
 def load_buffer_state(buffer, state: dict) -> None:
-    if state["data"] is not None:
-        buffer.extend(state["data"])
-    buffer._writer.load_state_dict(state["writer"])
+    load_filled_buffer_state(buffer, state)
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
-    """Write atomically: a kill mid-write leaves the previous checkpoint intact."""
+    """Write atomically: a kill mid-write leaves the previous checkpoint intact.
+
+    One ``torch.save`` file written to a temporary name, fsynced, then renamed
+    over the old one (``os.replace`` is atomic). ``torchrl.checkpoint`` is used
+    for what fits: ``GlobalRNGState`` (RNG states, CUDA included) and
+    ``StopOnSignal`` (SIGINT/SIGTERM). Its ``Checkpoint``/``RunCheckpointer``
+    are not, for two reasons read in torchrl 0.15's source:
+    ``Checkpoint.save`` publishes by first renaming the old checkpoint to a
+    backup and then the new one into place (``Checkpoint._publish_path``), so
+    a SIGKILL between the two renames leaves no checkpoint at the path (this
+    recipe's guarantee is that a kill, even inside the write, loses nothing);
+    and ``resume_config`` merges the command line *over* the stored config,
+    whereas a resumed run here must refuse any run-shaping difference.
+
+    Raises:
+        SystemExit: the file cannot be written (e.g. a full disk), with one
+            line saying so; the previous checkpoint is left as it was.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        torch.save(payload, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:
+        tmp.unlink(missing_ok=True)
+        raise SystemExit(
+            f"error: cannot write the checkpoint {path} ({err}): is the disk full or read-only? "
+            "The previous checkpoint is intact."
+        ) from err
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -338,11 +382,18 @@ def load_checkpoint(path: Path) -> dict:
             f"resume=true but no checkpoint at {path}; run without resume to start fresh"
         )
     try:
-        return torch.load(path, weights_only=False)
+        ckpt = torch.load(path, weights_only=False)
     except Exception as err:  # corrupt or truncated file
         raise RuntimeError(
             f"checkpoint {path} is unreadable ({err}); refusing to start fresh"
         ) from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise RuntimeError(
+            f"checkpoint {path} has another layout (format {ckpt.get('format') if isinstance(ckpt, dict) else '?'}"
+            f", this recipe writes {CHECKPOINT_FORMAT}); refusing to resume from it: "
+            "overwrite=true starts over"
+        )
+    return ckpt
 
 
 def write_eval_csv(path: Path, steps, returns) -> None:

@@ -1,9 +1,12 @@
 # M-DeMoRL recipe. Choose with task=..., preset=..., scale=...
-# _self_ first: the groups (task, preset, scale) override the values below.
+# _self_ first: the groups override the values below, in this order: the task, the preset,
+# the preset's settings for that task (preset_task/<preset>/<task>.yaml, where it exists),
+# the scale. Every key, its type and what is allowed: recipes/schema.py (checked before any work).
 defaults:
   - _self_
   - task: pendulum
   - preset: demorl
+  - optional preset_task: ${preset}/${task}
   - scale: full
 
 seed: 0
@@ -18,6 +21,8 @@ act_with_planner: false
 compile: false
 # torch intra-op threads (null: torch's default); sweeps running jobs side by side set 1.
 threads: null
+# Stop the run after this many wall seconds (null: never): it saves and exits like SIGTERM.
+max_run_seconds: null
 run_dir: outputs/${task.name}/${preset.name}/seed${seed}
 
 logger:
@@ -43,8 +48,8 @@ model:
   holdout_ratio: 0.2
   patience: 5
   min_steps_per_epoch: 50
-  max_epochs: null
-  max_seconds: ${task.model_max_seconds}
+  max_epochs: null       # fits stop on patience (deterministic) or at max_epochs
+  max_seconds: null      # wall-time guard, off: with it on, same-seed runs do not repeat
 
 hydra:
   run:

@@ -9,14 +9,16 @@ from torchrl_demorl.models.termination import (
     known_termination_ids,
     register_termination_fn,
 )
-from torchrl_demorl.models.training import WorldModelTrainer
+from torchrl_demorl.models.training import NonFiniteError, WorldModelTrainer, check_finite
 from torchrl_demorl.models.world_model import WorldModel
 
 __all__ = [
+    "NonFiniteError",
     "Normalizer",
     "ProbabilisticEnsemble",
     "WorldModel",
     "WorldModelTrainer",
+    "check_finite",
     "gaussian_nll",
     "get_termination_fn",
     "known_termination_ids",

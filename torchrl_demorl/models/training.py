@@ -17,6 +17,36 @@ from torchrl_demorl.models.ensemble import gaussian_nll
 from torchrl_demorl.models.world_model import WorldModel
 
 
+class NonFiniteError(ValueError):
+    """NaN or inf where only finite numbers make sense (data, weights, losses, plans)."""
+
+
+def check_finite(what: str, tensors: dict[str, Tensor]) -> None:
+    """Raise :class:`NonFiniteError` naming each tensor of ``tensors`` with NaN/inf and counts.
+
+    Args:
+        what: what the tensors are (for the message).
+        tensors: name -> tensor.
+
+    Examples:
+        >>> check_finite("weights", {"w": torch.ones(3)})
+        >>> check_finite("weights", {"w": torch.tensor([1.0, float("nan"), float("inf")])})
+        Traceback (most recent call last):
+        ...
+        torchrl_demorl.models.training.NonFiniteError: non-finite values in weights: w (1 NaN, 1 inf of 3)
+    """
+    bad = []
+    for name, value in tensors.items():
+        value = value.detach()
+        if not value.is_floating_point() or bool(torch.isfinite(value).all()):
+            continue
+        nan = int(torch.isnan(value).sum())
+        inf = int(torch.isinf(value).sum())
+        bad.append(f"{name} ({nan} NaN, {inf} inf of {value.numel()})")
+    if bad:
+        raise NonFiniteError(f"non-finite values in {what}: " + ", ".join(bad))
+
+
 class WorldModelTrainer:
     """Trains the ensemble of a world model on real transitions (MBPO recipe).
 
@@ -29,8 +59,16 @@ class WorldModelTrainer:
     measured; a member's best weights are kept whenever it improves by more
     than ``min_improvement`` (relative), and training stops after
     ``patience`` epochs in which no member improved, or at ``max_epochs`` /
-    ``max_seconds``. The best weights are restored and the
+    ``max_seconds`` (a wall-time guard, off by default: a fit it cuts short
+    depends on the machine's speed, so two runs with the same seed differ;
+    ``fit``'s metrics say which rule stopped it in ``stopped_by``). The
+    best weights are restored and the
     ``num_elites`` members with the lowest holdout MSE become the elites.
+
+    Data with NaN or inf is refused (:class:`NonFiniteError` with the counts
+    per key) rather than dropped: a non-finite transition means a broken env
+    or buffer, and a silent drop would hide it (NaN data would otherwise give
+    NaN normalisers and weights).
 
     Calls warm-start from the previous fit: the weights and the Adam state
     (kept in this trainer, see :meth:`state_dict`) carry over.
@@ -105,6 +143,11 @@ class WorldModelTrainer:
             raise ValueError(f"holdout_ratio must be in (0, 1), got {holdout_ratio}")
         if batch_size < 1 or patience < 1:
             raise ValueError("batch_size and patience must be >= 1")
+        # Checked here: the per-layer parameter groups below bypass Adam's own check on lr.
+        if not (isinstance(lr, int | float) and lr > 0 and math.isfinite(lr)):
+            raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
+        if max_seconds is not None and not max_seconds > 0:
+            raise ValueError(f"max_seconds must be > 0 or None, got {max_seconds!r}")
         if max_epochs is not None and max_epochs < 1:
             raise ValueError(f"max_epochs must be >= 1 or None, got {max_epochs}")
         self.world_model = world_model
@@ -159,6 +202,16 @@ class WorldModelTrainer:
                 f"world model expects observation dim {wm.observation_dim} and action dim "
                 f"{wm.action_dim}, data has {obs.shape[-1]} and {act.shape[-1]}"
             )
+        finite = {"observation": obs, "action": act, "next observation": next_obs, "reward": reward}
+        rows = torch.stack([torch.isfinite(v).all(-1) for v in finite.values()], -1).all(-1)
+        if not bool(rows.all()):
+            counts = ", ".join(
+                f"{name}: {int((~torch.isfinite(v).all(-1)).sum())}" for name, v in finite.items()
+            )
+            raise NonFiniteError(
+                f"the fit data holds non-finite values (NaN/inf) in {int((~rows).sum())} of "
+                f"{rows.numel()} transitions ({counts}); refusing to fit the world model on them"
+            )
         inputs = torch.cat([obs, act], -1)
         targets = torch.cat([next_obs - obs, reward], -1)
         return inputs, targets
@@ -194,7 +247,12 @@ class WorldModelTrainer:
             a dict with ``train_mse``, ``train_nll``, ``holdout_mse``,
             ``holdout_nll`` (lists, one value per member, at the restored
             best weights), ``elites``, ``elite_holdout_mse`` (mean over
-            elites), ``epochs``, ``seconds`` and ``num_transitions``.
+            elites), ``epochs``, ``stopped_by`` (``"patience"``,
+            ``"max_epochs"`` or ``"max_seconds"``), ``seconds`` and
+            ``num_transitions``.
+
+        Raises:
+            NonFiniteError: the data holds NaN or inf.
         """
         start_time = time.perf_counter()
         inputs, targets = self._inputs_targets(data)
@@ -249,12 +307,15 @@ class WorldModelTrainer:
             else:
                 epochs_since_improvement += 1
             elapsed = time.perf_counter() - start_time
-            if (
-                epochs_since_improvement >= self.patience
-                or (self.max_epochs is not None and epochs >= self.max_epochs)
-                or (self.max_seconds is not None and elapsed >= self.max_seconds)
-            ):
-                break
+            if epochs_since_improvement >= self.patience:
+                stopped_by = "patience"
+            elif self.max_epochs is not None and epochs >= self.max_epochs:
+                stopped_by = "max_epochs"
+            elif self.max_seconds is not None and elapsed >= self.max_seconds:
+                stopped_by = "max_seconds"
+            else:
+                continue
+            break
         # Restore each member's best weights; shared log-variance bounds stay as trained.
         state = ens.state_dict()
         for name in member_params:
@@ -276,6 +337,7 @@ class WorldModelTrainer:
             "elites": elites.tolist(),
             "elite_holdout_mse": float(hold_mse[elites].mean()),
             "epochs": epochs,
+            "stopped_by": stopped_by,
             "seconds": time.perf_counter() - start_time,
             "num_transitions": n,
         }

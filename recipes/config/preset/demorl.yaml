@@ -1,15 +1,30 @@
-# M-DeMoRL: DMD-MPC with CEM elite fractions on the model, SAC outside.
+# M-DeMoRL (Mishra et al. 2022): DMD-MPC with CEM elite fractions on the model, SAC outside.
+# Shares MBPO's settings (preset/mbpo.yaml and preset_task/mbpo/<task>.yaml: "we derive the same
+# hyperparameters", Sec. IV) and differs only in the inner loop; where the paper names its own
+# values they are used: horizon 5 -> 15, 100 rollouts per start state, elite fraction 10 %, up to
+# 10,000 start states per round (Sec. IV). The epochs of both schedules (1 -> 20) are ours: the
+# paper gives only the ranges.
+defaults:
+  - mbpo
+  - _self_
 name: demorl
-utility: cem
-elite_fraction: 0.1
-weighting: return
-temperature: 1.0
-alpha: 0.5              # DMD step size; the paper leaves it open (0.1..1)
-num_candidates: 100
-action_std: 0.3         # std of the control distribution, in action units (fixed Sigma)
-std_source: fixed
-optim_steps: 1
-sample_shift: true      # mu~ ~ pi(x) sampled (the paper's footnote 1); false: the policy's mean
-terminal_value: true    # - gamma^H V(x_H) with SAC's soft value
-max_batch_elements: 200000
-real_ratio: 0.05        # MBPO's share of real data in SAC batches
+inner_loop: planner
+planner:
+  utility: cem
+  elite_fraction: 0.1     # paper: 10 %
+  weighting: return
+  temperature: 1.0        # read by utility mppi only
+  alpha: 0.5              # DMD step size; the paper leaves it open (0.1..1)
+  num_candidates: 100     # paper: 100 trajectory rollouts
+  action_std: 0.3         # std of the control distribution, in action units (fixed Sigma)
+  std_source: fixed
+  optim_steps: 1
+  sample_shift: true      # mu~ ~ pi(x) sampled (the paper's footnote 1); false: the policy's mean
+  terminal_value: true    # - gamma^H V(x_H) with SAC's soft value
+  max_batch_elements: 200000
+  max_start_states: null  # compute cap on start states per round (scale=cpu sets one)
+horizon: [1, 20, 5, 15]          # paper: horizon 5 -> 15
+start_states: [1, 20, 2000, 10000]  # paper: up to 10,000
+# Algorithm 1 writes "Initialize D_MPC" inside the loop; MBPO keeps a FIFO of
+# model_retain_epochs. The paper says it uses MBPO's settings: kept (false); true empties it.
+reinit_d_mpc: false

@@ -1,6 +1,14 @@
-# MBPO: alpha = 0, i.e. roll the policy itself out on the model.
-defaults:
-  - demorl
-  - _self_
+# MBPO (Janner et al. 2019): the inner loop rolls the policy itself out on the model.
+# Base values: those every task shares in jannerm/mbpo examples/config/*/0.py (model_train_freq
+# 250, model_retain_epochs 1, rollout_batch_size 100e3, real_ratio 0.05, n_train_repeat 20);
+# per-task values (rollout_schedule, n_train_repeat, ...) in preset_task/mbpo/<task>.yaml.
 name: mbpo
-alpha: 0.0
+inner_loop: policy       # policy rollouts on the model; the planner block is not read
+planner: null
+horizon: 1               # rollout_schedule [epoch_a, epoch_b, length_a, length_b]
+start_states: 100000     # rollout_batch_size: rollouts per model round
+retain_epochs: 1         # model_retain_epochs: D_MPC is a FIFO of this many epochs of rollouts
+reinit_d_mpc: false      # D_MPC retained across rounds (MBPO)
+model_train_every: 250   # model_train_freq (real steps)
+real_ratio: 0.05
+utd_ratio: 20            # n_train_repeat: SAC updates per real step

@@ -1,8 +1,21 @@
-# MoPAC-style: DMD-MPC with the MPPI (exponential) utility.
+# MoPAC (Morgan et al. 2021, "Model Predictive Actor-Critic"): MPPI on the model around the
+# policy's actions, with a terminal value. Settings of the authors' code (dnandha/mopac,
+# examples/config/<task>/0.py and mopac/algorithms/mopac.py _init_mppi): rollout_schedule
+# [0, 80, 5, 15], ratio_schedule 0.8 real, rollout_batch_size 10,000 start states,
+# model_retain_epochs 1, 50 noisy copies per start state (repeats), noise sigma 0.5, lambda 1,
+# the full MPPI step (U += weighted noise: alpha 1), the policy's sampled action as the shift.
 defaults:
   - demorl
   - _self_
 name: mopac
-utility: mppi
-temperature: 1.0
+planner:
+  utility: mppi
+  temperature: 1.0        # lambda_ = 1.0
+  alpha: 1.0              # x_acts += 1 * u_delta
+  num_candidates: 50      # repeats = 50
+  action_std: 0.5         # noise_sigma = 0.5
+  sample_shift: true      # act = policy.actions_np(obs) (stochastic) + noise
+  terminal_value: true    # valuefunc: True
+horizon: [0, 80, 5, 15]
+start_states: 10000
 real_ratio: 0.8

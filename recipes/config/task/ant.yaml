@@ -1,19 +1,15 @@
-# MBPO's settings for Ant-v5 (epoch of 1,000 real steps, model every 250); the paper's
-# DMD-MPC horizon schedule 5 -> 15 and up to 10,000 start states per round.
+# Ant-v5 with MBPO's shared settings (jannerm/mbpo examples/config/ant/0.py: epoch_length
+# 1000, target_entropy -4). MBPO ran AntTruncatedObs (no contact forces); this is Ant-v5.
 name: ant
 env_id: Ant-v5
+termination: Ant-v5   # model termination: env id with a known rule, none, or module.function
 total_steps: 100000
 epoch_steps: 1000
 init_random_steps: 5000
 frames_per_batch: 250
-model_train_every: 250
-utd_ratio: 20
 batch_size: 256
 buffer_size: 1000000
 eval_episodes: 5
 max_episode_steps: 1000
-num_start_states: [1, 20, 2000, 10000]
-horizon: [1, 20, 5, 15]
-retain_epochs: 5
 target_entropy: -4
-model_max_seconds: 60   # cap on each world-model fit
+# Per-preset settings for this task: preset_task/<preset>/ant.yaml (where they exist).

@@ -1,18 +1,14 @@
 # The paper's 2R leg tracking an end-foot semi-ellipse (MuJoCo, 500 Hz).
 name: leg2r
 env_id: torchrl_demorl/Leg2R-v0
+termination: torchrl_demorl/Leg2R-v0   # model termination: env id with a known rule, none, or module.function
 total_steps: 20000
 epoch_steps: 1000
 init_random_steps: 1000
 frames_per_batch: 250
-model_train_every: 250
-utd_ratio: 20
 batch_size: 256
 buffer_size: 1000000
 eval_episodes: 3
 max_episode_steps: 1000
-num_start_states: [1, 10, 1000, 5000]
-horizon: [1, 10, 5, 15]
-retain_epochs: 5
 target_entropy: auto
-model_max_seconds: 60   # cap on each world-model fit
+# Per-preset settings for this task: preset_task/<preset>/leg2r.yaml (where they exist).

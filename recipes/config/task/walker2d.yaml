@@ -1,19 +1,15 @@
-# MBPO's settings for Walker2d-v5 (epoch of 1,000 real steps, model every 250); the paper's
-# DMD-MPC horizon schedule 5 -> 15 and up to 10,000 start states per round.
+# Walker2d-v5 with MBPO's shared settings (jannerm/mbpo examples/config/walker2d/0.py:
+# epoch_length 1000, target_entropy -3; 5,000 initial random steps as MBPO's default).
 name: walker2d
 env_id: Walker2d-v5
+termination: Walker2d-v5   # model termination: env id with a known rule, none, or module.function
 total_steps: 100000
 epoch_steps: 1000
 init_random_steps: 5000
 frames_per_batch: 250
-model_train_every: 250
-utd_ratio: 20
 batch_size: 256
 buffer_size: 1000000
 eval_episodes: 5
 max_episode_steps: 1000
-num_start_states: [1, 20, 2000, 10000]
-horizon: [1, 20, 5, 15]
-retain_epochs: 5
 target_entropy: -3
-model_max_seconds: 60   # cap on each world-model fit
+# Per-preset settings for this task: preset_task/<preset>/walker2d.yaml (where they exist).

@@ -1,0 +1,5 @@
+# @package _global_
+# M-DeMoRL on hopper: MBPO's per-task settings (preset_task/mbpo/hopper.yaml) but for the inner
+# loop (horizon and start states stay the paper's, preset/demorl.yaml).
+preset:
+  utd_ratio: 20

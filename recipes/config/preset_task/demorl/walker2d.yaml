@@ -1,0 +1,5 @@
+# @package _global_
+# M-DeMoRL on walker2d: MBPO's per-task settings (preset_task/mbpo/walker2d.yaml) but for the inner
+# loop (horizon and start states stay the paper's, preset/demorl.yaml).
+preset:
+  utd_ratio: 20

@@ -1,0 +1,6 @@
+# @package _global_
+# mbpo on Pendulum (not in MBPO's or MoPAC's benchmarks; our settings): the model every epoch
+# of 200 steps
+preset:
+  model_train_every: 200
+

@@ -1,0 +1,270 @@
+"""The model-based part of Algorithm 1 as one component: fit ``f_phi`` on ``D_ENV``, fill ``D_MPC``."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import ReplayBuffer
+
+from torchrl_demorl.collectors import ModelRolloutCollector
+from torchrl_demorl.data import make_transition_buffer
+from torchrl_demorl.models.training import NonFiniteError, WorldModelTrainer, check_finite
+from torchrl_demorl.schedules import TruncatedLinearSchedule
+
+
+class ModelBasedImagination:
+    """Algorithm 1's model-based half: ``fit(D_ENV)``, then ``imagine(epoch) -> D_MPC``.
+
+    :meth:`fit` trains the world model ``f_phi`` on all of ``D_ENV`` (the
+    trainer's holdout split, early stopping and elite selection) and refuses
+    non-finite data or weights. :meth:`imagine` runs one round of the inner
+    loop from start states sampled uniformly from ``D_ENV``: DMD-MPC when a
+    ``planner`` is given (M-DeMoRL, MoPAC), the policy's own rollouts on the
+    model otherwise (MBPO), with the horizon ``H`` and the number of start
+    states taken from their schedules at ``epoch``. The transitions go to
+    ``D_MPC``, which this component owns:
+
+    - **retained** (default, MBPO's ``model_retain_epochs``): ``D_MPC`` is a
+      FIFO sized for ``retain_epochs`` epochs of rounds at the largest horizon
+      and start-state count the schedules reach by ``last_epoch``; the oldest
+      transitions are overwritten first;
+    - **re-initialised** (``reinitialize=True``, Algorithm 1's literal
+      "Initialize ``D_MPC``"): emptied before every round.
+
+    Args:
+        trainer: fits the world model (its ``world_model`` is the one the
+            model env steps).
+        model_env: the model env the inner loop rolls out on.
+
+    Keyword Args:
+        planner: a :class:`~torchrl_demorl.planners.DMDMPCPlanner` on
+            ``model_env`` (``None``: roll ``policy`` out instead).
+        policy: the policy rolled out when there is no planner.
+        horizon: ``H``, a number or ``[epoch_a, epoch_b, y_a, y_b]``.
+        start_states: start states per round, a number or a schedule.
+        max_start_states: optional cap on the start-state schedule (a compute
+            budget).
+        retain_epochs: epochs of rounds that ``D_MPC`` keeps.
+        rounds_per_epoch: model rounds per epoch (sizes ``D_MPC``).
+        last_epoch: the last epoch of the run (sizes ``D_MPC`` for the largest
+            schedule values reached; ``None``: the schedules' maxima).
+        reinitialize: empty ``D_MPC`` before each round.
+        device: where ``D_MPC`` is stored.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_demorl.data import make_transition_buffer
+        >>> from torchrl_demorl.envs import EnsembleModelEnv
+        >>> from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+        >>> _ = torch.manual_seed(0)
+        >>> ens = ProbabilisticEnsemble(3, 3, num_members=3, num_elites=2, hidden_features=16)
+        >>> wm = WorldModel(ens, observation_dim=2, action_dim=1)
+        >>> model_env = EnsembleModelEnv(wm, action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+        >>> policy = TensorDictModule(lambda o: o[..., :1].tanh(), in_keys=["observation"],
+        ...     out_keys=["action"])
+        >>> mb = ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), model_env,
+        ...     policy=policy, horizon=[0, 2, 1, 3], start_states=8, retain_epochs=1,
+        ...     rounds_per_epoch=1)
+        >>> obs, act = torch.randn(64, 2), torch.rand(64, 1) * 2 - 1
+        >>> d_env = make_transition_buffer(100)
+        >>> _ = d_env.extend(TensorDict({"observation": obs, "action": act, "next": {
+        ...     "observation": obs + 0.1 * act, "reward": obs[:, :1],
+        ...     "terminated": torch.zeros(64, 1, dtype=torch.bool),
+        ...     "done": torch.zeros(64, 1, dtype=torch.bool)}}, [64]))
+        >>> mb.fit(d_env)["epochs"]
+        2
+        >>> len(mb.imagine(epoch=0))  # 8 start states x H = 1
+        8
+        >>> mb.capacity  # retained: a FIFO of 1 epoch x 1 round x 8 start states x H = 3 at most
+        24
+        >>> len(mb.imagine(epoch=2)), mb.horizon  # 8 + 8 x 3 written, the oldest 8 overwritten
+        (24, 3)
+    """
+
+    def __init__(
+        self,
+        trainer: WorldModelTrainer,
+        model_env,
+        *,
+        planner=None,
+        policy=None,
+        horizon: int | list = 1,
+        start_states: int | list = 400,
+        max_start_states: int | None = None,
+        retain_epochs: int = 1,
+        rounds_per_epoch: int = 1,
+        last_epoch: int | None = None,
+        reinitialize: bool = False,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if retain_epochs < 1 or rounds_per_epoch < 1:
+            raise ValueError(
+                f"retain_epochs and rounds_per_epoch must be >= 1, got {retain_epochs} and "
+                f"{rounds_per_epoch} (reinitialize=True empties D_MPC every round instead)"
+            )
+        if max_start_states is not None and max_start_states < 1:
+            raise ValueError(f"max_start_states must be >= 1 or None, got {max_start_states}")
+        self.trainer = trainer
+        self.world_model = trainer.world_model
+        self.model_env = model_env
+        self.planner = planner
+        self.reinitialize = reinitialize
+        horizon_sched = TruncatedLinearSchedule.from_spec(horizon, integer=True)
+        start_sched = TruncatedLinearSchedule.from_spec(start_states, integer=True)
+        if max_start_states is not None:
+            start_sched = _Capped(start_sched, max_start_states)
+        self.collector = ModelRolloutCollector(
+            model_env,
+            None,
+            planner=planner,
+            policy=policy,
+            num_start_states=1,
+            horizon=1,
+        )
+        # The collector's schedules, capped where asked (a compute budget).
+        self.collector.horizon_schedule = horizon_sched
+        self.collector.start_schedule = start_sched
+        for name, sched in (("horizon", horizon_sched), ("start_states", start_sched)):
+            if _max(sched, last_epoch) < 1 or sched(0) < 1:
+                raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
+        self.collector.set_epoch(0)
+        per_round = _max(start_sched, last_epoch) * _max(horizon_sched, last_epoch)
+        self.capacity = max(1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs))
+        self.d_mpc = make_transition_buffer(self.capacity, device=device or "cpu")
+        self.last_fit: dict = {}
+
+    # -- Algorithm 1 ---------------------------------------------------------
+    def fit(self, d_env: ReplayBuffer) -> dict:
+        """Train ``f_phi`` on all of ``D_ENV``; its start states feed :meth:`imagine`.
+
+        Raises:
+            NonFiniteError: ``D_ENV`` holds NaN/inf (refused, with counts per
+                key), or the fitted weights or holdout errors are not finite.
+        """
+        self.collector.real_buffer = d_env
+        metrics = self.trainer.fit(d_env)
+        check_finite(
+            "the world model after fitting",
+            {name: p for name, p in self.world_model.named_parameters()}
+            | {"holdout_mse": torch.tensor(metrics["holdout_mse"])},
+        )
+        self.last_fit = metrics
+        return metrics
+
+    @torch.no_grad()
+    def imagine(self, epoch: int) -> ReplayBuffer:
+        """One inner-loop round at ``epoch``'s horizon and start states; returns ``D_MPC``."""
+        if self.collector.real_buffer is None:
+            raise RuntimeError("call fit(D_ENV) before imagine(): start states come from D_ENV")
+        self.collector.set_epoch(epoch)
+        batch = self.collector.next_batch()  # DMD-MPC (or the policy) on f_phi from x_{t,0} ~ D_ENV
+        check_finite("the imagined transitions (inner-loop output)", _tensors(batch))
+        if self.reinitialize:
+            self.d_mpc.empty()  # Algorithm 1: "Initialize D_MPC" every round
+        if batch.numel():
+            self.d_mpc.extend(batch.to(self.d_mpc.storage.device))  # D_MPC <- D_MPC U {...}
+        return self.d_mpc
+
+    # -- bookkeeping ----------------------------------------------------------
+    @property
+    def horizon(self) -> int:
+        """The current horizon ``H``."""
+        return self.collector.horizon
+
+    @property
+    def last_stats(self) -> dict:
+        """Statistics of the last round (planner improvement, sizes)."""
+        return {**self.collector.last_stats, "d_mpc_size": len(self.d_mpc)}
+
+    def state_dict(self) -> dict:
+        """World model, trainer and the filled part of ``D_MPC``."""
+        return {
+            "world_model": self.world_model.state_dict(),
+            "trainer": self.trainer.state_dict(),
+            "d_mpc": filled_buffer_state(self.d_mpc),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.world_model.load_state_dict(state["world_model"])
+        self.trainer.load_state_dict(state["trainer"])
+        load_filled_buffer_state(self.d_mpc, state["d_mpc"])
+
+
+def filled_buffer_state(buffer: ReplayBuffer) -> dict:
+    """The filled part of a replay buffer, in write order, and its length (not its capacity).
+
+    The buffer's own ``state_dict`` stores the whole preallocated storage (for
+    ``D_ENV``, a million rows); this keeps only the rows written, oldest first,
+    through public calls (``buffer[:n]``), so a restored buffer overwrites
+    the oldest rows next just as the original would.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> rb = make_transition_buffer(4)
+        >>> _ = rb.extend(TensorDict({"x": torch.arange(6.0)}, [6]))  # 4, 5 overwrote 0, 1
+        >>> state = filled_buffer_state(rb)
+        >>> state["data"]["x"].tolist()
+        [2.0, 3.0, 4.0, 5.0]
+        >>> rb2 = make_transition_buffer(4); load_filled_buffer_state(rb2, state)
+        >>> _ = rb2.extend(TensorDict({"x": torch.tensor([6.0])}, [1]))
+        >>> sorted(rb2[:4]["x"].tolist())  # 2.0, the oldest, was overwritten
+        [3.0, 4.0, 5.0, 6.0]
+    """
+    n = len(buffer)
+    if n == 0:
+        return {"data": None, "length": 0}
+    capacity = buffer.storage.max_size
+    data = buffer[:n]
+    # Oldest first: the write cursor is where the next row goes (the oldest row once full).
+    cursor = int(buffer.write_count) % capacity if n == capacity else 0
+    if cursor:
+        order = torch.cat([torch.arange(cursor, n), torch.arange(0, cursor)])
+        data = data[order]
+    return {"data": data.clone(), "length": n}
+
+
+def load_filled_buffer_state(buffer: ReplayBuffer, state: dict) -> None:
+    """Refill an empty buffer with what :func:`filled_buffer_state` returned."""
+    if state["data"] is not None:
+        buffer.extend(state["data"])
+
+
+class _Capped:
+    """A schedule capped at ``cap`` (a compute budget on start states)."""
+
+    def __init__(self, schedule, cap: int) -> None:
+        self.schedule, self.cap = schedule, cap
+        self.bounds = (min(schedule.bounds[0], cap), min(schedule.bounds[1], cap))
+
+    def __call__(self, epoch: int) -> int:
+        return min(self.schedule(epoch), self.cap)
+
+    def __repr__(self) -> str:
+        return f"min({self.schedule!r}, {self.cap})"
+
+
+def _max(schedule, last_epoch: int | None) -> int:
+    if last_epoch is None:
+        return int(schedule.bounds[1])
+    return int(max(schedule(0), schedule(last_epoch)))
+
+
+def _tensors(td: TensorDictBase) -> dict:
+    return {
+        str(k): v
+        for k, v in td.items(True, True)
+        if v.is_floating_point()
+    }
+
+
+__all__ = [
+    "ModelBasedImagination",
+    "NonFiniteError",
+    "filled_buffer_state",
+    "load_filled_buffer_state",
+]
