@@ -1,2 +1,2 @@
-# The task's own settings.
 # @package _global_
+# The presets' and tasks' own settings (no budget cut).

@@ -1,0 +1,193 @@
+"""The recipe's config schema and presets: bad values refused with key, value and what is allowed.
+
+In-process (Hydra's compose API + ``recipes/schema.py``), so the many probes stay fast; the
+end-to-end refusals (before the first env step) are in ``test_recipe.py``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import utils  # noqa: E402, F401  (registers the robot tasks' termination rules, as the recipe does)
+from schema import (  # noqa: E402
+    BUDGET_KEYS,
+    ConfigError,
+    check_config,
+    config_differences,
+    plain,
+)
+
+CONFIG_DIR = str(ROOT / "recipes" / "config")
+MBPO_TASKS = ("halfcheetah", "hopper", "walker2d", "ant", "humanoid", "inverted_pendulum")
+
+
+def composed(*overrides: str):
+    with initialize_config_dir(CONFIG_DIR, version_base=None):
+        return compose("config", overrides=list(overrides))
+
+
+def refusal(*overrides: str) -> str:
+    cfg = composed(*overrides)
+    with pytest.raises(ConfigError) as info:
+        check_config(cfg, overrides=list(overrides))
+    return str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        # the issue's probes: each one trained silently, failed late or gave a raw TypeError
+        ("model.lr=-1", "model.lr=-1: allowed: a number > 0"),
+        ("preset.planner.utility=cme", "preset.planner.utility='cme': allowed: one of cem, mppi"),
+        ("task.eval_episodes=0", "task.eval_episodes=0: allowed: an integer >= 1"),
+        ("preset.retain_epochs=0", "preset.retain_epochs=0: allowed: an integer >= 1"),
+        ("task.total_steps=abc", "task.total_steps='abc': allowed: an integer >= 1"),
+        ("preset.planner.alpha=high", "preset.planner.alpha='high': allowed: a number in [0.0, 1.0]"),
+        ("task.batch_size=1.5", "task.batch_size=1.5: allowed: an integer >= 1"),
+        ("preset.utd_ratio=2.5", "preset.utd_ratio=2.5: allowed: an integer >= 1"),
+        ("task.max_episode_steps=0", "task.max_episode_steps=0: allowed: an integer >= 1"),
+        ("task.frames_per_batch=0", "task.frames_per_batch=0: allowed: an integer >= 1"),
+        ("preset.real_ratio=1.5", "preset.real_ratio=1.5: allowed: a number in [0.0, 1.0]"),
+        ("preset.horizon=0", "preset.horizon=0: allowed: an integer >= 1"),
+        ("preset.horizon=[5,1,2,3]", "preset.horizon=[5, 1, 2, 3]: allowed"),
+        ("resume=maybe", "resume='maybe': allowed: true, false or auto"),
+        ("logger.backend=mlflow", "logger.backend='mlflow': allowed: one of csv"),
+        ("seed=-1", "seed=-1: allowed: an integer >= 0"),
+        ("model.num_elites=9", "model.num_elites=9: allowed: at most model.num_members=7"),
+        ("device=gpu0", "device='gpu0': allowed: a torch device string"),
+        ("sac.gamma=0", "sac.gamma=0: allowed: a number in (0.0, 1.0]"),
+        ("+task.totl_steps=5", "task.totl_steps: unknown key"),
+    ],
+)
+def test_bad_value_names_key_value_and_what_is_allowed(override, expected):
+    assert expected in refusal(override)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        # total_steps below init_random_steps: nothing would ever learn
+        (("task.total_steps=100", "task.init_random_steps=200"), "more than task.init_random_steps"),
+        # 130 with batches of 20 ran 140
+        (("scale=tiny", "task.total_steps=130"), "task.total_steps=130: allowed: a multiple of"),
+        (("scale=tiny", "task.epoch_steps=50"), "task.epoch_steps=50: allowed: a multiple of"),
+        (("preset=sac", "act_with_planner=true"), "act_with_planner=true: allowed only with"),
+        (("preset=sac", "preset.real_ratio=0.5"), "allowed: 1.0 with preset.inner_loop=none"),
+        # a planner value given to a preset whose inner loop never reads it
+        (("preset=mbpo", "+preset.planner.alpha=0.3"), "has no effect with preset.inner_loop=policy"),
+        (("preset=sac", "preset.horizon=5"), "has no effect with preset.inner_loop=none"),
+        (("preset=sac", "model.lr=0.1"), "has no effect with preset.inner_loop=none"),
+        # asking MBPO to plan needs a planner block
+        (("preset=mbpo", "preset.inner_loop=planner"), "preset.planner.utility: missing"),
+    ],
+)
+def test_relations_between_keys_are_checked(overrides, expected):
+    assert expected in refusal(*overrides)
+
+
+def test_all_problems_in_one_message():
+    message = refusal("model.lr=-1", "task.eval_episodes=0", "task.total_steps=abc")
+    assert message.count("allowed") == 3
+
+
+def test_plain_override_of_an_unread_planner_value_is_refused_by_hydra():
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException, match="preset.planner.alpha"):
+        composed("preset=mbpo", "preset.planner.alpha=0.3")
+
+
+def test_mbpo_can_be_asked_to_plan_and_then_reads_the_planner():
+    block = ",".join(
+        f"{k}:{v}"
+        for k, v in plain(composed("preset=demorl").preset.planner).items()
+        if v is not None
+    )
+    cfg = composed("preset=mbpo", "preset.inner_loop=planner", f"+preset.planner={{{block}}}")
+    check_config(cfg, overrides=[])
+    assert cfg.preset.inner_loop == "planner" and cfg.preset.planner.utility == "cem"
+
+
+@pytest.mark.parametrize("task", ["pendulum", *MBPO_TASKS, "leg2r", "quadruped"])
+@pytest.mark.parametrize("preset", ["demorl", "mopac", "mbpo", "sac"])
+@pytest.mark.parametrize("scale", ["full", "cpu", "tiny"])
+def test_every_shipped_combination_passes_the_schema(task, preset, scale):
+    check_config(composed(f"task={task}", f"preset={preset}", f"scale={scale}"), overrides=[])
+
+
+@pytest.mark.parametrize(
+    ("task", "horizon", "utd", "train_every", "retain"),
+    [  # jannerm/mbpo examples/config/<task>/0.py
+        ("halfcheetah", [20, 150, 1, 1], 40, 250, 1),
+        ("hopper", [20, 150, 1, 15], 20, 250, 1),
+        ("walker2d", [20, 150, 1, 1], 20, 250, 1),
+        ("ant", [20, 100, 1, 25], 20, 250, 1),
+        ("humanoid", [20, 300, 1, 25], 20, 1000, 5),
+        ("inverted_pendulum", [1, 15, 1, 1], 10, 250, 1),
+    ],
+)
+def test_mbpo_preset_has_mbpo_published_settings(task, horizon, utd, train_every, retain):
+    p = plain(composed(f"task={task}", "preset=mbpo").preset)
+    assert p["inner_loop"] == "policy" and p["planner"] is None
+    assert p["horizon"] == horizon and p["utd_ratio"] == utd
+    assert p["model_train_every"] == train_every and p["retain_epochs"] == retain
+    assert p["start_states"] == 100_000 and p["real_ratio"] == 0.05
+
+
+@pytest.mark.parametrize("task", MBPO_TASKS)
+def test_demorl_differs_from_mbpo_only_in_the_inner_loop(task):
+    shaping, _ = config_differences(
+        plain(composed(f"task={task}", "preset=mbpo")),
+        plain(composed(f"task={task}", "preset=demorl")),
+    )
+    keys = {line.split(":")[0] for line in shaping}
+    allowed = ("preset.name", "preset.inner_loop", "preset.planner", "preset.horizon")
+    allowed += ("preset.start_states", "run_dir")
+    assert keys and all(k.startswith(allowed) for k in keys), keys
+
+
+@pytest.mark.parametrize("task", ["halfcheetah", "hopper", "walker2d"])
+def test_mopac_preset_has_mopac_published_settings(task):
+    p = plain(composed(f"task={task}", "preset=mopac").preset)
+    assert p["planner"]["utility"] == "mppi" and p["planner"]["num_candidates"] == 50
+    assert p["planner"]["action_std"] == 0.5 and p["planner"]["alpha"] == 1.0
+    assert p["horizon"] == [0, 80, 5, 15] and p["start_states"] == 10_000
+    assert p["real_ratio"] == 0.8 and p["retain_epochs"] == 1
+
+
+def test_every_task_yaml_states_its_termination_rule():
+    for path in (ROOT / "recipes" / "config" / "task").glob("*.yaml"):
+        assert "termination" in OmegaConf.load(path), path.name
+
+
+def test_unknown_termination_id_says_how_to_set_it():
+    message = refusal("task.termination=Pendulum-v9")
+    assert "Pendulum-v1" in message  # the known ids
+    assert "none" in message and "module.function" in message
+    assert "task.termination=" in message and "recipes/config/task" in message
+
+
+def test_termination_as_dotted_path_or_none():
+    for spec in ("none", "torchrl_demorl.models.termination.hopper_termination"):
+        check_config(composed(f"task.termination={spec}"), overrides=[])
+    assert "cannot import" in refusal("task.termination=torchrl_demorl.nope.fn")
+
+
+def test_budget_keys_are_the_only_ones_a_resume_may_change():
+    stored = plain(composed("scale=tiny"))
+    shaping, budget = config_differences(
+        stored, plain(composed("scale=tiny", "task.total_steps=400", "threads=1"))
+    )
+    assert shaping == [] and len(budget) == 2
+    for override in ("seed=1", "preset=mbpo", "sac.hidden_sizes=[64,64]", "model.lr=0.01"):
+        shaping, _ = config_differences(stored, plain(composed("scale=tiny", override)))
+        assert shaping, override
+    assert "task.total_steps" in BUDGET_KEYS and "seed" not in BUDGET_KEYS
