@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -62,13 +63,14 @@ def test_tiny_run_produces_curve_checkpoint_and_logs(tmp_path, preset):
         improvement = scalars(run_dir, "planner/improvement")
         assert improvement and all(v == v for _, v in improvement)  # not NaN
         assert scalars(run_dir, "planner/d_mpc_size")[-1][1] > 0
-        assert "world_model" in ckpt and "imagined_buffer" in ckpt
+        assert set(ckpt["model_based"]) == {"world_model", "trainer", "d_mpc"}
+        assert ckpt["model_based"]["d_mpc"]["length"] > 0
 
 
 @pytest.mark.parametrize("backend", ["wandb", "tensorboard"])
 def test_other_logger_backends(tmp_path, backend):
     run_recipe(
-        "scale=tiny", "task.total_steps=40", f"logger.backend={backend}", f"run_dir={tmp_path}"
+        "scale=tiny", "task.total_steps=60", f"logger.backend={backend}", f"run_dir={tmp_path}"
     )
     logged = (
         list(tmp_path.rglob("*tfevents*"))
@@ -127,6 +129,8 @@ def test_resume_after_sigkill_continues(tmp_path):
     # The logger continued its steps rather than starting over.
     steps_logged = [s for s, _ in scalars(run_dir, "eval/return")]
     assert max(steps_logged) == 400
+    # Rows logged after the checkpoint were dropped on resume: no step appears twice.
+    no_duplicate_steps(run_dir)
 
 
 def test_missing_or_corrupt_checkpoint_fails_loudly(tmp_path):
@@ -142,16 +146,20 @@ def test_existing_run_is_not_overwritten_silently(tmp_path):
     (tmp_path / "checkpoint.pt").write_bytes(b"a previous run")
     proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", check=False, timeout=120)
     assert proc.returncode != 0 and "resume=true" in proc.stderr
+    assert "Traceback" not in proc.stderr
     assert (tmp_path / "checkpoint.pt").read_bytes() == b"a previous run"
 
 
-def test_same_seed_same_first_epoch_losses(tmp_path):
-    losses = []
+def test_same_seed_same_config_repeats_exactly(tmp_path):
+    """Model fits stop on epochs/patience, not seconds: two seed-0 runs are the same run."""
+    losses, evals = [], []
     for name in ("a", "b"):
         run_dir = tmp_path / name
-        run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={run_dir}")
+        run_recipe("scale=tiny", f"run_dir={run_dir}")
         losses.append(scalars(run_dir, "train/loss_qvalue"))
+        evals.append((run_dir / "eval.csv").read_text())
     assert losses[0] and losses[0] == losses[1]
+    assert len(evals[0].splitlines()) == 4 and evals[0] == evals[1]
 
 
 @pytest.mark.parametrize(
@@ -159,14 +167,136 @@ def test_same_seed_same_first_epoch_losses(tmp_path):
     [
         ("task=pendulumm", "pendulum"),  # Hydra lists the available tasks
         ("preset=cem", "demorl"),
-        ("preset.real_ratio=1.5", "real_ratio"),
-        ("task.horizon=0", "task.horizon"),
-        ("resume=maybe", "valid: true, false, auto"),
-        ("logger.backend=mlflow", "valid: csv"),
+        ("preset.real_ratio=1.5", "preset.real_ratio=1.5: allowed"),
+        ("preset.horizon=0", "preset.horizon=0: allowed"),
+        ("resume=maybe", "resume='maybe': allowed: true, false or auto"),
+        ("logger.backend=mlflow", "logger.backend='mlflow': allowed: one of csv"),
+        # the issue's probes: these trained silently, crashed late or gave raw TypeErrors
+        ("model.lr=-1", "model.lr=-1: allowed: a number > 0"),
+        ("preset.planner.utility=mpi", "preset.planner.utility='mpi': allowed: one of cem, mppi"),
+        ("task.total_steps=130", "task.total_steps=130: allowed: a multiple of"),
+        ("task.total_steps=20", "more than task.init_random_steps=40"),
+        ("task.total_steps=abc", "task.total_steps='abc': allowed: an integer >= 1"),
+        ("preset.utd_ratio=2.5", "preset.utd_ratio=2.5: allowed: an integer >= 1"),
+        ("task.frames_per_batch=0", "task.frames_per_batch=0: allowed"),
+        ("preset.planner.alpha=0.3 preset=mbpo", "preset.planner.alpha"),
+        ("task.termination=Foo-v0", "task.termination='Foo-v0': allowed"),
     ],
 )
-def test_bad_configuration_fails_before_training(tmp_path, override, message):
-    proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", override, check=False, timeout=120)
+def test_bad_configuration_fails_before_the_first_env_step(tmp_path, override, message):
+    proc = run_recipe(
+        "scale=tiny", f"run_dir={tmp_path}", *override.split(), check=False, timeout=120
+    )
     assert proc.returncode != 0
     assert message in proc.stderr + proc.stdout
-    assert not (tmp_path / "checkpoint.pt").exists()
+    if "allowed" in message:  # ours: one message, no traceback (Hydra's own: its own format)
+        assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "checkpoint.pt").exists() and not (tmp_path / "logs").exists()
+
+
+def test_resume_refuses_another_preset_seed_or_network(tmp_path):
+    run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
+    stored = (tmp_path / "checkpoint.pt").read_bytes()
+    for override, key in [
+        ("preset=mbpo", "preset.inner_loop: planner -> policy"),
+        ("seed=1", "seed: 0 -> 1"),
+        ("sac.hidden_sizes=[64,64]", "sac.hidden_sizes: [32, 32] -> [64, 64]"),
+        ("model.hidden_features=64", "model.hidden_features: 32 -> 64"),
+        ("task=inverted_pendulum", "task.env_id: Pendulum-v1 -> InvertedPendulum-v5"),
+    ]:
+        proc = run_recipe(
+            "scale=tiny", "task.total_steps=120", f"run_dir={tmp_path}", "resume=true", override,
+            check=False,
+        )
+        assert proc.returncode != 0, override
+        assert "refusing to resume" in proc.stderr and key in proc.stderr, proc.stderr[-2000:]
+        assert (tmp_path / "checkpoint.pt").read_bytes() == stored
+    # budget-only keys may change, and are printed
+    proc = run_recipe(
+        "scale=tiny", "task.total_steps=120", "threads=1", f"run_dir={tmp_path}", "resume=auto"
+    )
+    assert "task.total_steps: 80 -> 120" in proc.stdout and "threads: None -> 1" in proc.stdout
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["progress"]["env_steps"] == 120
+
+
+def test_moved_and_copied_run_dirs_log_in_place(tmp_path):
+    first = tmp_path / "first"
+    run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={first}")
+    ckpt = torch.load(first / "checkpoint.pt", weights_only=False)
+    assert ckpt["logger"]["log_dir"] == "logs"  # relative to the run dir
+    copy, moved = tmp_path / "copy", tmp_path / "moved"
+    shutil.copytree(first, copy)
+    run_recipe("scale=tiny", "task.total_steps=120", f"run_dir={copy}", "resume=true")
+    assert max(s for s, _ in scalars(first, "eval/return")) == 80  # the source is untouched
+    assert max(s for s, _ in scalars(copy, "eval/return")) == 120
+    first.rename(moved)
+    run_recipe("scale=tiny", "task.total_steps=120", f"run_dir={moved}", "resume=true")
+    assert not first.exists()  # the old path is not re-created
+    assert [s for s, _ in scalars(moved, "eval/return")] == [40, 80, 120]
+
+
+def no_duplicate_steps(run_dir: Path) -> int:
+    files = list((run_dir / "logs").rglob("*.csv"))
+    assert files
+    for path in files:
+        steps = [s for s, _ in read_csv(path)]
+        assert len(steps) == len(set(steps)), f"duplicated rows in {path}"
+    return len(files)
+
+
+def test_sigint_saves_finishes_and_resumes_without_duplicate_logs(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, str(RECIPE), "scale=tiny", "task.total_steps=400", f"run_dir={run_dir}"],
+        env=ENV,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 300
+    while time.time() < deadline and not (run_dir / "checkpoint.pt").exists():
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-3000:]
+    assert "stopped by SIGINT at" in out and "resume=true continues" in out
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)["progress"]
+    assert 40 <= saved["env_steps"] < 400
+    proc = run_recipe("scale=tiny", "task.total_steps=400", f"run_dir={run_dir}", "resume=true")
+    assert f"at {saved['env_steps']} env steps" in proc.stdout
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=False)["progress"]["env_steps"] == 400
+    no_duplicate_steps(run_dir)
+
+
+def test_nan_weights_stop_the_run_with_a_clear_message_checkpoint_intact(tmp_path):
+    run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    for name, value in ckpt["sac"].items():
+        if "actor" in name and value.is_floating_point():
+            value.fill_(float("nan"))
+    torch.save(ckpt, tmp_path / "checkpoint.pt")
+    stored = (tmp_path / "checkpoint.pt").read_bytes()
+    proc = run_recipe(
+        "scale=tiny", "task.total_steps=120", f"run_dir={tmp_path}", "resume=true", check=False
+    )
+    assert proc.returncode != 0
+    assert "non-finite values in" in proc.stderr and "last good checkpoint is intact" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (tmp_path / "checkpoint.pt").read_bytes() == stored
+
+
+def test_rerun_of_a_finished_run_draws_its_learning_curve(tmp_path):
+    run_recipe("scale=tiny", "task.total_steps=60", f"run_dir={tmp_path}")
+    (tmp_path / "learning_curve.png").unlink()  # e.g. killed after its last checkpoint
+    proc = run_recipe("scale=tiny", "task.total_steps=60", f"run_dir={tmp_path}", "resume=auto")
+    assert "is complete" in proc.stdout and (tmp_path / "learning_curve.png").exists()
+
+
+def test_overwrite_starts_fresh_logs(tmp_path):
+    run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
+    run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}", "overwrite=true")
+    no_duplicate_steps(tmp_path)
+    assert [s for s, _ in scalars(tmp_path, "eval/return")] == [40, 80]
