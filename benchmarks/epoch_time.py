@@ -69,18 +69,18 @@ def main() -> None:
             split["slowest"] = max(STAGES, key=lambda s: split[s])
             # Scale by what the run did: updates, model fits (one planner round each), env steps.
             ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
-            task = ckpt["config"]["task"]
+            task, preset_cfg = ckpt["config"]["task"], ckpt["config"]["preset"]
             fits_csv = scalars / "model" / "epochs.csv"
             fits = len(fits_csv.read_text().strip().splitlines()) if fits_csv.exists() else 0
             updates, steps = ckpt["progress"]["updates"], ckpt["progress"]["env_steps"]
-            epoch, per_fit = task["epoch_steps"], task["epoch_steps"] / task["model_train_every"]
+            epoch, per_fit = task["epoch_steps"], task["epoch_steps"] / preset_cfg["model_train_every"]
             split["counts"] = {"env_steps": steps, "updates": updates, "model_fits": fits}
             split["ms_per_update"] = round(1000 * split["sac"] / max(updates, 1), 2)
             split["per_epoch"] = {
                 "env": round(split["env"] / steps * epoch, 1),
                 "model": round(split["model"] / max(fits, 1) * per_fit, 1),
                 "imagine": round(split["imagine"] / max(fits, 1) * per_fit, 1),
-                "sac": round(split["sac"] / max(updates, 1) * task["utd_ratio"] * epoch, 1),
+                "sac": round(split["sac"] / max(updates, 1) * preset_cfg["utd_ratio"] * epoch, 1),
             }
             split["per_epoch"]["total"] = round(sum(split["per_epoch"].values()), 1)
             results[preset] = split

@@ -1,0 +1,147 @@
+"""The model-based part of Algorithm 1 (fit / imagine, D_MPC), and its non-finite guards."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+
+from torchrl_demorl.data import make_transition_buffer
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.model_based import (
+    ModelBasedImagination,
+    filled_buffer_state,
+    load_filled_buffer_state,
+)
+from torchrl_demorl.models import (
+    NonFiniteError,
+    ProbabilisticEnsemble,
+    WorldModel,
+    WorldModelTrainer,
+)
+
+
+def transitions(n: int, *, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    obs, act = torch.randn(n, 2, generator=g), torch.rand(n, 1, generator=g) * 2 - 1
+    no = torch.zeros(n, 1, dtype=torch.bool)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": act,
+            "next": {
+                "observation": obs + 0.1 * act,
+                "reward": obs[:, :1],
+                "terminated": no,
+                "done": no,
+            },
+        },
+        [n],
+    )
+
+
+def component(**kwargs) -> ModelBasedImagination:
+    torch.manual_seed(0)
+    ens = ProbabilisticEnsemble(3, 3, num_members=3, num_elites=2, hidden_features=16)
+    wm = WorldModel(ens, observation_dim=2, action_dim=1)
+    env = EnsembleModelEnv(wm, action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+    policy = TensorDictModule(
+        lambda o: o[..., :1].tanh(), in_keys=["observation"], out_keys=["action"]
+    )
+    defaults = dict(policy=policy, horizon=2, start_states=8, rounds_per_epoch=1)
+    return ModelBasedImagination(
+        WorldModelTrainer(wm, max_epochs=2), env, **{**defaults, **kwargs}
+    )
+
+
+def d_env(data: TensorDict):
+    rb = make_transition_buffer(1000)
+    rb.extend(data)
+    return rb
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("observation", float("nan")), (("next", "reward"), float("inf"))]
+)
+def test_fit_refuses_non_finite_data_with_counts(key, value):
+    data = transitions(64)
+    data[key][[3, 7]] = value
+    mb = component()
+    before = {k: v.clone() for k, v in mb.world_model.state_dict().items()}
+    with pytest.raises(NonFiniteError, match="in 2 of 64 transitions"):
+        mb.fit(d_env(data))
+    after = mb.world_model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)  # nothing was fitted
+
+
+def test_fit_refuses_non_finite_weights():
+    mb = component()
+    with torch.no_grad():
+        next(mb.world_model.ensemble.parameters()).fill_(float("nan"))
+    with pytest.raises(NonFiniteError, match="the world model after fitting"):
+        mb.fit(d_env(transitions(64)))
+
+
+def test_trainer_refuses_a_negative_learning_rate():
+    ens = ProbabilisticEnsemble(3, 3, num_members=2, num_elites=1, hidden_features=8)
+    with pytest.raises(ValueError, match="lr must be a finite number > 0, got -1"):
+        WorldModelTrainer(WorldModel(ens, observation_dim=2, action_dim=1), lr=-1)
+
+
+def test_fit_is_bounded_by_epochs_and_says_what_stopped_it():
+    mb = component()
+    assert mb.fit(d_env(transitions(64)))["stopped_by"] == "max_epochs"
+
+
+def test_imagine_needs_a_fit_first():
+    with pytest.raises(RuntimeError, match="fit"):
+        component().imagine(0)
+
+
+def test_d_mpc_retained_as_a_fifo_or_reinitialised_each_round():
+    real = d_env(transitions(64))
+    kept = component(retain_epochs=2)
+    kept.fit(real)
+    sizes = [len(kept.imagine(0)) for _ in range(3)]
+    assert kept.capacity == 2 * 8 * 2 and sizes == [16, 32, 32]
+    fresh = component(retain_epochs=2, reinitialize=True)
+    fresh.fit(real)
+    assert [len(fresh.imagine(0)) for _ in range(3)] == [16, 16, 16]
+
+
+def test_start_states_cap_and_schedules():
+    mb = component(start_states=[0, 4, 8, 40], max_start_states=20, horizon=[0, 4, 1, 3])
+    mb.fit(d_env(transitions(64)))
+    mb.imagine(4)
+    assert mb.last_stats["start_states"] == 20 and mb.horizon == 3
+
+
+def test_state_dict_round_trip_keeps_d_mpc_in_write_order():
+    real = d_env(transitions(64))
+    mb = component(retain_epochs=1)
+    mb.fit(real)
+    for _ in range(3):  # wraps the FIFO (capacity 16)
+        mb.imagine(0)
+    other = component(retain_epochs=1)
+    other.load_state_dict(mb.state_dict())
+    a, b = mb.d_mpc[:16]["observation"], other.d_mpc[:16]["observation"]
+    assert sorted(a.flatten().tolist()) == sorted(b.flatten().tolist())
+    # both overwrite the same (oldest) rows next
+    batch = transitions(4, seed=1)
+    mb.d_mpc.extend(batch)
+    other.d_mpc.extend(batch.clone())
+    assert sorted(mb.d_mpc[:16]["observation"].flatten().tolist()) == sorted(
+        other.d_mpc[:16]["observation"].flatten().tolist()
+    )
+
+
+def test_filled_buffer_state_is_only_the_filled_part():
+    rb = make_transition_buffer(1_000_000)
+    rb.extend(transitions(10))
+    state = filled_buffer_state(rb)
+    assert state["length"] == 10 and state["data"].batch_size == torch.Size([10])
+    rb2 = make_transition_buffer(1_000_000)
+    load_filled_buffer_state(rb2, state)
+    assert len(rb2) == 10 and torch.equal(rb2[:10]["observation"], rb[:10]["observation"])
