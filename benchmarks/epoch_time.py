@@ -73,7 +73,10 @@ def main() -> None:
             fits_csv = scalars / "model" / "epochs.csv"
             fits = len(fits_csv.read_text().strip().splitlines()) if fits_csv.exists() else 0
             updates, steps = ckpt["progress"]["updates"], ckpt["progress"]["env_steps"]
-            epoch, per_fit = task["epoch_steps"], task["epoch_steps"] / preset_cfg["model_train_every"]
+            epoch, per_fit = (
+                task["epoch_steps"],
+                task["epoch_steps"] / preset_cfg["model_train_every"],
+            )
             split["counts"] = {"env_steps": steps, "updates": updates, "model_fits": fits}
             split["ms_per_update"] = round(1000 * split["sac"] / max(updates, 1), 2)
             split["per_epoch"] = {

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import cloudpickle
 import hydra
+import schema
 import torch
 import utils
 from hydra.core.hydra_config import HydraConfig
@@ -61,7 +62,8 @@ from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer
 from torchrl_demorl.models import NonFiniteError, check_finite
 
 # Launchers that pickle ``main`` for other processes (submitit, Ray) must carry recipes/utils.py
-# with it: their workers do not have recipes/ on sys.path.
+# and recipes/schema.py with it: their workers do not have recipes/ on sys.path.
+cloudpickle.register_pickle_by_value(schema)
 cloudpickle.register_pickle_by_value(utils)
 
 
@@ -151,7 +153,25 @@ def main(cfg: DictConfig) -> float:
         device=device,
     )
     bar = tqdm(total=task.total_steps, initial=progress.env_steps, desc=title)
-    last_eval = progress.eval_returns[-1] if progress.eval_returns else float("nan")
+
+    def add_to_d_env(data) -> None:  # real transitions, refused if not finite
+        check_finite("the real transitions (env output)", dict(data.items(True, True)))
+        d_env.extend(data.select(*TRANSITION_KEYS))
+        progress.env_steps += data.numel()
+        bar.update(data.numel())
+        log_episodes(log, data)
+
+    def end_of_epoch(epoch: int) -> None:  # evaluate, log, checkpoint
+        progress.epoch = epoch
+        progress.eval_steps.append(progress.env_steps)
+        progress.eval_returns.append(
+            evaluate(eval_env, actor, episodes=task.eval_episodes, max_steps=task.max_episode_steps)
+        )
+        log({"eval/return": progress.eval_returns[-1], **prefixed("time", timers())})
+        write_eval_csv(run_dir / "eval.csv", progress.eval_steps, progress.eval_returns)
+        save_checkpoint(ckpt_path, state_dict())
+        bar.set_postfix(eval_return=f"{progress.eval_returns[-1]:.1f}", updates=progress.updates)
+
     stop = StopOnSignal()  # SIGINT/SIGTERM: finish the current update, save, exit
     run_timer = timeit("run").start()
     try:
@@ -159,16 +179,12 @@ def main(cfg: DictConfig) -> float:
             timeit.mark_start("env")
             for data in collector:  # D_ENV <- D_ENV U {x, u, r, x'}, u ~ pi(x)
                 timeit.mark_end("env")
-                data = data.reshape(-1).select(*TRANSITION_KEYS, ("next", "episode_reward"))
-                check_finite("the real transitions (env output)", dict(data.items(True, True)))
-                d_env.extend(data.select(*TRANSITION_KEYS))
-                progress.env_steps += data.numel()
-                log_episodes(log, data)
+                add_to_d_env(data.reshape(-1).select(*TRANSITION_KEYS, ("next", "episode_reward")))
                 epoch = progress.env_steps // task.epoch_steps
                 learning = progress.env_steps >= task.init_random_steps
 
-                # Model learning on D_ENV, then DMD-MPC on f_phi fills D_MPC (MBPO: the policy's
-                # rollouts). Retained or re-initialised D_MPC: ModelBasedImagination.imagine.
+                # Train f_phi on D_ENV, then the inner loop on f_phi fills D_MPC: DMD-MPC
+                # (MBPO: the policy's rollouts). D_MPC retained or re-initialised: see imagine().
                 if model_based is not None and learning and due(progress, preset):
                     with timeit("model"):
                         fit = model_based.fit(d_env)
@@ -177,32 +193,20 @@ def main(cfg: DictConfig) -> float:
                     progress.last_model_fit = progress.env_steps
                     log(model_metrics(fit, model_based, len(d_mpc)))
 
-                # SAC updates on D_ENV U D_MPC, each batch a real ratio from D_ENV.
+                # Update SAC on D_ENV U D_MPC, each batch a real ratio from D_ENV.
                 if learning:
                     sac_batches.real_ratio = real_ratio(epoch)
                     with timeit("sac"):
                         for _ in range(preset.utd_ratio * data.numel()):
                             losses = sac_update(sac_batches.sample().to(device))
                             progress.updates += 1
-                            if stop.requested:
+                            if stop.requested:  # finish this update, then save and exit
                                 break
-                    check_finite("SAC's losses", dict(losses.items()))
-                    check_finite("SAC's weights", dict(loss.named_parameters()))
-                    log({f"train/{k}": v for k, v in losses.items()})
+                    check_finite("SAC's losses and weights", {**losses, **params(loss)})
+                    log(prefixed("train", losses))
 
-                # End of epoch: evaluate, log, checkpoint.
                 if epoch > progress.epoch or progress.env_steps >= task.total_steps:
-                    progress.epoch = epoch
-                    last_eval = evaluate(
-                        eval_env, actor, episodes=task.eval_episodes, max_steps=task.max_episode_steps
-                    )
-                    progress.eval_steps.append(progress.env_steps)
-                    progress.eval_returns.append(last_eval)
-                    log({"eval/return": last_eval, **{f"time/{k}": v for k, v in timers().items()}})
-                    write_eval_csv(run_dir / "eval.csv", progress.eval_steps, progress.eval_returns)
-                    save_checkpoint(ckpt_path, state_dict())
-                bar.update(data.numel())
-                bar.set_postfix(eval_return=f"{last_eval:.1f}", updates=progress.updates)
+                    end_of_epoch(epoch)
                 out_of_time = cfg.max_run_seconds and run_timer.elapsed() > cfg.max_run_seconds
                 if stop.requested or out_of_time or progress.env_steps >= task.total_steps:
                     break
@@ -223,7 +227,8 @@ def main(cfg: DictConfig) -> float:
             f"stopped by {reason} at {progress.env_steps} env steps; saved {ckpt_path}; "
             "resume=true continues"
         )
-        return last_eval
+        return progress.eval_returns[-1] if progress.eval_returns else float("nan")
+    last_eval = progress.eval_returns[-1]
     picture = run_dir / "learning_curve.png"
     plot_learning_curve(progress.eval_steps, progress.eval_returns, picture, title)
     print(f"final eval return {last_eval:.1f} after {progress.env_steps} env steps")
@@ -265,6 +270,14 @@ def open_run(cfg: DictConfig, run_dir: Path, ckpt_path: Path) -> dict | None:
     if budget:
         print("resuming with changed budget keys (stored -> now): " + "; ".join(budget))
     return ckpt
+
+
+def prefixed(prefix: str, metrics) -> dict:
+    return {f"{prefix}/{k}": v for k, v in metrics.items()}
+
+
+def params(module) -> dict:
+    return dict(module.named_parameters())
 
 
 def due(progress: Progress, preset: DictConfig) -> bool:

@@ -101,7 +101,9 @@ def _values(spec):
 
 def int_list():
     return (
-        lambda v: isinstance(v, list | tuple) and len(v) > 0 and all(_is_int(x) and x >= 1 for x in v)
+        lambda v: (
+            isinstance(v, list | tuple) and len(v) > 0 and all(_is_int(x) and x >= 1 for x in v)
+        )
     ), "a non-empty list of integers >= 1"
 
 
@@ -138,7 +140,8 @@ def K(default, check, doc: str = ""):
     """A schema field: default, ``(predicate, allowed)`` and a one-line description."""
     predicate, allowed = check
     return field(
-        default_factory=lambda: default, metadata={"check": predicate, "allowed": allowed, "doc": doc}
+        default_factory=lambda: default,
+        metadata={"check": predicate, "allowed": allowed, "doc": doc},
     )
 
 
@@ -394,7 +397,13 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
     if p["inner_loop"] == "none":
         unread += tuple(
             f"preset.{k}"
-            for k in ("horizon", "start_states", "retain_epochs", "reinit_d_mpc", "model_train_every")
+            for k in (
+                "horizon",
+                "start_states",
+                "retain_epochs",
+                "reinit_d_mpc",
+                "model_train_every",
+            )
         )
     for override in overrides:
         key = override.split("=", 1)[0].lstrip("+~")

@@ -50,7 +50,10 @@ def refusal(*overrides: str) -> str:
         ("task.eval_episodes=0", "task.eval_episodes=0: allowed: an integer >= 1"),
         ("preset.retain_epochs=0", "preset.retain_epochs=0: allowed: an integer >= 1"),
         ("task.total_steps=abc", "task.total_steps='abc': allowed: an integer >= 1"),
-        ("preset.planner.alpha=high", "preset.planner.alpha='high': allowed: a number in [0.0, 1.0]"),
+        (
+            "preset.planner.alpha=high",
+            "preset.planner.alpha='high': allowed: a number in [0.0, 1.0]",
+        ),
         ("task.batch_size=1.5", "task.batch_size=1.5: allowed: an integer >= 1"),
         ("preset.utd_ratio=2.5", "preset.utd_ratio=2.5: allowed: an integer >= 1"),
         ("task.max_episode_steps=0", "task.max_episode_steps=0: allowed: an integer >= 1"),
@@ -75,14 +78,20 @@ def test_bad_value_names_key_value_and_what_is_allowed(override, expected):
     ("overrides", "expected"),
     [
         # total_steps below init_random_steps: nothing would ever learn
-        (("task.total_steps=100", "task.init_random_steps=200"), "more than task.init_random_steps"),
+        (
+            ("task.total_steps=100", "task.init_random_steps=200"),
+            "more than task.init_random_steps",
+        ),
         # 130 with batches of 20 ran 140
         (("scale=tiny", "task.total_steps=130"), "task.total_steps=130: allowed: a multiple of"),
         (("scale=tiny", "task.epoch_steps=50"), "task.epoch_steps=50: allowed: a multiple of"),
         (("preset=sac", "act_with_planner=true"), "act_with_planner=true: allowed only with"),
         (("preset=sac", "preset.real_ratio=0.5"), "allowed: 1.0 with preset.inner_loop=none"),
         # a planner value given to a preset whose inner loop never reads it
-        (("preset=mbpo", "+preset.planner.alpha=0.3"), "has no effect with preset.inner_loop=policy"),
+        (
+            ("preset=mbpo", "+preset.planner.alpha=0.3"),
+            "has no effect with preset.inner_loop=policy",
+        ),
         (("preset=sac", "preset.horizon=5"), "has no effect with preset.inner_loop=none"),
         (("preset=sac", "model.lr=0.1"), "has no effect with preset.inner_loop=none"),
         # asking MBPO to plan needs a planner block

@@ -51,9 +51,7 @@ def component(**kwargs) -> ModelBasedImagination:
         lambda o: o[..., :1].tanh(), in_keys=["observation"], out_keys=["action"]
     )
     defaults = dict(policy=policy, horizon=2, start_states=8, rounds_per_epoch=1)
-    return ModelBasedImagination(
-        WorldModelTrainer(wm, max_epochs=2), env, **{**defaults, **kwargs}
-    )
+    return ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), env, **{**defaults, **kwargs})
 
 
 def d_env(data: TensorDict):

@@ -205,7 +205,11 @@ def test_resume_refuses_another_preset_seed_or_network(tmp_path):
         ("task=inverted_pendulum", "task.env_id: Pendulum-v1 -> InvertedPendulum-v5"),
     ]:
         proc = run_recipe(
-            "scale=tiny", "task.total_steps=120", f"run_dir={tmp_path}", "resume=true", override,
+            "scale=tiny",
+            "task.total_steps=120",
+            f"run_dir={tmp_path}",
+            "resume=true",
+            override,
             check=False,
         )
         assert proc.returncode != 0, override
@@ -216,7 +220,9 @@ def test_resume_refuses_another_preset_seed_or_network(tmp_path):
         "scale=tiny", "task.total_steps=120", "threads=1", f"run_dir={tmp_path}", "resume=auto"
     )
     assert "task.total_steps: 80 -> 120" in proc.stdout and "threads: None -> 1" in proc.stdout
-    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["progress"]["env_steps"] == 120
+    assert (
+        torch.load(tmp_path / "checkpoint.pt", weights_only=False)["progress"]["env_steps"] == 120
+    )
 
 
 def test_moved_and_copied_run_dirs_log_in_place(tmp_path):

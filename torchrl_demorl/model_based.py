@@ -132,7 +132,9 @@ class ModelBasedImagination:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
         self.collector.set_epoch(0)
         per_round = _max(start_sched, last_epoch) * _max(horizon_sched, last_epoch)
-        self.capacity = max(1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs))
+        self.capacity = max(
+            1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs)
+        )
         self.d_mpc = make_transition_buffer(self.capacity, device=device or "cpu")
         self.last_fit: dict = {}
 
@@ -255,11 +257,7 @@ def _max(schedule, last_epoch: int | None) -> int:
 
 
 def _tensors(td: TensorDictBase) -> dict:
-    return {
-        str(k): v
-        for k, v in td.items(True, True)
-        if v.is_floating_point()
-    }
+    return {str(k): v for k, v in td.items(True, True) if v.is_floating_point()}
 
 
 __all__ = [
