@@ -294,6 +294,21 @@ def test_nan_weights_stop_the_run_with_a_clear_message_checkpoint_intact(tmp_pat
     assert (tmp_path / "checkpoint.pt").read_bytes() == stored
 
 
+def test_nan_in_d_env_stops_the_model_fit_with_counts_checkpoint_intact(tmp_path):
+    run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    ckpt["real_buffer"]["data"]["next", "reward"][[5, 9, 11]] = float("nan")
+    torch.save(ckpt, tmp_path / "checkpoint.pt")
+    stored = (tmp_path / "checkpoint.pt").read_bytes()
+    proc = run_recipe(
+        "scale=tiny", "task.total_steps=120", f"run_dir={tmp_path}", "resume=true", check=False
+    )
+    assert proc.returncode != 0
+    assert "non-finite values (NaN/inf) in 3 of" in proc.stderr and "reward: 3" in proc.stderr
+    assert "last good checkpoint is intact" in proc.stderr and "Traceback" not in proc.stderr
+    assert (tmp_path / "checkpoint.pt").read_bytes() == stored
+
+
 def test_rerun_of_a_finished_run_draws_its_learning_curve(tmp_path):
     run_recipe("scale=tiny", "task.total_steps=60", f"run_dir={tmp_path}")
     (tmp_path / "learning_curve.png").unlink()  # e.g. killed after its last checkpoint
