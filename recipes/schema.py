@@ -405,6 +405,17 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
                 "model_train_every",
             )
         )
+    if p["inner_loop"] == "planner":  # values only one utility reads
+        utility = p["planner"]["utility"]
+        unread_by = {"mppi": ("elite_fraction", "weighting"), "cem": ("temperature",)}
+        for name in unread_by[utility]:
+            for override in overrides:
+                if override.split("=", 1)[0].lstrip("+~") == f"preset.planner.{name}":
+                    problems.append(
+                        f"{override}: has no effect with preset.planner.utility={utility}; "
+                        "allowed: "
+                        + ("temperature" if utility == "mppi" else "elite_fraction, weighting")
+                    )
     for override in overrides:
         key = override.split("=", 1)[0].lstrip("+~")
         if any(key == u or key.startswith(u) or f"{key}." == u for u in unread):

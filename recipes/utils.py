@@ -1,6 +1,7 @@
 """``make_*`` factories and helpers of the M-DeMoRL recipe (configs -> library objects).
 
-The library never reads Hydra configs; this file is the only place that does.
+The library never reads Hydra configs; this file (and `schema.py`, which checks them) are
+the only places that do.
 """
 
 from __future__ import annotations

@@ -94,6 +94,8 @@ def test_bad_value_names_key_value_and_what_is_allowed(override, expected):
         ),
         (("preset=sac", "preset.horizon=5"), "has no effect with preset.inner_loop=none"),
         (("preset=sac", "model.lr=0.1"), "has no effect with preset.inner_loop=none"),
+        (("preset=demorl", "preset.planner.temperature=5"), "has no effect with preset.planner"),
+        (("preset=mopac", "preset.planner.elite_fraction=0.2"), "has no effect with preset.plan"),
         # asking MBPO to plan needs a planner block
         (("preset=mbpo", "preset.inner_loop=planner"), "preset.planner.utility: missing"),
     ],

@@ -4,6 +4,9 @@
 # [0, 80, 5, 15], ratio_schedule 0.8 real, rollout_batch_size 10,000 start states,
 # model_retain_epochs 1, 50 noisy copies per start state (repeats), noise sigma 0.5, lambda 1,
 # the full MPPI step (U += weighted noise: alpha 1), the policy's sampled action as the shift.
+# Not reproduced: the authors' code stores the first noisy copy's actions plus the weighted
+# noise (x_acts[l] += u_delta) rather than the shift plus the weighted noise, and clips actions
+# at +-1.4; here mu = mu~ + sum_i w_i eps_i, clipped to the action bounds.
 defaults:
   - demorl
   - _self_
