@@ -202,3 +202,19 @@ def test_budget_keys_are_the_only_ones_a_resume_may_change():
         shaping, _ = config_differences(stored, plain(composed("scale=tiny", override)))
         assert shaping, override
     assert "task.total_steps" in BUDGET_KEYS and "seed" not in BUDGET_KEYS
+
+
+def test_a_failed_checkpoint_write_is_one_clear_error_and_keeps_the_previous(tmp_path, monkeypatch):
+    import torch
+
+    path = tmp_path / "checkpoint.pt"
+    utils.save_checkpoint(path, {"step": 1})
+
+    def full_disk(*args, **kwargs):
+        raise RuntimeError("basic_ios::clear: iostream error")
+
+    monkeypatch.setattr(torch, "save", full_disk)
+    with pytest.raises(SystemExit, match="is the disk full or read-only"):
+        utils.save_checkpoint(path, {"step": 2})
+    monkeypatch.undo()
+    assert torch.load(path)["step"] == 1 and not path.with_suffix(".tmp").exists()

@@ -250,7 +250,8 @@ def no_duplicate_steps(run_dir: Path) -> int:
     return len(files)
 
 
-def test_sigint_saves_finishes_and_resumes_without_duplicate_logs(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_saves_finishes_and_resumes_without_duplicate_logs(tmp_path, signum):
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, str(RECIPE), "scale=tiny", "task.total_steps=400", f"run_dir={run_dir}"],
@@ -264,10 +265,10 @@ def test_sigint_saves_finishes_and_resumes_without_duplicate_logs(tmp_path):
     while time.time() < deadline and not (run_dir / "checkpoint.pt").exists():
         time.sleep(0.2)
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err[-3000:]
-    assert "stopped by SIGINT at" in out and "resume=true continues" in out
+    assert f"stopped by {signal.Signals(signum).name} at" in out and "resume=true continues" in out
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)["progress"]
     assert 40 <= saved["env_steps"] < 400
