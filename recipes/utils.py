@@ -330,6 +330,10 @@ def rng_state() -> dict:
 
 
 def set_rng_state(state: dict) -> None:
+    """Restore :func:`rng_state`; a CUDA state is skipped (said so) where CUDA is unavailable."""
+    if "torch_cuda" in state and not torch.cuda.is_available():
+        print("the checkpoint's CUDA RNG state is not restored: CUDA is unavailable here")
+        state = {k: v for k, v in state.items() if k != "torch_cuda"}
     GlobalRNGState().load_state_dict(state)
 
 
