@@ -190,6 +190,10 @@ class PlannerSchema:
     sample_shift: bool = K(True, boolean())
     terminal_value: bool = K(True, boolean())
     max_batch_elements: int = K(200_000, int_at_least(1))
+    # how candidates are scored (null: the planner's default for the model env)
+    scoring: Any = K(None, one_of(None, "sample", "mean", "elite_mean"))
+    execution: str = K("open_loop", one_of("open_loop", "feedback"))
+    never_worse: bool = K(True, boolean(), "keep a plan only where it beats the policy's")
     # a compute budget: cap on the start states per round (null: the schedule as given)
     max_start_states: Any = K(None, optional_int_at_least(1))
 
@@ -405,6 +409,12 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
                 "model_train_every",
             )
         )
+    if p["inner_loop"] == "planner" and p["planner"]["execution"] == "feedback":
+        if p["planner"]["sample_shift"]:
+            problems.append(
+                "preset.planner.execution=feedback: allowed only with "
+                "preset.planner.sample_shift=false (it plans offsets around the policy's mean)"
+            )
     if p["inner_loop"] == "planner":  # values only one utility reads
         utility = p["planner"]["utility"]
         unread_by = {"mppi": ("elite_fraction", "weighting"), "cem": ("temperature",)}

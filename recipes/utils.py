@@ -133,6 +133,9 @@ def planner_kwargs(planner: DictConfig, *, gamma: float) -> dict:
         "gamma": gamma,
         "max_batch_elements": p.max_batch_elements,
         "sample_shift": p.sample_shift,
+        "scoring": p.scoring,
+        "execution": p.execution,
+        "never_worse": p.never_worse,
     }
 
 

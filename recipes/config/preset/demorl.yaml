@@ -22,6 +22,9 @@ planner:
   sample_shift: true      # mu~ ~ pi(x) sampled (the paper's footnote 1); false: the policy's mean
   terminal_value: true    # - gamma^H V(x_H) with SAC's soft value
   max_batch_elements: 200000
+  scoring: null           # candidates' model score: null = the planner's default (mean on the tensor path)
+  execution: open_loop    # play mu_t open loop into D_MPC (feedback: pi(x_h) + mu_h - mu~_h)
+  never_worse: true       # keep a start state's plan only where it scores >= the policy's rollout
   max_start_states: null  # compute cap on start states per round (scale=cpu sets one)
 horizon: [1, 20, 5, 15]          # paper: horizon 5 -> 15
 start_states: [1, 20, 2000, 10000]  # paper: up to 10,000
