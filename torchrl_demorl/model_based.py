@@ -49,6 +49,9 @@ class ModelBasedImagination:
         last_epoch: the last epoch of the run (sizes ``D_MPC`` for the largest
             schedule values reached; ``None``: the schedules' maxima).
         reinitialize: empty ``D_MPC`` before each round.
+        true_gain: optional real-simulator replay for the planner's true gain
+            (passed to :class:`~torchrl_demorl.collectors.ModelRolloutCollector`).
+        true_gain_states: start states replayed per round for it.
         device: where ``D_MPC`` is stored.
 
     Examples:
@@ -98,6 +101,8 @@ class ModelBasedImagination:
         rounds_per_epoch: int = 1,
         last_epoch: int | None = None,
         reinitialize: bool = False,
+        true_gain=None,
+        true_gain_states: int = 32,
         device: torch.device | str | None = None,
     ) -> None:
         if retain_epochs < 1 or rounds_per_epoch < 1:
@@ -123,6 +128,8 @@ class ModelBasedImagination:
             policy=policy,
             num_start_states=1,
             horizon=1,
+            true_gain=true_gain,
+            true_gain_states=true_gain_states,
         )
         # The collector's schedules, capped where asked (a compute budget).
         self.collector.horizon_schedule = horizon_sched
