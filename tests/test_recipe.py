@@ -299,6 +299,7 @@ def test_nan_in_d_env_stops_the_model_fit_with_counts_checkpoint_intact(tmp_path
     run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     ckpt["real_buffer"]["data"]["next", "reward"][[5, 9, 11]] = float("nan")
+    ckpt["progress"]["last_model_fit"] = -(10**9)  # a fit is due before the next SAC update
     torch.save(ckpt, tmp_path / "checkpoint.pt")
     stored = (tmp_path / "checkpoint.pt").read_bytes()
     proc = run_recipe(
