@@ -172,6 +172,8 @@ class TaskSchema:
     eval_episodes: int = K(1, int_at_least(1))
     max_episode_steps: int = K(1000, int_at_least(1))
     target_entropy: Any = K("auto", target_entropy())
+    # the robot link's settings (recipes/hil.py; null elsewhere)
+    link: Any = K(None, mapping())
 
 
 @dataclass

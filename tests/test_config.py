@@ -128,7 +128,7 @@ def test_mbpo_can_be_asked_to_plan_and_then_reads_the_planner():
     assert cfg.preset.inner_loop == "planner" and cfg.preset.planner.utility == "cem"
 
 
-@pytest.mark.parametrize("task", ["pendulum", *MBPO_TASKS, "leg2r", "quadruped"])
+@pytest.mark.parametrize("task", ["pendulum", *MBPO_TASKS, "leg2r", "quadruped", "leg2r_link"])
 @pytest.mark.parametrize("preset", ["demorl", "mopac", "mbpo", "sac"])
 @pytest.mark.parametrize("scale", ["full", "cpu", "tiny"])
 def test_every_shipped_combination_passes_the_schema(task, preset, scale):
