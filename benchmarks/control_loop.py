@@ -65,8 +65,8 @@ def config(args):
                 "task=leg2r_link",
                 "preset=demorl",
                 f"task.init_random_steps={args.random_steps}",
-                f"task.utd_ratio={args.utd_ratio}",
-                f"task.model_max_seconds={args.model_seconds}",
+                f"preset.utd_ratio={args.utd_ratio}",
+                f"model.max_seconds={args.model_seconds}",
             ],
         )
 
@@ -111,7 +111,7 @@ def run_condition(name, args, cfg, server, *, train: bool, nice: int) -> dict:
             cfg,
             reader=DiskTransitionReader(log_path),
             real_buffer=(real_buffer := make_transition_buffer(cfg.task.buffer_size)),
-            mb=(mb := make_model_based(cfg, spec, actor, loss, real_buffer, device)),
+            mb=(mb := make_model_based(cfg, spec, actor, loss, device)),
             **dict(zip(("mixed", "real_ratio"), make_mixed_buffer(cfg, real_buffer, mb))),
             sac_update=make_sac_update(loss, target_updater, optimizers),
             actor=actor,
