@@ -29,10 +29,13 @@ from pathlib import Path
 
 import hydra
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
+from schema import ConfigError, check_config, plain
 from torch import multiprocessing as mp
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from utils import (
+    CHECKPOINT_FORMAT,
     Progress,
     load_checkpoint,
     make_env,
@@ -43,7 +46,6 @@ from utils import (
     make_sac_update,
     save_checkpoint,
     seed_everything,
-    validate_config,
 )
 
 from torchrl_demorl.data import TRANSITION_KEYS, DiskTransitionReader, make_transition_buffer
@@ -64,7 +66,7 @@ class Learner:
 
     A round reads the transitions the acting process logged since the last one
     into ``D_ENV``; runs a model round (fit, then DMD-MPC imagination into
-    ``D_MPC``) when ``task.model_train_every`` new real steps arrived since the
+    ``D_MPC``) when ``preset.model_train_every`` new real steps arrived since the
     last one; runs up to ``task.link.updates_per_round`` SAC updates while fewer
     than ``utd_ratio`` per learning step were made; and publishes the actor's
     weights every ``task.link.weight_sync_seconds``.
@@ -91,7 +93,7 @@ class Learner:
         device: torch.device,
         log=None,
     ) -> None:
-        self.task, self.link = cfg.task, cfg.task.link
+        self.task, self.link, self.preset = cfg.task, cfg.task.link, cfg.preset
         share = float(self.link.model_time_share)
         if not 0.0 < share < 1.0:
             raise ValueError(f"task.link.model_time_share={share} must lie in (0, 1)")
@@ -108,7 +110,7 @@ class Learner:
 
     def owed_updates(self) -> int:
         learning_steps = max(0, self.progress.env_steps - self.task.init_random_steps)
-        return self.task.utd_ratio * learning_steps - self.progress.updates
+        return self.preset.utd_ratio * learning_steps - self.progress.updates
 
     def caught_up(self) -> bool:
         """Everything logged is read and every owed SAC update is made."""
@@ -139,17 +141,16 @@ class Learner:
         owes_model = (
             self.mb is not None
             and learning
-            and progress.env_steps - progress.last_model_fit >= task.model_train_every
+            and progress.env_steps - progress.last_model_fit >= self.preset.model_train_every
             and (self.model_rounds == 0 or model_time <= self.share * (model_time + timers["sac"]))
         )
         if owes_model:
             t0 = time.perf_counter()
-            metrics = self.mb.trainer.fit(self.real_buffer)
+            metrics = self.mb.fit(self.real_buffer)  # f_phi on D_ENV
             timers["model"] += time.perf_counter() - t0
             progress.last_model_fit = progress.env_steps
             t0 = time.perf_counter()
-            self.mb.collector.set_epoch(epoch)
-            self.mb.imagined_buffer.extend(self.mb.collector.next_batch())
+            self.mb.imagine(epoch)  # the inner loop fills D_MPC
             timers["imagine"] += time.perf_counter() - t0
             self.model_rounds += 1
             self.log({"model/holdout_mse": metrics["elite_holdout_mse"]})
@@ -172,7 +173,10 @@ class Learner:
 
 @hydra.main(config_path="config", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> dict:
-    validate_config(cfg)
+    try:  # the schema (recipes/schema.py): every bad value refused before any work
+        check_config(cfg, overrides=list(HydraConfig.get().overrides.task))
+    except ConfigError as err:
+        raise SystemExit(f"error: {err}") from None
     if "link" not in cfg.task:
         raise ValueError(
             f"task={cfg.task.name!r} has no robot link; valid tasks for recipes/hil.py: "
@@ -220,7 +224,7 @@ def main(cfg: DictConfig) -> dict:
     actor, loss, target_updater, optimizers = make_sac(cfg, env, device)
     sac_update = make_sac_update(loss, target_updater, optimizers, compile=cfg.compile)
     real_buffer = make_transition_buffer(task.buffer_size, device=device)  # D_ENV
-    mb = make_model_based(cfg, env, actor, loss, real_buffer, device)
+    mb = make_model_based(cfg, env, actor, loss, device)
     mixed, real_ratio = make_mixed_buffer(cfg, real_buffer, mb)
     progress = Progress()
     if resume and ckpt_path.exists():
@@ -229,8 +233,7 @@ def main(cfg: DictConfig) -> dict:
         for name, opt in optimizers.items():
             opt.load_state_dict(ckpt["optimizers"][name])
         if mb is not None:
-            mb.world_model.load_state_dict(ckpt["world_model"])
-            mb.trainer.load_state_dict(ckpt["trainer"])
+            mb.load_state_dict(ckpt["model_based"])
         progress = Progress(**ckpt["progress"])
         print(f"resumed networks from {ckpt_path} ({progress.updates} updates)")
     logger = make_logger(cfg, run_dir)
@@ -242,14 +245,13 @@ def main(cfg: DictConfig) -> dict:
 
     def checkpoint() -> None:
         payload = {
+            "format": CHECKPOINT_FORMAT,
             "sac": loss.state_dict(),
             "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
             "progress": progress.state_dict(),
-            "config": OmegaConf.to_container(cfg),
+            "config": plain(cfg),
+            "model_based": mb.state_dict() if mb is not None else None,
         }  # D_ENV is not in it: the transition log on disk is D_ENV's durable copy
-        if mb is not None:
-            payload["world_model"] = mb.world_model.state_dict()
-            payload["trainer"] = mb.trainer.state_dict()
         save_checkpoint(ckpt_path, payload)
 
     # --- The acting process ------------------------------------------------------------

@@ -4,6 +4,7 @@
 # env_kwargs.host / env_kwargs.port to its controller's address.
 name: leg2r_link
 env_id: torchrl_demorl/Leg2RLink-v0
+termination: torchrl_demorl/Leg2RLink-v0   # model termination: env id with a known rule, none, or module.function
 env_kwargs:
   host: 127.0.0.1
   port: 0              # 0 with spawn_server: the port the spawned server picked
@@ -12,17 +13,11 @@ total_steps: 20000
 epoch_steps: 1000
 init_random_steps: 1000
 frames_per_batch: 250  # (recipes/demorl.py only)
-model_train_every: 250
-utd_ratio: 20          # an upper bound here: the learner does what it can beside the robot
 batch_size: 256
 buffer_size: 1000000
-eval_episodes: 0       # no separate evaluation episodes on a robot: training returns are logged
+eval_episodes: 1       # (recipes/demorl.py only) hil runs no evaluation episodes: training returns are logged
 max_episode_steps: 1000
-num_start_states: [1, 10, 1000, 5000]
-horizon: [1, 10, 5, 15]
-retain_epochs: 5
 target_entropy: auto
-model_max_seconds: 60
 link:
   spawn_server: true
   watchdog: 0.02        # s (the server's)
@@ -34,3 +29,5 @@ link:
   log_capacity: 1000000     # transitions kept on disk (circular)
   learner_nice: 10          # the learner's niceness increment (0: none), after spawning
   acting_timeout: 600       # s the learner waits for the acting process to finish at the end
+# Per-preset settings: preset_task/<preset>/leg2r_link.yaml; the learner's update ratio
+# (preset.utd_ratio) is an upper bound here: it does what it can beside the robot.
