@@ -88,6 +88,7 @@ def sweep_command(args: argparse.Namespace) -> list[str]:
         f"threads={args.threads}",
         "resume=auto",
         "logger.backend=csv",
+        "true_gain=true",  # planner/true_gain each round (measurement only; where supported)
         run_dir,
         *args.overrides,
     ]

@@ -93,6 +93,7 @@ def preset_planner_settings(name: str) -> dict:
         "terminal_value",
         "scoring",
         "execution",
+        "never_worse",
     )
     return {k: planner[k] for k in keys if k in planner}
 

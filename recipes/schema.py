@@ -184,12 +184,13 @@ class PlannerSchema:
     elite_fraction: float = K(0.1, in_range(0.0, 1.0, low_open=True))
     weighting: str = K("return", one_of("return", "uniform"))
     temperature: float = K(1.0, positive())
-    alpha: float = K(0.5, in_range(0.0, 1.0))
+    alpha: float = K(1.0, in_range(0.0, 1.0))
     num_candidates: int = K(100, int_at_least(2))
-    action_std: float = K(0.3, positive())
+    # std of the sampling distribution in action units (null: a quarter of the action range)
+    action_std: Any = K(None, optional_positive())
     std_source: str = K("fixed", one_of("fixed", "policy"))
-    optim_steps: int = K(1, int_at_least(1))
-    sample_shift: bool = K(True, boolean())
+    optim_steps: int = K(5, int_at_least(1))
+    sample_shift: bool = K(False, boolean())
     terminal_value: bool = K(True, boolean())
     max_batch_elements: int = K(200_000, int_at_least(1))
     # how candidates are scored (null: the planner's default for the model env)
@@ -267,6 +268,10 @@ class ConfigSchema:
     run_dir: str = K("", string())
     # a wall-clock stop for the whole run (null: none); like SIGTERM, it saves and exits
     max_run_seconds: Any = K(None, optional_positive())
+    # log planner/true_gain each round: plans and policy replayed in the real simulator
+    # (tasks whose simulator state can be set from an observation; measurement only)
+    true_gain: bool = K(False, boolean())
+    true_gain_states: int = K(32, int_at_least(1), "start states replayed per round")
 
 
 #: Keys that set a run's budget or bookkeeping, not what it computes: a resumed run may
@@ -284,6 +289,8 @@ BUDGET_KEYS = (
     "device",
     "compile",
     "max_run_seconds",
+    "true_gain",
+    "true_gain_states",
 )
 
 

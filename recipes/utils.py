@@ -24,6 +24,7 @@ from torchrl.record.loggers import get_logger
 import torchrl_demorl.robots  # noqa: F401  (registers the robot tasks with gymnasium)
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.model_based import (
     ModelBasedImagination,
     filled_buffer_state,
@@ -207,8 +208,22 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         rounds_per_epoch=math.ceil(t.epoch_steps / p.model_train_every),
         last_epoch=t.total_steps // t.epoch_steps,
         reinitialize=p.reinit_d_mpc,
+        true_gain=make_true_gain_replay(cfg) if planner is not None else None,
+        true_gain_states=cfg.true_gain_states,
         device=device,
     )
+
+
+def make_true_gain_replay(cfg: DictConfig) -> SimulatorReplay | None:
+    """The real simulator for ``planner/true_gain`` (``true_gain=true``), where the task has one."""
+    if not cfg.true_gain:
+        return None
+    env_id = cfg.task.env_id
+    if not SimulatorReplay.supports(env_id):
+        print(f"true_gain: {env_id} has no simulator state to set from an observation; not logged")
+        return None
+    kwargs = dict(cfg.task.get("env_kwargs", {}) or {})
+    return SimulatorReplay(env_id, gamma=cfg.sac.gamma, seed=cfg.seed, env_kwargs=kwargs)
 
 
 def make_mixed_buffer(

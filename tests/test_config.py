@@ -96,7 +96,10 @@ def test_bad_value_names_key_value_and_what_is_allowed(override, expected):
         (("preset=sac", "model.lr=0.1"), "has no effect with preset.inner_loop=none"),
         (("preset=demorl", "preset.planner.temperature=5"), "has no effect with preset.planner"),
         (("preset=mopac", "preset.planner.elite_fraction=0.2"), "has no effect with preset.plan"),
-        (("preset.planner.execution=feedback",), "allowed only with preset.planner.sample_shift"),
+        (
+            ("preset.planner.execution=feedback", "preset.planner.sample_shift=true"),
+            "allowed only with preset.planner.sample_shift",
+        ),
         # asking MBPO to plan needs a planner block
         (("preset=mbpo", "preset.inner_loop=planner"), "preset.planner.utility: missing"),
     ],

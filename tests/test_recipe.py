@@ -162,6 +162,22 @@ def test_same_seed_same_config_repeats_exactly(tmp_path):
     assert len(evals[0].splitlines()) == 4 and evals[0] == evals[1]
 
 
+def test_true_gain_is_logged_and_does_not_change_the_run(tmp_path):
+    """planner/true_gain each round on Pendulum-v1 (a settable simulator), same run otherwise."""
+    runs = {}
+    for name, extra in (("plain", []), ("measured", ["true_gain=true", "true_gain_states=8"])):
+        run_dir = tmp_path / name
+        run_recipe("scale=tiny", f"run_dir={run_dir}", *extra)
+        runs[name] = run_dir
+    gains = scalars(runs["measured"], "planner/true_gain")
+    assert gains and all(v == v for _, v in gains)  # logged every round, finite
+    assert not list((runs["plain"] / "logs").glob("*/scalars/planner/true_gain.csv"))
+    assert (runs["plain"] / "eval.csv").read_text() == (runs["measured"] / "eval.csv").read_text()
+    assert scalars(runs["plain"], "train/loss_qvalue") == scalars(
+        runs["measured"], "train/loss_qvalue"
+    )
+
+
 @pytest.mark.parametrize(
     ("override", "message"),
     [

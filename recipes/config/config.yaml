@@ -24,6 +24,12 @@ threads: null
 # Stop the run after this many wall seconds (null: never): it saves and exits like SIGTERM.
 max_run_seconds: null
 run_dir: outputs/${task.name}/${preset.name}/seed${seed}
+# Log planner/true_gain each round (DMD-MPC presets, tasks whose simulator state can be set
+# from an observation: the MuJoCo locomotion tasks, InvertedPendulum, Pendulum): the plans and
+# the policy replayed from true_gain_states start states in the real simulator. Measurement
+# only: it does not change the run (its random draws are isolated); on in benchmarks/learning.py.
+true_gain: false
+true_gain_states: 32
 
 logger:
   backend: csv        # csv | wandb | tensorboard | none

@@ -174,9 +174,13 @@ class ModelRolloutCollector:
         from torchrl_demorl.evaluation import gain_summary, true_gain_of_round
 
         k = min(self.true_gain_states, start.shape[0])
-        per_state = true_gain_of_round(
-            self.planner, start["observation"][:k], plan_stats[:k], self.true_gain
-        )
+        # measurement only: the replay's random draws (a sampled policy, the soft value) must not
+        # shift torch's global stream, so that a run with and without true_gain is the same run
+        device = torch.device(self.model_env.device)
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            per_state = true_gain_of_round(
+                self.planner, start["observation"][:k], plan_stats[:k], self.true_gain
+            )
         summary = gain_summary(per_state)
         return {
             "true_gain": summary["mean_true_gain"],

@@ -14,16 +14,21 @@ planner:
   elite_fraction: 0.1     # paper: 10 %
   weighting: return
   temperature: 1.0        # read by utility mppi only
-  alpha: 0.5              # DMD step size; the paper leaves it open (0.1..1)
+  # alpha, optim_steps, action_std, sample_shift, scoring, execution and terminal_value were
+  # chosen on the true-gain diagnostic (benchmarks/results/planner_gain/README.md: HalfCheetah
+  # and InvertedPendulum, untrained and trained actors) and frozen before any learning run.
+  alpha: 1.0              # DMD step size (the paper leaves it open): the full step gained most
   num_candidates: 100     # paper: 100 trajectory rollouts
-  action_std: 0.3         # std of the control distribution, in action units (fixed Sigma)
+  action_std: null        # std of the control distribution: a quarter of the action range
   std_source: fixed
-  optim_steps: 1
-  sample_shift: true      # mu~ ~ pi(x) sampled (the paper's footnote 1); false: the policy's mean
-  terminal_value: true    # - gamma^H V(x_H) with SAC's soft value
+  optim_steps: 5          # DMD iterations per round: 1 -> 5 is +0.7 -> +2.1 true 5-step gain
+  sample_shift: false     # the policy's mean as mu~ (the footnote's sample: noisier, lower gain)
+  terminal_value: true    # - gamma^H V(x_H) with SAC's soft value (paper); see the README there
   max_batch_elements: 200000
-  scoring: null           # candidates' model score: null = the planner's default (mean on the tensor path)
-  execution: open_loop    # play mu_t open loop into D_MPC (feedback: pi(x_h) + mu_h - mu~_h)
+  # the paper's "deterministic reward estimate": every candidate of a start state on that
+  # state's elite, mean predictions (sample: own random elite and sampled next states)
+  scoring: mean
+  execution: open_loop    # play mu_t open loop into D_MPC, Algorithm 1 (feedback: never better)
   never_worse: true       # keep a start state's plan only where it scores >= the policy's rollout
   max_start_states: null  # compute cap on start states per round (scale=cpu sets one)
 horizon: [1, 20, 5, 15]          # paper: horizon 5 -> 15

@@ -19,6 +19,9 @@ planner:
   action_std: 0.5         # noise_sigma = 0.5
   sample_shift: true      # act = policy.actions_np(obs) (stochastic) + noise
   terminal_value: true    # valuefunc: True
+  optim_steps: 1          # one MPPI update per round
+  scoring: sample         # rollouts on the model as it propagates (no deterministic estimate)
+  never_worse: false      # MoPAC keeps its plans whatever they score
 horizon: [0, 80, 5, 15]
 start_states: 10000
 real_ratio: 0.8
