@@ -61,8 +61,16 @@ def main() -> None:
     parser.add_argument("--max-batch-elements", type=int, default=250_000)
     parser.add_argument("--latency-repeats", type=int, default=50)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads (default: torch's)"
+    )
+    parser.add_argument(
+        "--latency-only", action="store_true", help="skip the big round and the bare forward"
+    )
     args = parser.parse_args()
     device = torch.device(args.device)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
     # A briefly trained ensemble, so that rollouts stay in a realistic range.
@@ -90,35 +98,50 @@ def main() -> None:
     )
 
     # --- One planning round over [B, M, H] ---------------------------------------
-    idx = torch.randint(len(data), (args.start_states,), device=device)
-    start = TensorDict({"observation": data["observation"][idx].float()}, [args.start_states])
-    planner.plan_rollout(start[:64])  # warm-up
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-        torch.cuda.reset_peak_memory_stats(device)
-    t0 = time.perf_counter()
-    rollout, stats = planner.plan_rollout(start, return_stats=True)
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    round_s = time.perf_counter() - t0
-    peak_mb = peak_memory_mb(device)
-    b, m, h = args.start_states, args.candidates, args.horizon
-    transitions = b * m * h + 2 * b * h  # candidates + nominal policy rollout + final rollout
+    round_figures: dict = {}
+    if not args.latency_only:
+        idx = torch.randint(len(data), (args.start_states,), device=device)
+        start = TensorDict({"observation": data["observation"][idx].float()}, [args.start_states])
+        planner.plan_rollout(start[:64])  # warm-up
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats(device)
+        t0 = time.perf_counter()
+        rollout, stats = planner.plan_rollout(start, return_stats=True)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        round_s = time.perf_counter() - t0
+        peak_mb = peak_memory_mb(device)
+        b, m, h = args.start_states, args.candidates, args.horizon
+        transitions = b * m * h + 2 * b * h  # candidates + nominal policy rollout + final rollout
 
-    # Bare limit: the same number of member-per-input forwards, already laid out.
-    num_elites = ensemble.num_elites
-    chunk = args.max_batch_elements - args.max_batch_elements % num_elites
-    x = torch.randn(num_elites, chunk // num_elites, obs_dim + act_dim, device=device)
-    bare_forward = make_bare_forward(ensemble, x, sample=False)
+        # Bare limit: the same number of member-per-input forwards, already laid out.
+        num_elites = ensemble.num_elites
+        chunk = args.max_batch_elements - args.max_batch_elements % num_elites
+        x = torch.randn(num_elites, chunk // num_elites, obs_dim + act_dim, device=device)
+        bare_forward = make_bare_forward(ensemble, x, sample=False)
 
-    bare_forward()
-    repeats = max(1, transitions // chunk)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
         bare_forward()
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    bare_per_s = repeats * chunk / (time.perf_counter() - t0)
+        repeats = max(1, transitions // chunk)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            bare_forward()
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        bare_per_s = repeats * chunk / (time.perf_counter() - t0)
+
+        round_figures = {
+            "start_states": b,
+            "candidates": m,
+            "horizon": h,
+            "round_seconds": round(round_s, 2),
+            "imagined_per_s": round(transitions / round_s),
+            "bare_forward_per_s": round(bare_per_s),
+            "ratio_to_bare": round(transitions / round_s / bare_per_s, 3),
+            "peak_memory_mb": round(peak_mb),
+            "mean_improvement": round(float(stats["improvement"].mean()), 4),
+            "valid_fraction": round(float(rollout["valid"].float().mean()), 4),
+        }
 
     # --- Online latency: one real state -----------------------------------------
     def online_latency_ms(shift: str, optim_steps: int = 1) -> float:
@@ -146,14 +169,7 @@ def main() -> None:
 
     result = {
         "benchmark": "planner",
-        "start_states": b,
-        "candidates": m,
-        "horizon": h,
-        "round_seconds": round(round_s, 2),
-        "imagined_per_s": round(transitions / round_s),
-        "bare_forward_per_s": round(bare_per_s),
-        "ratio_to_bare": round(transitions / round_s / bare_per_s, 3),
-        "peak_memory_mb": round(peak_mb),
+        **round_figures,
         # M-DeMoRL's shift (the policy's own rollout first) and the classical DMD-MPC one.
         "online_latency_ms": online_latency_ms("policy"),
         "online_latency_previous_shift_ms": online_latency_ms("previous"),
@@ -161,8 +177,6 @@ def main() -> None:
         "online_latency_5_iterations_ms": online_latency_ms("policy", optim_steps=5),
         "scoring": planner.scoring,
         "tensor_path": planner.uses_tensor_path,
-        "mean_improvement": round(float(stats["improvement"].mean()), 4),
-        "valid_fraction": round(float(rollout["valid"].float().mean()), 4),
         "device": str(device),
         **provenance(),
     }

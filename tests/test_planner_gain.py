@@ -364,3 +364,22 @@ def test_non_finite_start_state_is_refused():
     obs[1, 2] = float("nan")
     with pytest.raises(ValueError, match="non-finite start states"):
         planner(TensorDict({"observation": obs}, [3]))
+
+
+@pytest.mark.parametrize("n", [3, 40])  # fewer inputs than elites, and the one-elite shortcut
+def test_one_elite_for_all_inputs_is_that_elites_prediction(n):
+    env = _ensemble_env(sample=False)
+    wm = env.world_model
+    obs, act = torch.randn(n, 3), torch.rand(n, 1)
+    slot = torch.full((n,), 2, dtype=torch.long)
+    shared, _, _ = wm.predict(obs, act, member_slot=slot)
+    elite = int(wm.ensemble.elites[2])
+    wm.set_propagation("member", member=elite)
+    alone, _, _ = wm.predict(obs, act)
+    torch.testing.assert_close(shared, alone)
+    # and mixed slots still go through the layout: each input through its own elite
+    wm.set_propagation("ts1")
+    mixed = torch.arange(n) % wm.ensemble.num_elites
+    out, _, _ = wm.predict(obs, act, member_slot=mixed)
+    first = mixed == 2
+    torch.testing.assert_close(out[first], alone[first])

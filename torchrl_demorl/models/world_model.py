@@ -205,10 +205,15 @@ class WorldModel(TensorDictModuleBase):
             return mean.squeeze(1), logvar.squeeze(1)
         counts = torch.bincount(slot, minlength=num_elites)
         members = self.ensemble.elites
-        if bool((counts == 0).any()):
+        used = counts.nonzero().squeeze(-1)
+        if used.numel() == 1:
+            # one elite serves every input (a planner's candidates of one start state scored
+            # on that state's elite): a plain forward through it, no layout
+            mean, logvar = self.ensemble(x.unsqueeze(0), members=members[used])
+            return mean[0], logvar[0]
+        if used.numel() < num_elites:
             # Some elites serve no input (e.g. a planner scoring all candidates of a start
             # state on that state's elite): lay out the used ones only, not empty slices.
-            used = counts.nonzero().squeeze(-1)
             remap = torch.full_like(counts, -1)
             remap[used] = torch.arange(used.numel(), device=x.device)
             slot, counts, members = remap[slot], counts[used], members[used]
