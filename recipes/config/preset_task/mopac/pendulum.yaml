@@ -6,4 +6,4 @@ preset:
   horizon: [1, 5, 3, 10]       # ours: short episodes, a 2,000-step budget
   start_states: 1000
 model:
-  max_epochs: 40   # ours: bounds the demo's fits on small data (deterministic, unlike seconds)
+  max_epochs: 20   # ours: bounds the demo's fits on small data (deterministic, unlike seconds)

@@ -5,4 +5,4 @@ preset:
   model_train_every: 200
 
 model:
-  max_epochs: 40   # ours: bounds the demo's fits on small data (deterministic, unlike seconds)
+  max_epochs: 20   # ours: bounds the demo's fits on small data (deterministic, unlike seconds)
