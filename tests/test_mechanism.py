@@ -1,0 +1,77 @@
+"""The mechanism experiment: paired-bootstrap logic and a tiny end-to-end run of its core."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import mechanism  # noqa: E402
+
+
+def test_paired_bootstrap_excludes_and_includes_zero():
+    clear = mechanism.paired_bootstrap([10.0, 12.0, 9.0, 11.0, 13.0, 10.5])
+    assert clear["low"] > 0 and mechanism.excludes_zero_above(clear)
+    assert clear["mean"] == pytest.approx(10.9167, rel=1e-4) and clear["n"] == 6
+    noisy = mechanism.paired_bootstrap([30.0, -25.0, 10.0, -15.0, 5.0])
+    assert noisy["low"] < 0 < noisy["high"] and not mechanism.excludes_zero_above(noisy)
+    # fixed RNG: the same interval every time
+    assert mechanism.paired_bootstrap([30.0, -25.0, 10.0, -15.0, 5.0]) == noisy
+    assert mechanism.paired_bootstrap([])["n"] == 0
+
+
+def test_summary_pairs_seeds_and_checks_the_target():
+    def run(arm, seed, curve):
+        return {
+            "task": "t",
+            "env_id": "T-v0",
+            "arm": arm,
+            "seed": seed,
+            "evals": [{"updates": u, "mean": v} for u, v in curve],
+            "rounds": [],
+        }
+
+    runs = [run("mbpo", s, [(0, 0.0), (10, 10.0 + s)]) for s in range(5)]
+    runs += [run("demorl", s, [(0, 0.0), (10, 15.0 + s + 0.1 * s * s)]) for s in range(5)]
+    runs += [run("none", s, [(0, 0.0), (10, 15.0 + (-1) ** s * 20)]) for s in range(4)]
+    s = mechanism.summarise(runs)["t"]
+    assert s["target_met"]
+    assert s["differences"]["demorl-mbpo"]["10"]["low"] > 0
+    assert s["differences"]["demorl-mbpo"]["0"]["mean"] == 0.0
+    assert s["differences"]["demorl-none"]["seeds"] == [0, 1, 2, 3]  # paired seeds only
+    assert not mechanism.excludes_zero_above(s["differences"]["demorl-none"]["10"])
+    assert "mopac-mbpo" not in s["differences"]
+    assert "|" in mechanism.markdown_table({"t": s})
+
+
+def test_tiny_end_to_end_run_writes_the_results(tmp_path, capsys):
+    args = [
+        "--tasks", "pendulum", "--seeds", "0", "1", "--updates", "12", "--refresh-every", "6",
+        "--start-states", "8", "--eval-points", "3", "--eval-episodes", "2",
+        "--max-episode-steps", "10", "--workers", "1", "--model-epochs", "1", "--real-steps", "1000",
+        "--out", str(tmp_path),
+    ]  # fmt: skip
+    result = mechanism.main(args)
+    files = {p.name for p in tmp_path.iterdir()}
+    assert {"pendulum_real_buffer.pt", "pendulum_world_model.pt"} <= files
+    assert {"table.md", "pendulum.png", "README.md"} <= files
+    runs = sorted(p.name for p in (tmp_path / "runs").glob("*.json"))
+    assert runs == sorted(f"pendulum_{a}_seed{s}.json" for a in mechanism.ARMS for s in (0, 1))
+    last_line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert json.loads(last_line)["benchmark"] == "mechanism" == result["benchmark"]
+    s = result["summary"]["pendulum"]
+    assert s["eval_points"] == [0, 6, 12]
+    demorl = json.loads((tmp_path / "runs" / "pendulum_demorl_seed0.json").read_text())
+    assert len(demorl["rounds"]) == 2 and "true_gain" in demorl["rounds"][0]
+    # same seed, same initial weights: every arm scores the same at update 0
+    assert s["differences"]["demorl-mbpo"]["0"]["mean"] == 0.0
+    assert "true_gain" in s["arms"]["demorl"] and "true_gain" not in s["arms"]["mbpo"]
+    # a rerun skips the finished runs
+    mtime = (tmp_path / "runs" / "pendulum_mbpo_seed0.json").stat().st_mtime_ns
+    mechanism.main([*args, "--no-report"])
+    assert (tmp_path / "runs" / "pendulum_mbpo_seed0.json").stat().st_mtime_ns == mtime
+    assert "8 of 8 runs done" in capsys.readouterr().out
