@@ -51,6 +51,13 @@ update count and for the mean over the eval points after 0 (at 0 every arm has
 the same weights: the difference is 0 by construction); and the planners' mean
 true gain. The target (:data:`TARGET`) is fixed here, before the runs.
 
+Sizing of the committed results (the defaults): 2 tasks x 4 arms x 5 seeds =
+40 runs on 2 shared CPU cores, two runs side by side with one thread each, in
+about 80 minutes. The design was kept whole; what was cut is the SAC budget
+(:data:`SIZING`): 2,500 updates per run, a ``D_MPC`` round every 625 updates
+(4 rounds) of 250 start states, 5 eval points, the full 10 episodes of up to
+1,000 steps.
+
 Resumable: each run writes ``runs/<task>_<arm>_seed<k>.json`` when it ends; a
 rerun skips the runs whose file exists with the same settings.
 """
@@ -159,6 +166,16 @@ TASKS = {
     "pendulum": Task("Pendulum-v1", -1.0, 1, 250 * 20, None, 200),
 }
 MBPO_ROLLOUTS_PER_ROUND = 100_000
+SIZING = (
+    "The whole design was kept (2 tasks x 4 arms x 5 paired seeds, 10 eval episodes of up to "
+    "1,000 steps); the SAC budget was cut to fit about 80 minutes on the 2 shared CPU cores "
+    "with two runs side by side, one thread each. A timing run (HalfCheetah, 1,500 updates, "
+    "3 rounds of 200 start states) took 66 s for mbpo and 88 s for demorl: SAC ~34 ms an "
+    "update, the planner ~50 ms a start state (100 candidates x 5 steps x 5 iterations), an "
+    "evaluation ~5 s. Hence 2,500 updates per run (MBPO makes 10,000 / 5,000 updates per "
+    "model round alone), 4 rounds of 250 start states (0.4 start states per update; MBPO: "
+    "10 on HalfCheetah, 20 on Hopper), evaluated at 0, 625, 1,250, 1,875 and 2,500 updates."
+)
 
 
 @dataclass(frozen=True)
@@ -754,6 +771,8 @@ def write_readme(out: Path, runs: list[dict], summary: dict, table: str, command
 `benchmarks/mechanism.py` (read its docstring for the design). {TARGET[0].upper() + TARGET[1:]}.
 
 Command: `{command}`
+
+Sizing: {SIZING}
 
 Settings of the runs: {settings}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon
 {PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs.
