@@ -616,6 +616,10 @@ def summarise(runs: list[dict]) -> dict:
                     if r["rounds"]
                 ]
                 arms[arm]["true_gain"] = paired_bootstrap(per_seed)
+                num_rounds = min(len(g) for g in gains if g)
+                arms[arm]["true_gain_by_round"] = [
+                    float(np.mean([g[i] for g in gains if g])) for i in range(num_rounds)
+                ]
                 arms[arm]["true_data_gain"] = float(np.mean(data_gain))
                 arms[arm]["plan_used_fraction"] = float(np.mean(used))
                 arms[arm]["predicted_gain"] = float(
@@ -649,10 +653,10 @@ def summarise(runs: list[dict]) -> dict:
     return summary
 
 
-def fmt_interval(s: dict) -> str:
+def fmt_interval(s: dict, digits: int = 1) -> str:
     if s["n"] == 0 or math.isnan(s["mean"]):
         return "n/a"
-    return f"{s['mean']:+.1f} [{s['low']:+.1f}, {s['high']:+.1f}]"
+    return f"{s['mean']:+.{digits}f} [{s['low']:+.{digits}f}, {s['high']:+.{digits}f}]"
 
 
 def markdown_table(summary: dict) -> str:
@@ -686,20 +690,22 @@ def markdown_table(summary: dict) -> str:
         ]
         if gain_rows:
             lines += [
-                "| arm | true 5-step gain of the plan over the policy [95%] | true gain of the "
-                "data kept | predicted gain | plans kept | imagined transitions per round |",
-                "|---|---|---|---|---|---|",
+                "| arm | true 5-step gain of the plan over the policy [95%] | by round | true "
+                "gain of the data kept | predicted gain | plans kept | imagined transitions "
+                "per round |",
+                "|---|---|---|---|---|---|---|",
             ]
             for arm, a in gain_rows:
                 if "true_gain" in a:
+                    by_round = ", ".join(f"{g:+.2f}" for g in a["true_gain_by_round"])
                     lines.append(
-                        f"| {arm} | {fmt_interval(a['true_gain'])} | {a['true_data_gain']:+.2f} "
-                        f"| {a['predicted_gain']:+.2f} | {a['plan_used_fraction']:.0%} "
-                        f"| {a.get('imagined_per_round', 0):.0f} |"
+                        f"| {arm} | {fmt_interval(a['true_gain'], 3)} | {by_round} "
+                        f"| {a['true_data_gain']:+.3f} | {a['predicted_gain']:+.3f} "
+                        f"| {a['plan_used_fraction']:.0%} | {a.get('imagined_per_round', 0):.0f} |"
                     )
                 else:
                     lines.append(
-                        f"| {arm} | (policy rollouts) | | | | {a['imagined_per_round']:.0f} |"
+                        f"| {arm} | (policy rollouts) | | | | | {a['imagined_per_round']:.0f} |"
                     )
             lines.append("")
         if "target_met" in s:
