@@ -745,7 +745,9 @@ def plot(runs: list[dict], summary: dict, out: Path) -> list[str]:
     return paths
 
 
-def write_readme(out: Path, runs: list[dict], summary: dict, table: str, command: str) -> None:
+def write_readme(
+    out: Path, runs: list[dict], summary: dict, table: str, command: str, note: str | None = None
+) -> None:
     settings = {
         k: sorted({r[k] for r in runs})
         for k in (
@@ -778,7 +780,7 @@ def write_readme(out: Path, runs: list[dict], summary: dict, table: str, command
 
 Command: `{command}`
 
-Sizing: {SIZING}
+Sizing: {note or SIZING}
 
 Settings of the runs: {settings}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon
 {PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs.
@@ -798,7 +800,7 @@ Commit {prov["commit"]}, {prov["machine"]}, one thread per run, torch {prov["tor
     (out / "README.md").write_text(text)
 
 
-def report(out: Path, command: str) -> dict:
+def report(out: Path, command: str, note: str | None = None) -> dict:
     runs = load_runs(out)
     if not runs:
         raise SystemExit(f"no runs under {out / 'runs'}")
@@ -806,7 +808,7 @@ def report(out: Path, command: str) -> dict:
     table = markdown_table(summary)
     (out / "table.md").write_text(table + "\n")
     figures = plot(runs, summary, out)
-    write_readme(out, runs, summary, table, command)
+    write_readme(out, runs, summary, table, command, note)
     print(table, flush=True)
     return {
         "benchmark": "mechanism",
@@ -838,6 +840,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--real-steps", type=int, default=REAL_STEPS, help=argparse.SUPPRESS)
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--no-report", action="store_true")
+    parser.add_argument("--note", help="the README's sizing paragraph (default: the defaults')")
     return parser.parse_args(argv)
 
 
@@ -896,7 +899,7 @@ def main(argv=None) -> dict | None:
                     )
     if args.no_report:
         return None
-    result = report(out, command)
+    result = report(out, command, args.note)
     print(json.dumps(result), flush=True)
     return result
 
