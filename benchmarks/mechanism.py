@@ -774,20 +774,29 @@ def write_readme(
             buffers.append(f"- `{model.name}`: {fit}")
     seconds = [r["seconds"]["total"] for r in runs]
     prov = provenance()
+    history = out / "commands.txt"
+    commands = history.read_text().strip().splitlines() if history.exists() else []
+    ran = "\n".join(f"    {c}" for c in commands) or "    (not recorded)"
+    one = {k: v[0] if len(v) == 1 else v for k, v in settings.items()}
     text = f"""# The mechanism experiment
 
 `benchmarks/mechanism.py` (read its docstring for the design). {TARGET[0].upper() + TARGET[1:]}.
 
-Command: `{command}`
+The runs (UTC date, commit, command; from the repository root, with
+`PYTHONPATH=.:benchmarks OMP_NUM_THREADS=1`):
+
+{ran}
+
+This report: `{command}`
 
 Sizing: {note or SIZING}
 
-Settings of the runs: {settings}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon
-{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs.
-MBPO makes {MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for
-{TASKS["halfcheetah"].mbpo_updates_per_round:,} (HalfCheetah) / {TASKS["hopper"].mbpo_updates_per_round:,}
-(Hopper) updates; here every arm draws {settings["start_states"]} start states per
-{settings["refresh_every"]} updates.
+Settings of the runs: {one}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon
+{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs. MBPO makes
+{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for
+{TASKS["halfcheetah"].mbpo_updates_per_round:,} (HalfCheetah) /
+{TASKS["hopper"].mbpo_updates_per_round:,} (Hopper) updates; here every arm draws
+{one["start_states"]} start states per {one["refresh_every"]} updates.
 
 Data and model:
 {chr(10).join(buffers)}
@@ -868,6 +877,11 @@ def main(argv=None) -> dict | None:
             for arm in args.arms
         ]
         todo = [s for s in specs if not is_done(s)]
+        if todo:
+            out.mkdir(parents=True, exist_ok=True)
+            with open(out / "commands.txt", "a") as history:
+                prov = provenance()
+                history.write(f"{prov['date']}, {prov['commit']}: {command}\n")
         print(
             f"# {len(specs) - len(todo)} of {len(specs)} runs done; {len(todo)} to run", flush=True
         )
