@@ -571,6 +571,13 @@ def summarise(runs: list[dict]) -> dict:
     summary = {}
     for name in sorted({r["task"] for r in runs}):
         task_runs = [r for r in runs if r["task"] == name]
+        # Only seeds that every arm of the task has finished: every figure is over the
+        # same paired seeds (a stopped sweep leaves its last seed out, listed as partial).
+        arm_names = {r["arm"] for r in task_runs}
+        seed_sets = [{r["seed"] for r in task_runs if r["arm"] == a} for a in arm_names]
+        complete = set.intersection(*seed_sets)
+        partial = sorted(set.union(*seed_sets) - complete)
+        task_runs = [r for r in task_runs if r["seed"] in complete]
         by_arm = {
             arm: {r["seed"]: r for r in task_runs if r["arm"] == arm}
             for arm in ARMS
@@ -642,6 +649,8 @@ def summarise(runs: list[dict]) -> dict:
             }
         summary[name] = {
             "env_id": task_runs[0]["env_id"],
+            "seeds": sorted(complete),
+            "partial_seeds_left_out": partial,
             "eval_points": points,
             "arms": arms,
             "differences": comparisons,
@@ -678,9 +687,14 @@ def markdown_table(summary: dict) -> str:
             cells += [fmt_interval(d[str(p)]) for d in s["differences"].values()]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        left_out = (
+            f" Seeds {s['partial_seeds_left_out']} are left out (not finished in every arm)."
+            if s["partial_seeds_left_out"]
+            else ""
+        )
         lines.append(
-            "Return: mean (std) over seeds of the mean over eval episodes. Differences: paired "
-            "mean [bootstrap 95% interval] over seeds."
+            f"Seeds {s['seeds']}. Return: mean (std) over seeds of the mean over the eval "
+            "episodes. Differences: paired mean [bootstrap 95% interval] over seeds." + left_out
         )
         lines.append("")
         gain_rows = [

@@ -42,7 +42,10 @@ def test_summary_pairs_seeds_and_checks_the_target():
     assert s["target_met"]
     assert s["differences"]["demorl-mbpo"]["10"]["low"] > 0
     assert s["differences"]["demorl-mbpo"]["0"]["mean"] == 0.0
-    assert s["differences"]["demorl-none"]["seeds"] == [0, 1, 2, 3]  # paired seeds only
+    # seed 4 is missing in one arm: left out everywhere, so all figures share the seeds
+    assert s["seeds"] == [0, 1, 2, 3] and s["partial_seeds_left_out"] == [4]
+    assert s["differences"]["demorl-none"]["seeds"] == [0, 1, 2, 3]
+    assert s["arms"]["mbpo"]["seeds"] == [0, 1, 2, 3]
     assert not mechanism.excludes_zero_above(s["differences"]["demorl-none"]["10"])
     assert "mopac-mbpo" not in s["differences"]
     assert "|" in mechanism.markdown_table({"t": s})
