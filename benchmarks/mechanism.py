@@ -128,18 +128,9 @@ PLANNERS = {
         execution="open_loop",
         never_worse=True,
     ),
-    "mopac": dict(
-        utility=("mppi", 1.0),  # MPPIUtility(temperature=1.0)
-        alpha=1.0,
-        optim_steps=5,
-        action_std=0.5,
-        num_candidates=100,
-        sample_shift=False,
-        scoring="mean",
-        execution="open_loop",
-        never_worse=True,
-    ),
 }
+# the same planner with MPPI's exponential utility (not the mopac preset's own settings)
+PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": ("mppi", 1.0)}  # MPPIUtility(temperature=1)
 ARMS = ("mbpo", "demorl", "mopac", "none")
 COMPARISONS = (("demorl", "mbpo"), ("mopac", "mbpo"), ("demorl", "none"))
 TARGET = (
