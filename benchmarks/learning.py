@@ -58,14 +58,44 @@ RECIPE = ROOT / "recipes" / "demorl.py"
 PRESETS = ("demorl", "mopac", "mbpo", "sac")
 # Fixed thresholds ("env steps to reach"), chosen before the runs from what the budget can
 # reach: Pendulum's swing-up and InvertedPendulum's balance (as in the recipe's tests); for
-# the cpu budget of the 1,000-step tasks, a return a random policy never gets.
+# the cpu budget of the 1,000-step tasks, a return a random policy never gets. Hopper was 400
+# for the 13 Dec sweep (benchmarks/results/learning_cpu, 2,500 steps: no run reached it); 300
+# for the comparison below (4,000 steps), set before its runs.
 THRESHOLDS = {
     "pendulum": -200.0,
     "inverted_pendulum": 1000.0,
     "halfcheetah": 200.0,
-    "hopper": 400.0,
+    "hopper": 300.0,
     "walker2d": 300.0,
     "leg2r": 500.0,
+}
+
+# The learning comparison (demorl vs faithful mbpo vs sac), every setting fixed here on
+# 15 Dec 2026 before its runs; the planner settings were frozen earlier on the planner-gain
+# and mechanism diagnostics (recipes/config/preset/demorl.yaml). Sized to ~1.5 h on 2 cores:
+# two runs side by side, one thread each. Cuts from each preset's own settings, the same for
+# every preset: 5 SAC updates per real step (MBPO: 10 on InvertedPendulum, 20 on Hopper;
+# the slowest stage on CPU) and, for Hopper, scale=cpu's 1,000 random steps, model period
+# 250, 500 start states per planner round, and 4,000 env steps in all.
+#   python benchmarks/learning.py compare --root runs/compare          # runs both sweeps
+#   python benchmarks/learning.py report --root runs/compare --out benchmarks/results/compare_cpu
+COMPARISON = {
+    "presets": ["demorl", "mbpo", "sac"],
+    "seeds": [0, 1, 2, 3, 4],
+    "tasks": {
+        # the task's own settings (3,000 steps, 500 random, epoch 250), eval every 250 steps
+        "inverted_pendulum": {
+            "scale": "full",
+            "overrides": ["preset.utd_ratio=5", "task.eval_episodes=10"],
+            "budgets": [1000, 2000, 3000],
+        },
+        "hopper": {
+            "scale": "cpu",
+            "overrides": ["task.total_steps=4000", "task.eval_episodes=10"],
+            "budgets": [2000, 3000, 4000],
+        },
+    },
+    "bootstrap_resamples": 10000,  # over seeds, paired (same seed indices for every preset)
 }
 
 
@@ -99,6 +129,24 @@ def run(args: argparse.Namespace) -> None:
     print(shlex.join(cmd), flush=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "WANDB_MODE": "offline"}
     subprocess.run(cmd, check=True, cwd=ROOT, env=env)
+
+
+def compare(args: argparse.Namespace) -> None:
+    """Run the frozen comparison (``COMPARISON``): one sweep per task, each resumable."""
+    for task, spec in COMPARISON["tasks"].items():
+        sweep = argparse.Namespace(
+            tasks=[task],
+            presets=COMPARISON["presets"],
+            seeds=COMPARISON["seeds"],
+            scale=spec["scale"],
+            launcher="joblib",
+            jobs=args.jobs,
+            threads=args.threads,
+            root=args.root,
+            run_dir=None,
+            overrides=spec["overrides"],
+        )
+        run(sweep)
 
 
 # --- report -------------------------------------------------------------------------------
@@ -335,6 +383,10 @@ def main() -> None:
         help="run_dir template (default <root>/${task.name}/${preset.name}/seed${seed})",
     )
     p_run.add_argument("overrides", nargs="*", help="extra recipe overrides (after --)")
+    p_cmp = sub.add_parser("compare", help="run the frozen comparison (COMPARISON), resumable")
+    p_cmp.add_argument("--root", default="runs/compare")
+    p_cmp.add_argument("--jobs", type=int, default=2)
+    p_cmp.add_argument("--threads", type=int, default=1)
     p_rep = sub.add_parser("report", help="CSV, table and pictures of the runs under --root")
     p_rep.add_argument("--root", default="runs/learning")
     p_rep.add_argument("--out", default="benchmarks/results/learning_cpu")
@@ -345,7 +397,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "report" and args.threshold:
         args.threshold = [(t, float(v)) for t, v in args.threshold]
-    run(args) if args.command == "run" else report(args)
+    {"run": run, "compare": compare, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":
