@@ -52,6 +52,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from provenance import provenance
+from stats import paired_bootstrap, paired_bootstrap_median_ratio
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "demorl.py"
@@ -189,6 +190,37 @@ def median_steps(values: list[int | None]) -> float | None:
     return None if math.isinf(med) else med
 
 
+def paired_comparison(
+    ours: dict[int, list], theirs: dict[int, list], budgets, threshold, mbpo_target
+) -> dict:
+    """``ours`` against ``theirs`` on their common seeds, with paired bootstrap 95% intervals.
+
+    Returns, each over the same seeds: the mean difference of the return at every budget and
+    of each run's mean over its evals (``paired_bootstrap``), and the ratio of median env
+    steps to the threshold and to ``mbpo``'s mean final return (``paired_bootstrap_median_ratio``;
+    a seed that never gets there counts as infinitely slow).
+    """
+    seeds = sorted(set(ours) & set(theirs))
+    out: dict = {"seeds": seeds}
+    for budget in budgets:
+        out[f"return@{budget}"] = paired_bootstrap(
+            [return_at(ours[k], budget) - return_at(theirs[k], budget) for k in seeds]
+        )
+    out["curve_mean"] = paired_bootstrap(
+        [
+            statistics.mean(r for _, r in ours[k]) - statistics.mean(r for _, r in theirs[k])
+            for k in seeds
+        ]
+    )
+    for name, target in (("threshold", threshold), ("mbpo_final", mbpo_target)):
+        if target is not None:
+            out[f"steps_to_{name}_ratio"] = paired_bootstrap_median_ratio(
+                [steps_to_reach(ours[k], target) for k in seeds],
+                [steps_to_reach(theirs[k], target) for k in seeds],
+            )
+    return out
+
+
 def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str, list[int]]):
     """Per task and variant: returns at budgets, steps to threshold and to mbpo's return."""
     curves: dict[str, dict[str, dict[int, list]]] = defaultdict(lambda: defaultdict(dict))
@@ -252,6 +284,11 @@ def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str,
                 entry["steps_to_mbpo_final"] = median_steps(per_seed)
                 entry["steps_to_mbpo_final_per_seed"] = per_seed
             task_summary[variant] = entry
+        for other in ("mbpo", "sac"):
+            if "demorl" in variants and other in variants:
+                task_summary[f"paired_demorl_vs_{other}"] = paired_comparison(
+                    variants["demorl"], variants[other], task_budgets, threshold, mbpo_target
+                )
         for metric in ("steps_to_threshold", "steps_to_mbpo_final"):
             demorl = task_summary.get("demorl", {}).get(metric)
             for other in ("mbpo", "sac"):
@@ -273,7 +310,7 @@ def _fmt(value, digits=0) -> str:
 def table_markdown(summary: dict) -> str:
     lines = []
     for task, ts in summary.items():
-        variants = [v for v in ts if isinstance(ts[v], dict)]
+        variants = [v for v in ts if isinstance(ts[v], dict) and not v.startswith("paired_")]
         partial = ts.get("partial_runs")
         budgets = sorted(
             {int(k.split("@")[1]) for v in variants for k in ts[v] if k.startswith("return@")}
@@ -303,9 +340,36 @@ def table_markdown(summary: dict) -> str:
             if k.startswith("ratio")
         ]
         lines.append("\nRatios of median env steps: " + "; ".join(ratios) + "\n")
+        for key in [k for k in ts if k.startswith("paired_")]:
+            lines.append(paired_markdown(key.removeprefix("paired_"), ts[key]))
         if partial:
             lines.append("Stopped before the budget, left out: " + ", ".join(partial) + "\n")
     return "\n".join(lines)
+
+
+def paired_markdown(name: str, paired: dict) -> str:
+    """One table of paired differences and step ratios with their 95% intervals."""
+    seeds = ",".join(map(str, paired["seeds"]))
+    lines = [f"Paired over seeds {seeds}, {name.replace('_', ' ')} (bootstrap 95% interval):\n"]
+    lines += ["| figure | estimate | 95% interval |", "|---|---|---|"]
+    for key, stat in paired.items():
+        if key.startswith("return@") or key == "curve_mean":
+            label = "return difference " + (
+                f"@ {key.split('@')[1]}" if "@" in key else "(mean over evals)"
+            )
+            lines.append(
+                f"| {label} | {stat['mean']:+.0f} | [{stat['low']:+.0f}, {stat['high']:+.0f}] |"
+            )
+        elif key.endswith("_ratio"):
+            what = key.removeprefix("steps_to_").removesuffix("_ratio").replace("_", " ")
+            undefined = (
+                f" ({stat['undefined']:.0%} of resamples undefined)" if stat["undefined"] else ""
+            )
+            lines.append(
+                f"| ratio of median env steps to {what} | {stat['ratio']:.2f} | "
+                f"[{stat['low']:.2f}, {stat['high']:.2f}]{undefined} |"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def plot(rows: list[dict], out: Path) -> list[Path]:

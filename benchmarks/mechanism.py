@@ -46,7 +46,7 @@ the plan's true 5-step return minus the policy's own, replayed in MuJoCo).
 The report (``table.md``, one PNG per task, ``README.md``, one JSON line last)
 gives per task the mean eval return per arm at each update count; the paired
 differences demorl - mbpo, mopac - mbpo and demorl - none with a bootstrap 95%
-interval over seeds (:data:`BOOTSTRAP_RESAMPLES` resamples, fixed RNG), at each
+interval over seeds (`stats.BOOTSTRAP_RESAMPLES` resamples, fixed RNG), at each
 update count and for the mean over the eval points after 0 (at 0 every arm has
 the same weights: the difference is 0 by construction); and the planners' mean
 true gain. The target (:data:`TARGET`) is fixed here, before the runs.
@@ -78,6 +78,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from provenance import ROOT, provenance
+from stats import excludes_zero_above, paired_bootstrap
 from tensordict import TensorDict
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -113,8 +114,6 @@ PLANNER_HORIZON = 5  # the paper's horizon schedule starts at 5
 RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model rounds)
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
-BOOTSTRAP_RESAMPLES = 10_000
-BOOTSTRAP_SEED = 0
 
 PLANNERS = {
     "demorl": dict(
@@ -190,31 +189,6 @@ class RunSpec:
         s = asdict(self)
         s.pop("out")
         return s
-
-
-# ---------------------------------------------------------------- statistics
-def paired_bootstrap(
-    differences, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED
-) -> dict:
-    """Mean of paired differences and its percentile bootstrap 95% interval over seeds.
-
-    Examples:
-        >>> s = paired_bootstrap([1.0, 1.2, 0.9, 1.1, 1.0])
-        >>> round(s["mean"], 2), s["low"] > 0, s["n"]
-        (1.04, True, 5)
-    """
-    d = np.asarray(differences, dtype=float)
-    if d.size == 0:
-        return {"mean": math.nan, "low": math.nan, "high": math.nan, "n": 0}
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, d.size, size=(resamples, d.size))].mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return {"mean": float(d.mean()), "low": float(low), "high": float(high), "n": int(d.size)}
-
-
-def excludes_zero_above(stat: dict) -> bool:
-    """The interval lies strictly above zero."""
-    return bool(stat["n"] > 0 and stat["low"] > 0)
 
 
 # ---------------------------------------------------------------- data and model

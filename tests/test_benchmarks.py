@@ -63,6 +63,32 @@ def test_steps_to_threshold_and_ratios():
     assert "| demorl | 0,1 |" in learning.table_markdown({"t": s})
 
 
+def test_paired_comparison_keeps_seed_pairs_and_counts_never_as_slowest():
+    import stats
+
+    ours = {k: [(250, 0.0), (500, 50.0 + k), (750, 100.0)] for k in range(5)}
+    theirs = {k: [(250, 0.0), (500, 10.0), (750, 60.0 + 10 * k)] for k in range(5)}
+    theirs[5] = [(250, 0.0), (500, 500.0), (750, 500.0)]  # no partner in ours: left out
+    p = learning.paired_comparison(ours, theirs, [500, 750], 90.0, 50.0)
+    assert p["seeds"] == [0, 1, 2, 3, 4]
+    assert p["return@500"]["mean"] == pytest.approx(42.0) and p["return@500"]["low"] > 0
+    # ours reach 90 at 750 on every seed; theirs only on seeds 3 and 4: median never
+    assert p["steps_to_threshold_ratio"]["ratio"] == 0.0
+    # 50: ours at 500 on every seed; theirs at 750 on each
+    r = p["steps_to_mbpo_final_ratio"]
+    assert r["ratio"] == pytest.approx(500 / 750) and r["low"] == r["high"] == r["ratio"]
+    # same RNG, same interval; unpaired input refused
+    assert stats.paired_bootstrap_median_ratio([1, None, 3], [2, 2, 2]) == (
+        stats.paired_bootstrap_median_ratio([1, None, 3], [2, 2, 2])
+    )
+    with pytest.raises(ValueError, match="paired seeds"):
+        stats.paired_bootstrap_median_ratio([1, 2], [1])
+    both_never = stats.paired_bootstrap_median_ratio([None, None], [None, None])
+    assert both_never["undefined"] == 1.0
+    table = learning.paired_markdown("demorl_vs_mbpo", p)
+    assert "| return difference @ 500 | +42 |" in table
+
+
 def test_sweep_through_hydra_multirun_then_report(tmp_path):
     root = tmp_path / "runs"
     common = ["--tasks", "pendulum", "--seeds", "0", "--scale", "tiny", "--root", str(root)]
