@@ -50,6 +50,7 @@ from utils import (
     make_sac,
     make_sac_update,
     plot_learning_curve,
+    purge_tensorboard_after,
     rng_state,
     save_checkpoint,
     seed_everything,
@@ -130,6 +131,8 @@ def main(cfg: DictConfig) -> float:
         print(f"{run_dir} is complete ({progress.env_steps} env steps); nothing to do")
         return progress.eval_returns[-1] if progress.eval_returns else float("nan")
     logger = make_logger(cfg, run_dir, ckpt.get("logger") if ckpt else None)
+    if ckpt is not None and cfg.logger.backend == "tensorboard":
+        purge_tensorboard_after(logger, progress.env_steps)
     stage_offsets = dict(progress.timers)
     timeit.erase()
 

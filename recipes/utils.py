@@ -270,6 +270,20 @@ def make_logger(cfg: DictConfig, run_dir: Path, state_dict: dict | None = None):
     )
 
 
+def purge_tensorboard_after(logger, step: int) -> None:
+    """Hide the TensorBoard events a killed run wrote after its checkpoint at ``step``.
+
+    TensorBoard drops every earlier event with a step at or above a ``SessionLog.START``
+    event's (SummaryWriter's ``purge_step`` does the same; TorchRL's logger does not expose
+    it, so the event is written here, first in the resumed run's file).
+    """
+    from tensorboard.compat.proto.event_pb2 import Event, SessionLog
+
+    writer = logger.experiment.file_writer
+    writer.add_event(Event(step=step + 1, session_log=SessionLog(status=SessionLog.START)))
+    writer.flush()
+
+
 def logger_state(logger) -> dict | None:
     """The logger's state for a checkpoint, its directory relative to the run dir."""
     if logger is None or not hasattr(logger, "state_dict"):
@@ -281,8 +295,9 @@ def truncate_logs(run_dir: Path, step: int) -> int:
     """Drop the CSV log rows written after ``step`` (a checkpoint's); returns how many.
 
     A run killed after its last checkpoint has logged rows the resumed run
-    will log again; without this they would appear twice. (TensorBoard and
-    wandb files are not rewritten: wandb drops steps below its current one.)
+    will log again; without this they would appear twice. (TensorBoard files
+    get :func:`purge_tensorboard_after` instead; wandb drops steps below its
+    current one.)
     """
     dropped = 0
     for path in (run_dir / LOG_DIR).rglob("*.csv"):

@@ -339,3 +339,25 @@ def test_overwrite_starts_fresh_logs(tmp_path):
     run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}", "overwrite=true")
     no_duplicate_steps(tmp_path)
     assert [s for s, _ in scalars(tmp_path, "eval/return")] == [40, 80]
+
+
+def test_tensorboard_events_after_a_checkpoint_are_purged_on_resume(tmp_path):
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from torchrl.record.loggers import TensorboardLogger
+    from utils import purge_tensorboard_after
+
+    killed = TensorboardLogger("run", log_dir=str(tmp_path))
+    for step in (100, 200, 300, 400):  # checkpoint at 200; 300 and 400 were logged after it
+        killed.log_scalar("eval/return", float(step), step=step)
+    killed.experiment.close()
+    time.sleep(1.1)  # event files are named by the second: the resumed one sorts after
+    resumed = TensorboardLogger("run", log_dir=str(tmp_path))
+    purge_tensorboard_after(resumed, 200)
+    resumed.log_scalar("eval/return", -300.0, step=300)
+    resumed.experiment.close()
+
+    events = EventAccumulator(str(tmp_path / "run"))
+    events.Reload()
+    logged = [(e.step, e.value) for e in events.Scalars("eval/return")]
+    assert logged == [(100, 100.0), (200, 200.0), (300, -300.0)]
