@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import os
 import subprocess
@@ -87,6 +88,18 @@ def test_paired_comparison_keeps_seed_pairs_and_counts_never_as_slowest():
     assert both_never["undefined"] == 1.0
     table = learning.paired_markdown("demorl_vs_mbpo", p)
     assert "| return difference @ 500 | +42 |" in table
+
+
+def test_compare_runs_the_frozen_sweeps(monkeypatch):
+    sweeps = []
+    monkeypatch.setattr(learning, "run", lambda a: sweeps.append(learning.sweep_command(a)))
+    learning.compare(argparse.Namespace(root="runs/x", jobs=2, threads=1))
+    assert len(sweeps) == len(learning.COMPARISON["tasks"])
+    for cmd, (task, spec) in zip(sweeps, learning.COMPARISON["tasks"].items(), strict=True):
+        assert f"task={task}" in cmd and f"scale={spec['scale']}" in cmd
+        assert "preset=demorl,mbpo,sac" in cmd and "seed=0,1,2,3,4" in cmd
+        assert set(spec["overrides"]) <= set(cmd) and "task.eval_episodes=10" in cmd
+        assert learning.THRESHOLDS[task] is not None  # fixed before the runs
 
 
 def test_sweep_through_hydra_multirun_then_report(tmp_path):
