@@ -172,6 +172,34 @@ def read_runs(root: Path) -> list[dict]:
     return rows
 
 
+TRUE_GAIN_LOGS = ("true_gain", "true_data_gain")  # logged each round with true_gain=true
+
+
+def planner_true_gains(root: Path) -> dict[str, dict[str, dict]]:
+    """Per task and variant: each run's mean over rounds of the logged true gains, over seeds.
+
+    ``planner/true_gain`` is the plans' real-simulator gain over the policy's rollouts and
+    ``planner/true_data_gain`` that of the data kept for ``D_MPC`` (the never-worse rule);
+    both from ``true_gain_states`` start states a round (``recipes/demorl.py true_gain=true``).
+    """
+    runs: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for name in TRUE_GAIN_LOGS:
+        for path in sorted(root.glob(f"*/*/seed*/logs/*/scalars/planner/{name}.csv")):
+            task, variant = path.relative_to(root).parts[:2]
+            with path.open() as f:
+                values = [float(row[1]) for row in csv.reader(f) if row]
+            values = [v for v in values if not math.isnan(v)]
+            if values:
+                runs[task][variant][name].append(statistics.mean(values))
+    return {
+        task: {
+            variant: {name: paired_bootstrap(v) for name, v in logs.items()}
+            for variant, logs in variants.items()
+        }
+        for task, variants in runs.items()
+    }
+
+
 def steps_to_reach(curve: list[tuple[int, float]], threshold: float) -> int | None:
     """Env steps of the first eval at or above ``threshold`` (None if never)."""
     return next((step for step, ret in curve if ret >= threshold), None)
@@ -310,7 +338,9 @@ def _fmt(value, digits=0) -> str:
 def table_markdown(summary: dict) -> str:
     lines = []
     for task, ts in summary.items():
-        variants = [v for v in ts if isinstance(ts[v], dict) and not v.startswith("paired_")]
+        variants = [
+            v for v in ts if isinstance(ts[v], dict) and not v.startswith(("paired_", "planner_"))
+        ]
         partial = ts.get("partial_runs")
         budgets = sorted(
             {int(k.split("@")[1]) for v in variants for k in ts[v] if k.startswith("return@")}
@@ -342,6 +372,16 @@ def table_markdown(summary: dict) -> str:
         lines.append("\nRatios of median env steps: " + "; ".join(ratios) + "\n")
         for key in [k for k in ts if k.startswith("paired_")]:
             lines.append(paired_markdown(key.removeprefix("paired_"), ts[key]))
+        for variant, logs in ts.get("planner_true_gains", {}).items():
+            cells = [
+                f"{name} {st['mean']:+.3f} [{st['low']:+.3f}, {st['high']:+.3f}]"
+                for name, st in logs.items()
+            ]
+            seeds = max(st["n"] for st in logs.values())
+            lines.append(
+                f"Planner's true gain per round, {variant} (mean over rounds, then over "
+                f"{seeds} seeds, 95% interval): " + "; ".join(cells) + "\n"
+            )
         if partial:
             lines.append("Stopped before the budget, left out: " + ", ".join(partial) + "\n")
     return "\n".join(lines)
@@ -419,6 +459,9 @@ def report(args: argparse.Namespace) -> None:
     for task, budget in args.budget or []:
         budgets[task].append(int(budget))
     summary = summarise(rows, thresholds, budgets)
+    for task, variants in planner_true_gains(Path(args.root)).items():
+        if task in summary:
+            summary[task]["planner_true_gains"] = variants
     (out / "table.md").write_text(table_markdown(summary))
     pictures = plot(rows, out)
     print(table_markdown(summary))

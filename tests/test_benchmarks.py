@@ -90,6 +90,16 @@ def test_paired_comparison_keeps_seed_pairs_and_counts_never_as_slowest():
     assert "| return difference @ 500 | +42 |" in table
 
 
+def test_planner_true_gains_read_from_the_run_logs(tmp_path):
+    for seed, values in ((0, ["1.0", "3.0", "nan"]), (1, ["0.0", "2.0"])):
+        logs = tmp_path / f"t/demorl/seed{seed}/logs/t-demorl-seed{seed}/scalars/planner"
+        logs.mkdir(parents=True)
+        rows = "".join(f"{250 * (i + 1)},{v}\n" for i, v in enumerate(values))
+        (logs / "true_gain.csv").write_text(rows)
+    gains = learning.planner_true_gains(tmp_path)["t"]["demorl"]["true_gain"]
+    assert gains["n"] == 2 and gains["mean"] == pytest.approx(1.5)  # means 2.0, 1.0; nan dropped
+
+
 def test_compare_runs_the_frozen_sweeps(monkeypatch):
     sweeps = []
     monkeypatch.setattr(learning, "run", lambda a: sweeps.append(learning.sweep_command(a)))
