@@ -7,6 +7,8 @@
         --scale cpu --root runs/ablation \\
         --run-dir 'runs/ablation/${task.name}/p${preset.planner.elite_fraction}/seed${seed}' \\
         -- preset.planner.elite_fraction=0.01,0.05,0.1,0.2,0.5,1.0
+    # the frozen demorl / mbpo / sac comparison (COMPARISON below), both tasks, resumable
+    python benchmarks/learning.py compare --root runs/compare
     # tables, CSV and pictures from whatever runs exist
     python benchmarks/learning.py report --root runs/learning --out benchmarks/results/learning_cpu
 
@@ -33,6 +35,11 @@ recipe's deterministic evaluation, one row per eval point) and writes:
   first eval "reaches" it and the figure says nothing), and the ratio of
   ``demorl``'s steps to those of ``mbpo`` and ``sac``. Runs stopped before
   the task's budget (the longest run) are listed and left out.
+
+Where ``demorl`` and ``mbpo`` (or ``sac``) share seeds, it adds their paired comparison:
+the return difference at each budget and over the curve, and the ratio of median env steps
+to the threshold and to ``mbpo``'s return, each with a paired bootstrap 95% interval over
+seeds (``benchmarks/stats.py``); and the planner's logged true gains per variant.
 
 Prints the table's figures last as one JSON line.
 """
