@@ -188,6 +188,7 @@ def planner_true_gains(root: Path) -> dict[str, dict[str, dict]]:
     ``planner/true_gain`` is the plans' real-simulator gain over the policy's rollouts and
     ``planner/true_data_gain`` that of the data kept for ``D_MPC`` (the never-worse rule);
     both from ``true_gain_states`` start states a round (``recipes/demorl.py true_gain=true``).
+    Every run under ``root`` counts, finished or not (each round's gain stands on its own).
     """
     runs: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for name in TRUE_GAIN_LOGS:
@@ -237,9 +238,10 @@ def paired_comparison(
     """
     seeds = sorted(set(ours) & set(theirs))
     out: dict = {"seeds": seeds}
-    for budget in budgets:
+    for budget in budgets:  # a budget before a seed's first eval leaves that seed out
+        pairs = [(return_at(ours[k], budget), return_at(theirs[k], budget)) for k in seeds]
         out[f"return@{budget}"] = paired_bootstrap(
-            [return_at(ours[k], budget) - return_at(theirs[k], budget) for k in seeds]
+            [a - b for a, b in pairs if a is not None and b is not None]
         )
     out["curve_mean"] = paired_bootstrap(
         [
