@@ -1,31 +1,10 @@
-"""Small shared helpers (errors that name the valid choices)."""
+"""Small shared helpers. Validation lives in :mod:`torchrl_demorl.validation`."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-
 import torch
 
-
-def check_choice(name: str, value, choices: Iterable) -> None:
-    """Raise one clear ``ValueError`` when ``value`` is not among ``choices``.
-
-    Args:
-        name: what the value is (used in the message).
-        value: the value given.
-        choices: the valid values.
-
-    Examples:
-        >>> check_choice("propagation", "ts1", ("ts1", "expectation"))
-        >>> check_choice("propagation", "bad", ("ts1", "expectation"))
-        Traceback (most recent call last):
-        ...
-        ValueError: unknown propagation 'bad'; valid choices: 'expectation', 'ts1'
-    """
-    choices = sorted(choices)
-    if value not in choices:
-        valid = ", ".join(repr(c) for c in choices)
-        raise ValueError(f"unknown {name} {value!r}; valid choices: {valid}")
+from torchrl_demorl.validation import check_choice  # noqa: F401  (re-exported)
 
 
 def valid_until_done(done: torch.Tensor) -> torch.Tensor:

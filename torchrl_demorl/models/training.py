@@ -15,36 +15,7 @@ from torchrl.data import ReplayBuffer
 
 from torchrl_demorl.models.ensemble import gaussian_nll
 from torchrl_demorl.models.world_model import WorldModel
-
-
-class NonFiniteError(ValueError):
-    """NaN or inf where only finite numbers make sense (data, weights, losses, plans)."""
-
-
-def check_finite(what: str, tensors: dict[str, Tensor]) -> None:
-    """Raise :class:`NonFiniteError` naming each tensor of ``tensors`` with NaN/inf and counts.
-
-    Args:
-        what: what the tensors are (for the message).
-        tensors: name -> tensor.
-
-    Examples:
-        >>> check_finite("weights", {"w": torch.ones(3)})
-        >>> check_finite("weights", {"w": torch.tensor([1.0, float("nan"), float("inf")])})
-        Traceback (most recent call last):
-        ...
-        torchrl_demorl.models.training.NonFiniteError: non-finite values in weights: w (1 NaN, 1 inf of 3)
-    """
-    bad = []
-    for name, value in tensors.items():
-        value = value.detach()
-        if not value.is_floating_point() or bool(torch.isfinite(value).all()):
-            continue
-        nan = int(torch.isnan(value).sum())
-        inf = int(torch.isinf(value).sum())
-        bad.append(f"{name} ({nan} NaN, {inf} inf of {value.numel()})")
-    if bad:
-        raise NonFiniteError(f"non-finite values in {what}: " + ", ".join(bad))
+from torchrl_demorl.validation import NonFiniteError, check_finite  # noqa: F401  (re-exported)
 
 
 class WorldModelTrainer:

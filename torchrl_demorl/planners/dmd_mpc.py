@@ -20,10 +20,17 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.planners.common import MPCPlannerBase, _planning_done_keys
 
-from torchrl_demorl._utils import check_choice, valid_until_done
+from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.planners._tensor_policy import tanh_normal_actor_on_tensors
 from torchrl_demorl.planners.shifts import DMDShift, PreviousMeanShift, make_shift
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
+from torchrl_demorl.validation import (
+    NonFiniteError,
+    check_choice,
+    check_finite,
+    check_int,
+    check_range,
+)
 
 __all__ = ["DMDMPCPlanner"]
 
@@ -208,19 +215,19 @@ class DMDMPCPlanner(MPCPlannerBase):
         check_choice("execution", execution, _EXECUTIONS)
         shift_name = repr(shift)
         shift = make_shift(shift, previous_fill=previous_fill)
-        _check_int("horizon", horizon, 1)
-        _check_int("num_candidates", num_candidates, 1)
-        _check_int("optim_steps", optim_steps, 1)
-        _check_int("num_policy_candidates", num_policy_candidates, 0)
+        check_int("horizon", horizon, 1)
+        check_int("num_candidates", num_candidates, 1)
+        check_int("optim_steps", optim_steps, 1)
+        check_int("num_policy_candidates", num_policy_candidates, 0)
         if num_policy_candidates > num_candidates:
             raise ValueError(
                 f"num_policy_candidates must lie in [0, num_candidates={num_candidates}]; "
                 f"got {num_policy_candidates}"
             )
         if max_batch_elements is not None:
-            _check_int("max_batch_elements", max_batch_elements, 1)
-        _check_range("alpha", alpha, 0.0, 1.0)
-        _check_range("covariance_step", covariance_step, 0.0, 1.0)
+            check_int("max_batch_elements", max_batch_elements, 1)
+        check_range("alpha", alpha, 0.0, 1.0)
+        check_range("covariance_step", covariance_step, 0.0, 1.0)
         if not 0.0 < float(gamma) <= 1.0:
             raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
         if policy is None:
@@ -348,7 +355,7 @@ class DMDMPCPlanner(MPCPlannerBase):
 
     @horizon.setter
     def horizon(self, value: int) -> None:
-        _check_int("horizon", value, 1)
+        check_int("horizon", value, 1)
         self._check_std_shape(self.action_std, value)
         if value != self._horizon:
             self.reset()
@@ -568,7 +575,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         mean = prior if skip else self._optimise(start_td, start, prior, std)
         self.shift.observe(mean, batch_size)
         if self.check_finite and not bool(torch.isfinite(mean).all()):
-            raise FloatingPointError(
+            raise NonFiniteError(
                 "DMDMPCPlanner produced a non-finite action sequence (NaN/inf in the model, "
                 "the policy or the value?)"
             )
@@ -957,20 +964,7 @@ class _Trajectory:
 
 
 def _check_finite_inputs(td: TensorDictBase) -> None:
-    bad = [
-        str(key)
-        for key, value in td.items(True, True)
-        if value.is_floating_point() and not bool(torch.isfinite(value).all())
-    ]
-    if bad:
-        raise ValueError(f"DMDMPCPlanner got non-finite start states in {bad}")
-
-
-def _check_int(name: str, value, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}; got {value!r}")
-
-
-def _check_range(name: str, value, lo: float, hi: float) -> None:
-    if not lo <= float(value) <= hi:
-        raise ValueError(f"{name} must lie in [{lo}, {hi}]; got {value!r}")
+    try:
+        check_finite("the start states", dict(td.items(True, True)))
+    except NonFiniteError as err:  # the message names the keys and counts
+        raise NonFiniteError(f"DMDMPCPlanner got non-finite start states: {err}") from None
