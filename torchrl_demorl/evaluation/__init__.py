@@ -1,7 +1,12 @@
-"""Evaluation of planners in the real simulator (true gain of the inner loop)."""
+"""Evaluation in the real simulator: the planner's true gain, imagined labels, the critic."""
 
 from __future__ import annotations
 
+from torchrl_demorl.evaluation.data_quality import (
+    critic_overestimation,
+    label_errors,
+    pool_statistics,
+)
 from torchrl_demorl.evaluation.planner_gain import (
     SIMULATOR_STATE_FROM_OBSERVATION,
     SimulatorReplay,
@@ -13,7 +18,10 @@ from torchrl_demorl.evaluation.planner_gain import (
 __all__ = [
     "SIMULATOR_STATE_FROM_OBSERVATION",
     "SimulatorReplay",
+    "critic_overestimation",
     "gain_summary",
+    "label_errors",
     "measure_planner_gain",
+    "pool_statistics",
     "true_gain_of_round",
 ]

@@ -1,0 +1,93 @@
+"""Diagnostics of what SAC is fed, against the real simulator (issue 18's item 1)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from torchrl_demorl.evaluation import (
+    SimulatorReplay,
+    critic_overestimation,
+    label_errors,
+    pool_statistics,
+)
+from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+
+
+def _true_transitions(replay: SimulatorReplay, obs: torch.Tensor, action: torch.Tensor):
+    true = replay.returns(obs, lambda x, h: action, horizon=1)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": action,
+            "next": {
+                "reward": true.returns.float().unsqueeze(-1),
+                "observation": true.final_observation,
+                "terminated": true.terminated.unsqueeze(-1),
+            },
+        },
+        [obs.shape[0]],
+    )
+
+
+def _inverted_pendulum_states(n: int) -> torch.Tensor:
+    generator = torch.Generator().manual_seed(0)
+    return 0.05 * torch.randn(n, 4, generator=generator)
+
+
+def test_label_errors_find_a_reward_bias_and_a_next_state_error_in_mujoco():
+    replay = SimulatorReplay("InvertedPendulum-v5", gamma=1.0)
+    obs = _inverted_pendulum_states(16)
+    action = torch.linspace(-1.0, 1.0, 16).unsqueeze(-1)
+    exact = _true_transitions(replay, obs, action)
+    clean = label_errors(exact, replay)
+    assert abs(clean["reward_bias"]) < 1e-6 and clean["next_observation_rmse"] < 1e-5
+    assert clean["terminated_mismatch"] == 0.0
+    biased = exact.clone()
+    biased["next", "reward"] += 0.25
+    biased["next", "observation"] += 0.1
+    errors = label_errors(biased, replay)
+    assert errors["reward_bias"] == pytest.approx(0.25, abs=1e-5)
+    assert errors["next_observation_rmse"] == pytest.approx(0.1, abs=1e-4)
+
+
+def test_label_errors_refuse_missing_keys_empty_and_non_finite_input():
+    replay = SimulatorReplay("Pendulum-v1")
+    good = _true_transitions(replay, torch.tensor([[1.0, 0.0, 0.0]]), torch.zeros(1, 1))
+    with pytest.raises(KeyError, match=r"lacks \('next', 'reward'\)"):
+        label_errors(good.exclude(("next", "reward")), replay)
+    with pytest.raises(ValueError, match="no transitions"):
+        label_errors(good[:0], replay)
+    bad = good.clone()
+    bad["action"][0] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        label_errors(bad, replay)
+
+
+def test_critic_overestimation_sees_a_critic_shifted_upwards():
+    torch.manual_seed(0)
+    actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(16,))
+    loss, _ = make_sac_loss(actor, qvalue, gamma=0.9)
+    replay = SimulatorReplay("Pendulum-v1", gamma=0.9)
+    obs = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    torch.manual_seed(1)
+    before = critic_overestimation(loss, obs, replay, horizon=20)
+    with torch.no_grad():
+        loss.qvalue_network_params["module", "2", "bias"] += 50.0  # every critic +50
+    torch.manual_seed(1)
+    after = critic_overestimation(loss, obs, replay, horizon=20)
+    assert after["soft_return"] == pytest.approx(before["soft_return"])  # same real rollouts
+    assert after["overestimation"] - before["overestimation"] == pytest.approx(50.0, abs=1e-3)
+    assert before["soft_return"] < 0  # Pendulum's rewards are <= 0, entropy terms are small
+    with pytest.raises(ValueError, match="gamma"):
+        critic_overestimation(loss, obs, SimulatorReplay("Pendulum-v1", gamma=0.99))
+
+
+def test_pool_statistics_counts_draws_and_terminals():
+    pool = TensorDict({"next": {"terminated": torch.tensor([[True]] + [[False]] * 3)}}, [4])
+    stats = pool_statistics(pool, draws=400)
+    assert stats == {"pool_size": 4, "terminal_share": 0.25, "draws_per_transition": 100.0}
+    with pytest.raises(ValueError, match="draws must be an integer >= 0"):
+        pool_statistics(pool, draws=-1)

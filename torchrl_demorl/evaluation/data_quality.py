@@ -1,0 +1,234 @@
+"""What SAC is fed: imagined transitions and the critic, checked against the real simulator.
+
+Better plans are not enough: SAC's critic fits the *stored labels at the stored
+actions*. These diagnostics measure what the planned-data pool ``D_MPC`` gives
+the learner, each against the real simulator where the state can be set from
+an observation (:class:`~torchrl_demorl.evaluation.SimulatorReplay`):
+
+- :func:`label_errors`: the stored one-step reward and next state of imagined
+  transitions against the simulator stepped from the same ``(s, a)``; a positive
+  reward bias is the optimiser's curse (plans selected on one model sample's
+  errors, then labelled by that sample).
+- :func:`critic_overestimation`: ``Q(s, a)`` of SAC's critics against the soft
+  Monte-Carlo return of the policy from real states: what the critic believes
+  against what the policy earns.
+- :func:`pool_statistics`: the pool's terminal share and how often SAC draws each
+  imagined transition (MBPO: 3-6 times a round; far more means SAC fits a few
+  transitions many times over).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+
+from torchrl_demorl.evaluation.planner_gain import SimulatorReplay
+from torchrl_demorl.validation import check_finite, check_int, check_keys, check_range
+
+__all__ = ["critic_overestimation", "label_errors", "pool_statistics"]
+
+_OBS: NestedKey = "observation"
+_ACTION: NestedKey = "action"
+_REWARD: NestedKey = ("next", "reward")
+_NEXT_OBS: NestedKey = ("next", "observation")
+_TERMINATED: NestedKey = ("next", "terminated")
+
+
+def label_errors(
+    transitions: TensorDictBase, replay: SimulatorReplay, *, max_transitions: int | None = None
+) -> dict[str, float]:
+    """Stored labels of transitions against the simulator stepped from the same ``(s, a)``.
+
+    Args:
+        transitions: ``[N]`` transitions with ``"observation"``, ``"action"``,
+            ``("next", "reward")`` and ``("next", "observation")`` (e.g. a sample of ``D_MPC``).
+        replay: the real simulator of the task.
+        max_transitions: measure only the first this many (the simulator steps one at a time).
+
+    Returns:
+        ``{"transitions", "reward_bias", "reward_bias_stderr", "reward_mae",
+        "next_observation_rmse", "terminated_mismatch"}``: the mean of the stored reward
+        minus the true one (positive: the labels promise more than the simulator gives),
+        its standard error, the mean absolute reward error, the root mean squared
+        next-observation error per dimension, and the share of transitions whose stored
+        ``terminated`` differs from the simulator's (0 if none stored).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> replay = SimulatorReplay("Pendulum-v1", gamma=1.0)
+        >>> obs = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        >>> action = torch.zeros(2, 1)
+        >>> true = replay.returns(obs, lambda x, h: action, horizon=1)
+        >>> exact = TensorDict({"observation": obs, "action": action, "next": {
+        ...     "reward": true.returns.float().unsqueeze(-1) + 0.5,  # labels 0.5 too high
+        ...     "observation": true.final_observation}}, [2])
+        >>> errors = label_errors(exact, replay)
+        >>> round(errors["reward_bias"], 4), round(errors["next_observation_rmse"], 4)
+        (0.5, 0.0)
+    """
+    check_keys("label_errors' transitions", transitions, [_OBS, _ACTION, _REWARD, _NEXT_OBS])
+    if transitions.batch_dims != 1:
+        transitions = transitions.reshape(-1)
+    if max_transitions is not None:
+        transitions = transitions[: check_int("max_transitions", max_transitions, 1)]
+    n = transitions.shape[0]
+    if n == 0:
+        raise ValueError("label_errors got no transitions (an empty tensordict)")
+    check_finite("label_errors' transitions", dict(transitions.items(True, True)))
+    obs, action = transitions[_OBS], transitions[_ACTION]
+    one_step = SimulatorReplay(replay.env_id, gamma=1.0) if replay.gamma != 1.0 else replay
+    true = one_step.returns(obs, lambda x, h: action, horizon=1)
+    reward_error = transitions[_REWARD].reshape(n).double().cpu() - true.returns.double()
+    next_error = transitions[_NEXT_OBS].double().cpu() - true.final_observation.double().cpu()
+    stored_terminal = transitions.get(_TERMINATED, None)
+    mismatch = 0.0
+    if stored_terminal is not None:
+        mismatch = float((stored_terminal.reshape(n).cpu() != true.terminated).double().mean())
+    return {
+        "transitions": n,
+        "reward_bias": float(reward_error.mean()),
+        "reward_bias_stderr": float(reward_error.std() / math.sqrt(n)) if n > 1 else math.nan,
+        "reward_mae": float(reward_error.abs().mean()),
+        "next_observation_rmse": float(next_error.pow(2).mean().sqrt()),
+        "terminated_mismatch": mismatch,
+    }
+
+
+@torch.no_grad()
+def critic_overestimation(
+    loss,
+    observations: torch.Tensor,
+    replay: SimulatorReplay,
+    *,
+    horizon: int | None = None,
+) -> dict[str, float]:
+    """SAC's ``min_i Q_i(s, a)`` against the policy's soft Monte-Carlo return from real states.
+
+    From each real state ``s`` the policy samples ``a_0`` and then acts for ``horizon``
+    steps in the real simulator; the soft return is
+    ``sum_h gamma^h r_h - alpha sum_{h>=1} gamma^h log pi(a_h|s_h)``, SAC's own target
+    (the first action's entropy is not part of ``Q``). The sum is cut at ``horizon``
+    with no bootstrap: by default where ``gamma^H < 0.01``, so the cut changes the
+    return by at most 1 % of a step's scale divided by ``1 - gamma``.
+
+    Args:
+        loss: a TorchRL ``SACLoss`` (or :class:`~torchrl_demorl.objectives.FusedSACLoss`):
+            its actor, critics, ``log_alpha`` and its value estimator's ``gamma``.
+        observations: ``[N, obs_dim]`` real start states.
+        replay: the real simulator (its gamma must be the loss's discount).
+        horizon: steps of the Monte-Carlo return (default: ``log(0.01) / log(gamma)``).
+
+    Returns:
+        ``{"states", "q", "soft_return", "overestimation", "overestimation_stderr",
+        "horizon"}``: means over the states of ``Q``, of the soft return and of their
+        difference (positive: the critic promises more than the policy earns).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <...>
+        >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(16,))
+        >>> loss, _ = make_sac_loss(actor, qvalue, gamma=0.9)
+        >>> obs = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        >>> out = critic_overestimation(loss, obs, SimulatorReplay("Pendulum-v1", gamma=0.9),
+        ...     horizon=5)
+        >>> out["states"], out["horizon"], out["soft_return"] < 0  # Pendulum's rewards are <= 0
+        (2, 5, True)
+    """
+    gamma = float(loss.value_estimator.gamma)
+    check_range("the SAC loss's gamma", gamma, 1e-6, 1.0 - 1e-6)
+    if abs(gamma - replay.gamma) > 1e-6:  # the loss keeps gamma in float32
+        raise ValueError(
+            f"critic_overestimation needs the replay's gamma ({replay.gamma}) to be the "
+            f"loss's ({gamma:.6g}): build SimulatorReplay(..., gamma={gamma:.6g})"
+        )
+    gamma = replay.gamma
+    if horizon is None:
+        horizon = math.ceil(math.log(0.01) / math.log(gamma))
+    horizon = check_int("horizon", horizon, 1)
+    if observations.ndim != 2 or observations.shape[0] == 0:
+        raise ValueError(
+            f"observations must be [N > 0, obs_dim]; got shape {tuple(observations.shape)}"
+        )
+    check_finite("critic_overestimation's observations", {"observation": observations})
+    actor, params = loss.actor_network, loss.actor_network_params
+    device = next(iter(params.values(True, True))).device
+    alpha = float(loss.log_alpha.exp())
+    n = observations.shape[0]
+    log_probs = torch.zeros(horizon, n, dtype=torch.float64)
+
+    def sample(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with params.to_module(actor):
+            dist = actor.get_dist(TensorDict({_OBS: obs.to(device)}, [obs.shape[0]]))
+        action = dist.sample()
+        return action, dist.log_prob(action)
+
+    first_action, _ = sample(observations)
+
+    def policy(obs: torch.Tensor, h: int) -> torch.Tensor:
+        if h == 0:
+            return first_action
+        action, log_prob = sample(obs)
+        log_probs[h] = log_prob.reshape(n).double().cpu()
+        return action
+
+    result = replay.returns(observations, policy, horizon=horizon)
+    # the entropy terms of steps the trajectory took (a terminated one stops adding them)
+    taken = torch.arange(horizon).unsqueeze(-1) < result.steps.unsqueeze(0)
+    discounts = gamma ** torch.arange(horizon, dtype=torch.float64).unsqueeze(-1)
+    entropy = -(alpha * discounts * log_probs * taken).sum(0)
+    soft_return = result.returns.double() + entropy
+
+    qvalue = loss.qvalue_network
+
+    def one_critic(critic_params, data):
+        with critic_params.to_module(qvalue):
+            return qvalue(data).get("state_action_value")
+
+    data = TensorDict({_OBS: observations.to(device), _ACTION: first_action}, [n])
+    q = torch.vmap(one_critic, (0, None), randomness="same")(loss.qvalue_network_params, data)
+    q = q.min(0).values.reshape(n).double().cpu()
+    gap = q - soft_return
+    return {
+        "states": n,
+        "q": float(q.mean()),
+        "soft_return": float(soft_return.mean()),
+        "overestimation": float(gap.mean()),
+        "overestimation_stderr": float(gap.std() / math.sqrt(n)) if n > 1 else math.nan,
+        "horizon": horizon,
+    }
+
+
+def pool_statistics(
+    pool: TensorDictBase, *, draws: int, terminated_key: NestedKey = _TERMINATED
+) -> dict[str, float]:
+    """Terminal share of an imagined pool and the mean draws per transition.
+
+    Args:
+        pool: the imagined transitions (``D_MPC``'s content), ``[N]``.
+        draws: rows SAC drew from the pool since it was filled (updates x batch x
+            imagined share of a batch).
+        terminated_key: where the pool stores predicted terminations.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> pool = TensorDict({"next": {"terminated": torch.tensor([[True], [False]] * 2)}}, [4])
+        >>> pool_statistics(pool, draws=40)
+        {'pool_size': 4, 'terminal_share': 0.5, 'draws_per_transition': 10.0}
+    """
+    draws = check_int("draws", draws, 0)
+    n = pool.numel()
+    terminated = pool.get(terminated_key, None)
+    share = float(terminated.double().mean()) if terminated is not None and n else math.nan
+    return {
+        "pool_size": n,
+        "terminal_share": share,
+        "draws_per_transition": draws / n if n else math.inf,
+    }
