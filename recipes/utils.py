@@ -31,7 +31,7 @@ from torchrl_demorl.model_based import (
     load_filled_buffer_state,
 )
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
-from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
+from torchrl_demorl.objectives import SACUpdate, SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
@@ -96,20 +96,8 @@ def make_sac(cfg: DictConfig, env, device: torch.device):
 
 
 def make_sac_update(loss, target_updater, optimizers, *, compile: bool = False):
-    """One SAC gradient step on a batch; returns detached losses."""
-
-    def update(batch):
-        losses = loss(batch)
-        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
-        for opt in optimizers.values():
-            opt.zero_grad(set_to_none=True)
-        total.backward()
-        for opt in optimizers.values():
-            opt.step()
-        target_updater.step()
-        return losses.select("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy").detach()
-
-    return torch.compile(update) if compile else update
+    """One SAC gradient step on a batch (the library's ``SACUpdate``); returns detached losses."""
+    return SACUpdate(loss, target_updater, optimizers, compile=compile)
 
 
 def planner_kwargs(planner: DictConfig, *, gamma: float) -> dict:
