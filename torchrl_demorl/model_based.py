@@ -153,7 +153,7 @@ class ModelBasedImagination:
             NonFiniteError: ``D_ENV`` holds NaN/inf (refused, with counts per
                 key), or the fitted weights or holdout errors are not finite.
         """
-        self.collector.real_buffer = d_env
+        self.sample_start_states_from(d_env)
         metrics = self.trainer.fit(d_env)
         check_finite(
             "the world model after fitting",
@@ -163,11 +163,22 @@ class ModelBasedImagination:
         self.last_fit = metrics
         return metrics
 
+    def sample_start_states_from(self, d_env: ReplayBuffer) -> None:
+        """Draw :meth:`imagine`'s start states from ``d_env`` without fitting.
+
+        :meth:`fit` does this first; call it alone for a world model fitted elsewhere
+        (a fixed model shared by several runs, as in ``benchmarks/mechanism.py``).
+        """
+        self.collector.real_buffer = d_env
+
     @torch.no_grad()
     def imagine(self, epoch: int) -> ReplayBuffer:
         """One inner-loop round at ``epoch``'s horizon and start states; returns ``D_MPC``."""
         if self.collector.real_buffer is None:
-            raise RuntimeError("call fit(D_ENV) before imagine(): start states come from D_ENV")
+            raise RuntimeError(
+                "call fit(D_ENV) or sample_start_states_from(D_ENV) before imagine(): "
+                "start states come from D_ENV"
+            )
         self.collector.set_epoch(epoch)
         batch = self.collector.next_batch()  # DMD-MPC (or the policy) on f_phi from x_{t,0} ~ D_ENV
         check_finite("the imagined transitions (inner-loop output)", _tensors(batch))
