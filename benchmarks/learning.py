@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import shlex
@@ -56,9 +55,12 @@ import statistics
 import subprocess
 import sys
 from collections import defaultdict
+from functools import partial
 from pathlib import Path
 
-from provenance import provenance
+import report
+from report import fmt_number as _fmt
+from report import interval
 from stats import paired_bootstrap, paired_bootstrap_median_ratio
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -236,19 +238,11 @@ def paired_comparison(
     steps to the threshold and to ``mbpo``'s mean final return (``paired_bootstrap_median_ratio``;
     a seed that never gets there counts as infinitely slow).
     """
-    seeds = sorted(set(ours) & set(theirs))
-    out: dict = {"seeds": seeds}
-    for budget in budgets:  # a budget before a seed's first eval leaves that seed out
-        pairs = [(return_at(ours[k], budget), return_at(theirs[k], budget)) for k in seeds]
-        out[f"return@{budget}"] = paired_bootstrap(
-            [a - b for a, b in pairs if a is not None and b is not None]
-        )
-    out["curve_mean"] = paired_bootstrap(
-        [
-            statistics.mean(r for _, r in ours[k]) - statistics.mean(r for _, r in theirs[k])
-            for k in seeds
-        ]
-    )
+    # a budget before a seed's first eval leaves that seed out (return_at: None)
+    figures = {f"return@{b}": partial(return_at, budget=b) for b in budgets}
+    figures["curve_mean"] = lambda curve: statistics.mean(r for _, r in curve)
+    out = report.paired_differences(ours, theirs, figures)
+    seeds = out["seeds"]
     for name, target in (("threshold", threshold), ("mbpo_final", mbpo_target)):
         if target is not None:
             out[f"steps_to_{name}_ratio"] = paired_bootstrap_median_ratio(
@@ -260,16 +254,8 @@ def paired_comparison(
 
 def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str, list[int]]):
     """Per task and variant: returns at budgets, steps to threshold and to mbpo's return."""
-    curves: dict[str, dict[str, dict[int, list]]] = defaultdict(lambda: defaultdict(dict))
-    for r in rows:
-        curves[r["task"]][r["variant"]].setdefault(r["seed"], []).append(
-            (r["env_steps"], r["return"])
-        )
     summary = {}
-    for task, variants in curves.items():
-        for seeds in variants.values():
-            for curve in seeds.values():
-                curve.sort()
+    for task, variants in task_curves(rows).items():
         # The budget is the longest run's; a run stopped before it is partial and left out.
         full_budget = max(c[-1][0] for seeds in variants.values() for c in seeds.values())
         partial = sorted(
@@ -336,12 +322,11 @@ def summarise(rows: list[dict], thresholds: dict[str, float], budgets: dict[str,
     return summary
 
 
-def _fmt(value, digits=0) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, tuple):
-        return f"{value[0]:.{digits}f} +- {value[1]:.{digits}f}"
-    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+def task_curves(rows: list[dict]) -> dict:
+    """``{task: {variant: {seed: [(env_steps, return), ...]}}}``, sorted by env steps."""
+    return report.curves(
+        (r["task"], r["variant"], r["seed"], r["env_steps"], r["return"]) for r in rows
+    )
 
 
 def table_markdown(summary: dict) -> str:
@@ -350,7 +335,7 @@ def table_markdown(summary: dict) -> str:
         variants = [
             v for v in ts if isinstance(ts[v], dict) and not v.startswith(("paired_", "planner_"))
         ]
-        partial = ts.get("partial_runs")
+        partial_runs = ts.get("partial_runs")
         budgets = sorted(
             {int(k.split("@")[1]) for v in variants for k in ts[v] if k.startswith("return@")}
         )
@@ -361,8 +346,7 @@ def table_markdown(summary: dict) -> str:
         )
         head = ["variant", "seeds", *[f"return @ {b}" for b in budgets], "mean over evals"]
         head += ["steps to threshold (per seed)", "steps to mbpo's return (per seed)"]
-        lines.append("| " + " | ".join(head) + " |")
-        lines.append("|" + "---|" * len(head))
+        rows = []
         for v in variants:
             e = ts[v]
             cells = [v, ",".join(map(str, e["seeds"]))]
@@ -372,7 +356,8 @@ def table_markdown(summary: dict) -> str:
                 per_seed = e.get(f"{metric}_per_seed")
                 detail = "/".join(_fmt(s) for s in per_seed) if per_seed else ""
                 cells.append(f"{_fmt(e.get(metric))} ({detail})" if per_seed else "-")
-            lines.append("| " + " | ".join(cells) + " |")
+            rows.append(cells)
+        lines += report.markdown_table(head, rows)
         ratios = [
             f"{k.removeprefix('ratio_')}: {_fmt(v, 2)}"
             for k, v in ts.items()
@@ -382,87 +367,49 @@ def table_markdown(summary: dict) -> str:
         for key in [k for k in ts if k.startswith("paired_")]:
             lines.append(paired_markdown(key.removeprefix("paired_"), ts[key]))
         for variant, logs in ts.get("planner_true_gains", {}).items():
-            cells = [
-                f"{name} {st['mean']:+.3f} [{st['low']:+.3f}, {st['high']:+.3f}]"
-                for name, st in logs.items()
-            ]
+            cells = [f"{name} {report.fmt_interval(st, 3)}" for name, st in logs.items()]
             seeds = max(st["n"] for st in logs.values())
             lines.append(
                 f"Planner's true gain per round, {variant} (mean over rounds, then over "
                 f"{seeds} seeds, 95% interval): " + "; ".join(cells) + "\n"
             )
-        if partial:
-            lines.append("Stopped before the budget, left out: " + ", ".join(partial) + "\n")
+        if partial_runs:
+            lines.append("Stopped before the budget, left out: " + ", ".join(partial_runs) + "\n")
     return "\n".join(lines)
 
 
 def paired_markdown(name: str, paired: dict) -> str:
     """One table of paired differences and step ratios with their 95% intervals."""
     seeds = ",".join(map(str, paired["seeds"]))
-    lines = [f"Paired over seeds {seeds}, {name.replace('_', ' ')} (bootstrap 95% interval):\n"]
-    lines += ["| figure | estimate | 95% interval |", "|---|---|---|"]
+    rows = []
     for key, stat in paired.items():
         if key.startswith("return@") or key == "curve_mean":
-            label = "return difference " + (
-                f"@ {key.split('@')[1]}" if "@" in key else "(mean over evals)"
-            )
-            lines.append(
-                f"| {label} | {stat['mean']:+.0f} | [{stat['low']:+.0f}, {stat['high']:+.0f}] |"
-            )
+            at = f"@ {key.split('@')[1]}" if "@" in key else "(mean over evals)"
+            rows.append([f"return difference {at}", f"{stat['mean']:+.0f}", interval(stat, 0)])
         elif key.endswith("_ratio"):
             what = key.removeprefix("steps_to_").removesuffix("_ratio").replace("_", " ")
             undefined = (
                 f" ({stat['undefined']:.0%} of resamples undefined)" if stat["undefined"] else ""
             )
-            lines.append(
-                f"| ratio of median env steps to {what} | {stat['ratio']:.2f} | "
-                f"[{stat['low']:.2f}, {stat['high']:.2f}]{undefined} |"
+            rows.append(
+                [
+                    f"ratio of median env steps to {what}",
+                    f"{stat['ratio']:.2f}",
+                    interval(stat, 2, sign=False) + undefined,
+                ]
             )
+    lines = [f"Paired over seeds {seeds}, {name.replace('_', ' ')} (bootstrap 95% interval):\n"]
+    lines += report.markdown_table(["figure", "estimate", "95% interval"], rows)
     return "\n".join(lines) + "\n"
 
 
-def plot(rows: list[dict], out: Path) -> list[Path]:
-    """One picture per task: mean over seeds and the min-max band per variant."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pictures = []
-    by_task = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
-    for r in rows:
-        by_task[r["task"]][r["variant"]][r["env_steps"]].append(r["return"])
-    for task, variants in by_task.items():
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for variant, points in sorted(variants.items()):
-            steps = sorted(points)
-            mean = [statistics.mean(points[s]) for s in steps]
-            seeds = max(len(points[s]) for s in steps)
-            ax.plot(steps, mean, label=f"{variant} ({seeds} seeds)")
-            ax.fill_between(
-                steps, [min(points[s]) for s in steps], [max(points[s]) for s in steps], alpha=0.2
-            )
-        ax.set(xlabel="env steps", ylabel="eval return", title=task)
-        ax.legend()
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        path = out / f"{task}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        pictures.append(path)
-    return pictures
-
-
-def report(args: argparse.Namespace) -> None:
+def make_report(args: argparse.Namespace) -> None:
     rows = read_runs(Path(args.root))
     if not rows:
         raise FileNotFoundError(f"no <task>/<variant>/seed<k>/eval.csv under {args.root}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "evals.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    report.write_csv(out / "evals.csv", rows)
     thresholds = {**THRESHOLDS, **dict(args.threshold or [])}
     budgets = defaultdict(list)
     for task, budget in args.budget or []:
@@ -471,11 +418,10 @@ def report(args: argparse.Namespace) -> None:
     for task, variants in planner_true_gains(Path(args.root)).items():
         if task in summary:
             summary[task]["planner_true_gains"] = variants
-    (out / "table.md").write_text(table_markdown(summary))
-    pictures = plot(rows, out)
-    print(table_markdown(summary))
-    print("pictures:", ", ".join(map(str, pictures)))
-    print(json.dumps({"benchmark": "learning", **provenance(), "summary": summary}))
+    for task, variants in task_curves(rows).items():
+        report.plot_curves(out / f"{task}.png", variants, title=task, xlabel="env steps")
+    figures = [f"{task}.png" for task in task_curves(rows)]
+    report.publish(out, "learning", table_markdown(summary), summary=summary, figures=figures)
 
 
 def main() -> None:
@@ -513,7 +459,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "report" and args.threshold:
         args.threshold = [(t, float(v)) for t, v in args.threshold]
-    {"run": run, "compare": compare, "report": report}[args.command](args)
+    {"run": run, "compare": compare, "report": make_report}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -4,56 +4,46 @@
     python benchmarks/mechanism.py --updates 4000 --workers 2     # the budget, two runs side by side
     python benchmarks/mechanism.py --report-only                  # tables, figures, JSON from the runs
 
-The claim of the paper, isolated from exploration and budgets: the real data
-is the same for every arm (one fixed buffer of 10,000 HalfCheetah-v5 / Hopper-v5
-steps from ONE short SAC recipe run, saved under ``--out``), and so is the
-world model (one ensemble fitted on that buffer for a fixed number of epochs,
-:data:`MODEL_EPOCHS`, termination function of the env id, cached under
-``--out``). From identical initial SAC weights per seed (``torch.manual_seed(seed)``
-before building), SAC (TorchRL's ``SACLoss`` via ``make_sac_loss``, the library's
-``SACUpdate``: ``SoftUpdate`` polyak 0.995, Adam 3e-4 for actor, critics and entropy,
-batch 256, gamma 0.99, MBPO's target entropy) is trained for ``--updates`` gradient
-updates on ``MixedReplayBuffer(D_ENV, D_MPC, real_ratio=0.05)`` (MBPO's ratio), where the
-imagined data ``D_MPC`` (a ``ModelBasedImagination`` on the fixed model) is refreshed
-every ``--refresh-every`` updates (one "model round", with the current actor) by one of
-the arms:
+The claim of the paper, isolated from exploration and budgets (``benchmarks/fixtures.py``):
+the real data is the same for every arm (one fixed buffer of 10,000 HalfCheetah-v5 /
+Hopper-v5 steps from ONE short SAC recipe run, saved under ``--out``), and so is the world
+model (one ensemble fitted on it for :data:`MODEL_EPOCHS` epochs, termination function of
+the env id, cached under ``--out``). From identical initial SAC weights per seed
+(``torch.manual_seed(seed)`` before building), SAC (``make_sac_loss``, the library's
+``SACUpdate``: ``SoftUpdate`` polyak 0.995, Adam 3e-4 for actor, critics and entropy, batch
+256, gamma 0.99, MBPO's target entropy) is trained for ``--updates`` gradient updates on
+``MixedReplayBuffer(D_ENV, D_MPC, real_ratio=0.05)`` (MBPO's ratio), where ``D_MPC`` (a
+``ModelBasedImagination`` on the fixed model, keeping the last :data:`RETAIN_ROUNDS` rounds,
+as MBPO keeps one epoch of 4 model rounds) is refreshed every ``--refresh-every`` updates
+(one "model round", with the current actor) by one of the arms:
 
-- ``mbpo``: MBPO's policy rollouts (actions sampled), MBPO's rollout length for the
-  task at 10k steps: 1 on both (HalfCheetah ``rollout_schedule [20, 150, 1, 1]``;
-  Hopper ``[20, 150, 1, 15]``, still 1 before epoch 20; jannerm/mbpo
-  ``examples/config/*/0.py``);
-- ``demorl``: the DMD-MPC planner with the CEM elite utility (:data:`PLANNERS`),
-  horizon 5 (the paper's schedule starts at 5);
-- ``mopac``: the same planner with the MPPI utility, temperature 1;
+- ``mbpo``: MBPO's policy rollouts (actions sampled) of MBPO's length at 10k steps: 1 on
+  both tasks (``rollout_schedule`` HalfCheetah ``[20, 150, 1, 1]``, Hopper ``[20, 150, 1,
+  15]``, still 1 before epoch 20; jannerm/mbpo ``examples/config/*/0.py``);
+- ``demorl``: the DMD-MPC planner with the CEM elite utility (:data:`PLANNERS`), horizon 5
+  (the paper's schedule starts at 5); ``mopac``: the same with MPPI's, temperature 1;
 - ``none``: no imagined data (``real_ratio`` 1): what the real buffer alone gives.
 
-Every round draws the same number of start states (``--start-states``) from
-``D_ENV`` in every arm, and the *same* states (the round's draw is seeded by
-seed and round, outside SAC's random stream). MBPO makes one transition per
-start state (length 1), the planners up to 5 (``H = 5``, fewer after a predicted
-termination): the planners' ``D_MPC`` holds up to 5x as many transitions, of
-the same start states. ``D_MPC`` keeps the last :data:`RETAIN_ROUNDS` rounds
-(MBPO keeps one epoch, 4 model rounds). MBPO itself makes 100,000 rollouts per
-round for 10,000 (HalfCheetah) / 5,000 (Hopper) updates, 10 / 20 start states
-per update; the budget here is scaled down (:data:`SIZING`, the report states the ratio).
+Every round draws the *same* start states (``--start-states``, seeded by seed and round,
+outside SAC's random stream) from ``D_ENV`` in every arm: MBPO makes one transition per
+start state, the planners up to 5 (fewer after a predicted termination). MBPO itself makes
+100,000 rollouts per round for 10,000 (HalfCheetah) / 5,000 (Hopper) updates; the budget
+here is scaled down (:data:`SIZING`; the report states the ratio).
 
-Each run evaluates the actor (deterministic) in the real env at
-``--eval-points`` evenly spaced update counts (0 to ``--updates``),
-``--eval-episodes`` episodes with fixed seeds (the same in every run), capped
-at ``--max-episode-steps`` steps. The planner arms also log the planner's true
-gain per round (``true_gain=SimulatorReplay(env_id)``, first 32 start states:
-the plan's true 5-step return minus the policy's own, replayed in MuJoCo).
+Each run evaluates the deterministic actor in the real env at ``--eval-points`` evenly
+spaced update counts, ``--eval-episodes`` episodes with fixed seeds (the same in every run)
+of at most ``--max-episode-steps`` steps. The planner arms also log the planner's true gain
+per round (``SimulatorReplay``, first 32 start states: the plan's true 5-step return minus
+the policy's own, replayed in MuJoCo).
 
-The report (``table.md``, one PNG per task, ``README.md``, one JSON line last;
-``benchmarks/report.py``) gives per task the mean eval return per arm at each update
-count; the paired differences demorl - mbpo, mopac - mbpo and demorl - none with a
-bootstrap 95% interval over seeds (``benchmarks/stats.py``), at each update count and
-for the mean over the eval points after 0 (at 0 every arm has the same weights: the
-difference is 0 by construction); and the planners' mean true gain. The target
-(:data:`TARGET`) is fixed here, before the runs.
+The report (``benchmarks/report.py``: ``table.md``, one PNG per task, ``README.md``, one
+JSON line last) gives per task the mean eval return per arm at each update count; the paired
+differences demorl - mbpo, mopac - mbpo and demorl - none with a bootstrap 95% interval over
+seeds, at each update count and for the mean over the eval points after 0 (at 0 every arm
+has the same weights); and the planners' true gains. :data:`TARGET` was fixed before the runs.
 
-Resumable: each run writes ``runs/<task>_<arm>_seed<k>.json`` when it ends; a
-rerun skips the runs whose file exists with the same settings.
+Resumable: each run writes ``runs/<task>_<arm>_seed<k>.json`` when it ends; a rerun skips
+the runs whose file exists with the same settings.
 """
 
 from __future__ import annotations
@@ -197,24 +187,22 @@ def model_path(out: Path, name: str) -> Path:
 def prepare_task(
     name: str, out: str, model_epochs: int = MODEL_EPOCHS, real_steps: int = REAL_STEPS
 ):
-    """Save the task's fixed real buffer and fit its world model on it, once each."""
+    """Save the task's fixed real buffer, then fit its world model on it; each once."""
     quiet()
     task, out = TASKS[name], Path(out)
-    if not buffer_path(out, name).exists():
-        if task.recipe_task is None:  # the tests: random transitions
-            data = random_transitions(task.env_id, real_steps, seed=BUFFER_SEED)
-            source = {
-                "command": f"random_transitions({task.env_id!r}, {real_steps}, seed={BUFFER_SEED})"
-            }
-        else:  # one short SAC recipe run (UTD 1, 1,000 random steps)
-            overrides = (
-                f"task={task.recipe_task} preset=sac scale=cpu task.total_steps={REAL_STEPS} "
-                f"task.utd_ratio=1 task.epoch_steps=1000 seed={BUFFER_SEED} threads=1 "
-                "logger.backend=none"
-            )
-            run_dir = Path("/tmp/mechanism_buffers") / name
-            data, source = fixtures.recipe_buffer(overrides.split(), run_dir)
-        fixtures.save_buffer(buffer_path(out, name), data, source)
+    if not buffer_path(out, name).exists() and task.recipe_task is None:  # the tests
+        data = random_transitions(task.env_id, real_steps, seed=BUFFER_SEED)
+        command = f"random_transitions({task.env_id!r}, {real_steps}, seed={BUFFER_SEED})"
+        fixtures.save_buffer(buffer_path(out, name), data, {"command": command})
+    elif not buffer_path(out, name).exists():  # one short SAC recipe run, UTD 1
+        overrides = (
+            f"task={task.recipe_task} preset=sac scale=cpu task.total_steps={REAL_STEPS} task.utd_ratio=1 "
+            f"task.epoch_steps=1000 seed={BUFFER_SEED} threads=1 logger.backend=none"
+        )
+        run_dir = Path("/tmp/mechanism_buffers") / name
+        fixtures.save_buffer(
+            buffer_path(out, name), *fixtures.recipe_buffer(overrides.split(), run_dir)
+        )
     if not model_path(out, name).exists():
         data = fixtures.load_buffer(buffer_path(out, name))["transitions"]
         fit = fixtures.fit_world_model(
@@ -260,7 +248,7 @@ def make_planner(arm: str, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
 
 
 def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
-    """The arm's ``D_MPC`` on the fixed model (the last :data:`RETAIN_ROUNDS` rounds); ``None``: ``none``."""
+    """The arm's ``D_MPC`` filler on the fixed model (``None`` for ``none``)."""
     if spec.arm not in ARMS:
         raise ValueError(f"unknown arm {spec.arm!r}; expected one of {ARMS}")
     if spec.arm == "none":
@@ -269,7 +257,6 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
     planner = (
         make_planner(spec.arm, model_env, actor, loss, spec.seed) if spec.arm in PLANNERS else None
     )
-    true_gain = SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed) if planner else None
     imagination = ModelBasedImagination(
         WorldModelTrainer(model_env.world_model),  # never fitted here: the model is fixed
         model_env,
@@ -277,8 +264,8 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
         policy=actor,
         horizon=PLANNER_HORIZON if planner else task.mbpo_rollout_length,
         start_states=spec.start_states,
-        rounds_per_epoch=RETAIN_ROUNDS,  # one "epoch" of RETAIN_ROUNDS rounds is kept
-        true_gain=true_gain,
+        rounds_per_epoch=RETAIN_ROUNDS,  # D_MPC keeps one "epoch" of RETAIN_ROUNDS rounds
+        true_gain=SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed) if planner else None,
         true_gain_states=min(TRUE_GAIN_STATES, spec.start_states),
     )
     imagination.sample_start_states_from(real_buffer)
@@ -297,18 +284,24 @@ def eval_schedule(updates: int, points: int) -> list[int]:
     return sorted({round(i * updates / (points - 1)) for i in range(points)})
 
 
-def initial_returns(spec: RunSpec, evaluator, actor) -> list[float]:
-    """Eval returns of the seed's initial actor, cached per (task, seed, eval settings)."""
+def write_json(path: Path, value) -> None:
+    """Atomically: a stopped run leaves no half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{id(value)}.tmp")
+    tmp.write_text(json.dumps(value))
+    tmp.replace(path)
+
+
+def evaluate(spec: RunSpec, evaluator, actor, update: int) -> list[float]:
+    """Eval returns, outside SAC's random stream; the initial actor's cached per seed."""
     name = f"{spec.task}_seed{spec.seed}_{spec.eval_episodes}x{spec.max_episode_steps}.json"
-    path = Path(spec.out) / "runs" / "initial" / name
-    if path.exists():
-        return json.loads(path.read_text())
+    initial = Path(spec.out) / "runs" / "initial" / name
+    if update == 0 and initial.exists():  # the same weights in every arm: scored once
+        return json.loads(initial.read_text())
     with torch.random.fork_rng(devices=[]):
         returns = evaluator(actor)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{id(actor)}.tmp")
-    tmp.write_text(json.dumps(returns))
-    tmp.replace(path)
+    if update == 0:
+        write_json(initial, returns)
     return returns
 
 
@@ -316,12 +309,11 @@ def run_one(spec: RunSpec) -> dict:
     """Train one SAC from the seed's initial weights on one arm's data; write its JSON."""
     quiet()
     t_start = time.perf_counter()
-    task = TASKS[spec.task]
-    data = fixtures.load_buffer(buffer_path(Path(spec.out), spec.task))["transitions"]
+    task, out = TASKS[spec.task], Path(spec.out)
+    data = fixtures.load_buffer(buffer_path(out, spec.task))["transitions"]
     obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
-    path = model_path(Path(spec.out), spec.task)
     world_model, _ = fixtures.load_world_model(
-        path, task.env_id, obs_dim, act_dim, seed=BUFFER_SEED
+        model_path(out, spec.task), task.env_id, obs_dim, act_dim, seed=BUFFER_SEED
     )
     world_model.generator = torch.Generator().manual_seed(spec.seed)
     spec_env = TransformedEnv(GymEnv(task.env_id), DoubleToFloat())
@@ -338,10 +330,11 @@ def run_one(spec: RunSpec) -> dict:
     )
     sac_update = SACUpdate(loss, target_updater, make_sac_optimizers(loss, lr=LR))
     imagination = make_imagination(spec, model_env, real_buffer, actor, loss)
+    d_mpc = imagination.d_mpc if imagination is not None else None
     mixed = MixedReplayBuffer(
         real_buffer,
-        imagination.d_mpc if imagination else None,
-        real_ratio=REAL_RATIO if imagination else 1.0,
+        d_mpc,
+        real_ratio=REAL_RATIO if d_mpc is not None else 1.0,
         batch_size=BATCH_SIZE,
     )
     evaluator = fixtures.SeededEvaluator(
@@ -354,16 +347,12 @@ def run_one(spec: RunSpec) -> dict:
     for update in range(spec.updates + 1):
         if update in eval_at:
             t0 = time.perf_counter()
-            if update == 0:  # the seed's initial weights: the same in every arm, scored once
-                returns = initial_returns(spec, evaluator, actor)
-            else:
-                with torch.random.fork_rng(devices=[]):
-                    returns = evaluator(actor)
+            returns = evaluate(spec, evaluator, actor, update)
             evals.append({"updates": update, "returns": returns, "mean": float(np.mean(returns))})
             timers["eval"] += time.perf_counter() - t0
         if update == spec.updates:
             break
-        if imagination and update % spec.refresh_every == 0:
+        if imagination is not None and update % spec.refresh_every == 0:
             t0 = time.perf_counter()
             round_index = update // spec.refresh_every
             # The round's start states (and MBPO's sampled actions) come from a stream seeded
@@ -381,20 +370,17 @@ def run_one(spec: RunSpec) -> dict:
         sac_update(mixed.sample())
         timers["sac"] += time.perf_counter() - t0
 
+    seconds = {k: round(v, 1) for k, v in timers.items()}
     result = {
         **spec.settings(),
         "env_id": task.env_id,
-        "horizon": imagination.horizon if imagination else 0,
+        "horizon": imagination.horizon if imagination is not None else 0,
         "evals": evals,
         "rounds": rounds,
         "final_alpha": float(loss.log_alpha.detach().exp()),
-        "seconds": {k: round(v, 1) for k, v in timers.items()}
-        | {"total": round(time.perf_counter() - t_start, 1)},
+        "seconds": seconds | {"total": round(time.perf_counter() - t_start, 1)},
     }
-    spec.path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = spec.path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result))
-    tmp.replace(spec.path)  # atomic: a stopped run leaves no half-written file
+    write_json(spec.path, result)
     return result
 
 
@@ -407,110 +393,109 @@ def is_done(spec: RunSpec) -> bool:
 
 
 # ---------------------------------------------------------------- report
-def load_runs(out: Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
-
-
 def summarise(runs: list[dict]) -> dict:
     """Per task: mean return per arm and eval point, paired differences, true gains."""
+    curves = report.curves(
+        (r["task"], r["arm"], r["seed"], e["updates"], e["mean"]) for r in runs for e in r["evals"]
+    )
+    rounds = {(r["task"], r["arm"], r["seed"]): r["rounds"] for r in runs}
+    env_ids = {r["task"]: r["env_id"] for r in runs}
     summary = {}
-    for name in sorted({r["task"] for r in runs}):
-        task_runs = [r for r in runs if r["task"] == name]
+    for name in sorted(curves):
         # Only seeds that every arm of the task has finished: every figure is over the
         # same paired seeds (a stopped sweep leaves its last seed out, listed as partial).
-        arm_names = {r["arm"] for r in task_runs}
-        seed_sets = [{r["seed"] for r in task_runs if r["arm"] == a} for a in arm_names]
+        seed_sets = [set(seeds) for seeds in curves[name].values()]
         complete = set.intersection(*seed_sets)
-        partial = sorted(set.union(*seed_sets) - complete)
-        task_runs = [r for r in task_runs if r["seed"] in complete]
         by_arm = {
-            arm: {r["seed"]: r for r in task_runs if r["arm"] == arm}
+            arm: {s: c for s, c in curves[name][arm].items() if s in complete}
             for arm in ARMS
-            if any(r["arm"] == arm for r in task_runs)
+            if arm in curves[name] and complete
         }
-        points = sorted({e["updates"] for r in task_runs for e in r["evals"]})
-        curve = {
-            arm: {s: {e["updates"]: e["mean"] for e in r["evals"]} for s, r in seeds.items()}
-            for arm, seeds in by_arm.items()
-        }
-
-        def score(arm, seed, point, curve=curve):
-            if point == "mean":  # mean over the eval points after 0
-                values = [v for u, v in curve[arm][seed].items() if u > 0]
-                return float(np.mean(values)) if values else math.nan
-            return curve[arm][seed].get(point, math.nan)
-
+        points = sorted({x for seeds in by_arm.values() for c in seeds.values() for x, _ in c})
+        figures = {str(p): partial(return_at, update=p) for p in points} | {"mean": mean_after_0}
         arms = {}
         for arm, seeds in by_arm.items():
-            scores = {p: [score(arm, s, p) for s in seeds] for p in points}
+            scores = {k: [figure(c) for c in seeds.values()] for k, figure in figures.items()}
+            at_points = {k: v for k, v in scores.items() if k != "mean"}
             arms[arm] = {
                 "seeds": sorted(seeds),
-                "mean_return": {str(p): float(np.nanmean(v)) for p, v in scores.items()},
-                "std_return": {str(p): float(np.nanstd(v)) for p, v in scores.items()},
-                "mean_over_points": float(np.nanmean([score(arm, s, "mean") for s in seeds])),
+                "mean_return": {k: float(np.nanmean(v)) for k, v in at_points.items()},
+                "std_return": {k: float(np.nanstd(v)) for k, v in at_points.items()},
+                "mean_over_points": float(np.nanmean(scores["mean"])),
             }
-            arms[arm].update(round_figures([r["rounds"] for r in seeds.values()]))
-        comparisons = {}
-        for a, b in COMPARISONS:
-            if a in by_arm and b in by_arm:
-                paired = sorted(set(by_arm[a]) & set(by_arm[b]))
-                diffs = {
-                    str(p): paired_bootstrap([score(a, s, p) - score(b, s, p) for s in paired])
-                    for p in [*points, "mean"]
-                }
-                comparisons[f"{a}-{b}"] = {"seeds": paired, **diffs}
+            arms[arm].update(round_figures([rounds[name, arm, s] for s in seeds]))
+        differences = {
+            f"{a}-{b}": report.paired_differences(by_arm[a], by_arm[b], figures)
+            for a, b in COMPARISONS
+            if a in by_arm and b in by_arm
+        }
         summary[name] = {
-            "env_id": task_runs[0]["env_id"],
+            "env_id": env_ids[name],
             "seeds": sorted(complete),
-            "partial_seeds_left_out": partial,
+            "partial_seeds_left_out": sorted(set.union(*seed_sets) - complete),
             "eval_points": points,
             "arms": arms,
-            "differences": comparisons,
+            "differences": differences,
         }
-        if "demorl-mbpo" in comparisons and points:
-            last = comparisons["demorl-mbpo"][str(points[-1])]
+        if "demorl-mbpo" in differences and points:
+            last = differences["demorl-mbpo"][str(points[-1])]
             summary[name]["target_met"] = excludes_zero_above(last)
     return summary
 
 
+def return_at(curve: list[tuple], update: int) -> float:
+    return dict(curve).get(update, math.nan)
+
+
+def mean_after_0(curve: list[tuple]) -> float:
+    """The mean over the eval points after 0 (at 0 every arm has the same weights)."""
+    values = [v for u, v in curve if u > 0]
+    return float(np.mean(values)) if values else math.nan
+
+
 def round_figures(rounds: list[list[dict]]) -> dict:
-    """An arm's model-round figures over its seeds' ``rounds``: true gains, plans kept, sizes."""
+    """An arm's model-round figures over its seeds: true gains, plans kept, D_MPC sizes."""
     out = {}
     gains = [[g["true_gain"] for g in r if "true_gain" in g] for r in rounds]
     if any(gains):
         per_run = lambda key: [float(np.mean([g[key] for g in r])) for r in rounds if r]  # noqa: E731
-        num_rounds = min(len(g) for g in gains if g)
         out["true_gain"] = paired_bootstrap([float(np.mean(g)) for g in gains if g])
         out["true_gain_by_round"] = [
-            float(np.mean([g[i] for g in gains if g])) for i in range(num_rounds)
+            float(np.mean([g[i] for g in gains if g]))
+            for i in range(min(map(len, filter(None, gains))))
         ]
         out["true_data_gain"] = float(np.mean(per_run("true_data_gain")))
         out["plan_used_fraction"] = float(np.mean(per_run("plan_used_fraction")))
         out["predicted_gain"] = float(np.mean([g["predicted_gain"] for r in rounds for g in r]))
-    transitions = [g["transitions"] for r in rounds for g in r]
-    if transitions:
+    if transitions := [g["transitions"] for r in rounds for g in r]:
         out["imagined_per_round"] = float(np.mean(transitions))
     return out
+
+
+GAIN_HEADER = (
+    "arm", "true 5-step gain of the plan over the policy [95%]", "by round",
+    "true gain of the data kept", "predicted gain", "plans kept", "imagined transitions per round",
+)  # fmt: skip
 
 
 def markdown_table(summary: dict) -> str:
     lines = []
     for s in summary.values():
-        arms = list(s["arms"])
-        rows = []
-        for p in [*s["eval_points"], "mean"]:
-            if p == "mean":
-                cells = [
-                    "mean (after 0)",
-                    *(f"{s['arms'][a]['mean_over_points']:.1f}" for a in arms),
-                ]
-            else:
-                returns = [
-                    (s["arms"][a]["mean_return"][str(p)], s["arms"][a]["std_return"][str(p)])
-                    for a in arms
-                ]
-                cells = [str(p), *(f"{m:.1f} ({sd:.1f})" for m, sd in returns)]
-            rows.append(cells + [fmt_interval(d[str(p)]) for d in s["differences"].values()])
+        arms, rows = s["arms"], []
+        for p in map(str, s["eval_points"]):
+            cells = [
+                p,
+                *(f"{a['mean_return'][p]:.1f} ({a['std_return'][p]:.1f})" for a in arms.values()),
+            ]
+            rows.append(cells + [fmt_interval(d[p]) for d in s["differences"].values()])
+        means = [f"{a['mean_over_points']:.1f}" for a in arms.values()]
+        rows.append(
+            [
+                "mean (after 0)",
+                *means,
+                *(fmt_interval(d["mean"]) for d in s["differences"].values()),
+            ]
+        )
         left_out = s["partial_seeds_left_out"]
         lines += [f"### {s['env_id']}", ""]
         lines += report.markdown_table(["updates", *arms, *s["differences"]], rows)
@@ -521,115 +506,79 @@ def markdown_table(summary: dict) -> str:
             + (f" Seeds {left_out} are left out (not finished in every arm)." if left_out else ""),
             "",
         ]
-        gains = [
-            gain_row(arm, a)
-            for arm, a in s["arms"].items()
-            if "imagined_per_round" in a or "true_gain" in a
-        ]
-        if gains:
-            header = [
-                "arm", "true 5-step gain of the plan over the policy [95%]", "by round",
-                "true gain of the data kept", "predicted gain", "plans kept",
-                "imagined transitions per round",
-            ]  # fmt: skip
-            lines += [*report.markdown_table(header, gains), ""]
+        if gains := [gain_row(arm, a) for arm, a in arms.items() if "imagined_per_round" in a]:
+            lines += [*report.markdown_table(GAIN_HEADER, gains), ""]
         if "target_met" in s:
-            target = f"Target (demorl - mbpo > 0 at the last eval point): **{s['target_met']}**"
-            lines += [target, ""]
+            lines += [
+                f"Target (demorl - mbpo > 0 at the last eval point): **{s['target_met']}**",
+                "",
+            ]
     return "\n".join(lines)
 
 
 def gain_row(arm: str, a: dict) -> list[str]:
     if "true_gain" not in a:
         return [arm, "(policy rollouts)", "", "", "", "", f"{a['imagined_per_round']:.0f}"]
+    by_round = ", ".join(f"{g:+.2f}" for g in a["true_gain_by_round"])
     return [
-        arm,
-        fmt_interval(a["true_gain"], 3),
-        ", ".join(f"{g:+.2f}" for g in a["true_gain_by_round"]),
-        f"{a['true_data_gain']:+.3f}",
-        f"{a['predicted_gain']:+.3f}",
-        f"{a['plan_used_fraction']:.0%}",
-        f"{a.get('imagined_per_round', 0):.0f}",
-    ]
+        arm, fmt_interval(a["true_gain"], 3), by_round, f"{a['true_data_gain']:+.3f}",
+        f"{a['predicted_gain']:+.3f}", f"{a['plan_used_fraction']:.0%}", f"{a['imagined_per_round']:.0f}",
+    ]  # fmt: skip
 
 
-def plot(runs: list[dict], summary: dict, out: Path) -> list[str]:
-    """One picture per task: each run's curve, thin, and the mean over seeds per arm."""
-    colours = {"mbpo": "C0", "demorl": "C3", "mopac": "C2", "none": "C7"}
-    for name, s in summary.items():
-        title = f"{s['env_id']}: fixed real buffer, imagined data by arm"
-        labels = dict(xlabel="SAC updates", ylabel="eval return (deterministic actor)")
-        with report.figure(out / f"{name}.png", title=title, dpi=110, **labels) as ax:
-            for arm in s["arms"]:
-                for r in (r for r in runs if r["task"] == name and r["arm"] == arm):
-                    xs, ys = [e["updates"] for e in r["evals"]], [e["mean"] for e in r["evals"]]
-                    ax.plot(xs, ys, color=colours[arm], alpha=0.25, lw=0.8)
-                ys = [s["arms"][arm]["mean_return"][str(p)] for p in s["eval_points"]]
-                ax.plot(s["eval_points"], ys, color=colours[arm], lw=2.2, marker="o", label=arm)
-    return [f"{name}.png" for name in summary]
-
-
-def readme(
-    out: Path, runs: list[dict], summary: dict, table: str, command: str, note: str | None
-) -> str:
-    keys = (
-        "updates",
-        "refresh_every",
-        "start_states",
-        "eval_points",
-        "eval_episodes",
-        "max_episode_steps",
-    )
-    settings = {k: sorted({r[k] for r in runs}) for k in keys}
+def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str, note) -> str:
+    keys = ("updates", "refresh_every", "start_states", "eval_points", "eval_episodes")
+    settings = {k: sorted({r[k] for r in runs}) for k in (*keys, "max_episode_steps")}
     one = {k: v[0] if len(v) == 1 else v for k, v in settings.items()}
     inputs = []
     for name in summary:
         if (path := buffer_path(out, name)).exists():
             saved = fixtures.load_buffer(path)
             recipe = saved.get("recipe_eval_returns")
-            inputs.append(
-                f"- `{path.name}`: `{saved['command']}`"
-                + (f" (recipe eval returns {recipe})" if recipe is not None else "")
-            )
+            recipe = f" (recipe eval returns {recipe})" if recipe is not None else ""
+            inputs.append(f"- `{path.name}`: `{saved['command']}`{recipe}")
         if (path := model_path(out, name)).exists():
             inputs.append(f"- `{path.name}`: {torch.load(path, weights_only=False)['fit']}")
     seconds = [r["seconds"]["total"] for r in runs]
     prov = provenance()
-    return f"""# The mechanism experiment
-
-`benchmarks/mechanism.py` (read its docstring for the design). {TARGET[0].upper() + TARGET[1:]}.
-
-The runs (UTC date, commit, command; from the repository root, with
-`PYTHONPATH=.:benchmarks OMP_NUM_THREADS=1`):
-
-{report.command_history(out)}
-
-This report: `{command}`
-
-Sizing: {note or SIZING}
-
-Settings of the runs: {one}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon
-{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs. MBPO makes
-{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for
-{TASKS["halfcheetah"].mbpo_updates_per_round:,} (HalfCheetah) /
-{TASKS["hopper"].mbpo_updates_per_round:,} (Hopper) updates; here every arm draws
-{one["start_states"]} start states per {one["refresh_every"]} updates.
-
-Data and model:
-{chr(10).join(inputs)}
-
-{len(runs)} runs, {sum(seconds) / 60:.0f} process-minutes ({min(seconds):.0f}-{max(seconds):.0f} s per run).
-Commit {prov["commit"]}, {prov["machine"]}, one thread per run, torch {prov["torch"]}, {prov["date"]}.
-
-{table}
-"""
+    hc, hop = TASKS["halfcheetah"].mbpo_updates_per_round, TASKS["hopper"].mbpo_updates_per_round
+    return report.readme(
+        "The mechanism experiment",
+        "`benchmarks/mechanism.py` (read its docstring for the design). "
+        f"{TARGET[0].upper() + TARGET[1:]}.",
+        report.runs_paragraph(out),
+        f"This report: `{command}`",
+        f"Sizing: {note or SIZING}",
+        f"Settings of the runs: {one}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon\n"
+        f"{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs. MBPO makes\n"
+        f"{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for\n{hc:,} (HalfCheetah) /\n"
+        f"{hop:,} (Hopper) updates; here every arm draws\n"
+        f"{one['start_states']} start states per {one['refresh_every']} updates.",
+        "Data and model:\n" + "\n".join(inputs),
+        f"{len(runs)} runs, {sum(seconds) / 60:.0f} process-minutes ({min(seconds):.0f}-"
+        f"{max(seconds):.0f} s per run).\nCommit {prov['commit']}, {prov['machine']}, one thread "
+        f"per run, torch {prov['torch']}, {prov['date']}.",
+        table,
+    )
 
 
 def make_report(out: Path, command: str, note: str | None = None) -> dict:
-    runs = load_runs(out)
+    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
     if not runs:
         raise SystemExit(f"no runs under {out / 'runs'}")
     summary = summarise(runs)
+    for name, s in summary.items():  # the seeds of the table, every arm
+        seeds = {
+            arm: {
+                k: [(e["updates"], e["mean"]) for e in r["evals"]]
+                for k in a["seeds"]
+                for r in runs
+                if (r["task"], r["arm"], r["seed"]) == (name, arm, k)
+            }
+            for arm, a in s["arms"].items()
+        }
+        title = f"{s['env_id']}: fixed real buffer, imagined data by arm"
+        report.plot_curves(out / f"{name}.png", seeds, title=title, xlabel="SAC updates")
     table = markdown_table(summary)
     return report.publish(
         out,
@@ -639,7 +588,7 @@ def make_report(out: Path, command: str, note: str | None = None) -> dict:
         target=TARGET,
         target_met_on=[n for n, s in summary.items() if s.get("target_met")],
         runs=len(runs),
-        figures=plot(runs, summary, out),
+        figures=[f"{name}.png" for name in summary],
         summary=summary,
     )
 
@@ -682,17 +631,14 @@ def main(argv=None) -> dict | None:
     out = args.out.resolve()
     torch.set_num_threads(1)
     if not args.report_only:
-        settings = {f.name: getattr(args, f.name, None) for f in fields(RunSpec)}
+        common = {f.name: getattr(args, f.name) for f in fields(RunSpec)[3:-2]}
         specs = [
-            RunSpec(
-                **settings
-                | dict(task=name, arm=arm, seed=seed, out=str(out))
-                | {"max_episode_steps": args.max_episode_steps or TASKS[name].max_episode_steps}
-            )
+            RunSpec(name, arm, seed, **common, out=str(out),
+                    max_episode_steps=args.max_episode_steps or TASKS[name].max_episode_steps)
             for seed in args.seeds  # seed-major: a stopped sweep leaves whole seeds
             for name in args.tasks
             for arm in args.arms
-        ]
+        ]  # fmt: skip
         todo = [s for s in specs if not is_done(s)]
         if todo:
             report.record_command(out, command)
@@ -705,10 +651,7 @@ def main(argv=None) -> dict | None:
         list(side_by_side(prepare, args.tasks, args.workers))
         for spec, r in zip(todo, side_by_side(run_one, todo, args.workers), strict=True):
             final = r["evals"][-1]["mean"]
-            print(
-                f"# {spec.task}/{spec.arm}/seed{spec.seed}: final {final:.1f}, {r['seconds']}",
-                flush=True,
-            )
+            print(f"# {spec.task}/{spec.arm}/seed{spec.seed}: final {final:.1f}, {r['seconds']}")
     return None if args.no_report else make_report(out, command, args.note)
 
 

@@ -11,11 +11,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+import statistics
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from provenance import provenance
+from stats import paired_bootstrap
 
 
 def interval(stat: dict, digits: int = 1, *, sign: bool = True) -> str:
@@ -59,6 +61,38 @@ def fmt_number(value, digits: int = 0) -> str:
     return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
 
 
+def curves(points: Iterable[tuple]) -> dict:
+    """``(task, variant, seed, x, y)`` points -> ``{task: {variant: {seed: [(x, y), ...]}}}``, sorted."""
+    out: dict = defaultdict(lambda: defaultdict(dict))
+    for task, variant, seed, x, y in points:
+        out[task][variant].setdefault(seed, []).append((x, y))
+    for variants in out.values():
+        for seeds in variants.values():
+            for curve in seeds.values():
+                curve.sort()
+    return out
+
+
+def paired_differences(ours: dict, theirs: dict, figures: dict[str, Callable]) -> dict:
+    """Paired bootstrap 95% intervals of ``figure(ours[seed]) - figure(theirs[seed])``.
+
+    Over the seeds the two have in common; a seed where either figure is ``None`` is left
+    out of that figure.
+
+    Examples:
+        >>> ours, theirs = {0: [3.0], 1: [5.0], 2: [4.0]}, {0: [1.0], 1: [2.0]}
+        >>> d = paired_differences(ours, theirs, {"last": lambda c: c[-1]})
+        >>> d["seeds"], d["last"]["mean"], d["last"]["n"]
+        ([0, 1], 2.5, 2)
+    """
+    seeds = sorted(set(ours) & set(theirs))
+    out: dict = {"seeds": seeds}
+    for label, figure in figures.items():
+        pairs = [(figure(ours[k]), figure(theirs[k])) for k in seeds]
+        out[label] = paired_bootstrap([a - b for a, b in pairs if a is not None and b is not None])
+    return out
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     """The lines of a markdown table.
 
@@ -72,30 +106,43 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list
 
 
 def _row(cells: Sequence[str]) -> str:
-    return "| " + " | ".join(cells) + " |"
+    return "|" + "|".join(f" {c} " if c else " " for c in cells) + "|"
 
 
-@contextmanager
-def figure(
-    path: Path, *, title: str, xlabel: str, ylabel: str, dpi: int, grid: bool = False
-) -> Iterator:
-    """A 6 x 4 in axes to draw a task's curves on, saved to ``path`` with its legend on exit."""
+def plot_curves(path: Path, curves: dict, *, title: str, xlabel: str) -> None:
+    """One task's eval returns per variant: the mean over seeds and the min-max band.
+
+    Args:
+        path: the PNG to write.
+        curves: ``{variant: {seed: [(x, return), ...]}}``.
+
+    Keyword Args:
+        title: the figure's title.
+        xlabel: what ``x`` counts (env steps, SAC updates).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    try:
-        yield ax
-        ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
-        ax.legend()
-        if grid:
-            ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(path, dpi=dpi)
-    finally:
-        plt.close(fig)
+    for variant, seeds in sorted(curves.items()):
+        points = defaultdict(list)
+        for curve in seeds.values():
+            for x, y in curve:
+                points[x].append(y)
+        xs = sorted(points)
+        ax.plot(
+            xs, [statistics.mean(points[x]) for x in xs], label=f"{variant} ({len(seeds)} seeds)"
+        )
+        low, high = [min(points[x]) for x in xs], [max(points[x]) for x in xs]
+        ax.fill_between(xs, low, high, alpha=0.2)
+    ax.set(xlabel=xlabel, ylabel="eval return", title=title)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def write_csv(path: Path, rows: Sequence[dict]) -> None:
@@ -119,6 +166,19 @@ def command_history(out: Path) -> str:
     history = out / "commands.txt"
     commands = history.read_text().strip().splitlines() if history.exists() else []
     return "\n".join(f"    {c}" for c in commands) or "    (not recorded)"
+
+
+def readme(title: str, *paragraphs: str) -> str:
+    """A README: the title, then the paragraphs separated by blank lines."""
+    return f"# {title}\n\n" + "\n\n".join(paragraphs) + "\n"
+
+
+def runs_paragraph(out: Path) -> str:
+    """How the runs under ``out`` were made: :func:`command_history`, introduced."""
+    return (
+        "The runs (UTC date, commit, command; from the repository root, with\n"
+        "`PYTHONPATH=.:benchmarks OMP_NUM_THREADS=1`):\n\n" + command_history(out)
+    )
 
 
 def publish(
