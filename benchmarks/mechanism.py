@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -64,8 +63,6 @@ import numpy as np
 import report
 import torch
 from provenance import ROOT, provenance
-from report import fmt_interval
-from stats import excludes_zero_above, paired_bootstrap
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
 from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer, random_transitions
@@ -118,6 +115,7 @@ PLANNERS = {
 PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": ("mppi", 1.0)}  # MPPIUtility(temperature=1)
 ARMS = ("mbpo", "demorl", "mopac", "none")
 COMPARISONS = (("demorl", "mbpo"), ("mopac", "mbpo"), ("demorl", "none"))
+PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
     "at equal updates (the full budget, the last eval point), SAC trained on the demorl "
     "planner's data beats SAC trained on MBPO's rollouts: the bootstrap 95% interval of the "
@@ -395,135 +393,11 @@ def is_done(spec: RunSpec) -> bool:
 # ---------------------------------------------------------------- report
 def summarise(runs: list[dict]) -> dict:
     """Per task: mean return per arm and eval point, paired differences, true gains."""
-    curves = report.curves(
-        (r["task"], r["arm"], r["seed"], e["updates"], e["mean"]) for r in runs for e in r["evals"]
-    )
-    rounds = {(r["task"], r["arm"], r["seed"]): r["rounds"] for r in runs}
-    env_ids = {r["task"]: r["env_id"] for r in runs}
-    summary = {}
-    for name in sorted(curves):
-        # Only seeds that every arm of the task has finished: every figure is over the
-        # same paired seeds (a stopped sweep leaves its last seed out, listed as partial).
-        seed_sets = [set(seeds) for seeds in curves[name].values()]
-        complete = set.intersection(*seed_sets)
-        by_arm = {
-            arm: {s: c for s, c in curves[name][arm].items() if s in complete}
-            for arm in ARMS
-            if arm in curves[name] and complete
-        }
-        points = sorted({x for seeds in by_arm.values() for c in seeds.values() for x, _ in c})
-        figures = {str(p): partial(return_at, update=p) for p in points} | {"mean": mean_after_0}
-        arms = {}
-        for arm, seeds in by_arm.items():
-            scores = {k: [figure(c) for c in seeds.values()] for k, figure in figures.items()}
-            at_points = {k: v for k, v in scores.items() if k != "mean"}
-            arms[arm] = {
-                "seeds": sorted(seeds),
-                "mean_return": {k: float(np.nanmean(v)) for k, v in at_points.items()},
-                "std_return": {k: float(np.nanstd(v)) for k, v in at_points.items()},
-                "mean_over_points": float(np.nanmean(scores["mean"])),
-            }
-            arms[arm].update(round_figures([rounds[name, arm, s] for s in seeds]))
-        differences = {
-            f"{a}-{b}": report.paired_differences(by_arm[a], by_arm[b], figures)
-            for a, b in COMPARISONS
-            if a in by_arm and b in by_arm
-        }
-        summary[name] = {
-            "env_id": env_ids[name],
-            "seeds": sorted(complete),
-            "partial_seeds_left_out": sorted(set.union(*seed_sets) - complete),
-            "eval_points": points,
-            "arms": arms,
-            "differences": differences,
-        }
-        if "demorl-mbpo" in differences and points:
-            last = differences["demorl-mbpo"][str(points[-1])]
-            summary[name]["target_met"] = excludes_zero_above(last)
-    return summary
-
-
-def return_at(curve: list[tuple], update: int) -> float:
-    return dict(curve).get(update, math.nan)
-
-
-def mean_after_0(curve: list[tuple]) -> float:
-    """The mean over the eval points after 0 (at 0 every arm has the same weights)."""
-    values = [v for u, v in curve if u > 0]
-    return float(np.mean(values)) if values else math.nan
-
-
-def round_figures(rounds: list[list[dict]]) -> dict:
-    """An arm's model-round figures over its seeds: true gains, plans kept, D_MPC sizes."""
-    out = {}
-    gains = [[g["true_gain"] for g in r if "true_gain" in g] for r in rounds]
-    if any(gains):
-        per_run = lambda key: [float(np.mean([g[key] for g in r])) for r in rounds if r]  # noqa: E731
-        out["true_gain"] = paired_bootstrap([float(np.mean(g)) for g in gains if g])
-        out["true_gain_by_round"] = [
-            float(np.mean([g[i] for g in gains if g]))
-            for i in range(min(map(len, filter(None, gains))))
-        ]
-        out["true_data_gain"] = float(np.mean(per_run("true_data_gain")))
-        out["plan_used_fraction"] = float(np.mean(per_run("plan_used_fraction")))
-        out["predicted_gain"] = float(np.mean([g["predicted_gain"] for r in rounds for g in r]))
-    if transitions := [g["transitions"] for r in rounds for g in r]:
-        out["imagined_per_round"] = float(np.mean(transitions))
-    return out
-
-
-GAIN_HEADER = (
-    "arm", "true 5-step gain of the plan over the policy [95%]", "by round",
-    "true gain of the data kept", "predicted gain", "plans kept", "imagined transitions per round",
-)  # fmt: skip
+    return report.summarise_arms(runs, arms=ARMS, comparisons=COMPARISONS, target=PRIMARY)
 
 
 def markdown_table(summary: dict) -> str:
-    lines = []
-    for s in summary.values():
-        arms, rows = s["arms"], []
-        for p in map(str, s["eval_points"]):
-            cells = [
-                p,
-                *(f"{a['mean_return'][p]:.1f} ({a['std_return'][p]:.1f})" for a in arms.values()),
-            ]
-            rows.append(cells + [fmt_interval(d[p]) for d in s["differences"].values()])
-        means = [f"{a['mean_over_points']:.1f}" for a in arms.values()]
-        rows.append(
-            [
-                "mean (after 0)",
-                *means,
-                *(fmt_interval(d["mean"]) for d in s["differences"].values()),
-            ]
-        )
-        left_out = s["partial_seeds_left_out"]
-        lines += [f"### {s['env_id']}", ""]
-        lines += report.markdown_table(["updates", *arms, *s["differences"]], rows)
-        lines += [
-            "",
-            f"Seeds {s['seeds']}. Return: mean (std) over seeds of the mean over the eval "
-            "episodes. Differences: paired mean [bootstrap 95% interval] over seeds."
-            + (f" Seeds {left_out} are left out (not finished in every arm)." if left_out else ""),
-            "",
-        ]
-        if gains := [gain_row(arm, a) for arm, a in arms.items() if "imagined_per_round" in a]:
-            lines += [*report.markdown_table(GAIN_HEADER, gains), ""]
-        if "target_met" in s:
-            lines += [
-                f"Target (demorl - mbpo > 0 at the last eval point): **{s['target_met']}**",
-                "",
-            ]
-    return "\n".join(lines)
-
-
-def gain_row(arm: str, a: dict) -> list[str]:
-    if "true_gain" not in a:
-        return [arm, "(policy rollouts)", "", "", "", "", f"{a['imagined_per_round']:.0f}"]
-    by_round = ", ".join(f"{g:+.2f}" for g in a["true_gain_by_round"])
-    return [
-        arm, fmt_interval(a["true_gain"], 3), by_round, f"{a['true_data_gain']:+.3f}",
-        f"{a['predicted_gain']:+.3f}", f"{a['plan_used_fraction']:.0%}", f"{a['imagined_per_round']:.0f}",
-    ]  # fmt: skip
+    return report.arms_table(summary, horizon=PLANNER_HORIZON, target=PRIMARY)
 
 
 def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str, note) -> str:
@@ -567,18 +441,11 @@ def make_report(out: Path, command: str, note: str | None = None) -> dict:
     if not runs:
         raise SystemExit(f"no runs under {out / 'runs'}")
     summary = summarise(runs)
-    for name, s in summary.items():  # the seeds of the table, every arm
-        seeds = {
-            arm: {
-                k: [(e["updates"], e["mean"]) for e in r["evals"]]
-                for k in a["seeds"]
-                for r in runs
-                if (r["task"], r["arm"], r["seed"]) == (name, arm, k)
-            }
-            for arm, a in s["arms"].items()
-        }
+    curves = report.run_curves(runs)
+    for name, s in summary.items():  # the table's seeds, every arm
+        kept = {arm: {k: curves[name][arm][k] for k in a["seeds"]} for arm, a in s["arms"].items()}
         title = f"{s['env_id']}: fixed real buffer, imagined data by arm"
-        report.plot_curves(out / f"{name}.png", seeds, title=title, xlabel="SAC updates")
+        report.plot_curves(out / f"{name}.png", kept, title=title, xlabel="SAC updates")
     table = markdown_table(summary)
     return report.publish(
         out,

@@ -14,10 +14,12 @@ import math
 import statistics
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
+from functools import partial
 from pathlib import Path
 
+import numpy as np
 from provenance import provenance
-from stats import paired_bootstrap
+from stats import excludes_zero_above, paired_bootstrap
 
 
 def interval(stat: dict, digits: int = 1, *, sign: bool = True) -> str:
@@ -107,6 +109,167 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list
 
 def _row(cells: Sequence[str]) -> str:
     return "|" + "|".join(f" {c} " if c else " " for c in cells) + "|"
+
+
+# -- arms compared at fixed eval points (mechanism.py) ------------------------------------
+def run_curves(runs: list[dict]) -> dict:
+    """:func:`curves` of runs' ``evals``: ``{task: {arm: {seed: [(updates, mean), ...]}}}``."""
+    return curves(
+        (r["task"], r["arm"], r["seed"], e["updates"], e["mean"]) for r in runs for e in r["evals"]
+    )
+
+
+def summarise_arms(runs: list[dict], *, arms: Sequence[str], comparisons, target: str) -> dict:
+    """Arms compared at fixed eval points over paired seeds (``mechanism.py``'s runs).
+
+    Args:
+        runs: one dict per run: ``task``, ``env_id``, ``arm``, ``seed``, ``evals`` (``updates``,
+            ``mean``) and ``rounds`` (the model rounds' ``last_stats``).
+
+    Keyword Args:
+        arms: the arms, in the tables' order.
+        comparisons: ``(a, b)`` pairs: ``a - b`` per seed, with its bootstrap 95% interval,
+            at each eval point and for the mean over the eval points after 0.
+        target: the comparison ``"a-b"`` whose interval above zero at the last eval point is
+            the target (``target_met``).
+
+    Returns per task the mean (std) return per arm and eval point, the differences, and the
+    model rounds' figures per arm (:func:`round_figures`).
+    """
+    curves_of = run_curves(runs)
+    rounds = {(r["task"], r["arm"], r["seed"]): r["rounds"] for r in runs}
+    env_ids = {r["task"]: r["env_id"] for r in runs}
+    summary = {}
+    for name in sorted(curves_of):
+        # Only seeds that every arm of the task has finished: every figure is over the
+        # same paired seeds (a stopped sweep leaves its last seed out, listed as partial).
+        seed_sets = [set(seeds) for seeds in curves_of[name].values()]
+        complete = set.intersection(*seed_sets)
+        by_arm = {
+            arm: {s: c for s, c in curves_of[name][arm].items() if s in complete}
+            for arm in arms
+            if arm in curves_of[name] and complete
+        }
+        points = sorted({x for seeds in by_arm.values() for c in seeds.values() for x, _ in c})
+        figures = {str(p): partial(_value_at, x=p) for p in points} | {"mean": _mean_after_0}
+        per_arm = {}
+        for arm, seeds in by_arm.items():
+            scores = {k: [figure(c) for c in seeds.values()] for k, figure in figures.items()}
+            at_points = {k: v for k, v in scores.items() if k != "mean"}
+            per_arm[arm] = {
+                "seeds": sorted(seeds),
+                "mean_return": {k: float(np.nanmean(v)) for k, v in at_points.items()},
+                "std_return": {k: float(np.nanstd(v)) for k, v in at_points.items()},
+                "mean_over_points": float(np.nanmean(scores["mean"])),
+            }
+            per_arm[arm].update(round_figures([rounds[name, arm, s] for s in seeds]))
+        differences = {
+            f"{a}-{b}": paired_differences(by_arm[a], by_arm[b], figures)
+            for a, b in comparisons
+            if a in by_arm and b in by_arm
+        }
+        summary[name] = {
+            "env_id": env_ids[name],
+            "seeds": sorted(complete),
+            "partial_seeds_left_out": sorted(set.union(*seed_sets) - complete),
+            "eval_points": points,
+            "arms": per_arm,
+            "differences": differences,
+        }
+        if target in differences and points:
+            last = differences[target][str(points[-1])]
+            summary[name]["target_met"] = excludes_zero_above(last)
+    return summary
+
+
+def _value_at(curve: list[tuple], x: int) -> float:
+    return dict(curve).get(x, math.nan)
+
+
+def _mean_after_0(curve: list[tuple]) -> float:
+    """The mean over the eval points after 0 (at 0 every arm has the same weights)."""
+    values = [v for u, v in curve if u > 0]
+    return float(np.mean(values)) if values else math.nan
+
+
+def round_figures(rounds: list[list[dict]]) -> dict:
+    """An arm's model-round figures over its runs' ``rounds`` (``ModelRolloutCollector`` stats).
+
+    The planner's true gain (each run's mean over rounds, bootstrap 95% interval over runs;
+    and per round), the true gain of the data kept, the predicted gain and the fraction of
+    plans kept; the imagined transitions per round.
+    """
+    out = {}
+    gains = [[g["true_gain"] for g in r if "true_gain" in g] for r in rounds]
+    if any(gains):
+        per_run = lambda key: [float(np.mean([g[key] for g in r])) for r in rounds if r]  # noqa: E731
+        out["true_gain"] = paired_bootstrap([float(np.mean(g)) for g in gains if g])
+        out["true_gain_by_round"] = [
+            float(np.mean([g[i] for g in gains if g]))
+            for i in range(min(map(len, filter(None, gains))))
+        ]
+        out["true_data_gain"] = float(np.mean(per_run("true_data_gain")))
+        out["plan_used_fraction"] = float(np.mean(per_run("plan_used_fraction")))
+        out["predicted_gain"] = float(np.mean([g["predicted_gain"] for r in rounds for g in r]))
+    if transitions := [g["transitions"] for r in rounds for g in r]:
+        out["imagined_per_round"] = float(np.mean(transitions))
+    return out
+
+
+GAIN_HEADER = (
+    "arm", "true {horizon}-step gain of the plan over the policy [95%]", "by round",
+    "true gain of the data kept", "predicted gain", "plans kept", "imagined transitions per round",
+)  # fmt: skip
+
+
+def arms_table(summary: dict, *, horizon: int, target: str) -> str:
+    """:func:`summarise_arms` as markdown: per task the returns and differences per eval point,
+    then the model rounds' figures per arm (true gains over ``horizon`` steps) and whether the
+    ``target`` comparison was met."""
+    lines = []
+    for s in summary.values():
+        arms, rows = s["arms"], []
+        for p in map(str, s["eval_points"]):
+            cells = [
+                p,
+                *(f"{a['mean_return'][p]:.1f} ({a['std_return'][p]:.1f})" for a in arms.values()),
+            ]
+            rows.append(cells + [fmt_interval(d[p]) for d in s["differences"].values()])
+        means = [f"{a['mean_over_points']:.1f}" for a in arms.values()]
+        rows.append(
+            [
+                "mean (after 0)",
+                *means,
+                *(fmt_interval(d["mean"]) for d in s["differences"].values()),
+            ]
+        )
+        left_out = s["partial_seeds_left_out"]
+        lines += [f"### {s['env_id']}", ""]
+        lines += markdown_table(["updates", *arms, *s["differences"]], rows)
+        lines += [
+            "",
+            f"Seeds {s['seeds']}. Return: mean (std) over seeds of the mean over the eval "
+            "episodes. Differences: paired mean [bootstrap 95% interval] over seeds."
+            + (f" Seeds {left_out} are left out (not finished in every arm)." if left_out else ""),
+            "",
+        ]
+        if gains := [_gain_row(arm, a) for arm, a in arms.items() if "imagined_per_round" in a]:
+            header = [h.format(horizon=horizon) for h in GAIN_HEADER]
+            lines += [*markdown_table(header, gains), ""]
+        if "target_met" in s:
+            a, b = target.split("-")
+            lines += [f"Target ({a} - {b} > 0 at the last eval point): **{s['target_met']}**", ""]
+    return "\n".join(lines)
+
+
+def _gain_row(arm: str, a: dict) -> list[str]:
+    if "true_gain" not in a:
+        return [arm, "(policy rollouts)", "", "", "", "", f"{a['imagined_per_round']:.0f}"]
+    by_round = ", ".join(f"{g:+.2f}" for g in a["true_gain_by_round"])
+    return [
+        arm, fmt_interval(a["true_gain"], 3), by_round, f"{a['true_data_gain']:+.3f}",
+        f"{a['predicted_gain']:+.3f}", f"{a['plan_used_fraction']:.0%}", f"{a['imagined_per_round']:.0f}",
+    ]  # fmt: skip
 
 
 def plot_curves(path: Path, curves: dict, *, title: str, xlabel: str) -> None:
