@@ -4,46 +4,34 @@
     python benchmarks/mechanism.py --updates 4000 --workers 2     # the budget, two runs side by side
     python benchmarks/mechanism.py --report-only                  # tables, figures, JSON from the runs
 
-The claim of the paper, isolated from exploration and budgets (``benchmarks/fixtures.py``):
-the real data is the same for every arm (one fixed buffer of 10,000 HalfCheetah-v5 /
-Hopper-v5 steps from ONE short SAC recipe run, saved under ``--out``), and so is the world
-model (one ensemble fitted on it for :data:`MODEL_EPOCHS` epochs, termination function of
-the env id, cached under ``--out``). From identical initial SAC weights per seed
-(``torch.manual_seed(seed)`` before building), SAC (``make_sac_loss``, the library's
-``SACUpdate``: ``SoftUpdate`` polyak 0.995, Adam 3e-4 for actor, critics and entropy, batch
-256, gamma 0.99, MBPO's target entropy) is trained for ``--updates`` gradient updates on
-``MixedReplayBuffer(D_ENV, D_MPC, real_ratio=0.05)`` (MBPO's ratio), where ``D_MPC`` (a
-``ModelBasedImagination`` on the fixed model, keeping the last :data:`RETAIN_ROUNDS` rounds,
-as MBPO keeps one epoch of 4 model rounds) is refreshed every ``--refresh-every`` updates
-(one "model round", with the current actor) by one of the arms:
+The claim of the paper, isolated from exploration and budgets (``benchmarks/experiment.py``):
+every arm has the same real data (one fixed buffer of 10,000 HalfCheetah-v5 / Hopper-v5 steps
+from ONE short SAC recipe run) and the same world model (fitted on it once for
+:data:`MODEL_EPOCHS` epochs), both saved under ``--out``. From identical initial SAC weights
+per seed, SAC (``make_sac_loss`` and the library's ``SACUpdate``: polyak 0.995, Adam 3e-4,
+batch 256, gamma 0.99, MBPO's target entropy) makes ``--updates`` updates on
+``MixedReplayBuffer(D_ENV, D_MPC, real_ratio=0.05)`` (MBPO's ratio). ``D_MPC`` (a
+``ModelBasedImagination`` on the fixed model, keeping the last :data:`RETAIN_ROUNDS` rounds as
+MBPO keeps one epoch of 4) is refilled every ``--refresh-every`` updates with the current actor:
 
-- ``mbpo``: MBPO's policy rollouts (actions sampled) of MBPO's length at 10k steps: 1 on
-  both tasks (``rollout_schedule`` HalfCheetah ``[20, 150, 1, 1]``, Hopper ``[20, 150, 1,
-  15]``, still 1 before epoch 20; jannerm/mbpo ``examples/config/*/0.py``);
+- ``mbpo``: MBPO's policy rollouts (sampled), of its length at 10k steps (1; jannerm/mbpo);
 - ``demorl``: the DMD-MPC planner with the CEM elite utility (:data:`PLANNERS`), horizon 5
   (the paper's schedule starts at 5); ``mopac``: the same with MPPI's, temperature 1;
 - ``none``: no imagined data (``real_ratio`` 1): what the real buffer alone gives.
 
-Every round draws the *same* start states (``--start-states``, seeded by seed and round,
-outside SAC's random stream) from ``D_ENV`` in every arm: MBPO makes one transition per
-start state, the planners up to 5 (fewer after a predicted termination). MBPO itself makes
-100,000 rollouts per round for 10,000 (HalfCheetah) / 5,000 (Hopper) updates; the budget
-here is scaled down (:data:`SIZING`; the report states the ratio).
+The same start states each round in every arm (``--start-states``, seeded by seed and round,
+outside SAC's random stream): one transition each for MBPO, up to 5 for the planners; the
+budget is MBPO's scaled down (:data:`SIZING`). Each run evaluates the deterministic actor at
+``--eval-points`` evenly spaced update counts on ``--eval-episodes`` episodes with fixed
+seeds; the planner arms also log the planner's true gain per round (``SimulatorReplay``,
+first 32 start states, replayed in MuJoCo).
 
-Each run evaluates the deterministic actor in the real env at ``--eval-points`` evenly
-spaced update counts, ``--eval-episodes`` episodes with fixed seeds (the same in every run)
-of at most ``--max-episode-steps`` steps. The planner arms also log the planner's true gain
-per round (``SimulatorReplay``, first 32 start states: the plan's true 5-step return minus
-the policy's own, replayed in MuJoCo).
-
-The report (``benchmarks/report.py``: ``table.md``, one PNG per task, ``README.md``, one
-JSON line last) gives per task the mean eval return per arm at each update count; the paired
-differences demorl - mbpo, mopac - mbpo and demorl - none with a bootstrap 95% interval over
-seeds, at each update count and for the mean over the eval points after 0 (at 0 every arm
-has the same weights); and the planners' true gains. :data:`TARGET` was fixed before the runs.
-
-Resumable: each run writes ``runs/<task>_<arm>_seed<k>.json`` when it ends; a rerun skips
-the runs whose file exists with the same settings.
+The report (``benchmarks/report.py``: ``table.md``, a PNG per task, ``README.md``, a JSON
+line last): per task the mean eval return per arm at each update count; the paired
+differences of :data:`COMPARISONS` with bootstrap 95% intervals over seeds, at each update
+count and for the mean over the eval points after 0 (at 0 every arm has the same weights);
+the planners' true gains. :data:`TARGET` was fixed before the runs. Resumable: each run
+writes ``runs/<task>_<arm>_seed<k>.json``; a rerun skips those with the same settings.
 """
 
 from __future__ import annotations
@@ -52,20 +40,19 @@ import argparse
 import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from functools import partial
-from multiprocessing import get_context
 from pathlib import Path
 
-import fixtures
+import experiment
 import numpy as np
 import report
 import torch
 from provenance import ROOT, provenance
+from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-exported)
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
-from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer, random_transitions
+from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.model_based import ModelBasedImagination
@@ -98,19 +85,11 @@ RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model ro
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
 
-PLANNERS = {
-    "demorl": dict(
-        utility=("cem", 0.1),  # CEMEliteUtility(elite_fraction=0.1)
-        alpha=1.0,
-        optim_steps=5,
-        action_std=0.5,
-        num_candidates=100,
-        sample_shift=False,
-        scoring="mean",
-        execution="open_loop",
-        never_worse=True,
-    ),
-}
+PLANNERS = {  # CEMEliteUtility(elite_fraction=0.1)
+    "demorl": dict(utility=("cem", 0.1), alpha=1.0, optim_steps=5, action_std=0.5,
+                   num_candidates=100, sample_shift=False, scoring="mean",
+                   execution="open_loop", never_worse=True),
+}  # fmt: skip
 # the same planner with MPPI's exponential utility (not the mopac preset's own settings)
 PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": ("mppi", 1.0)}  # MPPIUtility(temperature=1)
 ARMS = ("mbpo", "demorl", "mopac", "none")
@@ -152,6 +131,9 @@ SIZING = (
 )
 
 
+RUN_SETTINGS = ("updates", "refresh_every", "start_states", "eval_points", "eval_episodes")
+
+
 @dataclass(frozen=True)
 class RunSpec:
     task: str
@@ -172,57 +154,32 @@ class RunSpec:
     def settings(self) -> dict:
         return {k: v for k, v in asdict(self).items() if k != "out"}
 
+    def done(self) -> bool:
+        """Its result exists, with these settings."""
+        saved = experiment.read_json(self.path) or {}
+        return bool(saved) and all(saved.get(k) == v for k, v in self.settings().items())
+
 
 # ---------------------------------------------------------------- data and model
-def buffer_path(out: Path, name: str) -> Path:
-    return out / f"{name}_real_buffer.pt"
-
-
-def model_path(out: Path, name: str) -> Path:
-    return out / f"{name}_world_model.pt"
-
-
-def prepare_task(
-    name: str, out: str, model_epochs: int = MODEL_EPOCHS, real_steps: int = REAL_STEPS
-):
-    """Save the task's fixed real buffer, then fit its world model on it; each once."""
-    quiet()
-    task, out = TASKS[name], Path(out)
-    if not buffer_path(out, name).exists() and task.recipe_task is None:  # the tests
-        data = random_transitions(task.env_id, real_steps, seed=BUFFER_SEED)
-        command = f"random_transitions({task.env_id!r}, {real_steps}, seed={BUFFER_SEED})"
-        fixtures.save_buffer(buffer_path(out, name), data, {"command": command})
-    elif not buffer_path(out, name).exists():  # one short SAC recipe run, UTD 1
-        overrides = (
-            f"task={task.recipe_task} preset=sac scale=cpu task.total_steps={REAL_STEPS} task.utd_ratio=1 "
-            f"task.epoch_steps=1000 seed={BUFFER_SEED} threads=1 logger.backend=none"
-        )
-        run_dir = Path("/tmp/mechanism_buffers") / name
-        fixtures.save_buffer(
-            buffer_path(out, name), *fixtures.recipe_buffer(overrides.split(), run_dir)
-        )
-    if not model_path(out, name).exists():
-        data = fixtures.load_buffer(buffer_path(out, name))["transitions"]
-        fit = fixtures.fit_world_model(
-            model_path(out, name),
-            task.env_id,
-            data,
-            epochs=model_epochs,
-            lr=MODEL_LR,
-            seed=BUFFER_SEED,
-        )
-        print(f"# {name}: world model fit {fit}", flush=True)
+def prepare_task(name: str, out: str, model_epochs: int, real_steps: int) -> str:
+    """The task's real buffer (one short SAC recipe run, UTD 1) and the model fitted on it."""
+    experiment.quiet()
+    task = TASKS[name]
+    recipe = (
+        f"task={task.recipe_task} preset=sac scale=cpu task.total_steps={REAL_STEPS} "
+        f"task.utd_ratio=1 task.epoch_steps=1000 seed={BUFFER_SEED} threads=1 logger.backend=none"
+    )
+    experiment.prepare_inputs(
+        *experiment.input_files(Path(out), name),
+        task.env_id,
+        recipe=recipe.split() if task.recipe_task else None,  # None: random transitions (tests)
+        run_dir=Path("/tmp/mechanism_buffers") / name,
+        random_steps=real_steps,
+        epochs=model_epochs,
+        lr=MODEL_LR,
+        seed=BUFFER_SEED,
+    )
     return name
-
-
-def quiet() -> None:
-    """One thread per process; no per-buffer INFO lines from torchrl."""
-    import logging
-    import warnings
-
-    torch.set_num_threads(1)
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
-    warnings.filterwarnings("ignore", message=".*settotalmass.*")
 
 
 # ---------------------------------------------------------------- one run
@@ -282,46 +239,35 @@ def eval_schedule(updates: int, points: int) -> list[int]:
     return sorted({round(i * updates / (points - 1)) for i in range(points)})
 
 
-def write_json(path: Path, value) -> None:
-    """Atomically: a stopped run leaves no half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{id(value)}.tmp")
-    tmp.write_text(json.dumps(value))
-    tmp.replace(path)
-
-
 def evaluate(spec: RunSpec, evaluator, actor, update: int) -> list[float]:
     """Eval returns, outside SAC's random stream; the initial actor's cached per seed."""
     name = f"{spec.task}_seed{spec.seed}_{spec.eval_episodes}x{spec.max_episode_steps}.json"
     initial = Path(spec.out) / "runs" / "initial" / name
-    if update == 0 and initial.exists():  # the same weights in every arm: scored once
-        return json.loads(initial.read_text())
+    if update == 0 and (cached := experiment.read_json(initial)) is not None:
+        return cached  # the same weights in every arm: scored once
     with torch.random.fork_rng(devices=[]):
         returns = evaluator(actor)
     if update == 0:
-        write_json(initial, returns)
+        experiment.write_json(initial, returns)
     return returns
 
 
 def run_one(spec: RunSpec) -> dict:
     """Train one SAC from the seed's initial weights on one arm's data; write its JSON."""
-    quiet()
+    experiment.quiet()
     t_start = time.perf_counter()
     task, out = TASKS[spec.task], Path(spec.out)
-    data = fixtures.load_buffer(buffer_path(out, spec.task))["transitions"]
-    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
-    world_model, _ = fixtures.load_world_model(
-        model_path(out, spec.task), task.env_id, obs_dim, act_dim, seed=BUFFER_SEED
+    real_buffer, world_model = experiment.load_inputs(
+        *experiment.input_files(out, spec.task), task.env_id, seed=BUFFER_SEED
     )
     world_model.generator = torch.Generator().manual_seed(spec.seed)
     spec_env = TransformedEnv(GymEnv(task.env_id), DoubleToFloat())
     model_env = EnsembleModelEnv.from_env(
         spec_env, world_model, generator=torch.Generator().manual_seed(spec.seed)
     )
-    real_buffer = make_transition_buffer(len(data))
-    real_buffer.extend(data)
 
     torch.manual_seed(spec.seed)  # identical initial weights in every arm of a seed
+    obs_dim = spec_env.observation_spec["observation"].shape[-1]
     actor, qvalue = make_sac_modules(obs_dim, spec_env.action_spec)
     loss, target_updater = make_sac_loss(
         actor, qvalue, gamma=GAMMA, polyak=POLYAK, target_entropy=task.target_entropy
@@ -335,7 +281,7 @@ def run_one(spec: RunSpec) -> dict:
         real_ratio=REAL_RATIO if d_mpc is not None else 1.0,
         batch_size=BATCH_SIZE,
     )
-    evaluator = fixtures.SeededEvaluator(
+    evaluator = experiment.SeededEvaluator(
         task.env_id, episodes=spec.eval_episodes, max_steps=spec.max_episode_steps, seed=EVAL_SEED
     )
 
@@ -378,16 +324,8 @@ def run_one(spec: RunSpec) -> dict:
         "final_alpha": float(loss.log_alpha.detach().exp()),
         "seconds": seconds | {"total": round(time.perf_counter() - t_start, 1)},
     }
-    write_json(spec.path, result)
+    experiment.write_json(spec.path, result)
     return result
-
-
-def is_done(spec: RunSpec) -> bool:
-    try:
-        saved = json.loads(spec.path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return False
-    return all(saved.get(k) == v for k, v in spec.settings().items())
 
 
 # ---------------------------------------------------------------- report
@@ -401,21 +339,15 @@ def markdown_table(summary: dict) -> str:
 
 
 def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str, note) -> str:
-    keys = ("updates", "refresh_every", "start_states", "eval_points", "eval_episodes")
-    settings = {k: sorted({r[k] for r in runs}) for k in (*keys, "max_episode_steps")}
+    settings = {k: sorted({r[k] for r in runs}) for k in (*RUN_SETTINGS, "max_episode_steps")}
     one = {k: v[0] if len(v) == 1 else v for k, v in settings.items()}
-    inputs = []
-    for name in summary:
-        if (path := buffer_path(out, name)).exists():
-            saved = fixtures.load_buffer(path)
-            recipe = saved.get("recipe_eval_returns")
-            recipe = f" (recipe eval returns {recipe})" if recipe is not None else ""
-            inputs.append(f"- `{path.name}`: `{saved['command']}`{recipe}")
-        if (path := model_path(out, name)).exists():
-            inputs.append(f"- `{path.name}`: {torch.load(path, weights_only=False)['fit']}")
+    files = [
+        line
+        for name in summary
+        for line in experiment.describe_inputs(*experiment.input_files(out, name))
+    ]
     seconds = [r["seconds"]["total"] for r in runs]
     prov = provenance()
-    hc, hop = TASKS["halfcheetah"].mbpo_updates_per_round, TASKS["hopper"].mbpo_updates_per_round
     return report.readme(
         "The mechanism experiment",
         "`benchmarks/mechanism.py` (read its docstring for the design). "
@@ -425,10 +357,11 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
         f"Sizing: {note or SIZING}",
         f"Settings of the runs: {one}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon\n"
         f"{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs. MBPO makes\n"
-        f"{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for\n{hc:,} (HalfCheetah) /\n"
-        f"{hop:,} (Hopper) updates; here every arm draws\n"
+        f"{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for\n"
+        f"{TASKS['halfcheetah'].mbpo_updates_per_round:,} (HalfCheetah) /\n"
+        f"{TASKS['hopper'].mbpo_updates_per_round:,} (Hopper) updates; here every arm draws\n"
         f"{one['start_states']} start states per {one['refresh_every']} updates.",
-        "Data and model:\n" + "\n".join(inputs),
+        "Data and model:\n" + "\n".join(files),
         f"{len(runs)} runs, {sum(seconds) / 60:.0f} process-minutes ({min(seconds):.0f}-"
         f"{max(seconds):.0f} s per run).\nCommit {prov['commit']}, {prov['machine']}, one thread "
         f"per run, torch {prov['torch']}, {prov['date']}.",
@@ -483,22 +416,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def side_by_side(fn, items: list, workers: int):
-    """``map(fn, items)``, in ``workers`` spawned processes when more than one."""
-    if workers <= 1:
-        yield from map(fn, items)
-        return
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        yield from pool.map(fn, items)
-
-
 def main(argv=None) -> dict | None:
     args = parse_args(argv)
     command = "python benchmarks/mechanism.py " + " ".join(sys.argv[1:] if argv is None else argv)
     out = args.out.resolve()
     torch.set_num_threads(1)
     if not args.report_only:
-        common = {f.name: getattr(args, f.name) for f in fields(RunSpec)[3:-2]}
+        common = {k: getattr(args, k) for k in RUN_SETTINGS}
         specs = [
             RunSpec(name, arm, seed, **common, out=str(out),
                     max_episode_steps=args.max_episode_steps or TASKS[name].max_episode_steps)
@@ -506,7 +430,7 @@ def main(argv=None) -> dict | None:
             for name in args.tasks
             for arm in args.arms
         ]  # fmt: skip
-        todo = [s for s in specs if not is_done(s)]
+        todo = [s for s in specs if not s.done()]
         if todo:
             report.record_command(out, command)
         print(
@@ -515,8 +439,8 @@ def main(argv=None) -> dict | None:
         prepare = partial(
             prepare_task, out=str(out), model_epochs=args.model_epochs, real_steps=args.real_steps
         )
-        list(side_by_side(prepare, args.tasks, args.workers))
-        for spec, r in zip(todo, side_by_side(run_one, todo, args.workers), strict=True):
+        list(experiment.side_by_side(prepare, args.tasks, args.workers))
+        for spec, r in zip(todo, experiment.side_by_side(run_one, todo, args.workers), strict=True):
             final = r["evals"][-1]["mean"]
             print(f"# {spec.task}/{spec.arm}/seed{spec.seed}: final {final:.1f}, {r['seconds']}")
     return None if args.no_report else make_report(out, command, args.note)
