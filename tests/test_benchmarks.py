@@ -175,3 +175,16 @@ def test_sweep_through_submitit_launcher(tmp_path):
     )
     for seed in (0, 1):
         assert (root / "pendulum" / "sac" / f"seed{seed}" / "eval.csv").exists()
+
+
+def test_report_parts_shared_by_the_benchmarks():
+    import doctest
+
+    import report
+
+    result = doctest.testmod(report)
+    assert result.attempted > 0 and result.failed == 0
+    # an empty cell stays a single space; an empty interval reads n/a
+    assert report.markdown_table(["a", "b"], [["x", ""]])[-1] == "| x | |"
+    nan = float("nan")
+    assert report.fmt_interval({"mean": nan, "low": nan, "high": nan, "n": 0}) == "n/a"

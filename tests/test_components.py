@@ -194,3 +194,32 @@ def test_fused_sac_loss_rejects_what_it_does_not_implement():
     actor, qvalue = make_sac_modules(3, Bounded(-1.0, 1.0, shape=(1,)), hidden_sizes=(8,))
     with pytest.raises(ValueError, match="loss_function='smooth_l1'.*Use torchrl's SACLoss"):
         FusedSACLoss(actor_network=actor, qvalue_network=qvalue, loss_function="smooth_l1")
+
+
+def test_sac_update_is_one_step_of_every_optimiser_then_the_target_update():
+    from torchrl_demorl.objectives import SACUpdate, make_sac_optimizers
+
+    def trained(as_list: bool):
+        torch.manual_seed(0)
+        actor, qvalue = make_sac_modules(5, Bounded(-1.0, 1.0, shape=(3,)), hidden_sizes=(16,))
+        loss, target_updater = make_sac_loss(actor, qvalue, target_entropy=-2.0)
+        optimizers = make_sac_optimizers(loss, lr=1e-3, alpha_lr=1e-2)
+        update = SACUpdate(
+            loss, target_updater, list(optimizers.values()) if as_list else optimizers
+        )
+        targets = [p.clone() for p in loss.target_qvalue_network_params.values(True, True)]
+        logs = [update(_sac_batch(32, 5, 3, 1.0)) for _ in range(3)]
+        return loss, targets, logs
+
+    loss, targets, logs = trained(as_list=False)
+    assert set(logs[0].keys()) == {"loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"}
+    assert not logs[0]["loss_qvalue"].requires_grad
+    assert float(loss.log_alpha) != 0.0  # the entropy coefficient's optimiser stepped
+    moved = loss.target_qvalue_network_params.values(True, True)
+    assert any(not torch.equal(a, b) for a, b in zip(targets, moved, strict=True))  # SoftUpdate
+    # the optimisers as a list: the same step
+    same_loss, _, same_logs = trained(as_list=True)
+    assert torch.equal(same_logs[-1]["loss_qvalue"], logs[-1]["loss_qvalue"])
+    assert torch.equal(same_loss.log_alpha, loss.log_alpha)
+    with pytest.raises(ValueError, match="at least one optimiser"):
+        SACUpdate(loss, None, [])

@@ -143,3 +143,14 @@ def test_filled_buffer_state_is_only_the_filled_part():
     rb2 = make_transition_buffer(1_000_000)
     load_filled_buffer_state(rb2, state)
     assert len(rb2) == 10 and torch.equal(rb2[:10]["observation"], rb[:10]["observation"])
+
+
+def test_start_states_from_d_env_without_fitting_a_fixed_model():
+    """A model fitted elsewhere: imagine() from D_ENV's states with the weights untouched."""
+    mb = component()
+    weights = {k: v.clone() for k, v in mb.world_model.state_dict().items()}
+    mb.sample_start_states_from(d_env(transitions(64)))
+    assert len(mb.imagine(0)) == 8 * 2 and mb.last_stats["start_states"] == 8
+    assert all(torch.equal(v, mb.world_model.state_dict()[k]) for k, v in weights.items())
+    with pytest.raises(RuntimeError, match="sample_start_states_from"):
+        component().imagine(0)
