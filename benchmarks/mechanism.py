@@ -384,7 +384,7 @@ def make_report(out: Path, command: str, note: str | None = None) -> dict:
         out,
         "mechanism",
         table + "\n",
-        readme=readme(out, runs, summary, table, command, note),
+        readme_text=readme(out, runs, summary, table, command, note),
         target=TARGET,
         target_met_on=[n for n, s in summary.items() if s.get("target_met")],
         runs=len(runs),

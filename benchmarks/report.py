@@ -1,9 +1,18 @@
-"""The report parts shared by the benchmarks' experiments (``mechanism.py``, ``learning.py``).
+"""The report parts shared by the benchmarks (``mechanism.py``, ``learning.py``).
 
-Each experiment keeps only what it measures (its summary of the runs); how a figure is
-written is here: intervals and numbers, markdown tables, one picture per task, the runs'
-command history, and :func:`publish`, which writes ``table.md`` (and ``README.md``), prints
-the table and ends with the report as one JSON line.
+An experiment runs; how its runs become a report is here, so that two reports differ only
+in what their experiments measure:
+
+- numbers and intervals (:func:`fmt_number`, :func:`interval`, :func:`fmt_interval`) and
+  markdown tables (:func:`markdown_table`);
+- learning curves per task, variant and seed (:func:`curves`) and paired-seed differences
+  with bootstrap 95% intervals (:func:`paired_differences`, over ``stats.py``);
+- arms compared at fixed eval points (:func:`summarise_arms`, :func:`arms_table`), with the
+  model rounds' planner gains (:func:`round_figures`);
+- one picture per task (:func:`plot_curves`), the runs' command history and a README
+  (:func:`record_command`, :func:`readme`);
+- :func:`publish`: ``table.md`` (and ``README.md``), the table printed, and the report as
+  one JSON line, last.
 """
 
 from __future__ import annotations
@@ -351,7 +360,7 @@ def publish(
     *,
     summary: dict,
     figures: Sequence[str],
-    readme: str | None = None,
+    readme_text: str | None = None,
     **fields,
 ) -> dict:
     """Write ``table.md`` (and ``README.md``), print the table, then the report as JSON, last.
@@ -360,8 +369,8 @@ def publish(
     :func:`~provenance.provenance` of this report.
     """
     (out / "table.md").write_text(table)
-    if readme is not None:
-        (out / "README.md").write_text(readme)
+    if readme_text is not None:
+        (out / "README.md").write_text(readme_text)
     print(table, flush=True)
     print("figures:", ", ".join(figures), flush=True)
     result = {"benchmark": benchmark, **fields, "figures": list(figures), "summary": summary}
