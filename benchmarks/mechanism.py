@@ -209,18 +209,17 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
     if spec.arm == "none":
         return None
     task = TASKS[spec.task]
-    planner = (
-        make_planner(spec.arm, model_env, actor, loss, spec.seed) if spec.arm in PLANNERS else None
-    )
+    planned = spec.arm in PLANNERS
+    planner = make_planner(spec.arm, model_env, actor, loss, spec.seed) if planned else None
     imagination = ModelBasedImagination(
         WorldModelTrainer(model_env.world_model),  # never fitted here: the model is fixed
         model_env,
         planner=planner,
         policy=actor,
-        horizon=PLANNER_HORIZON if planner else task.mbpo_rollout_length,
+        horizon=PLANNER_HORIZON if planned else task.mbpo_rollout_length,
         start_states=spec.start_states,
         rounds_per_epoch=RETAIN_ROUNDS,  # D_MPC keeps one "epoch" of RETAIN_ROUNDS rounds
-        true_gain=SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed) if planner else None,
+        true_gain=SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed) if planned else None,
         true_gain_states=min(TRUE_GAIN_STATES, spec.start_states),
     )
     imagination.sample_start_states_from(real_buffer)
