@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
-from torch.distributions.utils import _standard_normal
+from torchrl_demorl._torchrl_private import standard_normal
 from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss
@@ -109,7 +109,7 @@ class FusedSACLoss(SACLoss):
     def _sample(self, observation: Tensor) -> tuple[Tensor, Tensor]:
         """Reparameterised tanh-Gaussian action and its log-probability (TanhNormal's)."""
         loc, scale = self._actor_net(observation)
-        pre = loc + _standard_normal(loc.shape, dtype=loc.dtype, device=loc.device) * scale
+        pre = loc + standard_normal(loc.shape, dtype=loc.dtype, device=loc.device) * scale
         action = safetanh_noeps(pre)  # TanhNormal's clamped tanh, same gradient
         log_prob = (
             -((pre - loc) ** 2) / (2 * scale**2) - scale.log() - 0.5 * math.log(2 * math.pi)

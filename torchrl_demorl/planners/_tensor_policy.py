@@ -20,7 +20,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor, TanhNormal
-from torchrl.modules.distributions.utils import safetanh_noeps
+from torchrl_demorl._torchrl_private import safetanh_noeps
 
 PolicyOnTensors = Callable[[torch.Tensor, ExplorationType], tuple[torch.Tensor, torch.Tensor]]
 
