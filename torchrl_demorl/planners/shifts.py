@@ -8,34 +8,61 @@ from the outer-loop policy, ``mu~_{t,h} = pi_theta(x_{t,h})`` along the
 model rollout of the policy itself (:class:`PolicyShift`), instead of the
 previous round's solution moved one step forward (:class:`PreviousMeanShift`).
 
-A shift is a small object the planner takes (``DMDMPCPlanner(shift=...)``);
-the strings ``"policy"``, ``"previous"`` and ``"zero"`` name the three below.
+A shift is a small object the planner takes (``DMDMPCPlanner(shift=...)``) and
+owns its knobs; the strings ``"policy"``, ``"previous"`` and ``"zero"`` name
+three of the four below with their defaults. Besides the prior, a
+shift says how a sequence is *executed* on the model: open loop (the default),
+or, for :class:`FeedbackShift`, as offsets around the policy at the state
+reached. A stateful shift (:class:`PreviousMeanShift`) keeps its state in the
+tensordict, not on the module, so one planner serves parallel envs.
 """
 
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+from torchrl.envs.utils import ExplorationType
 
-from torchrl_demorl._utils import check_choice
+from torchrl_demorl.validation import check_choice, check_int
 
-__all__ = ["DMDShift", "PolicyShift", "PreviousMeanShift", "ZeroShift", "make_shift"]
+__all__ = [
+    "DMDShift",
+    "FeedbackShift",
+    "PolicyShift",
+    "PreviousMeanShift",
+    "ZeroShift",
+    "make_shift",
+]
 
 _PREVIOUS_FILLS = ("repeat", "zero")
 
+#: ``policy(state, exploration) -> action`` (projected on the action bounds)
+PolicyFn = Callable[[object, ExplorationType], torch.Tensor]
+#: ``project(action) -> action`` on the action bounds
+ProjectFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+def _at_step(actions: torch.Tensor, h: int, action_ndim: int) -> torch.Tensor:
+    return actions.select(-1 - action_ndim, h)
+
 
 class DMDShift(abc.ABC):
-    """Base class of the shift ``Phi_t``: gives the prior mean ``mu~_t`` of a round.
+    """Base class of the shift ``Phi_t``: the prior mean ``mu~_t`` of a round, and its execution.
 
     The planner calls :meth:`prior` once per round with the start states, the
     actions of the policy's own closed-loop model rollout (``None`` when the
     planner has no policy or did not roll it out) and a zero sequence already
-    projected on the action bounds; after optimising it calls :meth:`observe`
+    projected on the action bounds; after optimising it calls :meth:`write`
     with the new mean. :attr:`uses_policy` says whether the shift needs the
-    policy's rollout.
+    policy's rollout, :attr:`exploration` how that rollout acts.
+
+    Candidates are executed open loop (:meth:`candidate_actions`: the sampled
+    sequences projected on the bounds, the mean averaging the executed actions);
+    :class:`FeedbackShift` overrides the three execution hooks.
 
     Examples:
         >>> class HalfPolicy(DMDShift):
@@ -47,6 +74,9 @@ class DMDShift(abc.ABC):
     """
 
     uses_policy: bool = False
+    exploration: ExplorationType = ExplorationType.DETERMINISTIC
+    #: extra candidates that follow the policy closed loop (see :class:`PolicyShift`)
+    policy_candidates: int = 0
 
     @abc.abstractmethod
     def prior(
@@ -58,11 +88,31 @@ class DMDShift(abc.ABC):
     ) -> torch.Tensor:
         """The prior mean ``mu~_t``, ``[N, H, *action_shape]`` (``N`` flattened start states)."""
 
-    def observe(self, mean: torch.Tensor, batch_size: torch.Size) -> None:  # noqa: B027
-        """Called with the round's optimised mean (stateful shifts keep it)."""
+    def write(self, td: TensorDictBase, mean: torch.Tensor) -> None:  # noqa: B027
+        """Write the round's mean ``[*B, H, *A]`` into ``td`` for the next round (stateful shifts)."""
 
-    def reset(self) -> None:  # noqa: B027
-        """Forget any state (e.g. at an episode start)."""
+    def state_spec(self, horizon: int, action_shape: torch.Size) -> dict:
+        """Key -> spec of the state the shift carries in the tensordict (for a primer)."""
+        return {}
+
+    def candidate_actions(
+        self, samples: torch.Tensor, prior: torch.Tensor, *, project: ProjectFn, policy: PolicyFn
+    ):
+        """The per-step action rule ``(state, h) -> action`` of the candidates ``[n, M, H, *A]``."""
+        executed = project(samples)
+        ndim = samples.ndim - 3
+        return lambda state, h: _at_step(executed, h, ndim)
+
+    def parameters(self, samples: torch.Tensor, executed: torch.Tensor) -> torch.Tensor:
+        """What the mean averages: the executed actions (open loop)."""
+        return executed
+
+    def controller(
+        self, mean: torch.Tensor, prior: torch.Tensor, *, project: ProjectFn, policy: PolicyFn
+    ):
+        """How the optimised ``mean`` ``[n, H, *A]`` is executed: open loop, ``mu_h``."""
+        ndim = mean.ndim - 2
+        return lambda state, h: _at_step(mean, h, ndim)
 
 
 class PolicyShift(DMDShift):
@@ -70,9 +120,15 @@ class PolicyShift(DMDShift):
 
     The policy acts closed loop on the model from each start state for ``H``
     steps (one nominal rollout per start state); its actions are the prior.
-    Whether the policy's mean or a sample is taken is the planner's
-    ``sample_shift`` option (the paper's footnote: ``mu~ ~ pi(x)`` for a
-    stochastic policy).
+
+    Args:
+        sample: draw the policy's actions (``ExplorationType.RANDOM``) instead of
+            taking its mean, the paper's footnote for stochastic policies
+            (``mu~_{t,h} ~ pi(x_{t,h})``); with ``alpha = 0`` the planner's
+            rollout is then MBPO's stochastic policy rollout.
+        policy_candidates: this many candidates *more* than the planner's
+            ``num_candidates`` follow the policy closed loop, sampled
+            (``ExplorationType.RANDOM``), among the Gaussian ones.
 
     Examples:
         >>> shift = PolicyShift()
@@ -80,14 +136,78 @@ class PolicyShift(DMDShift):
         True
         >>> shift.prior(None, policy_actions=torch.ones(2, 4, 1), zeros=torch.zeros(2, 4, 1)).shape
         torch.Size([2, 4, 1])
+        >>> PolicyShift(sample=True, policy_candidates=4)
+        PolicyShift(sample=True, policy_candidates=4)
+    """
+
+    uses_policy = True
+
+    def __init__(self, *, sample: bool = False, policy_candidates: int = 0) -> None:
+        self.sample = bool(sample)
+        self.policy_candidates = check_int("policy_candidates", policy_candidates, 0)
+        self.exploration = ExplorationType.RANDOM if sample else ExplorationType.DETERMINISTIC
+
+    def prior(self, td, *, policy_actions, zeros):
+        if policy_actions is None:
+            raise ValueError("PolicyShift needs the policy's rollout: give the planner a policy")
+        return policy_actions
+
+    def candidate_actions(self, samples, prior, *, project, policy):
+        open_loop = super().candidate_actions(samples, prior, project=project, policy=policy)
+        m_open = samples.shape[1]
+        if self.policy_candidates == 0:
+            return open_loop
+
+        def act(state, h):
+            pol = policy(state[:, m_open:], ExplorationType.RANDOM)
+            if m_open == 0:
+                return pol
+            return torch.cat([open_loop(state, h), pol], dim=1)
+
+        return act
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(sample={self.sample}, policy_candidates={self.policy_candidates})"
+
+
+class FeedbackShift(DMDShift):
+    """The policy's mean as the prior, plans executed as offsets around the policy.
+
+    The prior is the policy's deterministic closed-loop rollout, as for
+    :class:`PolicyShift`; a sequence ``U`` is executed as
+    ``u_h = clip(pi(x_h) + U_h - mu~_h)`` at the state ``x_h`` reached (so an
+    unchanged sequence reproduces the policy even where the model drifts),
+    and the mean averages the sampled sequences themselves. At the start state
+    ``u_0 = mu_0``.
+
+    Examples:
+        >>> FeedbackShift().uses_policy
+        True
     """
 
     uses_policy = True
 
     def prior(self, td, *, policy_actions, zeros):
         if policy_actions is None:
-            raise ValueError("PolicyShift needs the policy's rollout: give the planner a policy")
+            raise ValueError("FeedbackShift needs the policy's rollout: give the planner a policy")
         return policy_actions
+
+    def candidate_actions(self, samples, prior, *, project, policy):
+        offset = samples - prior[:, None]
+        return self._around_policy_n(offset, samples.ndim - 3, project=project, policy=policy)
+
+    def _around_policy_n(self, offset, ndim, *, project, policy):
+        def act(state, h):
+            action = policy(state, ExplorationType.DETERMINISTIC)
+            return project(action + _at_step(offset, h, ndim))
+
+        return act
+
+    def parameters(self, samples, executed):
+        return samples
+
+    def controller(self, mean, prior, *, project, policy):
+        return self._around_policy_n(mean - prior, mean.ndim - 2, project=project, policy=policy)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -112,66 +232,82 @@ class PreviousMeanShift(DMDShift):
     """Classical DMD-MPC shift: the previous round's mean moved one step forward.
 
     The last step is repeated (``fill="repeat"``) or zero (``fill="zero"``).
-    The prior is zero on the first round, after :meth:`reset`, when the batch
-    shape of the start states changes, and for entries whose ``is_init`` flag
-    is set (TorchRL's ``InitTracker``: a new episode). Every planner call is
-    one round.
+    The previous mean travels in the tensordict under ``mean_key`` (as
+    TorchRL's ``TdMpc2Planner`` carries its warm start), so the planner keeps
+    no state and serves parallel envs and collectors: each round writes it
+    into its input tensordict, where ``step_mdp`` keeps it for the next step
+    (and :meth:`~DMDMPCPlanner.plan_rollout`'s next round on the same start
+    states finds it). The planner's ``make_tensordict_primer()`` makes it part
+    of the env's specs (kept by collectors and parallel envs, refilled on reset). The prior is zero where the tensordict has no previous mean (the first
+    round), where its horizon differs, and for entries whose ``is_init`` flag is
+    set (TorchRL's ``InitTracker``: a new episode).
 
     Args:
         fill: ``"repeat"`` or ``"zero"``.
-        is_init_key: the flag's key in the planner's input.
+        is_init_key: the reset flag's key in the planner's input.
+        mean_key: the key of the carried previous mean ``[*B, H, *action_shape]``.
 
     Examples:
+        >>> from tensordict import TensorDict
         >>> shift = PreviousMeanShift()
         >>> zeros = torch.zeros(1, 3, 1)
-        >>> shift.observe(torch.tensor([[[1.0], [2.0], [3.0]]]), torch.Size([1]))
-        >>> from tensordict import TensorDict
         >>> td = TensorDict({}, [1])
+        >>> shift.write(td, torch.tensor([[[1.0], [2.0], [3.0]]]))
         >>> shift.prior(td, policy_actions=None, zeros=zeros).flatten().tolist()
         [2.0, 3.0, 3.0]
     """
 
-    def __init__(self, *, fill: str = "repeat", is_init_key: NestedKey = "is_init") -> None:
+    def __init__(
+        self,
+        *,
+        fill: str = "repeat",
+        is_init_key: NestedKey = "is_init",
+        mean_key: NestedKey = "_dmd_previous_mean",
+    ) -> None:
         check_choice("previous_fill", fill, _PREVIOUS_FILLS)
         self.fill = fill
         self.is_init_key = is_init_key
-        self.mean: torch.Tensor | None = None
-        self.batch_size: torch.Size | None = None
+        self.mean_key = mean_key
 
     def prior(self, td, *, policy_actions, zeros):
-        prev = self.mean
-        if prev is None or self.batch_size != td.batch_size or prev.shape != zeros.shape:
+        prev = td.get(self.mean_key, None)
+        n = zeros.shape[0]
+        if prev is None or prev.shape[td.batch_dims :] != zeros.shape[1:]:
             return zeros
+        prev = prev.reshape(zeros.shape).to(zeros)
         tail = prev[:, -1:] if self.fill == "repeat" else zeros[:, -1:]
         shifted = torch.cat([prev[:, 1:], tail], dim=1)
         is_init = td.get(self.is_init_key, None)
         if is_init is not None:
-            n = shifted.shape[0]
             is_init = is_init.reshape(n, -1).any(-1).to(shifted.device)
             shifted = torch.where(is_init.view(n, *([1] * (shifted.ndim - 1))), zeros, shifted)
         return shifted
 
-    def observe(self, mean, batch_size):
-        self.mean = mean
-        self.batch_size = batch_size
+    def write(self, td, mean):
+        td.set(self.mean_key, mean if td.device is None else mean.to(td.device))
 
-    def reset(self) -> None:
-        self.mean = None
-        self.batch_size = None
+    def state_spec(self, horizon, action_shape):
+        from torchrl.data import Unbounded
+
+        return {self.mean_key: Unbounded(shape=(horizon, *action_shape))}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(fill={self.fill!r})"
 
 
-_SHIFTS = {"policy": PolicyShift, "previous": PreviousMeanShift, "zero": ZeroShift}
+_SHIFTS = {
+    "policy": PolicyShift,
+    "previous": PreviousMeanShift,
+    "zero": ZeroShift,
+}
 
 
-def make_shift(shift: str | DMDShift, *, previous_fill: str = "repeat") -> DMDShift:
+def make_shift(shift: str | DMDShift) -> DMDShift:
     """A shift object from its name (``"policy"``, ``"previous"``, ``"zero"``) or as given.
 
     Examples:
-        >>> make_shift("previous", previous_fill="zero")
-        PreviousMeanShift(fill='zero')
+        >>> make_shift("previous")
+        PreviousMeanShift(fill='repeat')
         >>> make_shift("bogus")
         Traceback (most recent call last):
         ...
@@ -180,6 +316,4 @@ def make_shift(shift: str | DMDShift, *, previous_fill: str = "repeat") -> DMDSh
     if isinstance(shift, DMDShift):
         return shift
     check_choice("shift", shift, _SHIFTS)
-    if shift == "previous":
-        return PreviousMeanShift(fill=previous_fill)
     return _SHIFTS[shift]()

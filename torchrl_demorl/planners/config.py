@@ -1,0 +1,190 @@
+"""One config for the DMD-MPC planner: plain values in, the planner and its objects out.
+
+:class:`DMDMPCPlannerConfig` is the planner block of a preset
+(``recipes/config/preset/demorl.yaml``'s ``planner:``) as a dataclass, the
+way TorchRL's ``TdMpc2PlannerConfig`` describes its planner; it imports no
+Hydra, so a recipe, a benchmark or a notebook builds the same planner from
+the same values (:meth:`DMDMPCPlannerConfig.from_config` takes a dict or an
+OmegaConf ``DictConfig`` and refuses unknown keys).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import torch
+
+from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner
+from torchrl_demorl.planners.proposals import GaussianProposal
+from torchrl_demorl.planners.shifts import (
+    DMDShift,
+    FeedbackShift,
+    PolicyShift,
+    PreviousMeanShift,
+    ZeroShift,
+)
+from torchrl_demorl.planners.steppers import EnsembleStepper, EnvStepper, ModelStepper
+from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility, MPPIUtility
+from torchrl_demorl.validation import check_choice
+
+__all__ = ["DMDMPCPlannerConfig"]
+
+
+@dataclass
+class DMDMPCPlannerConfig:
+    """The DMD-MPC planner's settings as plain values (a preset's ``planner`` block).
+
+    Attributes:
+        alpha: DMD step size in ``[0, 1]``.
+        num_candidates: sampled sequences per start state.
+        optim_steps: DMD iterations per round.
+        gamma: discount (the recipes pass SAC's).
+        utility: ``"cem"`` (:class:`CEMEliteUtility`) or ``"mppi"`` (:class:`MPPIUtility`).
+        elite_fraction: CEM's elite fraction (``utility="cem"``).
+        weighting: CEM's elite weighting, ``"return"`` or ``"uniform"``.
+        temperature: MPPI's temperature (``utility="mppi"``).
+        shift: ``"policy"``, ``"previous"`` or ``"zero"``.
+        sample_shift: the policy shift samples the policy (``PolicyShift(sample=True)``).
+        policy_candidates: extra candidates following the policy (``PolicyShift``).
+        previous_fill: ``PreviousMeanShift(fill=...)``, ``"repeat"`` or ``"zero"``.
+        execution: ``"open_loop"`` or ``"feedback"`` (:class:`FeedbackShift`, with
+            ``shift="policy"`` and ``sample_shift=False``).
+        action_std: the proposal's std (``None``: a quarter of the action range).
+        std_source: ``"fixed"`` or ``"policy"``.
+        covariance_step: the proposal's covariance step in ``[0, 1]``.
+        scoring: candidate scoring of the :class:`EnsembleStepper` (``"mean"``,
+            ``"sample"``, ``"elite_mean"``; ``None``: the env's default stepper).
+        max_batch_elements: the stepper's cap on start states x candidates per pass.
+        never_worse: keep the policy's rollout where the plan scores lower.
+        terminal_value: :meth:`make` passes the value module (``False``: none).
+        max_start_states: cap on start states per round (read by the inner loop, not here).
+
+    Examples:
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> cfg = DMDMPCPlannerConfig.from_config({"alpha": 1.0, "shift": "previous",
+        ...     "num_candidates": 32, "optim_steps": 2})
+        >>> planner = cfg.make(PendulumDynamicsEnv(), horizon=5)
+        >>> planner.shift, planner.num_candidates
+        (PreviousMeanShift(fill='repeat'), 32)
+        >>> DMDMPCPlannerConfig.from_config({"alpha": 1.0, "horizn": 5})
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown planner setting 'horizn'; valid settings: action_std, alpha, ...
+    """
+
+    alpha: float = 1.0
+    num_candidates: int = 100
+    optim_steps: int = 1
+    gamma: float = 0.99
+    utility: str = "cem"
+    elite_fraction: float = 0.1
+    weighting: str = "return"
+    temperature: float = 1.0
+    shift: str = "policy"
+    sample_shift: bool = False
+    policy_candidates: int = 0
+    previous_fill: str = "repeat"
+    execution: str = "open_loop"
+    action_std: float | None = None
+    std_source: str = "fixed"
+    covariance_step: float = 0.0
+    scoring: str | None = None
+    max_batch_elements: int | None = None
+    never_worse: bool = True
+    terminal_value: bool = True
+    max_start_states: int | None = None
+
+    @classmethod
+    def from_config(cls, config: Mapping, **overrides) -> DMDMPCPlannerConfig:
+        """From a dict or ``DictConfig`` (a preset's planner block), plus ``overrides``.
+
+        Unknown keys raise one ``ValueError`` listing them and the valid ones.
+        """
+        if hasattr(config, "_metadata"):  # an OmegaConf DictConfig, without importing it
+            from omegaconf import OmegaConf
+
+            config = OmegaConf.to_container(config, resolve=True)
+        values = {**dict(config), **overrides}
+        valid = sorted(f.name for f in dataclasses.fields(cls))
+        unknown = sorted(set(values) - set(valid))
+        if unknown:
+            names = ", ".join(repr(k) for k in unknown)
+            raise ValueError(
+                f"unknown planner setting{'s' if len(unknown) > 1 else ''} {names}; "
+                f"valid settings: {', '.join(valid)}"
+            )
+        return cls(**values)
+
+    # ------------------------------------------------------------------ the objects
+    def make_utility(self) -> DMDUtility:
+        """:class:`CEMEliteUtility` or :class:`MPPIUtility` from ``utility`` and its knobs."""
+        check_choice("utility", self.utility, ("cem", "mppi"))
+        if self.utility == "cem":
+            return CEMEliteUtility(elite_fraction=self.elite_fraction, weighting=self.weighting)
+        return MPPIUtility(temperature=self.temperature)
+
+    def make_shift(self) -> DMDShift:
+        """The shift object from ``shift``, ``execution`` and the shift knobs."""
+        check_choice("shift", self.shift, ("policy", "previous", "zero"))
+        check_choice("execution", self.execution, ("open_loop", "feedback"))
+        if self.execution == "feedback":
+            if self.shift != "policy" or self.sample_shift or self.policy_candidates:
+                raise ValueError(
+                    "execution='feedback' plans offsets around the policy's mean: it needs "
+                    "shift='policy', sample_shift=False and policy_candidates=0"
+                )
+            return FeedbackShift()
+        if self.shift == "policy":
+            return PolicyShift(sample=self.sample_shift, policy_candidates=self.policy_candidates)
+        if self.shift == "previous":
+            return PreviousMeanShift(fill=self.previous_fill)
+        return ZeroShift()
+
+    def make_proposal(self) -> GaussianProposal:
+        """The :class:`GaussianProposal` from ``action_std``, ``std_source``, ``covariance_step``."""
+        return GaussianProposal(
+            action_std=self.action_std,
+            std_source=self.std_source,
+            covariance_step=self.covariance_step,
+        )
+
+    def make_stepper(self, env) -> ModelStepper:
+        """The stepper of ``env``: :class:`EnsembleStepper` (``scoring``) where it has ``step_tensors``."""
+        cap = self.max_batch_elements
+        tensors = callable(getattr(env, "step_tensors", None))
+        if self.scoring is None:
+            return (EnsembleStepper if tensors else EnvStepper)(env, max_batch_elements=cap)
+        if not tensors and self.scoring == "sample":  # env.step: the model's own sampling
+            return EnvStepper(env, max_batch_elements=cap)
+        return EnsembleStepper(env, scoring=self.scoring, max_batch_elements=cap)
+
+    def make(
+        self,
+        env,
+        policy=None,
+        value=None,
+        *,
+        horizon: int,
+        generator: torch.Generator | None = None,
+        device: torch.device | str | None = None,
+    ) -> DMDMPCPlanner:
+        """The :class:`DMDMPCPlanner` on ``env`` with ``policy`` and (``terminal_value``) ``value``."""
+        return DMDMPCPlanner(
+            env=env,
+            horizon=horizon,
+            alpha=self.alpha,
+            policy=policy,
+            value=value if self.terminal_value else None,
+            num_candidates=self.num_candidates,
+            utility=self.make_utility(),
+            shift=self.make_shift(),
+            proposal=self.make_proposal(),
+            stepper=self.make_stepper(env),
+            optim_steps=self.optim_steps,
+            gamma=self.gamma,
+            never_worse=self.never_worse,
+            generator=generator,
+            device=device,
+        )

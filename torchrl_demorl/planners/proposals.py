@@ -1,0 +1,213 @@
+"""DMD-MPC proposals: the sampling distribution of a round's candidate sequences.
+
+A proposal owns everything about *how candidates are drawn* around the current
+mean: the std, where it comes from (fixed, or the policy's own scale), how it
+is updated between DMD iterations, and the noise itself. The planner's loop is
+
+.. code-block:: text
+
+    state = proposal.begin(mean, policy_scale)        # once per round
+    for i in range(optim_steps):
+        U = proposal.sample(state, mean, M, i)         # [N, M, H, *A]
+        w = utility(score(U))
+        mean = (1 - alpha) mu + alpha sum_i w_i U_i    # the DMD step (the planner's)
+        state = proposal.update(state, U, w, mean)
+        if proposal.converged(state, old_mean, mean): break
+
+so that the cost-saving strategies of iCEM (Pinneri et al., CoRL 2020) --
+colored noise, elites kept across iterations, a population that shrinks per
+iteration, an early stop -- are each a small subclass overriding one hook.
+:class:`GaussianProposal` is DMD-MPC's diagonal Gaussian (Wagener et al. 2019);
+:class:`ColoredNoiseProposal` is iCEM's colored-noise Gaussian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from torchrl_demorl.validation import check_choice, check_range
+
+__all__ = ["ColoredNoiseProposal", "GaussianProposal", "ProposalState"]
+
+_STD_SOURCES = ("fixed", "policy")
+
+
+@dataclass
+class ProposalState:
+    """The proposal's per-round state: the variance ``[N, H, *A]`` (subclasses add fields)."""
+
+    variance: torch.Tensor
+
+
+class GaussianProposal:
+    r"""Diagonal Gaussian candidates ``U_i = mu + sigma * eps_i``, ``eps_i ~ N(0, I)``.
+
+    Args:
+        action_std: std of the sampling distribution, a float or a tensor broadcastable
+            to ``[H, *action_shape]``; ``None``: a quarter of the action range
+            (1 where unbounded), or 1 with ``std_source="policy"``.
+        std_source: ``"fixed"`` (``action_std`` itself) or ``"policy"`` (``action_std`` times the
+            policy's ``"scale"`` output along its nominal rollout; for
+            tanh-squashed actors the pre-squash scale, an approximation).
+        covariance_step: step ``beta`` in ``[0, 1]`` of the variance update
+            ``sigma^2 <- (1 - beta) sigma^2 + beta sum_i w_i (U_i - g)^2``
+            (``0``: fixed within the round). The std restarts every round.
+
+    The noise is one ``randn((N, M, H, *action_shape), generator=...)`` per
+    iteration, drawn whole before the planner splits the start states.
+
+    Examples:
+        >>> proposal = GaussianProposal(action_std=0.5)
+        >>> std = proposal.default_std(low=-torch.ones(1), high=torch.ones(1))
+        >>> state = proposal.begin(std.expand(2, 4, 1), policy_scale=None)
+        >>> proposal.sample(state, torch.zeros(2, 4, 1), 8, 0, generator=None).shape
+        torch.Size([2, 8, 4, 1])
+        >>> GaussianProposal(std_source="bad")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown std_source 'bad'; valid choices: 'fixed', 'policy'
+    """
+
+    def __init__(
+        self,
+        *,
+        action_std: float | torch.Tensor | None = None,
+        std_source: str = "fixed",
+        covariance_step: float = 0.0,
+    ) -> None:
+        check_choice("std_source", std_source, _STD_SOURCES)
+        self.covariance_step = check_range("covariance_step", covariance_step, 0.0, 1.0)
+        if action_std is not None:
+            action_std = torch.as_tensor(action_std, dtype=torch.get_default_dtype()).clone()
+            if (action_std <= 0).any():
+                raise ValueError("action_std must be > 0")
+        self.action_std = action_std
+        self.std_source = std_source
+
+    @property
+    def uses_policy(self) -> bool:
+        """Whether the std is read from the policy (then the planner needs a policy)."""
+        return self.std_source == "policy"
+
+    def default_std(self, *, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+        """``action_std`` as given, else a quarter of the action range (1 where unbounded or scaled)."""
+        if self.action_std is not None:
+            return self.action_std.to(low)
+        default = (high - low) / 4
+        if self.std_source == "policy":
+            return torch.ones_like(default)
+        return torch.where(torch.isfinite(default), default, torch.ones_like(default))
+
+    def begin(self, std: torch.Tensor, policy_scale: torch.Tensor | None) -> ProposalState:
+        """The round's starting state from the base std ``[N, H, *A]`` and the policy's scale."""
+        if self.std_source == "policy":
+            if policy_scale is None:
+                raise ValueError(
+                    "std_source='policy' needs the policy to write its 'scale' "
+                    "(e.g. a ProbabilisticActor's; rename with planner.set_keys(scale=...))"
+                )
+            std = std * policy_scale
+        return ProposalState(variance=std.pow(2))
+
+    def noise(self, shape: tuple, *, like: torch.Tensor, generator) -> torch.Tensor:
+        """Standard-normal noise ``shape = (N, M, H, *A)`` (white along the horizon)."""
+        return torch.randn(shape, generator=generator, device=like.device, dtype=like.dtype)
+
+    def sample(
+        self, state: ProposalState, mean: torch.Tensor, m: int, iteration: int, *, generator
+    ) -> torch.Tensor:
+        """``m`` candidate sequences per start state, ``[N, m, H, *A]`` (not projected)."""
+        eps = self.noise((mean.shape[0], m, *mean.shape[1:]), like=mean, generator=generator)
+        std = state.variance.sqrt()
+        return mean[:, None] + std[:, None] * eps
+
+    def update(
+        self,
+        state: ProposalState,
+        params: torch.Tensor,
+        weights: torch.Tensor,
+        weighted_mean: torch.Tensor,
+    ) -> ProposalState:
+        """After one DMD step: the variance update (``covariance_step > 0``).
+
+        ``params`` ``[N, M, H, *A]`` are the candidates as the mean sees them,
+        ``weights`` broadcast over them and ``weighted_mean = sum_i w_i U_i``.
+        """
+        if self.covariance_step == 0:
+            return state
+        spread = (weights * (params - weighted_mean.unsqueeze(1)).pow(2)).sum(1)
+        beta = self.covariance_step
+        return ProposalState(variance=(1 - beta) * state.variance + beta * spread)
+
+    def converged(self, old_mean: torch.Tensor, new_mean: torch.Tensor) -> bool:
+        """Whether to stop iterating early (never, here; an early-stop rule overrides it)."""
+        return False
+
+    def __repr__(self) -> str:
+        std = None if self.action_std is None else self.action_std.tolist()
+        return (
+            f"{type(self).__name__}(action_std={std}, std_source={self.std_source!r}, "
+            f"covariance_step={self.covariance_step})"
+        )
+
+
+class ColoredNoiseProposal(GaussianProposal):
+    r"""Gaussian candidates with colored (power-law) noise along the horizon: iCEM's proposal.
+
+    Pinneri et al., "Sample-efficient Cross-Entropy Method for Real-time
+    Planning", CoRL 2020 (iCEM), Sec. 3.1: noise whose power spectral density
+    falls as ``1 / f^beta`` along the time axis; ``beta = 0`` is white noise,
+    ``beta = 2`` Brownian-like, smoother action sequences that explore further
+    with fewer samples. Each sequence is made unit-variance per step, so the
+    std means what it means for :class:`GaussianProposal`.
+
+    Args:
+        beta: the exponent ``>= 0`` (iCEM uses 2-4 for locomotion, 0.5-2 for manipulation).
+        action_std, std_source, covariance_step: as for :class:`GaussianProposal`.
+
+    Examples:
+        >>> proposal = ColoredNoiseProposal(beta=2.0, action_std=1.0)
+        >>> eps = proposal.noise((200, 16, 10, 1), like=torch.zeros(1),
+        ...     generator=torch.Generator().manual_seed(0))
+        >>> eps.shape
+        torch.Size([200, 16, 10, 1])
+        >>> lag1 = (eps[:, :, 1:] * eps[:, :, :-1]).mean() / eps.pow(2).mean()
+        >>> bool(lag1 > 0.5)  # correlated along the horizon (white noise: ~0)
+        True
+    """
+
+    def __init__(self, *, beta: float, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.beta = check_range("beta", beta, 0.0, 10.0)
+
+    def noise(self, shape, *, like, generator):
+        n, m, horizon, *rest = shape
+        if horizon == 1 or self.beta == 0:
+            return super().noise(shape, like=like, generator=generator)
+        # the colorednoise package's construction (Timmer & Koenig 1995), as iCEM uses it:
+        # white noise in the frequency domain scaled by f^(-beta/2), back to time, unit variance
+        freqs = torch.fft.rfftfreq(horizon, device=like.device, dtype=torch.float64)
+        freqs = freqs.clamp_min(1.0 / horizon)
+        scale = freqs.pow(-self.beta / 2)
+        w = scale[1:].clone()
+        w[-1] *= (1 + horizon % 2) / 2
+        sigma = 2 * w.pow(2).sum().sqrt() / horizon
+        spectral = (n, m, freqs.numel(), *rest)
+        view = (1, 1, -1) + (1,) * len(rest)
+        real, imag = (
+            torch.randn(spectral, generator=generator, device=like.device, dtype=torch.float64)
+            * scale.view(view)
+            for _ in range(2)
+        )
+        imag[:, :, 0] = 0  # the DC term is real
+        real[:, :, 0] *= 2**0.5
+        if horizon % 2 == 0:  # so is the Nyquist term
+            imag[:, :, -1] = 0
+            real[:, :, -1] *= 2**0.5
+        eps = torch.fft.irfft(torch.complex(real, imag), n=horizon, dim=2) / sigma
+        return eps.to(like.dtype)
+
+    def __repr__(self) -> str:
+        return super().__repr__()[:-1] + f", beta={self.beta})"
