@@ -18,7 +18,14 @@ from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration
 from torchrl.modules import CEMPlanner, ProbabilisticActor, TanhNormal
 
 from torchrl_demorl.envs.analytic import LinearQuadraticEnv, PendulumDynamicsEnv
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
+from torchrl_demorl.planners import (
+    CEMEliteUtility,
+    DMDMPCPlanner,
+    EnvStepper,
+    GaussianProposal,
+    MPPIUtility,
+    PolicyShift,
+)
 
 # a double integrator: small, exactly solvable, and its LQR action is well inside the bound
 A = torch.tensor([[1.0, 0.1], [0.0, 1.0]])
@@ -229,7 +236,7 @@ def test_previous_shift_alpha_one_is_textbook_cem():
             alpha=1.0,
             shift="previous",
             num_candidates=M,
-            action_std=std,
+            proposal=GaussianProposal(action_std=std),
             gamma=gamma,
             utility=CEMEliteUtility(elite_fraction=0.1, weighting="uniform"),
             generator=gen(7),
@@ -255,21 +262,29 @@ def test_previous_shift_alpha_one_is_textbook_cem():
         torch.testing.assert_close(planner.plan_rollout(round_td)["action"], mean)
         if round_ == 0:
             first_mean = mean
-    # the online call returns the first action of the same update
-    torch.testing.assert_close(make()(td.clone())["action"], first_mean[:, 0])
+    # the online call returns the first action of the same update (fresh start states: td now
+    # carries the previous mean)
+    fresh = TensorDict({"observation": x0}, [N])
+    torch.testing.assert_close(make()(fresh)["action"], first_mean[:, 0])
 
 
 def test_previous_shift_state_resets():
     planner = _planner(policy=None, shift="previous")
-    planner(pendulum_starts(3))
-    assert planner._prev_mean.shape == (3, 6, 1)
+    td = pendulum_starts(3)
+    planner(td)  # the previous mean travels in the tensordict, not on the planner
+    assert td[planner.tensor_keys.previous_mean].shape == (3, 6, 1)
     a = _planner(policy=None, shift="previous")
     fresh = a(pendulum_starts(2))["action"]
-    # a new batch shape restarts from the zero prior: the same as a fresh planner's first round
+    # new start states (no carried mean) restart from the zero prior: a fresh planner's first round
     planner.generator = gen(5)
     torch.testing.assert_close(planner(pendulum_starts(2))["action"], fresh)
-    planner.reset()
-    assert planner._prev_mean is None
+    # the carried mean is used, and "is_init" forgets it
+    first = _planner(policy=None, shift="previous")(pendulum_starts(3))["action"]
+    planner.generator = gen(5)
+    assert not torch.equal(planner(td.clone())["action"], first)
+    planner.generator = gen(5)
+    reset = td.clone().set("is_init", torch.ones(3, 1, dtype=torch.bool))
+    torch.testing.assert_close(planner(reset)["action"], first)
 
 
 def test_mppi_tiny_temperature_picks_the_best_candidate():
@@ -282,7 +297,7 @@ def test_mppi_tiny_temperature_picks_the_best_candidate():
         alpha=1.0,
         shift="zero",
         num_candidates=M,
-        action_std=std,
+        proposal=GaussianProposal(action_std=std),
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
         generator=gen(3),
@@ -306,7 +321,7 @@ def test_policy_shift_dmd_step():
         horizon=H,
         alpha=alpha,
         num_candidates=M,
-        action_std=std,
+        proposal=GaussianProposal(action_std=std),
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
         generator=gen(11),
@@ -344,8 +359,7 @@ def test_lqr_first_action_within_5_percent():
         value=TensorDictModule(QuadraticValue(QF), ["observation"], ["state_value"]),
         num_candidates=500,
         optim_steps=10,
-        covariance_step=0.5,
-        action_std=2.0,
+        proposal=GaussianProposal(covariance_step=0.5, action_std=2.0),
         generator=gen(),
     )
     u = planner(TensorDict({"observation": x0}, [4]))["action"]
@@ -545,18 +559,32 @@ def test_per_trajectory_model_state_is_kept():
 
 
 # ---------------------------------------------------------------- planner: batching
-def _planner(**kwargs):
+def _planner(
+    *,
+    action_std=None,
+    std_source="fixed",
+    covariance_step=0.3,
+    max_batch_elements=None,
+    num_policy_candidates=0,
+    **kwargs,
+):
+    env = PendulumDynamicsEnv()
     defaults = dict(
-        env=PendulumDynamicsEnv(),
+        env=env,
         policy=controller_policy(),
         horizon=6,
         alpha=0.7,
-        num_candidates=20,
+        num_candidates=20 - num_policy_candidates,  # the policy's candidates come on top
         optim_steps=2,
-        covariance_step=0.3,
+        proposal=GaussianProposal(
+            action_std=action_std, std_source=std_source, covariance_step=covariance_step
+        ),
+        stepper=EnvStepper(env, max_batch_elements=max_batch_elements),
         generator=gen(5),
         value=TensorDictModule(PendulumValue(), ["observation"], ["state_value"]),
     )
+    if num_policy_candidates:
+        defaults["shift"] = PolicyShift(policy_candidates=num_policy_candidates)
     defaults.update(kwargs)
     return DMDMPCPlanner(**defaults)
 
@@ -610,8 +638,7 @@ def test_policy_std_source_and_policy_candidates():
         horizon=4,
         alpha=1.0,
         num_candidates=1,
-        std_source="policy",
-        action_std=2.0,
+        proposal=GaussianProposal(std_source="policy", action_std=2.0),
         utility=CEMEliteUtility(elite_fraction=1.0),
         generator=gen(1),
         never_worse=False,  # the DMD step itself, not the selection
@@ -629,8 +656,8 @@ def test_policy_std_source_and_policy_candidates():
         policy=policy,
         horizon=4,
         alpha=0.5,
-        num_candidates=8,
-        num_policy_candidates=8,
+        num_candidates=0,
+        shift=PolicyShift(policy_candidates=8),
     )
     torch.testing.assert_close(planner.plan_rollout(start)["action"], nominal["action"])
     # mixed with a stochastic actor: runs, in bounds
@@ -639,9 +666,9 @@ def test_policy_std_source_and_policy_candidates():
         policy=tanh_actor(),
         horizon=4,
         alpha=0.5,
-        num_candidates=8,
-        num_policy_candidates=3,
-        std_source="policy",
+        num_candidates=5,
+        shift=PolicyShift(policy_candidates=3),
+        proposal=GaussianProposal(std_source="policy"),
     )
     action = planner(start.clone())["action"]
     assert action.shape == (3, 1) and action.abs().max() <= 2.0
@@ -652,9 +679,14 @@ def test_horizon_can_change_between_rounds():
     start = pendulum_starts(3)
     assert planner.plan_rollout(start).batch_size == (3, 6)
     planner.horizon = 9  # e.g. by the horizon schedule
-    assert planner._prev_mean is None
+    # the carried mean of horizon 6 is forgotten: the same round as a fresh planner's
+    fresh = _planner(shift="previous", policy=None)
+    fresh.horizon = 9
+    planner.generator, fresh.generator = gen(5), gen(5)
     data, stats = planner.plan_rollout(start, return_stats=True)
-    assert data.batch_size == (3, 9) and planner._prev_mean.shape == (3, 9, 1)
+    torch.testing.assert_close(data["action"], fresh.plan_rollout(pendulum_starts(3))["action"])
+    key = planner.tensor_keys.previous_mean
+    assert data.batch_size == (3, 9) and start[key].shape == (3, 9, 1)
     per_step = _planner(action_std=torch.linspace(0.5, 1.0, 6).unsqueeze(-1))
     with pytest.raises(ValueError, match="action_std must broadcast"):
         per_step.horizon = 9
@@ -682,8 +714,8 @@ def test_set_keys():
         (dict(shift="bad"), "valid choices: 'policy', 'previous', 'zero'"),
         (dict(std_source="bad"), "valid choices: 'fixed', 'policy'"),
         (dict(policy=None), "shift='policy' needs a policy"),
-        (dict(policy=None, shift="zero", num_policy_candidates=2), "needs a policy"),
-        (dict(num_policy_candidates=21), "num_policy_candidates must lie in"),
+        (dict(policy=None, shift="zero", std_source="policy"), "needs a policy"),
+        (dict(num_candidates=-1), "num_candidates must be an integer >= 0"),
         (dict(gamma=0.0), "gamma must lie in"),
         (dict(covariance_step=2.0), "covariance_step must lie in"),
         (dict(max_batch_elements=0), "max_batch_elements must be"),
@@ -731,7 +763,9 @@ def test_sample_shift_with_alpha_zero_is_the_stochastic_policy_rollout():
     )
     start = TensorDict({"observation": torch.tensor([[1.0, 0.0, 0.0]]).repeat(64, 1)}, [64])
     mean_shift = DMDMPCPlanner(env=env, policy=actor, horizon=4, alpha=0.0).plan_rollout(start)
-    sampled = DMDMPCPlanner(env=env, policy=actor, horizon=4, alpha=0.0, sample_shift=True)
+    sampled = DMDMPCPlanner(
+        env=env, policy=actor, horizon=4, alpha=0.0, shift=PolicyShift(sample=True)
+    )
     sampled = sampled.plan_rollout(start)
     # Same start state: the mean shift gives one action sequence, the sampled one many.
     assert mean_shift["action"][:, 0].std() < 1e-6

@@ -20,8 +20,13 @@ from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import (
     DMDMPCPlanner,
+    DMDMPCPlannerConfig,
     DMDShift,
     DMDUtility,
+    EnsembleStepper,
+    EnvStepper,
+    FeedbackShift,
+    GaussianProposal,
     PolicyShift,
     PreviousMeanShift,
     ZeroShift,
@@ -66,7 +71,7 @@ def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
         alpha=1.0,
         optim_steps=2,
         num_candidates=64,
-        execution=execution,
+        shift=FeedbackShift() if execution == "feedback" else "policy",
         generator=gen(),
     )
     obs = pendulum_starts(40)
@@ -181,7 +186,7 @@ def test_collector_improvement_is_never_negative():
         horizon=4,
         alpha=0.5,
         num_candidates=16,
-        sample_shift=True,
+        shift=PolicyShift(sample=True),
     )
     real = make_transition_buffer(100)
     real.extend(TensorDict({"observation": torch.randn(50, 3)}, [50]))
@@ -241,15 +246,14 @@ def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
             value=SoftStateValue.from_sac_loss(loss),
             horizon=5,
             alpha=0.6,
-            num_candidates=12,
+            num_candidates=12 - num_policy_candidates,  # the policy's candidates come on top
             optim_steps=2,
-            covariance_step=0.3,
-            num_policy_candidates=num_policy_candidates,
-            scoring="sample",
-            tensor_path=tensor_path,
+            proposal=GaussianProposal(covariance_step=0.3),
+            shift=PolicyShift(policy_candidates=num_policy_candidates),
+            stepper=EnsembleStepper(env, scoring="sample") if tensor_path else EnvStepper(env),
             generator=gen(4),
         )
-        assert planner.uses_tensor_path is tensor_path
+        assert isinstance(planner.stepper, EnsembleStepper) is tensor_path
         torch.manual_seed(1)  # the value's and policy candidates' samples
         data, stats = planner.plan_rollout(start, return_stats=True)
         torch.manual_seed(2)
@@ -293,7 +297,7 @@ def test_shared_elite_scoring_is_deterministic_given_the_members():
     planner = DMDMPCPlanner(
         env=env, policy=actor, horizon=4, alpha=1.0, num_candidates=20, generator=gen(0)
     )
-    assert planner.scoring == "mean"
+    assert planner.stepper.scoring == "mean"
     # candidate returns with the same noise must not depend on the model's sampling noise:
     # two rounds from the same planner seed and member draw give the same plan
     env.world_model.generator.manual_seed(3)
@@ -303,8 +307,8 @@ def test_shared_elite_scoring_is_deterministic_given_the_members():
     planner.generator.manual_seed(0)
     torch.randn(1000)  # the global stream is not used
     assert torch.equal(planner(start.clone())["action"], first)
-    with pytest.raises(ValueError, match="scoring='mean' needs the tensor path"):
-        DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0, shift="zero", scoring="mean")
+    with pytest.raises(ValueError, match="EnsembleStepper needs a model env with step_tensors"):
+        EnsembleStepper(PendulumDynamicsEnv(), scoring="mean")
 
 
 def test_feedback_alpha_zero_is_the_policy_and_needs_the_policy_shift():
@@ -312,26 +316,17 @@ def test_feedback_alpha_zero_is_the_policy_and_needs_the_policy_shift():
     start = TensorDict({"observation": pendulum_starts(4)}, [4])
     own = env.rollout(5, damping_policy(), auto_reset=False, tensordict=env.reset(start.clone()))
     planner = DMDMPCPlanner(
-        env=env, policy=damping_policy(), horizon=5, alpha=0.0, execution="feedback"
+        env=env, policy=damping_policy(), horizon=5, alpha=0.0, shift=FeedbackShift()
     )
     torch.testing.assert_close(planner.plan_rollout(start)["action"], own["action"])
+    # the planner takes one shift object; a preset's plain values are checked by the config
     with pytest.raises(ValueError, match="execution='feedback'"):
-        DMDMPCPlanner(
-            env=env,
-            policy=damping_policy(),
-            horizon=5,
-            alpha=0.5,
-            execution="feedback",
-            shift="previous",
+        DMDMPCPlannerConfig(alpha=0.5, execution="feedback", shift="previous").make(
+            env, damping_policy(), horizon=5
         )
     with pytest.raises(ValueError, match="execution='feedback'"):
-        DMDMPCPlanner(
-            env=env,
-            policy=damping_policy(),
-            horizon=5,
-            alpha=0.5,
-            execution="feedback",
-            sample_shift=True,
+        DMDMPCPlannerConfig(alpha=0.5, execution="feedback", sample_shift=True).make(
+            env, damping_policy(), horizon=5
         )
 
 
@@ -344,8 +339,9 @@ def test_shift_objects():
     planner = DMDMPCPlanner(
         env=env, horizon=3, alpha=1.0, shift=PreviousMeanShift(fill="zero"), num_candidates=8
     )
-    planner(TensorDict({"observation": pendulum_starts(2)}, [2]))
-    assert planner.shift.mean.shape == (2, 3, 1)
+    td = TensorDict({"observation": pendulum_starts(2)}, [2])
+    planner(td)  # the previous mean travels in the tensordict
+    assert td[planner.tensor_keys.previous_mean].shape == (2, 3, 1)
 
     class ConstantShift(DMDShift):
         def prior(self, td, *, policy_actions, zeros):
@@ -355,7 +351,13 @@ def test_shift_objects():
     action = planner(TensorDict({"observation": pendulum_starts(2)}, [2]))["action"]
     assert torch.equal(action, torch.full((2, 1), 1.5))  # alpha 0: the prior itself
     with pytest.raises(ValueError, match="std_source=.policy. needs a policy"):
-        DMDMPCPlanner(env=env, horizon=3, alpha=1.0, shift=ZeroShift(), std_source="policy")
+        DMDMPCPlanner(
+            env=env,
+            horizon=3,
+            alpha=1.0,
+            shift=ZeroShift(),
+            proposal=GaussianProposal(std_source="policy"),
+        )
 
 
 def test_non_finite_start_state_is_refused():

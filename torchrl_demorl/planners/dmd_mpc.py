@@ -83,7 +83,8 @@ class DMDMPCPlanner(MPCPlannerBase):
             by a proposal with ``std_source="policy"``.
         value: optional module reading the observation and writing
             ``"state_value"`` ``[..., 1]``, the terminal term ``gamma^H V(x_H)``.
-        num_candidates: ``M``, sampled sequences per start state.
+        num_candidates: ``M``, sampled sequences per start state (a
+            :class:`~.shifts.PolicyShift` may add its policy candidates on top).
         utility: the weighting rule; default ``CEMEliteUtility(elite_fraction=0.1)``.
         shift: a :class:`~.shifts.DMDShift` or ``"policy"``, ``"previous"``, ``"zero"``.
         proposal: the sampling distribution; default :class:`~.proposals.GaussianProposal`
@@ -168,7 +169,9 @@ class DMDMPCPlanner(MPCPlannerBase):
         proposal = GaussianProposal() if proposal is None else proposal
         stepper = make_stepper(env) if stepper is None else stepper
         horizon = check_int("horizon", horizon, 1)
-        self.num_candidates = check_int("num_candidates", num_candidates, 1)
+        self.num_candidates = check_int("num_candidates", num_candidates, 0)
+        if self.num_candidates + shift.policy_candidates == 0:
+            raise ValueError("num_candidates must be >= 1 (or the shift must add policy candidates)")
         self.optim_steps = check_int("optim_steps", optim_steps, 1)
         self.alpha = check_range("alpha", alpha, 0.0, 1.0)
         if not 0.0 < float(gamma) <= 1.0:
