@@ -94,7 +94,7 @@ from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
+from torchrl_demorl.planners import DMDMPCPlanner, DMDMPCPlannerConfig
 
 RESULTS = ROOT / "benchmarks" / "results" / "mechanism"
 
@@ -117,7 +117,8 @@ EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED +
 
 PLANNERS = {
     "demorl": dict(
-        utility=("cem", 0.1),  # CEMEliteUtility(elite_fraction=0.1)
+        utility="cem",
+        elite_fraction=0.1,
         alpha=1.0,
         optim_steps=5,
         action_std=0.5,
@@ -129,7 +130,7 @@ PLANNERS = {
     ),
 }
 # the same planner with MPPI's exponential utility (not the mopac preset's own settings)
-PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": ("mppi", 1.0)}  # MPPIUtility(temperature=1)
+PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": "mppi", "temperature": 1.0}
 ARMS = ("mbpo", "demorl", "mopac", "none")
 COMPARISONS = (("demorl", "mbpo"), ("mopac", "mbpo"), ("demorl", "none"))
 TARGET = (
@@ -344,21 +345,12 @@ class Evaluator:
 
 # ---------------------------------------------------------------- one run
 def make_planner(arm: str, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
-    settings = dict(PLANNERS[arm])
-    kind, parameter = settings.pop("utility")
-    utility = (
-        CEMEliteUtility(elite_fraction=parameter)
-        if kind == "cem"
-        else MPPIUtility(temperature=parameter)
-    )
-    return DMDMPCPlanner(
-        env=model_env,
-        policy=actor,
-        value=SoftStateValue.from_sac_loss(loss),
+    return DMDMPCPlannerConfig.from_config(PLANNERS[arm]).make(
+        model_env,
+        actor,
+        SoftStateValue.from_sac_loss(loss),
         horizon=PLANNER_HORIZON,
-        utility=utility,
         generator=torch.Generator().manual_seed(seed),
-        **settings,
     )
 
 

@@ -44,7 +44,7 @@ from torchrl_demorl.data import random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner
+from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, EnsembleStepper
 
 
 def peak_memory_mb(device: torch.device) -> float:
@@ -93,7 +93,7 @@ def main() -> None:
         alpha=0.5,
         num_candidates=args.candidates,
         utility=CEMEliteUtility(elite_fraction=0.1),
-        max_batch_elements=args.max_batch_elements,
+        stepper=EnsembleStepper(model_env, max_batch_elements=args.max_batch_elements),
         device=device,
     )
 
@@ -175,8 +175,8 @@ def main() -> None:
         "online_latency_previous_shift_ms": online_latency_ms("previous"),
         # the demorl preset's 5 DMD iterations (imagination setting; online use may take 1)
         "online_latency_5_iterations_ms": online_latency_ms("policy", optim_steps=5),
-        "scoring": planner.scoring,
-        "tensor_path": planner.uses_tensor_path,
+        "scoring": planner.stepper.scoring,
+        "tensor_path": isinstance(planner.stepper, EnsembleStepper),
         "device": str(device),
         **provenance(),
     }

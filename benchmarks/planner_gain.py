@@ -40,7 +40,7 @@ from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
+from torchrl_demorl.planners import DMDMPCPlanner, DMDMPCPlannerConfig
 
 RESULTS = ROOT / "benchmarks" / "results" / "planner_gain"
 POLICIES = RESULTS / "policies"
@@ -73,7 +73,7 @@ DIAGNOSTIC = {
 
 
 def preset_planner_settings(name: str) -> dict:
-    """The planner block of ``recipes/config/preset/<name>.yaml`` as planner arguments."""
+    """The planner block of ``recipes/config/preset/<name>.yaml`` (:class:`DMDMPCPlannerConfig` keys)."""
     path = ROOT / "recipes" / "config" / "preset" / f"{name}.yaml"
     cfg = OmegaConf.load(path)
     for parent in [d for d in cfg.get("defaults", []) if d != "_self_"]:
@@ -99,24 +99,12 @@ def preset_planner_settings(name: str) -> dict:
 
 
 def make_planner(model_env, loss, settings: dict, *, horizon: int, seed: int) -> DMDMPCPlanner:
-    s = dict(settings)
-    if s.pop("utility", "cem") == "cem":
-        utility = CEMEliteUtility(
-            elite_fraction=s.pop("elite_fraction", 0.1), weighting=s.pop("weighting", "return")
-        )
-        s.pop("temperature", None)
-    else:
-        utility = MPPIUtility(temperature=s.pop("temperature", 1.0))
-        s.pop("elite_fraction", None), s.pop("weighting", None)
-    value = SoftStateValue.from_sac_loss(loss) if s.pop("terminal_value", True) else None
-    return DMDMPCPlanner(
-        env=model_env,
-        policy=loss.actor_network,
-        value=value,
+    return DMDMPCPlannerConfig.from_config(settings).make(
+        model_env,
+        loss.actor_network,
+        SoftStateValue.from_sac_loss(loss),  # used with terminal_value
         horizon=horizon,
-        utility=utility,
         generator=torch.Generator().manual_seed(seed),
-        **s,
     )
 
 

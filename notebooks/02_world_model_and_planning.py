@@ -46,7 +46,7 @@ from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import DMDMPCPlanner
+from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
 
 torch.set_num_threads(1)  # small networks: one thread is fastest
 torch.manual_seed(0)
@@ -338,8 +338,9 @@ sweep_starts = data["observation"][torch.randperm(data.shape[0], generator=gen)[
 replay = SimulatorReplay("Pendulum-v1", gamma=0.99)
 
 
-def sweep_planner(**kwargs):
-    settings = dict(env=model_env, policy=pd_policy, shift="policy", horizon=20)
+def sweep_planner(*, action_std, **kwargs):
+    proposal = GaussianProposal(action_std=action_std)  # the sampling std is the proposal's
+    settings = dict(env=model_env, policy=pd_policy, shift="policy", horizon=20, proposal=proposal)
     settings.update(kwargs)
     return DMDMPCPlanner(num_candidates=100, generator=torch.Generator().manual_seed(0), **settings)
 

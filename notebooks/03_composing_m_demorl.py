@@ -62,7 +62,7 @@ from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import DMDMPCPlanner
+from torchrl_demorl.planners import DMDMPCPlannerConfig
 
 torch.set_num_threads(1)  # small networks: one thread is fastest
 NOTEBOOK_START = time.perf_counter()
@@ -134,17 +134,20 @@ def make_model_half(env, actor, loss, real_buffer):
     # capped in epochs, not seconds, so that the run is the same on any machine
     trainer = WorldModelTrainer(world_model, lr=3e-3, max_epochs=8)
     model_env = EnsembleModelEnv.from_env(env, world_model)
-    planner = DMDMPCPlanner(
-        env=model_env,
-        policy=actor,  # the shift: mu~_{t,h} = pi_theta(x_{t,h}) along the model rollout
-        value=SoftStateValue.from_sac_loss(loss),  # terminal term gamma^H V(x_H)
-        horizon=3,  # set by the collector's schedule every round
-        # the `demorl` preset's settings, chosen on benchmarks/planner_gain.py's diagnostic:
+    # the `demorl` preset's planner block (plain values, as in recipes/config/preset/demorl.yaml),
+    # chosen on benchmarks/planner_gain.py's diagnostic
+    planner_config = DMDMPCPlannerConfig(
         alpha=1.0,  # the full DMD step
         optim_steps=5,  # five DMD iterations per round
         num_candidates=100,
         action_std=1.0,  # a quarter of the torque range (the preset's rule, 0.5 on [-1, 1])
         sample_shift=False,  # the policy's mean as the shift: less noise in the comparison
+    )
+    planner = planner_config.make(
+        model_env,
+        actor,  # the shift: mu~_{t,h} = pi_theta(x_{t,h}) along the model rollout
+        SoftStateValue.from_sac_loss(loss),  # terminal term gamma^H V(x_H)
+        horizon=3,  # set by the collector's schedule every round
     )
     rollout_collector = ModelRolloutCollector(
         model_env,
@@ -331,7 +334,8 @@ plt.show()
 #
 # To go further: more seeds and steps (`recipes/demorl.py task=pendulum preset=demorl`,
 # `benchmarks/learning.py`), `alpha` and `action_std` (notebook 02 shows how to pick them
-# by true gain), and `execution="feedback"` (plans executed as offsets around the policy).
+# by true gain), and `FeedbackShift` (the preset's `execution: feedback`: plans executed as offsets
+# around the policy).
 
 
 # %%

@@ -32,7 +32,7 @@ from torchrl_demorl.model_based import (
 )
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
+from torchrl_demorl.planners import DMDMPCPlannerConfig
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
 #: Version of the checkpoint layout; older checkpoints are refused with a message.
@@ -112,34 +112,6 @@ def make_sac_update(loss, target_updater, optimizers, *, compile: bool = False):
     return torch.compile(update) if compile else update
 
 
-def planner_kwargs(planner: DictConfig, *, gamma: float) -> dict:
-    """The preset's planner block -> :class:`DMDMPCPlanner` keyword arguments (the one place).
-
-    A new planner option is one more line here and one field in
-    ``recipes/schema.py``'s ``PlannerSchema``.
-    """
-    p = planner
-    if p.utility == "cem":
-        utility = CEMEliteUtility(elite_fraction=p.elite_fraction, weighting=p.weighting)
-    else:
-        utility = MPPIUtility(temperature=p.temperature)
-    return {
-        "alpha": p.alpha,
-        "num_candidates": p.num_candidates,
-        "utility": utility,
-        "shift": "policy",
-        "action_std": p.action_std,
-        "std_source": p.std_source,
-        "optim_steps": p.optim_steps,
-        "gamma": gamma,
-        "max_batch_elements": p.max_batch_elements,
-        "sample_shift": p.sample_shift,
-        "scoring": p.scoring,
-        "execution": p.execution,
-        "never_worse": p.never_worse,
-    }
-
-
 def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedImagination | None:
     """World model, trainer, model env and inner loop (planner or policy) with its ``D_MPC``.
 
@@ -185,16 +157,10 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
     model_env = EnsembleModelEnv.from_env(env, world_model)
     planner = None
     if p.inner_loop == "planner":
-        value = SoftStateValue.from_sac_loss(loss) if p.planner.terminal_value else None
         horizon0 = TruncatedLinearSchedule.from_spec(_plain(p.horizon), integer=True)(0)
-        planner = DMDMPCPlanner(
-            env=model_env,
-            policy=actor,
-            value=value,
-            horizon=horizon0,
-            device=device,
-            **planner_kwargs(p.planner, gamma=cfg.sac.gamma),
-        )
+        planner_config = DMDMPCPlannerConfig.from_config(p.planner, gamma=cfg.sac.gamma)
+        value = SoftStateValue.from_sac_loss(loss)  # used with planner.terminal_value
+        planner = planner_config.make(model_env, actor, value, horizon=horizon0, device=device)
     t = cfg.task
     return ModelBasedImagination(
         trainer,

@@ -28,10 +28,11 @@ import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
-from torchrl_demorl._torchrl_private import standard_normal
 from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss
+
+from torchrl_demorl._torchrl_private import standard_normal
 
 
 class FusedSACLoss(SACLoss):

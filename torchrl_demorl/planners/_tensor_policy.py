@@ -17,10 +17,13 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
+from tensordict import NestedKey, TensorDict
 from tensordict.nn import TensorDictModule
-from torchrl.envs.utils import ExplorationType
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal
+
 from torchrl_demorl._torchrl_private import safetanh_noeps
+from torchrl_demorl.validation import check_keys
 
 PolicyOnTensors = Callable[[torch.Tensor, ExplorationType], tuple[torch.Tensor, torch.Tensor]]
 
@@ -75,3 +78,43 @@ def tanh_normal_actor_on_tensors(policy) -> PolicyOnTensors | None:
         return middle.to(loc) + half.to(loc) * safetanh_noeps(loc), scale
 
     return act
+
+
+def policy_action(
+    policy,
+    fast: PolicyOnTensors | None,
+    state,
+    exploration: ExplorationType,
+    *,
+    action_key: NestedKey,
+    scale_key: NestedKey,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``(action, scale)`` of ``policy`` at ``state`` (observations, or a tensordict).
+
+    Through ``fast`` (:func:`tanh_normal_actor_on_tensors`) where there is one,
+    else through the policy's tensordict interface, whose output must hold
+    ``action_key`` (one ``KeyError`` naming the keys it has and how to rename).
+
+    Examples:
+        >>> policy = TensorDictModule(lambda o: o[..., :1], ["observation"], ["act"])
+        >>> policy_action(policy, None, torch.ones(2, 3), ExplorationType.DETERMINISTIC,
+        ...     action_key="action", scale_key="scale")
+        Traceback (most recent call last):
+        ...
+        KeyError: "the policy's output lacks 'action'; it has: 'act', 'observation'; the planner reads 'action': rename the planner's key with planner.set_keys(action=...) or the policy's out_keys"
+    """
+    if fast is not None:
+        obs = state if isinstance(state, torch.Tensor) else state.get("observation")
+        return fast(obs, exploration)
+    if isinstance(state, torch.Tensor):
+        state = TensorDict({"observation": state}, state.shape[:-1])
+    else:
+        state = state.copy()
+    with set_exploration_type(exploration):
+        out = policy(state)
+    hint = (
+        f"the planner reads {action_key!r}: rename the planner's key with "
+        "planner.set_keys(action=...) or the policy's out_keys"
+    )
+    check_keys("the policy's output", out, [action_key], hint=hint)
+    return out.get(action_key), out.get(scale_key, None)

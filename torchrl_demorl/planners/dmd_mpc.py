@@ -7,34 +7,43 @@ optimised control sequence (online MPC, usable as the policy of
 :meth:`DMDMPCPlanner.plan_rollout` returns the whole optimised sequence rolled
 out on the model, the transitions M-DeMoRL pushes to ``D_MPC``.
 
-It is composed of small objects, each owning its knobs (as mbrl-lib splits
-optimiser, warm start and agent): the shift (:mod:`.shifts`: the prior and how a
-sequence is executed), the proposal (:mod:`.proposals`: the sampling
-distribution), the utility (:mod:`.utilities`: the weights) and the stepper
-(:mod:`.steppers`: how the model is stepped, and how candidates are scored).
+It is composed of small objects owning their knobs (as mbrl-lib splits optimiser,
+warm start and agent): the shift (:mod:`.shifts`: prior and execution), the
+proposal (:mod:`.proposals`: sampling), the utility (:mod:`.utilities`: weights)
+and the stepper (:mod:`.steppers`: stepping the model, scoring candidates).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.model_based import ModelBasedEnvBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.transforms import TensorDictPrimer
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_demorl._utils import valid_until_done
-from torchrl_demorl.planners._tensor_policy import tanh_normal_actor_on_tensors
-from torchrl_demorl.planners.proposals import GaussianProposal
+from torchrl_demorl.planners._tensor_policy import policy_action, tanh_normal_actor_on_tensors
+from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
-from torchrl_demorl.planners.steppers import ModelStepper, make_stepper
+from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
-from torchrl_demorl.validation import NonFiniteError, check_finite, check_int, check_keys, check_range
+from torchrl_demorl.validation import (
+    NonFiniteError,
+    check_finite,
+    check_int,
+    check_keys,
+    check_range,
+)
 
 __all__ = ["DMDMPCPlanner"]
+
+# planner key -> attribute of a shift that reads it
+_SHIFT_KEYS = {"is_init": "is_init_key", "previous_mean": "mean_key"}
 
 
 class DMDMPCPlanner(MPCPlannerBase):
@@ -60,17 +69,12 @@ class DMDMPCPlanner(MPCPlannerBase):
        covariance step). Steps 2-4 repeat ``optim_steps`` times (the proposal
        may stop earlier), each re-centred on the new mean.
 
-    All of it runs over the ``[*B, M]`` batch at once: one loop of ``H`` model
-    steps per iteration. With ``alpha = 0`` and a policy shift the planner
-    returns the policy's own action and :meth:`plan_rollout` the policy's own
-    closed-loop rollout (MBPO) without sampling. The plan is rolled out from
-    the same start (reset, ensemble member, noise) as the policy's nominal
-    rollout, and with ``never_worse`` the policy's rollout is kept wherever it
-    scores higher. The paper's return-weighted elite mean is ill-defined for
-    negative returns; the default :class:`CEMEliteUtility` uses a
-    shift-invariant margin weighting (see there). Noise and candidate starts
-    are drawn for the whole batch before the stepper's ``max_batch_elements``
-    splits it, so results do not depend on the split.
+    All of it runs over the ``[*B, M]`` batch at once (one loop of ``H`` model
+    steps per iteration; noise and candidate starts drawn whole before the
+    stepper's ``max_batch_elements`` splits it, so results do not depend on
+    the split). With ``alpha = 0`` and a policy shift the planner returns the
+    policy's own action and rollout (MBPO) without sampling. The plan is rolled
+    out from the same start (reset, ensemble member, noise) as the policy's.
 
     Args:
         env: the model env (:class:`~torchrl.envs.model_based.ModelBasedEnvBase`,
@@ -171,7 +175,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         horizon = check_int("horizon", horizon, 1)
         self.num_candidates = check_int("num_candidates", num_candidates, 0)
         if self.num_candidates + shift.policy_candidates == 0:
-            raise ValueError("num_candidates must be >= 1 (or the shift must add policy candidates)")
+            raise ValueError("num_candidates must be >= 1 (or the shift must add policy ones)")
         self.optim_steps = check_int("optim_steps", optim_steps, 1)
         self.alpha = check_range("alpha", alpha, 0.0, 1.0)
         if not 0.0 < float(gamma) <= 1.0:
@@ -181,9 +185,8 @@ class DMDMPCPlanner(MPCPlannerBase):
             raise ValueError(f"utility must be a callable DMDUtility; got {utility!r}")
         if stepper.env is not env:
             raise ValueError("stepper steps another env than env=: build it on the same env")
-        needs = [(f"shift={shift_arg!r}", shift.uses_policy), ("std_source='policy'", proposal.uses_policy)]
-        needs += [("policy candidates", shift.policy_candidates > 0)]
-        needs = [why for why, bad in needs if bad]
+        needs = [f"shift={shift_arg!r}"] if shift.uses_policy else []
+        needs += ["std_source='policy'"] if proposal.uses_policy else []
         if policy is None and needs:
             raise ValueError(
                 f"{' and '.join(needs)} needs a policy; pass policy= or use shift='previous' "
@@ -192,8 +195,7 @@ class DMDMPCPlanner(MPCPlannerBase):
 
         super().__init__(env=env)
         self.tensor_keys = self._AcceptedKeys(action=env.action_key, reward=env.reward_key)
-        for key in ("is_init", "previous_mean"):  # a shift built with its own keys keeps them
-            attr = {"is_init": "is_init_key", "previous_mean": "mean_key"}[key]
+        for key, attr in _SHIFT_KEYS.items():  # a shift built with its own keys keeps them
             if hasattr(shift, attr):
                 setattr(self.tensor_keys, key, getattr(shift, attr))
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
@@ -211,7 +213,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.register_buffer("_high", high.clone())
         # kept as given (not expanded) so that the horizon can change later
         std = proposal.default_std(low=self._low, high=self._high).to(spec.dtype)
-        self._check_std_shape(std, horizon)
+        check_std_shape(std, horizon, spec.shape)
         self.register_buffer("_base_std", std)
         self._horizon = horizon
         self.to(env.device if device is None else device)
@@ -235,20 +237,8 @@ class DMDMPCPlanner(MPCPlannerBase):
     @horizon.setter
     def horizon(self, value: int) -> None:
         value = check_int("horizon", value, 1)
-        self._check_std_shape(self._base_std, value)
+        check_std_shape(self._base_std, value, self.action_spec.shape)
         self._horizon = value
-
-    def _check_std_shape(self, action_std: torch.Tensor, horizon: int) -> None:
-        target = torch.Size([horizon, *self.action_spec.shape])
-        try:
-            ok = torch.broadcast_shapes(action_std.shape, target) == target
-        except RuntimeError:
-            ok = False
-        if not ok:
-            raise ValueError(
-                f"action_std must broadcast to [horizon, *action_shape] = {list(target)}; "
-                f"got shape {list(action_std.shape)}"
-            )
 
     def set_keys(self, **kwargs) -> None:
         """Rename tensordict keys (see :class:`DMDMPCPlanner._AcceptedKeys`).
@@ -260,7 +250,6 @@ class DMDMPCPlanner(MPCPlannerBase):
             >>> planner.tensor_keys.state_value
             'soft_value'
         """
-        shift_attrs = {"is_init": "is_init_key", "previous_mean": "mean_key"}
         for key, value in kwargs.items():
             if key not in self._AcceptedKeys.__dataclass_fields__:
                 raise ValueError(
@@ -270,8 +259,8 @@ class DMDMPCPlanner(MPCPlannerBase):
             if value is None:
                 value = getattr(self.default_keys(), key)
             setattr(self.tensor_keys, key, value)
-            if hasattr(self.shift, shift_attrs.get(key, "")):
-                setattr(self.shift, shift_attrs[key], value)
+            if hasattr(self.shift, _SHIFT_KEYS.get(key, "")):
+                setattr(self.shift, _SHIFT_KEYS[key], value)
         self.out_keys = [self.tensor_keys.action]
 
     def make_tensordict_primer(self):
@@ -289,8 +278,6 @@ class DMDMPCPlanner(MPCPlannerBase):
             >>> list(planner.make_tensordict_primer().primers.keys())
             ['_dmd_previous_mean']
         """
-        from torchrl.envs.transforms import TensorDictPrimer
-
         spec = self.shift.state_spec(self.horizon, self.action_spec.shape)
         return TensorDictPrimer(spec, expand_specs=True)
 
@@ -334,15 +321,12 @@ class DMDMPCPlanner(MPCPlannerBase):
             return_stats: also return the per-start-state statistics.
 
         Returns:
-            The transitions ``[*B, H]`` with TorchRL's keys (``observation``,
-            ``action``, ``("next", "observation")``, ``("next", "reward")``,
-            ``("next", "terminated")``, ``("next", "done")``, any state key of
-            the model env) and ``"valid"`` (``False`` after the first predicted
-            ``done``: those are not real transitions). With ``return_stats``
-            also a tensordict ``[*B]`` with ``"plan_return"`` (model score of
-            the optimised sequence, terminal value included), ``"policy_return"``
-            (same score of the policy's own nominal rollout, NaN without a
-            policy) and ``"improvement"`` (their difference).
+            The transitions ``[*B, H]`` with TorchRL's keys (any state key of the
+            model env too) and ``"valid"`` (``False`` after the first predicted
+            ``done``). With ``return_stats`` also ``[*B]`` statistics:
+            ``"plan_return"`` (model score of the optimised sequence, terminal
+            value included), ``"policy_return"`` (of the policy's own rollout,
+            NaN without a policy) and ``"improvement"`` (of the kept data).
 
         Examples:
             >>> import torch
@@ -371,11 +355,9 @@ class DMDMPCPlanner(MPCPlannerBase):
     def plan_controller(self, stats: TensorDictBase):
         """The round's plans as an action rule ``(observation [N, O], h) -> action [N, A]``.
 
-        How the planner executes its optimised sequence ``mu`` (and so how its
-        ``D_MPC`` data was made), as the shift says: open loop ``mu_h`` whatever
-        the state, or (:class:`~.shifts.FeedbackShift`) ``clip(pi(x_h) + mu_h - mu~_h)``
-        at the state reached. Used to replay the plans in a real simulator
-        (:func:`~torchrl_demorl.evaluation.true_gain_of_round`).
+        The shift's execution of the optimised ``mu`` (open loop ``mu_h``, or
+        :class:`~.shifts.FeedbackShift`'s ``clip(pi(x_h) + mu_h - mu~_h)``), to replay
+        the plans in a simulator (:func:`~torchrl_demorl.evaluation.true_gain_of_round`).
 
         Args:
             stats: the round's statistics from ``plan_rollout(..., return_stats=True)``,
@@ -430,7 +412,9 @@ class DMDMPCPlanner(MPCPlannerBase):
             raise NonFiniteError(f"DMDMPCPlanner got non-finite start states: {err}") from None
         n = start_td.shape[0]
         low = self._low
-        zeros = self._project(torch.zeros(n, horizon, *act_shape, device=low.device, dtype=low.dtype))
+        zeros = self._project(
+            torch.zeros(n, horizon, *act_shape, device=low.device, dtype=low.dtype)
+        )
         need_nominal = self.policy is not None and (
             self.shift.uses_policy or self.proposal.uses_policy or rollout
         )
@@ -503,7 +487,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         return mean
 
     # ------------------------------------------------------------------ rollouts
-    def _rollout(self, state, act) -> _Trajectory:
+    def _rollout(self, state, act) -> Trajectory:
         """``H`` model steps from ``state`` (batch ``[*b]``) with ``act(state, h)``: the one loop."""
         actions, rewards, dones, records = [], [], [], []
         for h in range(self.horizon):
@@ -513,7 +497,7 @@ class DMDMPCPlanner(MPCPlannerBase):
             rewards.append(reward)
             dones.append(done)
             records.append(record)
-        return _Trajectory(
+        return Trajectory(
             action=torch.stack(actions, dones[0].ndim),
             reward=torch.stack(rewards, -1),
             done=torch.stack(dones, -1),
@@ -521,7 +505,7 @@ class DMDMPCPlanner(MPCPlannerBase):
             records=records,
         )
 
-    def _rollout_policy(self, start) -> _Trajectory:
+    def _rollout_policy(self, start) -> Trajectory:
         """The policy's closed-loop rollout (its mean, or sampled, as the shift says)."""
         scales: list[torch.Tensor] = []
 
@@ -540,43 +524,25 @@ class DMDMPCPlanner(MPCPlannerBase):
         return self._policy_action(state, exploration)[0]
 
     def _policy_action(self, state, exploration: ExplorationType) -> tuple[torch.Tensor, ...]:
-        """The policy's (projected) action and its ``scale`` (or ``None``) at ``state``.
-
-        A SAC actor of the usual layout is evaluated on tensors (same deterministic
-        action, ~4x less overhead per call; see ``_tensor_policy``).
-        """
+        """The policy's (projected) action and its ``scale`` (or ``None``) at ``state``."""
         state = state if isinstance(state, torch.Tensor) else self.stepper.observation(state)
-        fast = self._policy_on_tensors()
-        if fast is not None:
-            obs = state if isinstance(state, torch.Tensor) else state.get("observation")
-            action, scale = fast(obs, exploration)
-            return self._project(action), scale
-        if isinstance(state, torch.Tensor):
-            state = TensorDict({"observation": state}, state.shape[:-1])
-        else:
-            state = state.copy()
-        with set_exploration_type(exploration):
-            out = self.policy(state)
-        keys = self.tensor_keys
-        check_keys(
-            "the policy's output", out, [keys.action],
-            hint=f"the planner reads {keys.action!r}: rename with planner.set_keys(action=...)",
-        )
-        return self._project(out.get(keys.action)), out.get(keys.scale, None)
-
-    def _policy_on_tensors(self):
-        """The policy's tensor-level function, rebuilt when ``self.policy`` is replaced."""
-        cached = self.__dict__.get("_fast_policy")
+        cached = self.__dict__.get("_fast_policy")  # rebuilt when self.policy is replaced
         if cached is None or cached[0] is not self.policy:
             cached = (self.policy, tanh_normal_actor_on_tensors(self.policy))
             self.__dict__["_fast_policy"] = cached
-        return cached[1]
+        keys = self.tensor_keys
+        action, scale = policy_action(
+            self.policy, cached[1], state, exploration, action_key=keys.action, scale_key=keys.scale
+        )
+        return self._project(action), scale
 
     # ------------------------------------------------------------------ scores and outputs
-    def _score(self, traj: _Trajectory) -> tuple[torch.Tensor, torch.Tensor]:
+    def _score(self, traj: Trajectory) -> tuple[torch.Tensor, torch.Tensor]:
         """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``."""
         valid = valid_until_done(traj.done)
-        disc = self.gamma ** torch.arange(self.horizon, device=traj.reward.device, dtype=torch.float64)
+        disc = self.gamma ** torch.arange(
+            self.horizon, device=traj.reward.device, dtype=torch.float64
+        )
         ret = (traj.reward * valid * disc.to(traj.reward.dtype)).sum(-1)
         if self.value is None:
             return ret, ret
@@ -584,7 +550,9 @@ class DMDMPCPlanner(MPCPlannerBase):
         out = self.value(self.stepper.value_input(traj.last))
         key = self.tensor_keys.state_value
         check_keys(
-            "the value module's output", out, [key],
+            "the value module's output",
+            out,
+            [key],
             hint=f"the planner reads {key!r}: rename with planner.set_keys(state_value=...)",
         )
         v = out.get(key).reshape(*lead, -1).sum(-1)
@@ -630,19 +598,3 @@ class DMDMPCPlanner(MPCPlannerBase):
 
     def _project(self, action: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(action, self._high), self._low)
-
-
-@dataclass
-class _Trajectory:
-    """A batch of ``H``-step model rollouts: ``action [*b, H, *A]``, ``reward``/``done [*b, H]``.
-
-    ``last`` is the state reached (for the terminal value), ``records`` the
-    stepper's per-step records (turned into TorchRL transitions on demand).
-    """
-
-    action: torch.Tensor
-    reward: torch.Tensor
-    done: torch.Tensor
-    last: object
-    records: list = field(default_factory=list)
-    scale: torch.Tensor | None = None

@@ -29,9 +29,30 @@ import torch
 
 from torchrl_demorl.validation import check_choice, check_range
 
-__all__ = ["ColoredNoiseProposal", "GaussianProposal", "ProposalState"]
+__all__ = ["ColoredNoiseProposal", "GaussianProposal", "ProposalState", "check_std_shape"]
 
 _STD_SOURCES = ("fixed", "policy")
+
+
+def check_std_shape(action_std: torch.Tensor, horizon: int, action_shape: torch.Size) -> None:
+    """Raise one ``ValueError`` unless ``action_std`` broadcasts to ``[horizon, *action_shape]``.
+
+    Examples:
+        >>> check_std_shape(torch.ones(3, 1), 5, torch.Size([1]))
+        Traceback (most recent call last):
+        ...
+        ValueError: action_std must broadcast to [horizon, *action_shape] = [5, 1]; got shape [3, 1]
+    """
+    target = torch.Size([horizon, *action_shape])
+    try:
+        ok = torch.broadcast_shapes(action_std.shape, target) == target
+    except RuntimeError:
+        ok = False
+    if not ok:
+        raise ValueError(
+            f"action_std must broadcast to [horizon, *action_shape] = {list(target)}; "
+            f"got shape {list(action_std.shape)}"
+        )
 
 
 @dataclass

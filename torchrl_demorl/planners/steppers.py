@@ -21,7 +21,7 @@ candidates per model pass (the planner splits the start states in chunks).
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -30,9 +30,25 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl_demorl._torchrl_private import planning_done_keys
 from torchrl_demorl.validation import check_choice, check_int
 
-__all__ = ["EnsembleStepper", "EnvStepper", "ModelStepper", "make_stepper"]
+__all__ = ["EnsembleStepper", "EnvStepper", "ModelStepper", "Trajectory", "make_stepper"]
 
 _SCORINGS = ("sample", "mean", "elite_mean")
+
+
+@dataclass
+class Trajectory:
+    """A batch of ``H``-step model rollouts: ``action [*b, H, *A]``, ``reward``/``done [*b, H]``.
+
+    ``last`` is the state reached (for the terminal value), ``records`` the
+    stepper's per-step records (turned into TorchRL transitions on demand).
+    """
+
+    action: torch.Tensor
+    reward: torch.Tensor
+    done: torch.Tensor
+    last: object
+    records: list = field(default_factory=list)
+    scale: torch.Tensor | None = None
 
 
 class ModelStepper(abc.ABC):
@@ -182,7 +198,11 @@ class EnsembleStepper(ModelStepper):
     """
 
     def __init__(
-        self, env: ModelBasedEnvBase, *, scoring: str = "mean", max_batch_elements: int | None = None
+        self,
+        env: ModelBasedEnvBase,
+        *,
+        scoring: str = "mean",
+        max_batch_elements: int | None = None,
     ) -> None:
         if not callable(getattr(env, "step_tensors", None)):
             raise ValueError(
