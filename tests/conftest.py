@@ -4,3 +4,14 @@ import os
 
 # Headless rendering for MuJoCo envs (no display on CI machines).
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+
+@pytest.fixture(params=["cpu", "cuda"])
+def device(request) -> torch.device:
+    """Every available device: CUDA tests run where a GPU is present and skip otherwise."""
+    if request.param == "cuda" and not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    return torch.device(request.param)

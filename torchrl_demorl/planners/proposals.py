@@ -181,8 +181,9 @@ class ColoredNoiseProposal(GaussianProposal):
     Planning", CoRL 2020 (iCEM), Sec. 3.1: noise whose power spectral density
     falls as ``1 / f^beta`` along the time axis; ``beta = 0`` is white noise,
     ``beta = 2`` Brownian-like, smoother action sequences that explore further
-    with fewer samples. Each sequence is made unit-variance per step, so the
-    std means what it means for :class:`GaussianProposal`.
+    with fewer samples. The noise is scaled as the ``colorednoise`` package
+    that iCEM uses scales it (unit variance without the DC term), so the std
+    keeps about its :class:`GaussianProposal` meaning.
 
     Args:
         beta: the exponent ``>= 0`` (iCEM uses 2-4 for locomotion, 0.5-2 for manipulation).
@@ -208,7 +209,7 @@ class ColoredNoiseProposal(GaussianProposal):
         if horizon == 1 or self.beta == 0:
             return super().noise(shape, like=like, generator=generator)
         # the colorednoise package's construction (Timmer & Koenig 1995), as iCEM uses it:
-        # white noise in the frequency domain scaled by f^(-beta/2), back to time, unit variance
+        # white noise in the frequency domain scaled by f^(-beta/2), back to time
         freqs = torch.fft.rfftfreq(horizon, device=like.device, dtype=torch.float64)
         freqs = freqs.clamp_min(1.0 / horizon)
         scale = freqs.pow(-self.beta / 2)
