@@ -268,3 +268,56 @@ def test_env_stepper_on_every_device(device):
             shift="zero",
             stepper=EnsembleStepper(ensemble_env(device)),
         )
+
+
+class _CountingStepper(EnvStepper):
+    """Counts the model transitions it steps."""
+
+    steps = 0
+
+    def step(self, state, action, h):
+        self.steps += state.numel()
+        return super().step(state, action, h)
+
+
+class _DecayThenStop(GaussianProposal):
+    """Issue 20's strategies as one small override each: population decay, early stop."""
+
+    def __init__(self, *, decay, tolerance, **kwargs):
+        super().__init__(**kwargs)
+        self.decay, self.tolerance = decay, tolerance
+
+    def sample(self, state, mean, m, iteration, *, generator):
+        return super().sample(
+            state, mean, max(2, int(m * self.decay**iteration)), iteration, generator=generator
+        )
+
+    def converged(self, old_mean, new_mean):
+        return bool((new_mean - old_mean).abs().max() < self.tolerance)
+
+
+def _counted_round(proposal, optim_steps):
+    env = PendulumDynamicsEnv()
+    stepper = _CountingStepper(env)
+    planner = DMDMPCPlanner(
+        env=env,
+        horizon=5,
+        alpha=1.0,
+        shift="zero",
+        num_candidates=40,
+        optim_steps=optim_steps,
+        proposal=proposal,
+        stepper=stepper,
+        generator=gen(1),
+    )
+    return planner(starts(3))["action"], stepper.steps
+
+
+def test_a_proposal_can_shrink_the_population_or_stop_early():
+    _, full = _counted_round(GaussianProposal(action_std=1.0), optim_steps=3)
+    _, decayed = _counted_round(_DecayThenStop(decay=0.5, tolerance=0.0, action_std=1.0), 3)
+    assert full == 3 * 3 * 40 * 5 and decayed == 3 * (40 + 20 + 10) * 5
+    # a tolerance no step can beat: one iteration, the same plan as optim_steps=1
+    stopped, steps = _counted_round(_DecayThenStop(decay=1.0, tolerance=1e9, action_std=1.0), 3)
+    one, one_steps = _counted_round(GaussianProposal(action_std=1.0), optim_steps=1)
+    assert steps == one_steps and torch.equal(stopped, one)

@@ -454,16 +454,13 @@ class DMDMPCPlanner(MPCPlannerBase):
         return self.shift.controller(mean, prior, project=self._project, policy=self._policy)
 
     def _optimise(self, start_td, start, prior: torch.Tensor, proposal_state) -> torch.Tensor:
-        n, m = prior.shape[0], self.num_candidates
-        m_all = m + self.shift.policy_candidates
-        cap = self.stepper.max_batch_elements
-        chunk = n if cap is None else max(1, cap // m_all)
-        weight_view = (n, m_all) + (1,) * (prior.ndim - 1)  # broadcast over [H, *action_shape]
-        mean = prior
+        n, cap, mean = prior.shape[0], self.stepper.max_batch_elements, prior
         for iteration in range(self.optim_steps):
             samples = self.proposal.sample(
-                proposal_state, mean, m, iteration, generator=self.generator
-            )
+                proposal_state, mean, self.num_candidates, iteration, generator=self.generator
+            )  # [n, M_i, H, *A]: a proposal may change its population per iteration
+            m_all = samples.shape[1] + self.shift.policy_candidates
+            chunk = n if cap is None else max(1, cap // m_all)
             # per-candidate model state for the whole [n, M] batch before chunking, so that
             # random per-trajectory state (e.g. an ensemble member) does not depend on it
             candidates = self.stepper.candidates(start_td, start, m_all)
@@ -476,7 +473,8 @@ class DMDMPCPlanner(MPCPlannerBase):
                 traj = self._rollout(candidates[sl], act)
                 weights.append(self.utility(self._score(traj)[0]))  # [n_chunk, M]
                 params.append(self.shift.parameters(samples[sl], traj.action))
-            weights, params = torch.cat(weights).reshape(weight_view), torch.cat(params)
+            params = torch.cat(params)  # weights broadcast over [H, *action_shape]:
+            weights = torch.cat(weights).reshape(n, m_all, *([1] * (prior.ndim - 1)))
             g = (weights * params).sum(1)
             new_mean = (1 - self.alpha) * mean + self.alpha * g
             proposal_state = self.proposal.update(proposal_state, params, weights, g)
