@@ -181,8 +181,12 @@ class FeedbackShift(DMDShift):
     ``u_0 = mu_0``.
 
     Examples:
-        >>> FeedbackShift().uses_policy
-        True
+        >>> shift = FeedbackShift()
+        >>> policy = lambda state, exploration: torch.ones(2, 1)  # pi(x) = 1 at every state
+        >>> act = shift.controller(torch.full((2, 3, 1), 0.5), torch.zeros(2, 3, 1),
+        ...     project=lambda a: a.clamp(-1, 1), policy=policy)
+        >>> act(None, 0).flatten().tolist()  # clip(pi(x) + mu_0 - mu~_0)
+        [1.0, 1.0]
     """
 
     uses_policy = True
@@ -194,9 +198,9 @@ class FeedbackShift(DMDShift):
 
     def candidate_actions(self, samples, prior, *, project, policy):
         offset = samples - prior[:, None]
-        return self._around_policy_n(offset, samples.ndim - 3, project=project, policy=policy)
+        return self._around_policy(offset, samples.ndim - 3, project=project, policy=policy)
 
-    def _around_policy_n(self, offset, ndim, *, project, policy):
+    def _around_policy(self, offset, ndim, *, project, policy):
         def act(state, h):
             action = policy(state, ExplorationType.DETERMINISTIC)
             return project(action + _at_step(offset, h, ndim))
@@ -207,7 +211,7 @@ class FeedbackShift(DMDShift):
         return samples
 
     def controller(self, mean, prior, *, project, policy):
-        return self._around_policy_n(mean - prior, mean.ndim - 2, project=project, policy=policy)
+        return self._around_policy(mean - prior, mean.ndim - 2, project=project, policy=policy)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
