@@ -173,32 +173,32 @@ def test_a_policy_writing_another_key_gets_one_clear_error():
         planner(starts(2))
 
 
-def test_a_value_writing_another_key_gets_one_clear_error():
+def test_a_value_writing_another_key_gets_one_clear_error(
+    make_pendulum_planner, pendulum_start_states
+):
     value = TensorDictModule(lambda o: o[..., :1], ["observation"], ["v"])
-    planner = DMDMPCPlanner(
-        env=PendulumDynamicsEnv(), value=value, horizon=3, alpha=1.0, shift="zero"
-    )
+    planner = make_pendulum_planner(value=value)
     with pytest.raises(KeyError, match=r"value module's output lacks 'state_value'.*set_keys"):
-        planner(starts(2))
+        planner(pendulum_start_states(2))
     planner.set_keys(state_value="v")  # the fix the message names
-    assert planner(starts(2))["action"].shape == (2, 1)
+    assert planner(pendulum_start_states(2))["action"].shape == (2, 1)
 
 
-def test_numpy_integer_horizon_is_an_integer():
-    planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=np.int64(3), alpha=1.0, shift="zero")
+def test_numpy_integer_horizon_is_an_integer(make_pendulum_planner, pendulum_start_states):
+    planner = make_pendulum_planner(horizon=np.int64(3))
     assert planner.horizon == 3 and type(planner.horizon) is int
-    assert planner.plan_rollout(starts(2)).batch_size == (2, 3)
+    assert planner.plan_rollout(pendulum_start_states(2)).batch_size == (2, 3)
     with pytest.raises(ValueError, match="horizon must be an integer >= 1; got 2.5"):
         planner.horizon = 2.5
 
 
-def test_a_non_finite_plan_raises_non_finite_error():
+def test_a_non_finite_plan_raises_non_finite_error(make_pendulum_planner, pendulum_start_states):
     nan_policy = TensorDictModule(
         lambda o: torch.full_like(o[..., :1], float("nan")), ["observation"], ["action"]
     )
-    planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=nan_policy, horizon=3, alpha=0.0)
+    planner = make_pendulum_planner(policy=nan_policy, shift="policy", alpha=0.0)
     with pytest.raises(NonFiniteError, match="non-finite action sequence"):
-        planner(starts(2))
+        planner(pendulum_start_states(2))
 
 
 # ---------------------------------------------------------------- proposals
