@@ -64,7 +64,7 @@ from torchrl_demorl.objectives import (
     make_sac_modules,
     make_sac_optimizers,
 )
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
+from torchrl_demorl.planners import DMDMPCPlanner, DMDMPCPlannerConfig
 
 RESULTS = ROOT / "benchmarks" / "results" / "mechanism"
 
@@ -85,13 +85,22 @@ RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model ro
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
 
-PLANNERS = {  # CEMEliteUtility(elite_fraction=0.1)
-    "demorl": dict(utility=("cem", 0.1), alpha=1.0, optim_steps=5, action_std=0.5,
-                   num_candidates=100, sample_shift=False, scoring="mean",
-                   execution="open_loop", never_worse=True),
-}  # fmt: skip
+PLANNERS = {
+    "demorl": dict(
+        utility="cem",
+        elite_fraction=0.1,
+        alpha=1.0,
+        optim_steps=5,
+        action_std=0.5,
+        num_candidates=100,
+        sample_shift=False,
+        scoring="mean",
+        execution="open_loop",
+        never_worse=True,
+    ),
+}
 # the same planner with MPPI's exponential utility (not the mopac preset's own settings)
-PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": ("mppi", 1.0)}  # MPPIUtility(temperature=1)
+PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": "mppi", "temperature": 1.0}
 ARMS = ("mbpo", "demorl", "mopac", "none")
 COMPARISONS = (("demorl", "mbpo"), ("mopac", "mbpo"), ("demorl", "none"))
 PRIMARY = "demorl-mbpo"  # the comparison of the target
@@ -184,21 +193,12 @@ def prepare_task(name: str, out: str, model_epochs: int, real_steps: int) -> str
 
 # ---------------------------------------------------------------- one run
 def make_planner(arm: str, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
-    settings = dict(PLANNERS[arm])
-    kind, parameter = settings.pop("utility")
-    utility = (
-        CEMEliteUtility(elite_fraction=parameter)
-        if kind == "cem"
-        else MPPIUtility(temperature=parameter)
-    )
-    return DMDMPCPlanner(
-        env=model_env,
-        policy=actor,
-        value=SoftStateValue.from_sac_loss(loss),
+    return DMDMPCPlannerConfig.from_config(PLANNERS[arm]).make(
+        model_env,
+        actor,
+        SoftStateValue.from_sac_loss(loss),
         horizon=PLANNER_HORIZON,
-        utility=utility,
         generator=torch.Generator().manual_seed(seed),
-        **settings,
     )
 
 
