@@ -22,6 +22,7 @@ __all__ = [
     "check_finite",
     "check_int",
     "check_keys",
+    "check_positive",
     "check_range",
 ]
 
@@ -105,8 +106,10 @@ def check_int(name: str, value, minimum: int | None = None) -> int:
     return int(value)
 
 
-def check_range(name: str, value, lo: float, hi: float) -> float:
-    """``value`` as a ``float`` in ``[lo, hi]``, or one ``ValueError`` naming the range.
+def check_range(name: str, value, lo: float, hi: float, *, open_low: bool = False) -> float:
+    """``value`` as a ``float`` in ``[lo, hi]`` (``(lo, hi]`` with ``open_low``), or one ``ValueError``.
+
+    Bools, strings and NaN are refused like any value outside the range.
 
     Examples:
         >>> check_range("alpha", 0.5, 0.0, 1.0)
@@ -115,9 +118,36 @@ def check_range(name: str, value, lo: float, hi: float) -> float:
         Traceback (most recent call last):
         ...
         ValueError: alpha must lie in [0.0, 1.0]; got nan
+        >>> check_range("temperature", 0, 0.0, float("inf"), open_low=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: temperature must lie in (0.0, inf]; got 0
     """
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not lo <= value <= hi:
-        raise ValueError(f"{name} must lie in [{lo}, {hi}]; got {value!r}")
+    in_range = (
+        not isinstance(value, bool)
+        and isinstance(value, numbers.Real)
+        and (lo < value if open_low else lo <= value)
+        and value <= hi
+    )
+    if not in_range:
+        low = "(" if open_low else "["
+        raise ValueError(f"{name} must lie in {low}{lo}, {hi}]; got {value!r}")
+    return float(value)
+
+
+def check_positive(name: str, value) -> float:
+    """``value`` as a ``float > 0`` (``inf`` included), or one ``ValueError``; never a bool.
+
+    Examples:
+        >>> check_positive("temperature", 2)
+        2.0
+        >>> check_positive("temperature", "1.0")
+        Traceback (most recent call last):
+        ...
+        ValueError: temperature must be > 0; got '1.0'
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
+        raise ValueError(f"{name} must be > 0; got {value!r}")
     return float(value)
 
 

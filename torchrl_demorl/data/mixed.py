@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
+
+from torchrl_demorl.validation import check_int, check_range
 
 #: The keys SAC's loss reads; both buffers store (at least) these.
 TRANSITION_KEYS: tuple[NestedKey, ...] = (
@@ -60,7 +63,11 @@ class MixedReplayBuffer:
     """Samples ``real_ratio`` of each batch from ``D_ENV``, the rest from ``D_MPC``.
 
     MBPO trains SAC on 5% real and 95% imagined transitions; MoPAC on 80%
-    real. While ``D_MPC`` is empty (before the first imagined rollout, or in
+    real. When ``real_ratio * batch_size`` is not a whole number the real
+    count is rounded up or down at random (up with probability the fraction,
+    from torch's generator), so it averages exactly ``real_ratio *
+    batch_size``: ``0.05`` of ``8`` is one real row in 40% of the batches, not
+    ``round(0.4) = 0`` in every batch. While ``D_MPC`` is empty (before the first imagined rollout, or in
     the model-free preset) the whole batch comes from ``D_ENV``. Only
     :data:`TRANSITION_KEYS` (or ``keys``) are returned, so extra keys of
     either buffer (e.g. ``truncated``, the model's member index) don't clash.
@@ -98,11 +105,9 @@ class MixedReplayBuffer:
         batch_size: int,
         keys: Sequence[NestedKey] = TRANSITION_KEYS,
     ) -> None:
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.real = real
         self.imagined = imagined
-        self.batch_size = batch_size
+        self.batch_size = check_int("batch_size", batch_size, 1)
         self.keys = list(keys)
         self.real_ratio = real_ratio
 
@@ -112,15 +117,28 @@ class MixedReplayBuffer:
 
     @real_ratio.setter
     def real_ratio(self, value: float) -> None:
-        if not 0.0 <= value <= 1.0:
-            raise ValueError(f"real_ratio must be in [0, 1], got {value}")
-        self._real_ratio = float(value)
+        self._real_ratio = check_range("real_ratio", value, 0, 1)
 
     def split(self) -> tuple[int, int]:
-        """``(real, imagined)`` counts of the next batch."""
+        """``(real, imagined)`` counts of the next batch (the real count drawn, see above).
+
+        Examples:
+            >>> from tensordict import TensorDict
+            >>> real, imagined = make_transition_buffer(10), make_transition_buffer(10)
+            >>> _ = real.extend(TensorDict({"x": torch.zeros(5)}, [5]))
+            >>> _ = imagined.extend(TensorDict({"x": torch.zeros(5)}, [5]))
+            >>> mixed = MixedReplayBuffer(real, imagined, real_ratio=0.05, batch_size=8)
+            >>> _ = torch.manual_seed(0)
+            >>> sum(mixed.split()[0] for _ in range(1000)) / 1000  # 0.05 * 8 on average
+            0.404
+        """
         if self.imagined is None or len(self.imagined) == 0:
             return self.batch_size, 0
-        num_real = int(round(self.batch_size * self._real_ratio))
+        # rounded to 9 digits first so that a float error (0.1 * 30) draws nothing
+        expected = round(self.batch_size * self._real_ratio, 9)
+        num_real = math.floor(expected)
+        if expected > num_real and bool(torch.rand(()) < expected - num_real):
+            num_real += 1
         if len(self.real) == 0:
             num_real = 0
         return num_real, self.batch_size - num_real

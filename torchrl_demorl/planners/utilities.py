@@ -12,6 +12,13 @@ over the candidate dimension ``M`` (the last one).
   fraction ``p``: only the best ``ceil(p M)`` candidates get weight.
 - :class:`MPPIUtility`: the exponential utility of MPPI / MoPAC,
   ``softmax(R / temperature)``.
+
+Infinite returns have a limit both rules agree on: a ``+inf`` return beats
+every finite one (the ``+inf`` candidates share the weight), a ``-inf`` return
+gets none. A candidate set with no usable return (a NaN return anywhere, or
+every return ``-inf``) has no weights: that is a
+:class:`~torchrl_demorl.validation.NonFiniteError` (one check per call, never
+per rollout step).
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import math
 
 import torch
 
-from torchrl_demorl._utils import check_choice
+from torchrl_demorl.validation import NonFiniteError, check_choice, check_positive, check_range
 
 __all__ = ["CEMEliteUtility", "DMDUtility", "MPPIUtility"]
 
@@ -85,11 +92,9 @@ class CEMEliteUtility(DMDUtility):
     def __init__(
         self, *, elite_fraction: float = 0.1, weighting: str = "return", eps: float = 1e-3
     ) -> None:
-        if not 0.0 < elite_fraction <= 1.0:
-            raise ValueError(f"elite_fraction must lie in (0, 1]; got {elite_fraction!r}")
+        check_range("elite_fraction", elite_fraction, 0, 1, open_low=True)
         check_choice("weighting", weighting, ("return", "uniform"))
-        if eps < 0:
-            raise ValueError(f"eps must be >= 0; got {eps!r}")
+        check_range("eps", eps, 0, math.inf)
         self.elite_fraction = float(elite_fraction)
         self.weighting = weighting
         self.eps = float(eps)
@@ -100,23 +105,37 @@ class CEMEliteUtility(DMDUtility):
         return max(1, math.ceil(round(self.elite_fraction * num_candidates, 9)))
 
     def __call__(self, returns: torch.Tensor) -> torch.Tensor:
+        _check_returns(returns)
         num_candidates = returns.shape[-1]
         k = self.num_elites(num_candidates)
         # k + 1 best to read the threshold (best non-elite) in the same topk call
         top_vals, top_idx = returns.topk(min(k + 1, num_candidates), dim=-1)
         elite_idx = top_idx[..., :k]
+        elite_vals = top_vals[..., :k]
+        usable = elite_vals > -math.inf  # a -inf elite (fewer usable candidates) gets no weight
+        num_usable = usable.sum(-1, keepdim=True)
         if self.weighting == "uniform":
-            elite_w = torch.full_like(top_vals[..., :k], 1.0 / k)
+            elite_w = usable / num_usable
         else:
             threshold = top_vals[..., -1:]  # best non-elite, or the worst elite if k == M
-            margin = top_vals[..., :k] - threshold
+            # a -inf threshold: measure the margins from the worst usable elite instead
+            worst_usable = torch.where(usable, elite_vals, math.inf).amin(-1, keepdim=True)
+            threshold = torch.where(threshold > -math.inf, threshold, worst_usable)
+            margin = torch.where(usable, elite_vals - threshold, 0.0)
             spread = margin[..., :1]  # R_max - R_thr >= 0
-            elite_w = margin + self.eps * spread
+            elite_w = torch.where(usable, margin + self.eps * spread, 0.0)
             total = elite_w.sum(-1, keepdim=True)
             elite_w = torch.where(
-                total > 0, elite_w / total.clamp_min(torch.finfo(total.dtype).tiny), 1.0 / k
+                total > 0,
+                elite_w / total.clamp_min(torch.finfo(total.dtype).tiny),
+                usable / num_usable,
             )
-        return torch.zeros_like(returns).scatter_(-1, elite_idx, elite_w)
+            # +inf elites outweigh every finite one: they share the weight
+            best = elite_vals == math.inf
+            elite_w = torch.where(best.any(-1, keepdim=True), best / best.sum(-1, keepdim=True), elite_w)
+        weights = torch.zeros_like(returns).scatter_(-1, elite_idx, elite_w.to(returns.dtype))
+        _check_weights(weights, returns)
+        return weights
 
     def __repr__(self) -> str:
         return (
@@ -143,12 +162,42 @@ class MPPIUtility(DMDUtility):
     """
 
     def __init__(self, *, temperature: float) -> None:
-        if not float(temperature) > 0:
-            raise ValueError(f"temperature must be > 0; got {temperature!r}")
+        check_positive("temperature", temperature)
         self.temperature = float(temperature)
 
     def __call__(self, returns: torch.Tensor) -> torch.Tensor:
-        return torch.softmax(returns / self.temperature, dim=-1)
+        _check_returns(returns)
+        weights = torch.softmax(returns / self.temperature, dim=-1)
+        # softmax of +inf is NaN: the +inf candidates share the weight (the limit), -inf get none
+        best = returns == math.inf
+        weights = torch.where(best.any(-1, keepdim=True), best / best.sum(-1, keepdim=True), weights)
+        weights = weights.to(returns.dtype)
+        _check_weights(weights, returns)
+        return weights
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(temperature={self.temperature})"
+
+
+def _check_returns(returns: torch.Tensor) -> None:
+    """Refuse what is not a floating ``[*B, M]`` tensor of returns with ``M >= 1``."""
+    if not isinstance(returns, torch.Tensor) or not returns.is_floating_point():
+        what = returns.dtype if isinstance(returns, torch.Tensor) else type(returns).__name__
+        raise TypeError(f"returns must be a floating-point tensor [*B, M]; got {what}")
+    if returns.ndim == 0 or returns.shape[-1] == 0:
+        raise ValueError(
+            f"returns must be [*B, M] with M >= 1 candidates; got shape {tuple(returns.shape)}"
+        )
+
+
+def _check_weights(weights: torch.Tensor, returns: torch.Tensor) -> None:
+    """One check per call (a host sync on CUDA): NaN returns, or rows of only ``-inf`` returns."""
+    if bool(torch.isfinite(weights).all()) and not bool(torch.isnan(returns).any()):
+        return
+    nan_rows = torch.isnan(returns).any(-1)
+    lost_rows = (returns == -math.inf).all(-1)
+    raise NonFiniteError(
+        f"the candidates' returns give no weights: of {nan_rows.numel()} candidate sets, "
+        f"{int(nan_rows.sum())} hold a NaN return and {int(lost_rows.sum())} only -inf returns "
+        "(a set needs no NaN and at least one return above -inf)"
+    )
