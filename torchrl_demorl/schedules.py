@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Sequence
 
 
@@ -20,7 +22,11 @@ class TruncatedLinearSchedule:
         y_b: end value.
 
     Keyword Args:
-        integer: round to the nearest int (horizons, counts).
+        integer: round to the nearest int (horizons, counts); ``y_a`` and
+            ``y_b`` must then be whole numbers (``2.5`` is refused, not rounded).
+
+    Every value is a finite real number (``numpy`` scalars too); bools and
+    strings are refused.
 
     Examples:
         >>> horizon = TruncatedLinearSchedule(1, 11, 5, 15, integer=True)
@@ -33,6 +39,17 @@ class TruncatedLinearSchedule:
     def __init__(
         self, epoch_a: float, epoch_b: float, y_a: float, y_b: float, *, integer: bool = False
     ) -> None:
+        for name, value in (("epoch_a", epoch_a), ("epoch_b", epoch_b), ("y_a", y_a), ("y_b", y_b)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+            ):
+                raise ValueError(f"schedule {name} must be a finite number; got {value!r}")
+            if integer and name.startswith("y") and not float(value).is_integer():
+                raise ValueError(
+                    f"schedule {name} must be a whole number (an integer schedule); got {value!r}"
+                )
         if epoch_b < epoch_a:
             raise ValueError(f"epoch_b ({epoch_b}) must be >= epoch_a ({epoch_a})")
         self.epoch_a, self.epoch_b = float(epoch_a), float(epoch_b)
@@ -48,10 +65,27 @@ class TruncatedLinearSchedule:
     def from_spec(
         cls, spec: float | Sequence[float], *, integer: bool = False
     ) -> TruncatedLinearSchedule:
-        """From a number (constant) or ``[epoch_a, epoch_b, y_a, y_b]``."""
-        if isinstance(spec, int | float):
+        """From a number (constant) or ``[epoch_a, epoch_b, y_a, y_b]``.
+
+        Examples:
+            >>> import numpy as np
+            >>> TruncatedLinearSchedule.from_spec(np.int64(3), integer=True)(0)
+            3
+            >>> TruncatedLinearSchedule.from_spec("5", integer=True)
+            Traceback (most recent call last):
+            ...
+            ValueError: a schedule is a number or [epoch_a, epoch_b, y_a, y_b], got '5'
+        """
+        if isinstance(spec, numbers.Real) and not isinstance(spec, bool):
             return cls.constant(spec, integer=integer)
-        spec = list(spec)
+        try:
+            if isinstance(spec, str | bytes | bool):
+                raise TypeError
+            spec = list(spec)
+        except TypeError:
+            raise ValueError(
+                f"a schedule is a number or [epoch_a, epoch_b, y_a, y_b], got {spec!r}"
+            ) from None
         if len(spec) != 4:
             raise ValueError(
                 f"a schedule is a number or [epoch_a, epoch_b, y_a, y_b], got {spec!r}"

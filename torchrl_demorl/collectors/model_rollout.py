@@ -14,6 +14,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
 from torchrl_demorl.schedules import TruncatedLinearSchedule
+from torchrl_demorl.validation import check_finite, check_int, check_keys
 
 
 class ModelRolloutCollector:
@@ -98,10 +99,11 @@ class ModelRolloutCollector:
             raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
         if true_gain is not None and (planner is None or planner.policy is None):
             raise ValueError("true_gain needs a planner with a policy (the gain is over it)")
-        if isinstance(true_gain_states, bool) or not isinstance(true_gain_states, int):
-            raise ValueError(f"true_gain_states must be an integer >= 1; got {true_gain_states!r}")
-        if true_gain_states < 1:
-            raise ValueError(f"true_gain_states must be an integer >= 1; got {true_gain_states!r}")
+        true_gain_states = check_int("true_gain_states", true_gain_states, 1)
+        if total_batches is not None:
+            total_batches = check_int("total_batches", total_batches, 1)
+        if planner is None:
+            _check_policy_writes_action(policy, model_env)
         self.true_gain = true_gain
         self.true_gain_states = true_gain_states
         if planner is not None and getattr(planner, "env", model_env) is not model_env:
@@ -141,9 +143,11 @@ class ModelRolloutCollector:
         """One batch of imagined transitions, ``[N]`` (N <= start states x horizon)."""
         if len(self.real_buffer) == 0:
             raise RuntimeError("the real buffer is empty: no start states to imagine from")
-        start = self.real_buffer.sample(self.num_start_states).select("observation")
+        start = self.real_buffer.sample(self.num_start_states)
+        check_keys("the real buffer's transitions (start states)", start, ["observation"])
         start = TensorDict({"observation": start["observation"]}, start.batch_size)
         start = start.to(self.model_env.device)
+        check_finite("the start states sampled from the real buffer", dict(start.items()))
         stats: dict[str, float] = {"horizon": self.horizon, "start_states": self.num_start_states}
         if self.planner is not None:
             rollout, plan_stats = self.planner.plan_rollout(start, return_stats=True)
@@ -164,7 +168,13 @@ class ModelRolloutCollector:
                 )
             valid = valid_until_done(rollout.get(("next", "done")).squeeze(-1))
         valid = valid.reshape(rollout.batch_size)
+        check_keys("the model rollout", rollout, TRANSITION_KEYS)
         batch = rollout.select(*TRANSITION_KEYS)[valid]
+        # finite starts can still give NaN/inf (a diverging model, a NaN policy): never yield them
+        check_finite(
+            "the imagined transitions (model rollout from finite start states)",
+            {_key_name(key): batch.get(key) for key in TRANSITION_KEYS},
+        )
         stats["transitions"] = batch.numel()
         stats["mean_reward"] = float(batch["next", "reward"].mean()) if batch.numel() else 0.0
         self.last_stats = stats
@@ -188,3 +198,19 @@ class ModelRolloutCollector:
             "predicted_gain": summary["mean_predicted_gain"],
             "true_gain_sign_agreement": summary["sign_agreement"],
         }
+
+
+def _key_name(key) -> str:
+    return key if isinstance(key, str) else ".".join(key)
+
+
+def _check_policy_writes_action(policy, model_env: EnvBase) -> None:
+    """Refuse, before any rollout, a policy whose declared ``out_keys`` lack the env's action."""
+    out_keys = getattr(policy, "out_keys", None)
+    action_key = getattr(model_env, "action_key", "action")
+    if out_keys is None or action_key in out_keys:
+        return
+    raise KeyError(
+        f"the policy writes {list(out_keys)} but the model env reads the action from "
+        f"{action_key!r}: rename the policy's out_keys to {action_key!r}"
+    )

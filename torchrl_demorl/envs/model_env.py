@@ -9,6 +9,7 @@ from torchrl.envs import EnvBase, ModelBasedEnvBase
 
 from torchrl_demorl._utils import check_choice
 from torchrl_demorl.models.world_model import WorldModel
+from torchrl_demorl.validation import check_finite, check_keys
 
 
 class EnsembleModelEnv(ModelBasedEnvBase):
@@ -102,13 +103,19 @@ class EnsembleModelEnv(ModelBasedEnvBase):
 
     def set_start_states(self, observations: torch.Tensor) -> None:
         """Pool of ``[N, obs_dim]`` observations that :meth:`reset` draws from."""
-        observations = observations.reshape(-1, observations.shape[-1])
-        if observations.shape[-1] != self.world_model.observation_dim or observations.shape[0] == 0:
+        obs_dim = self.world_model.observation_dim
+        if not isinstance(observations, torch.Tensor) or observations.ndim == 0:
             raise ValueError(
-                f"start states must be a non-empty [N, {self.world_model.observation_dim}] "
+                f"start states must be a non-empty [N, {obs_dim}] tensor, got {observations!r}"
+            )
+        observations = observations.reshape(-1, observations.shape[-1])
+        if observations.shape[-1] != obs_dim or observations.shape[0] == 0:
+            raise ValueError(
+                f"start states must be a non-empty [N, {obs_dim}] "
                 f"tensor, got {tuple(observations.shape)}"
             )
-        self.start_states = observations.to(self.device)
+        check_finite("the start states", {"observation": observations})
+        self.start_states = observations.to(self.device, self.observation_spec["observation"].dtype)
 
     @classmethod
     def from_env(cls, env: EnvBase, world_model: WorldModel, **kwargs) -> EnsembleModelEnv:
@@ -132,6 +139,10 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         if tensordict is not None and "observation" in tensordict.keys():
             observation = tensordict.get("observation")
             batch_size = tensordict.batch_size
+            # one check per reset, not per step: a NaN start gives NaN rollouts marked not done
+            check_finite(
+                "the start states given to EnsembleModelEnv.reset", {"observation": observation}
+            )
         elif self.start_states is not None:
             batch_size = tensordict.batch_size if tensordict is not None else self.batch_size
             index = torch.randint(
@@ -180,6 +191,12 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         return super().maybe_reset(tensordict)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        check_keys(
+            "the tensordict given to EnsembleModelEnv.step",
+            tensordict,
+            ["observation", "action"],
+            hint="a policy writes 'action' (rename its out_keys), or reset the env first",
+        )
         observation = tensordict.get("observation")
         action = tensordict.get("action")
         member = tensordict.get(self.member_key, None)

@@ -15,7 +15,12 @@ from torchrl.data import ReplayBuffer
 
 from torchrl_demorl.models.ensemble import gaussian_nll
 from torchrl_demorl.models.world_model import WorldModel
-from torchrl_demorl.validation import NonFiniteError, check_finite  # noqa: F401  (re-exported)
+from torchrl_demorl.validation import (  # noqa: F401  (NonFiniteError, check_finite re-exported)
+    NonFiniteError,
+    check_finite,
+    check_int,
+    check_range,
+)
 
 
 class WorldModelTrainer:
@@ -110,17 +115,22 @@ class WorldModelTrainer:
         max_seconds: float | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
-        if not 0.0 < holdout_ratio < 1.0:
+        if check_range("holdout_ratio", holdout_ratio, 0, 1, open_low=True) == 1.0:
             raise ValueError(f"holdout_ratio must be in (0, 1), got {holdout_ratio}")
-        if batch_size < 1 or patience < 1:
-            raise ValueError("batch_size and patience must be >= 1")
+        batch_size = check_int("batch_size", batch_size, 1)
+        patience = check_int("patience", patience, 1)
+        max_holdout = check_int("max_holdout", max_holdout, 1)
+        min_steps_per_epoch = check_int("min_steps_per_epoch", min_steps_per_epoch, 0)
+        min_improvement = check_range("min_improvement", min_improvement, 0, math.inf)
         # Checked here: the per-layer parameter groups below bypass Adam's own check on lr.
         if not (isinstance(lr, int | float) and lr > 0 and math.isfinite(lr)):
             raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
-        if max_seconds is not None and not max_seconds > 0:
+        if max_seconds is not None and not (
+            isinstance(max_seconds, int | float) and max_seconds > 0
+        ):
             raise ValueError(f"max_seconds must be > 0 or None, got {max_seconds!r}")
-        if max_epochs is not None and max_epochs < 1:
-            raise ValueError(f"max_epochs must be >= 1 or None, got {max_epochs}")
+        if max_epochs is not None:
+            max_epochs = check_int("max_epochs", max_epochs, 1)
         self.world_model = world_model
         self.ensemble = world_model.ensemble
         self.batch_size = batch_size
@@ -163,16 +173,28 @@ class WorldModelTrainer:
         if missing:
             raise KeyError(f"transitions need keys {keys}; missing {missing}")
         data = data.reshape(-1).to(self.world_model.device)
-        obs = data.get(k.observation).float()
-        act = data.get(k.action).float()
-        next_obs = data.get(k.next_observation).float()
-        reward = data.get(k.reward).float().reshape(-1, 1)
         wm = self.world_model
-        if obs.shape[-1] != wm.observation_dim or act.shape[-1] != wm.action_dim:
-            raise ValueError(
-                f"world model expects observation dim {wm.observation_dim} and action dim "
-                f"{wm.action_dim}, data has {obs.shape[-1]} and {act.shape[-1]}"
-            )
+        n = data.shape[0]
+        # per transition: the key, its expected trailing shape(s), and what it is
+        expected = {
+            k.observation: ((wm.observation_dim,),),
+            k.action: ((wm.action_dim,),),
+            k.next_observation: ((wm.observation_dim,),),
+            k.reward: ((), (1,)),
+        }
+        for key, shapes in expected.items():
+            shape = tuple(data.get(key).shape[1:])
+            if shape not in shapes:
+                valid = " or ".join(str([n, *s]) for s in shapes)
+                raise ValueError(
+                    f"the fit data's {key!r} has shape {[n, *shape]} per batch of {n} "
+                    f"transitions; the world model expects {valid}"
+                )
+        dtype = wm.input_normalizer.mean.dtype
+        obs = data.get(k.observation).to(dtype)
+        act = data.get(k.action).to(dtype)
+        next_obs = data.get(k.next_observation).to(dtype)
+        reward = data.get(k.reward).to(dtype).reshape(-1, 1)
         finite = {"observation": obs, "action": act, "next observation": next_obs, "reward": reward}
         rows = torch.stack([torch.isfinite(v).all(-1) for v in finite.values()], -1).all(-1)
         if not bool(rows.all()):
@@ -228,9 +250,13 @@ class WorldModelTrainer:
         start_time = time.perf_counter()
         inputs, targets = self._inputs_targets(data)
         n = inputs.shape[0]
-        num_holdout = min(int(n * self.holdout_ratio), self.max_holdout)
-        if n - num_holdout < 2 or num_holdout < 1:
-            raise ValueError(f"need at least 3 transitions to fit with a holdout, got {n}")
+        if n < 3:
+            raise ValueError(
+                f"need at least 3 transitions to fit with a holdout (2 to train, 1 held out), "
+                f"got {n}"
+            )
+        # at least one held out and two to train, whatever the ratio gives on small data
+        num_holdout = min(max(int(n * self.holdout_ratio), 1), self.max_holdout, n - 2)
         device = inputs.device
         perm = torch.randperm(n, device=device, generator=self.generator)
         train_idx, hold_idx = perm[num_holdout:], perm[:num_holdout]

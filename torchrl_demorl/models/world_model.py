@@ -14,6 +14,7 @@ from torchrl_demorl._utils import check_choice
 from torchrl_demorl.models.ensemble import ProbabilisticEnsemble
 from torchrl_demorl.models.normalizer import Normalizer
 from torchrl_demorl.models.termination import TerminationFn, get_termination_fn
+from torchrl_demorl.validation import check_finite
 
 PROPAGATIONS = ("ts1", "expectation", "member")
 
@@ -300,6 +301,23 @@ class WorldModel(TensorDictModuleBase):
         return next_observation, reward, terminated.to(torch.bool)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Predict ``next`` observation, reward and terminated for ``tensordict``'s inputs.
+
+        Non-finite inputs are refused (:class:`~torchrl_demorl.validation.NonFiniteError`
+        naming the key): the model would return NaN predictions with
+        ``terminated=False``. The check is one per call; :meth:`predict`, the
+        planners' hot path, does not check.
+
+        Examples:
+            >>> from tensordict import TensorDict
+            >>> ens = ProbabilisticEnsemble(4, 4, num_members=3, num_elites=2, hidden_features=8)
+            >>> wm = WorldModel(ens, observation_dim=3, action_dim=1)
+            >>> obs = torch.tensor([[0.0, float("nan"), 0.0]])
+            >>> wm(TensorDict({"observation": obs, "action": torch.zeros(1, 1)}, [1]))
+            Traceback (most recent call last):
+            ...
+            torchrl_demorl.validation.NonFiniteError: non-finite values in the WorldModel inputs: observation (1 NaN, 0 inf of 3)
+        """
         k = self._tensor_keys
         missing = [key for key in (k.observation, k.action) if key not in tensordict.keys(True)]
         if missing:
@@ -309,6 +327,11 @@ class WorldModel(TensorDictModuleBase):
             )
         observation = tensordict.get(k.observation)
         action = tensordict.get(k.action)
+        self._check_inputs(observation, action)
+        check_finite(
+            "the WorldModel inputs",
+            {_key_name(k.observation): observation, _key_name(k.action): action},
+        )
         member_slot = None
         if self.propagation == "ts1":
             member_slot = tensordict.get(k.member, None)
@@ -320,3 +343,8 @@ class WorldModel(TensorDictModuleBase):
         tensordict.set(k.reward, reward)
         tensordict.set(k.terminated, terminated)
         return tensordict
+
+
+def _key_name(key: NestedKey) -> str:
+    """``"observation"`` or ``"next.observation"``: a key as error messages name it."""
+    return key if isinstance(key, str) else ".".join(key)

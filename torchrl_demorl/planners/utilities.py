@@ -132,7 +132,9 @@ class CEMEliteUtility(DMDUtility):
             )
             # +inf elites outweigh every finite one: they share the weight
             best = elite_vals == math.inf
-            elite_w = torch.where(best.any(-1, keepdim=True), best / best.sum(-1, keepdim=True), elite_w)
+            elite_w = torch.where(
+                best.any(-1, keepdim=True), best / best.sum(-1, keepdim=True), elite_w
+            )
         weights = torch.zeros_like(returns).scatter_(-1, elite_idx, elite_w.to(returns.dtype))
         _check_weights(weights, returns)
         return weights
@@ -170,7 +172,9 @@ class MPPIUtility(DMDUtility):
         weights = torch.softmax(returns / self.temperature, dim=-1)
         # softmax of +inf is NaN: the +inf candidates share the weight (the limit), -inf get none
         best = returns == math.inf
-        weights = torch.where(best.any(-1, keepdim=True), best / best.sum(-1, keepdim=True), weights)
+        weights = torch.where(
+            best.any(-1, keepdim=True), best / best.sum(-1, keepdim=True), weights
+        )
         weights = weights.to(returns.dtype)
         _check_weights(weights, returns)
         return weights
