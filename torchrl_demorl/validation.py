@@ -18,6 +18,7 @@ from torch import Tensor
 
 __all__ = [
     "NonFiniteError",
+    "check_bool",
     "check_choice",
     "check_finite",
     "check_int",
@@ -55,6 +56,24 @@ def check_finite(what: str, tensors: dict[str, Tensor]) -> None:
         bad.append(f"{name} ({nan} NaN, {inf} inf of {value.numel()})")
     if bad:
         raise NonFiniteError(f"non-finite values in {what}: " + ", ".join(bad))
+
+
+def check_bool(name: str, value) -> bool:
+    """``value`` as a Python ``bool`` (``numpy.bool_`` too); anything else is one ``ValueError``.
+
+    A string such as ``"no"`` is truthy: accepting it would silently mean ``True``.
+
+    Examples:
+        >>> check_bool("sample", False)
+        False
+        >>> check_bool("sample", "no")
+        Traceback (most recent call last):
+        ...
+        ValueError: sample must be True or False; got 'no'
+    """
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return bool(value)
+    raise ValueError(f"{name} must be True or False; got {value!r}")
 
 
 def check_choice(name: str, value, choices: Iterable) -> None:

@@ -9,6 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from torchrl_demorl.validation import check_int, check_positive, check_range
+
 #: MBPO / mbrl-lib weight decay per layer (4 hidden layers + output layer).
 DEFAULT_WEIGHT_DECAYS = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
 
@@ -78,25 +80,27 @@ class ProbabilisticEnsemble(nn.Module):
         dtype: torch.dtype = torch.float32,
     ) -> None:
         super().__init__()
-        if in_features < 1 or out_features < 1:
-            raise ValueError(
-                f"in_features and out_features must be >= 1, got {in_features}, {out_features}"
-            )
-        if num_members < 1:
-            raise ValueError(f"num_members must be >= 1, got {num_members}")
+        in_features = check_int("in_features", in_features, 1)
+        out_features = check_int("out_features", out_features, 1)
+        num_members = check_int("num_members", num_members, 1)
+        num_elites = check_int("num_elites", num_elites)
         if not 1 <= num_elites <= num_members:
             raise ValueError(
                 f"num_elites must be in [1, num_members={num_members}], got {num_elites}"
             )
-        if num_hidden_layers < 1 or hidden_features < 1:
-            raise ValueError("num_hidden_layers and hidden_features must be >= 1")
+        num_hidden_layers = check_int("num_hidden_layers", num_hidden_layers, 1)
+        hidden_features = check_int("hidden_features", hidden_features, 1)
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise ValueError(f"dtype must be a floating-point torch.dtype; got {dtype!r}")
         if weight_decays is None:
             weight_decays = (
                 DEFAULT_WEIGHT_DECAYS
                 if num_hidden_layers == 4
                 else (DEFAULT_WEIGHT_DECAYS[0],) * num_hidden_layers + (DEFAULT_WEIGHT_DECAYS[-1],)
             )
-        weight_decays = tuple(float(w) for w in weight_decays)
+        weight_decays = tuple(
+            check_range(f"weight_decays[{i}]", w, 0, math.inf) for i, w in enumerate(weight_decays)
+        )
         if len(weight_decays) != num_hidden_layers + 1:
             raise ValueError(
                 f"weight_decays needs one value per layer ({num_hidden_layers + 1}), "
@@ -140,6 +144,8 @@ class ProbabilisticEnsemble(nn.Module):
         Returns:
             ``(mean, logvar)``, each ``[K', N, out_features]``.
         """
+        if members is not None and not isinstance(members, Tensor):
+            members = torch.as_tensor(members, device=self.elites.device, dtype=torch.long)
         num = self.num_members if members is None else members.shape[0]
         if x.shape[-1] != self.in_features or x.dim() not in (2, 3):
             raise ValueError(
@@ -150,6 +156,9 @@ class ProbabilisticEnsemble(nn.Module):
             x = x.expand(num, *x.shape)
         elif x.shape[0] != num:
             raise ValueError(f"input has {x.shape[0]} member slices but {num} members are selected")
+        dtype = self.max_logvar.dtype
+        if x.dtype != dtype:  # e.g. float64 observations of gymnasium: the ensemble's own dtype
+            x = x.to(dtype)
         act = self.activation if torch.is_grad_enabled() else self._activation_inplace
         layers = self.__dict__.get("_compiled_layers", _ensemble_layers)
         return layers(x, self._member_params(members), act, self.min_logvar, self.max_logvar)
@@ -208,12 +217,18 @@ class ProbabilisticEnsemble(nn.Module):
             members, plus the bound term) and the detached ``[K]`` NLL.
         """
         mean, logvar = self(x)
+        if target.shape[-1] != self.out_features or target.shape[-2] != mean.shape[-2]:
+            raise ValueError(
+                f"target must be [K, N, {self.out_features}] or [N, {self.out_features}] matching "
+                f"the input's N={mean.shape[-2]}; got {tuple(target.shape)}"
+            )
         nll = gaussian_nll(mean, logvar, target)  # [K]
         bound = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
         return nll.sum() + bound, nll.detach()
 
     def param_groups(self, lr: float) -> list[dict]:
         """Optimiser parameter groups carrying the per-layer weight decay."""
+        lr = check_positive("lr", lr)
         groups = [
             {"params": [w, b], "weight_decay": wd, "lr": lr}
             for w, b, wd in zip(self.weights, self.biases, self.weight_decays)
@@ -223,7 +238,10 @@ class ProbabilisticEnsemble(nn.Module):
 
     def set_elites(self, elites: Tensor | Sequence[int]) -> None:
         """Set the elite members (exactly ``num_elites`` distinct indices)."""
-        elites = torch.as_tensor(elites, device=self.elites.device, dtype=torch.long).flatten()
+        given = torch.as_tensor(elites, device=self.elites.device)
+        if given.is_floating_point() and not bool((given == given.round()).all()):
+            raise ValueError(f"elite indices must be integers, got {given.tolist()}")
+        elites = given.to(torch.long).flatten()
         if elites.numel() != self.num_elites or elites.unique().numel() != self.num_elites:
             raise ValueError(
                 f"expected {self.num_elites} distinct elite indices, got {elites.tolist()}"

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
+
+from torchrl_demorl.validation import check_finite, check_int, check_range
 
 
 class Normalizer(nn.Module):
@@ -45,15 +49,16 @@ class Normalizer(nn.Module):
         dtype: torch.dtype = torch.float32,
     ) -> None:
         super().__init__()
-        if num_features < 1:
-            raise ValueError(f"num_features must be >= 1, got {num_features}")
+        num_features = check_int("num_features", num_features, 1)
         self.num_features = num_features
-        self.min_std = min_std
+        self.min_std = check_range("min_std", min_std, 0, math.inf)
         self.register_buffer("mean", torch.zeros(num_features, device=device, dtype=dtype))
         self.register_buffer("std", torch.ones(num_features, device=device, dtype=dtype))
 
     def _check(self, x: Tensor) -> None:
-        if x.shape[-1] != self.num_features:
+        if not isinstance(x, Tensor):
+            raise TypeError(f"Normalizer expects a tensor, got {type(x).__name__}")
+        if x.ndim == 0 or x.shape[-1] != self.num_features:
             raise ValueError(
                 f"Normalizer expects {self.num_features} features in the last dimension, "
                 f"got shape {tuple(x.shape)}"
@@ -61,11 +66,12 @@ class Normalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, x: Tensor) -> None:
-        """Set the statistics from ``x`` (all leading dimensions are samples)."""
+        """Set the statistics from ``x`` (all leading dimensions are samples; NaN/inf refused)."""
         self._check(x)
         flat = x.reshape(-1, self.num_features).to(self.mean)
         if flat.shape[0] < 2:
             raise ValueError("Normalizer.fit needs at least 2 samples")
+        check_finite("the data given to Normalizer.fit", {"x": flat})
         self.mean.copy_(flat.mean(0))
         std = flat.std(0)
         self.std.copy_(torch.where(std < self.min_std, torch.ones_like(std), std))

@@ -110,6 +110,11 @@ _INVERTED_DOUBLE_PENDULUM_OBS_DIM = 9  # x, sin(q1:), cos(q1:), clip(qvel), clip
 
 def _check_obs_dim(task: str, expected: int, observation: Tensor, next_observation: Tensor) -> None:
     for name, value in (("observation", observation), ("next_observation", next_observation)):
+        if not isinstance(value, Tensor):
+            raise TypeError(
+                f"{task} termination expects torch tensors, got {name} of type "
+                f"{type(value).__name__}"
+            )
         actual = value.shape[-1] if value.ndim > 0 else None
         if actual != expected:
             raise ValueError(

@@ -115,18 +115,25 @@ class WorldModelTrainer:
         max_seconds: float | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
-        if check_range("holdout_ratio", holdout_ratio, 0, 1, open_low=True) == 1.0:
-            raise ValueError(f"holdout_ratio must be in (0, 1), got {holdout_ratio}")
+        if (
+            isinstance(holdout_ratio, bool)
+            or not isinstance(holdout_ratio, int | float)
+            or not 0.0 < holdout_ratio < 1.0
+        ):
+            raise ValueError(f"holdout_ratio must be in (0, 1), got {holdout_ratio!r}")
         batch_size = check_int("batch_size", batch_size, 1)
         patience = check_int("patience", patience, 1)
         max_holdout = check_int("max_holdout", max_holdout, 1)
         min_steps_per_epoch = check_int("min_steps_per_epoch", min_steps_per_epoch, 0)
         min_improvement = check_range("min_improvement", min_improvement, 0, math.inf)
         # Checked here: the per-layer parameter groups below bypass Adam's own check on lr.
-        if not (isinstance(lr, int | float) and lr > 0 and math.isfinite(lr)):
+        if isinstance(lr, bool) or not (
+            isinstance(lr, int | float) and lr > 0 and math.isfinite(lr)
+        ):
             raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
-        if max_seconds is not None and not (
-            isinstance(max_seconds, int | float) and max_seconds > 0
+        if max_seconds is not None and (
+            isinstance(max_seconds, bool)
+            or not (isinstance(max_seconds, int | float) and max_seconds > 0)
         ):
             raise ValueError(f"max_seconds must be > 0 or None, got {max_seconds!r}")
         if max_epochs is not None:
@@ -175,6 +182,8 @@ class WorldModelTrainer:
         data = data.reshape(-1).to(self.world_model.device)
         wm = self.world_model
         n = data.shape[0]
+        if n == 0:
+            raise ValueError("no transitions given (0 rows): the world model needs data")
         # per transition: the key, its expected trailing shape(s), and what it is
         expected = {
             k.observation: ((wm.observation_dim,),),
@@ -345,5 +354,11 @@ class WorldModelTrainer:
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` returned."""
+        missing = [key for key in ("optimizer", "total_epochs") if key not in state]
+        if missing:
+            raise KeyError(
+                f"a WorldModelTrainer state needs 'optimizer' and 'total_epochs'; missing {missing}"
+                " (pass what WorldModelTrainer.state_dict() returned)"
+            )
         self.optimizer.load_state_dict(state["optimizer"])
         self.total_epochs = int(state["total_epochs"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import torch
@@ -14,7 +15,7 @@ from torchrl_demorl._utils import check_choice
 from torchrl_demorl.models.ensemble import ProbabilisticEnsemble
 from torchrl_demorl.models.normalizer import Normalizer
 from torchrl_demorl.models.termination import TerminationFn, get_termination_fn
-from torchrl_demorl.validation import check_finite
+from torchrl_demorl.validation import check_bool, check_finite, check_int
 
 PROPAGATIONS = ("ts1", "expectation", "member")
 
@@ -111,6 +112,14 @@ class WorldModel(TensorDictModuleBase):
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
+        if not isinstance(ensemble, ProbabilisticEnsemble):
+            raise TypeError(
+                f"ensemble must be a ProbabilisticEnsemble, got {type(ensemble).__name__}"
+            )
+        observation_dim = check_int("observation_dim", observation_dim, 1)
+        action_dim = check_int("action_dim", action_dim, 1)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {generator!r}")
         if ensemble.in_features != observation_dim + action_dim:
             raise ValueError(
                 f"ensemble.in_features={ensemble.in_features} != observation_dim + action_dim "
@@ -125,10 +134,12 @@ class WorldModel(TensorDictModuleBase):
         self.observation_dim = observation_dim
         self.action_dim = action_dim
         device = ensemble.elites.device
-        self.input_normalizer = Normalizer(observation_dim + action_dim, device=device)
-        self.target_normalizer = Normalizer(observation_dim + 1, device=device)
+        # the ensemble's dtype: a float64 ensemble predicts (and is fitted) in float64
+        dtype = ensemble.max_logvar.dtype
+        self.input_normalizer = Normalizer(observation_dim + action_dim, device=device, dtype=dtype)
+        self.target_normalizer = Normalizer(observation_dim + 1, device=device, dtype=dtype)
         self.termination_fn = get_termination_fn(termination_fn)
-        self.sample = sample
+        self.sample = check_bool("sample", sample)
         self.generator = generator
         self.set_propagation(propagation, member=member)
         self._tensor_keys = self._AcceptedKeys()
@@ -158,11 +169,13 @@ class WorldModel(TensorDictModuleBase):
         """Change how samples are propagated (see class docstring)."""
         check_choice("propagation", propagation, PROPAGATIONS)
         if propagation == "member":
-            if member is None or not 0 <= member < self.ensemble.num_members:
+            num = self.ensemble.num_members
+            integral = isinstance(member, numbers.Integral) and not isinstance(member, bool)
+            if not integral or not 0 <= member < num:
                 raise ValueError(
-                    f"propagation='member' needs member in [0, {self.ensemble.num_members}), "
-                    f"got {member}"
+                    f"propagation='member' needs an integer member in [0, {num}), got {member!r}"
                 )
+            member = int(member)
         self.propagation = propagation
         self.member = member
 
@@ -193,6 +206,23 @@ class WorldModel(TensorDictModuleBase):
             raise ValueError(
                 f"observation and action batch shapes differ: {tuple(observation.shape[:-1])} "
                 f"vs {tuple(action.shape[:-1])}"
+            )
+
+    def _check_member_slot(self, slot: Tensor, batch_shape: torch.Size) -> None:
+        """Elite slots read from a tensordict: integers in ``[0, num_elites)``, one per input."""
+        num_elites = self.ensemble.num_elites
+        k = self._tensor_keys.member
+        if slot.is_floating_point() or slot.is_complex() or slot.dtype == torch.bool:
+            raise ValueError(f"{k!r} must hold integer elite slots, got dtype {slot.dtype}")
+        if slot.shape != batch_shape:
+            raise ValueError(
+                f"{k!r} must hold one elite slot per input, shape {tuple(batch_shape)}; "
+                f"got {tuple(slot.shape)}"
+            )
+        if slot.numel() and not bool(((slot >= 0) & (slot < num_elites)).all()):
+            raise ValueError(
+                f"{k!r} holds elite slots outside [0, {num_elites}) (the slot indexes the "
+                f"elites, not the members): got min {int(slot.min())}, max {int(slot.max())}"
             )
 
     def _ts1_forward(self, x: Tensor, slot: Tensor) -> tuple[Tensor, Tensor]:
@@ -292,12 +322,23 @@ class WorldModel(TensorDictModuleBase):
                     mean.shape, device=mean.device, dtype=mean.dtype, generator=self.generator
                 )
             else:
+                if noise.numel() != mean.numel() or noise.shape[-1] != mean.shape[-1]:
+                    raise ValueError(
+                        f"noise must be [..., {mean.shape[-1]}] like the inputs' batch "
+                        f"{tuple(batch_shape)}, got {tuple(noise.shape)}"
+                    )
                 noise = noise.reshape(mean.shape).to(mean)
             mean = mean + noise * torch.exp(0.5 * logvar)
-        target = self.target_normalizer.denormalize(mean).reshape(*batch_shape, -1)
+        target = self.target_normalizer.denormalize(mean).reshape(*batch_shape, mean.shape[-1])
         next_observation = observation + target[..., :-1]
         reward = target[..., -1:]
         terminated = self.termination_fn(observation, action, next_observation)
+        if tuple(terminated.shape) != (*batch_shape, 1):
+            raise ValueError(
+                f"the termination function must return [..., 1] for inputs of batch "
+                f"{tuple(batch_shape)}, i.e. {(*batch_shape, 1)}; it returned "
+                f"{tuple(terminated.shape)}"
+            )
         return next_observation, reward, terminated.to(torch.bool)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -338,6 +379,8 @@ class WorldModel(TensorDictModuleBase):
             if member_slot is None:
                 member_slot = self.draw_members(observation.shape[:-1])
                 tensordict.set(k.member, member_slot)
+            else:
+                self._check_member_slot(member_slot, observation.shape[:-1])
         next_obs, reward, terminated = self.predict(observation, action, member_slot=member_slot)
         tensordict.set(k.next_observation, next_obs)
         tensordict.set(k.reward, reward)
