@@ -10,6 +10,7 @@ from torchrl_demorl.collectors import ModelRolloutCollector
 from torchrl_demorl.data import make_transition_buffer
 from torchrl_demorl.models.training import NonFiniteError, WorldModelTrainer, check_finite
 from torchrl_demorl.schedules import TruncatedLinearSchedule
+from torchrl_demorl.validation import check_bool, check_int
 
 
 class ModelBasedImagination:
@@ -105,13 +106,18 @@ class ModelBasedImagination:
         true_gain_states: int = 32,
         device: torch.device | str | None = None,
     ) -> None:
-        if retain_epochs < 1 or rounds_per_epoch < 1:
-            raise ValueError(
-                f"retain_epochs and rounds_per_epoch must be >= 1, got {retain_epochs} and "
-                f"{rounds_per_epoch} (reinitialize=True empties D_MPC every round instead)"
+        if not isinstance(trainer, WorldModelTrainer):
+            raise TypeError(
+                f"trainer must be a WorldModelTrainer (it fits the world model), got "
+                f"{type(trainer).__name__}"
             )
-        if max_start_states is not None and max_start_states < 1:
-            raise ValueError(f"max_start_states must be >= 1 or None, got {max_start_states}")
+        retain_epochs = check_int("retain_epochs", retain_epochs, 1)
+        rounds_per_epoch = check_int("rounds_per_epoch", rounds_per_epoch, 1)
+        if max_start_states is not None:
+            max_start_states = check_int("max_start_states", max_start_states, 1)
+        if last_epoch is not None:
+            last_epoch = check_int("last_epoch", last_epoch, 0)
+        reinitialize = check_bool("reinitialize", reinitialize)
         self.trainer = trainer
         self.world_model = trainer.world_model
         self.model_env = model_env

@@ -6,6 +6,8 @@ import math
 import numbers
 from collections.abc import Sequence
 
+from torchrl_demorl.validation import check_bool
+
 
 class TruncatedLinearSchedule:
     """``y_a`` until ``epoch_a``, linear to ``y_b`` at ``epoch_b``, then ``y_b``.
@@ -54,7 +56,7 @@ class TruncatedLinearSchedule:
             raise ValueError(f"epoch_b ({epoch_b}) must be >= epoch_a ({epoch_a})")
         self.epoch_a, self.epoch_b = float(epoch_a), float(epoch_b)
         self.y_a, self.y_b = float(y_a), float(y_b)
-        self.integer = integer
+        self.integer = check_bool("integer", integer)
 
     @classmethod
     def constant(cls, value: float, *, integer: bool = False) -> TruncatedLinearSchedule:
@@ -93,6 +95,8 @@ class TruncatedLinearSchedule:
         return cls(*spec, integer=integer)
 
     def __call__(self, epoch: float) -> float | int:
+        if isinstance(epoch, bool) or not isinstance(epoch, numbers.Real) or math.isnan(epoch):
+            raise ValueError(f"a schedule is evaluated at a number (the epoch); got {epoch!r}")
         if epoch <= self.epoch_a or self.epoch_b == self.epoch_a:
             value = self.y_a if epoch <= self.epoch_a else self.y_b
         elif epoch >= self.epoch_b:

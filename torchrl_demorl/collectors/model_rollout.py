@@ -97,6 +97,11 @@ class ModelRolloutCollector:
     ) -> None:
         if planner is None and policy is None:
             raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
+        if real_buffer is not None and not isinstance(real_buffer, ReplayBuffer):
+            raise TypeError(
+                "real_buffer must be a torchrl ReplayBuffer (D_ENV, e.g. make_transition_buffer),"
+                f" got {type(real_buffer).__name__}"
+            )
         if true_gain is not None and (planner is None or planner.policy is None):
             raise ValueError("true_gain needs a planner with a policy (the gain is over it)")
         true_gain_states = check_int("true_gain_states", true_gain_states, 1)
@@ -175,6 +180,8 @@ class ModelRolloutCollector:
             "the imagined transitions (model rollout from finite start states)",
             {_key_name(key): batch.get(key) for key in TRANSITION_KEYS},
         )
+        if self.planner is None:
+            _check_actions_in_spec(batch.get("action"), self.model_env.action_spec)
         stats["transitions"] = batch.numel()
         stats["mean_reward"] = float(batch["next", "reward"].mean()) if batch.numel() else 0.0
         self.last_stats = stats
@@ -202,6 +209,19 @@ class ModelRolloutCollector:
 
 def _key_name(key) -> str:
     return key if isinstance(key, str) else ".".join(key)
+
+
+def _check_actions_in_spec(action, spec) -> None:
+    """Refuse imagined actions the real env could never take (an unbounded policy)."""
+    if action.numel() == 0 or spec.is_in(action):
+        return
+    low, high = getattr(spec, "low", None), getattr(spec, "high", None)
+    bounds = f" [{low.min().item():g}, {high.max().item():g}]" if low is not None else ""
+    raise ValueError(
+        f"the policy's actions lie outside the model env's action spec{bounds} (got min "
+        f"{action.min().item():g}, max {action.max().item():g}): bound the policy (e.g. "
+        "TanhNormal, as make_sac_modules does) or clip its actions"
+    )
 
 
 def _check_policy_writes_action(policy, model_env: EnvBase) -> None:

@@ -10,7 +10,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
-from torchrl_demorl.validation import check_int, check_range
+from torchrl_demorl.validation import check_int, check_keys, check_range
 
 #: The keys SAC's loss reads; both buffers store (at least) these.
 TRANSITION_KEYS: tuple[NestedKey, ...] = (
@@ -40,8 +40,9 @@ def make_transition_buffer(
         >>> len(rb)
         0
     """
-    if capacity < 1:
-        raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+    capacity = check_int("buffer capacity", capacity, 1)
+    if batch_size is not None:
+        batch_size = check_int("batch_size", batch_size, 1)
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity, device=device), batch_size=batch_size
     )
@@ -105,6 +106,12 @@ class MixedReplayBuffer:
         batch_size: int,
         keys: Sequence[NestedKey] = TRANSITION_KEYS,
     ) -> None:
+        for name, buffer in (("real", real), ("imagined", imagined)):
+            if not isinstance(buffer, ReplayBuffer) and not (name == "imagined" and buffer is None):
+                raise TypeError(
+                    f"{name} must be a torchrl ReplayBuffer (e.g. make_transition_buffer)"
+                    f"{' or None' if name == 'imagined' else ''}, got {type(buffer).__name__}"
+                )
         self.real = real
         self.imagined = imagined
         self.batch_size = check_int("batch_size", batch_size, 1)
@@ -146,11 +153,26 @@ class MixedReplayBuffer:
     def sample(self) -> TensorDictBase:
         """One mixed batch of ``batch_size`` transitions."""
         num_real, num_imagined = self.split()
-        parts = []
-        if num_real:
-            parts.append(self.real.sample(num_real).select(*self.keys))
-        if num_imagined:
-            parts.append(self.imagined.sample(num_imagined).select(*self.keys))
-        if not parts:
+        if num_real and len(self.real) == 0:
             raise RuntimeError("both replay buffers are empty: nothing to sample")
-        return parts[0] if len(parts) == 1 else torch.cat(parts, 0)
+        parts = {}
+        for name, buffer, count in (
+            ("the real buffer (D_ENV)", self.real, num_real),
+            ("the imagined buffer (D_MPC)", self.imagined, num_imagined),
+        ):
+            if count:
+                part = buffer.sample(count)
+                check_keys(f"{name}'s transitions", part, self.keys)
+                parts[name] = part.select(*self.keys)
+        if len(parts) == 1:
+            return next(iter(parts.values()))
+        (real_name, real), (imagined_name, imagined) = parts.items()
+        for key in self.keys:  # torch.cat would promote dtypes or fail with no key named
+            a, b = real.get(key), imagined.get(key)
+            if a.shape[1:] != b.shape[1:] or a.dtype != b.dtype:
+                raise ValueError(
+                    f"{key!r} differs between {real_name} ({a.dtype}, {list(a.shape[1:])} per "
+                    f"transition) and {imagined_name} ({b.dtype}, {list(b.shape[1:])}): both "
+                    "buffers must store the same transitions"
+                )
+        return torch.cat([real, imagined], 0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase, ModelBasedEnvBase
 
 from torchrl_demorl._utils import check_choice
@@ -69,6 +69,15 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         generator: torch.Generator | None = None,
         device: torch.device | str | None = None,
     ) -> None:
+        if not isinstance(world_model, WorldModel):
+            raise TypeError(f"world_model must be a WorldModel, got {type(world_model).__name__}")
+        if not isinstance(action_spec, TensorSpec):
+            raise TypeError(
+                f"action_spec must be a torchrl spec (e.g. Bounded(low, high, shape=("
+                f"{world_model.action_dim},))), got {action_spec!r}"
+            )
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {generator!r}")
         device = torch.device(device) if device is not None else world_model.device
         super().__init__(world_model, device=device)
         obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
