@@ -179,7 +179,7 @@ class ModelBasedImagination:
         check_finite("the imagined transitions (inner-loop output)", _tensors(batch))
         if self.reinitialize:
             self.d_mpc.empty()  # Algorithm 1: "Initialize D_MPC" every round
-        if batch.numel():
+        if batch.batch_size.numel():  # TensorDict.numel() is 1 when empty
             self.d_mpc.extend(batch.to(self.d_mpc.storage.device))  # D_MPC <- D_MPC U {...}
         return self.d_mpc
 

@@ -182,8 +182,10 @@ class ModelRolloutCollector:
         )
         if self.planner is None:
             _check_actions_in_spec(batch.get("action"), self.model_env.action_spec)
-        stats["transitions"] = batch.numel()
-        stats["mean_reward"] = float(batch["next", "reward"].mean()) if batch.numel() else 0.0
+        stats["transitions"] = batch.batch_size.numel()  # TensorDict.numel() is 1 when empty
+        stats["mean_reward"] = (
+            float(batch["next", "reward"].mean()) if batch.batch_size.numel() else 0.0
+        )
         self.last_stats = stats
         return batch
 

@@ -30,6 +30,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_demorl._utils import check_choice
+from torchrl_demorl.validation import check_finite, check_int, check_range
 
 __all__ = [
     "SIMULATOR_STATE_FROM_OBSERVATION",
@@ -120,8 +121,7 @@ class SimulatorReplay:
         env_kwargs: dict | None = None,
     ) -> None:
         check_choice("simulator id", env_id, SIMULATOR_STATE_FROM_OBSERVATION)
-        if not 0.0 < float(gamma) <= 1.0:
-            raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
+        check_range("gamma", gamma, 0, 1, open_low=True)
         import gymnasium as gym  # the simulators are optional at import time
 
         self.env_id = env_id
@@ -195,6 +195,22 @@ class SimulatorReplay:
             step, the number of steps taken ``[N]``, the last real observation
             ``[N, obs_dim]`` and whether the trajectory terminated ``[N]``.
         """
+        horizon = check_int("horizon", horizon, 1)
+        obs_dim = self.env.observation_space.shape[0]
+        if not isinstance(observations, torch.Tensor) or observations.ndim != 2:
+            what = (
+                tuple(observations.shape)
+                if isinstance(observations, torch.Tensor)
+                else observations
+            )
+            raise ValueError(f"observations must be a [N, {obs_dim}] tensor, got {what!r}")
+        if observations.shape[0] == 0 or observations.shape[1] != obs_dim:
+            raise ValueError(
+                f"observations must be [N, {obs_dim}] with N >= 1 ({self.env_id}), got "
+                f"{tuple(observations.shape)}"
+            )
+        check_finite("the start observations of SimulatorReplay", {"observation": observations})
+        act_shape = self.env.action_space.shape
         obs_np = observations.detach().cpu().double().numpy()
         n = obs_np.shape[0]
         self._error = 0.0
@@ -206,7 +222,14 @@ class SimulatorReplay:
         alive = np.ones(n, dtype=bool)
         for h in range(horizon):
             cur = torch.as_tensor(current, dtype=observations.dtype, device=observations.device)
-            actions = action_fn(cur, h).detach().cpu().double().numpy().reshape(n, -1)
+            actions = action_fn(cur, h)
+            if tuple(actions.shape) != (n, *act_shape):
+                raise ValueError(
+                    f"action_fn must return [N, {', '.join(map(str, act_shape))}] actions for "
+                    f"{self.env_id}, got {tuple(actions.shape)} at step {h}"
+                )
+            check_finite(f"the actions of action_fn at step {h}", {"action": actions})
+            actions = actions.detach().cpu().double().numpy().reshape(n, -1)
             for i in np.flatnonzero(alive):
                 self._restore(states[i])
                 obs, reward, terminated, _, _ = self.env.step(actions[i])

@@ -33,6 +33,8 @@ from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss
 
+from torchrl_demorl.validation import check_keys
+
 
 class FusedSACLoss(SACLoss):
     """``SACLoss`` (v2: two critics, learned entropy, TD(0) targets) with a tensor-level forward.
@@ -105,6 +107,46 @@ class FusedSACLoss(SACLoss):
         self._critic_layers = list(critic)
         (self._obs_key,) = actor_mods[0].in_keys
         self._critic_in_keys = list(self.qvalue_network.in_keys)
+        linears = [m for m in critic if isinstance(m, nn.Linear)]
+        self._critic_in_features = linears[0].in_features
+        self._dtype = linears[0].weight.dtype
+
+    def _check_batch(self, tensordict: TensorDictBase) -> None:
+        """Keys, shapes and dtypes of a batch (Python only: no host sync)."""
+        keys = self.tensor_keys
+        nxt = lambda key: ("next", *((key,) if isinstance(key, str) else key))  # noqa: E731
+        needed = list(dict.fromkeys([*self._critic_in_keys, self._obs_key, nxt(self._obs_key)]))
+        needed += [nxt(keys.reward), nxt(keys.terminated)]
+        check_keys("the SAC batch", tensordict, needed)
+        batch = tuple(tensordict.batch_size)
+        if tensordict.batch_size.numel() == 0:
+            raise ValueError("the SAC batch is empty (0 transitions): the losses would be NaN")
+        for key, shape in ((nxt(keys.reward), (*batch, 1)), (nxt(keys.terminated), (*batch, 1))):
+            value = tensordict.get(key)
+            if tuple(value.shape) != shape:
+                raise ValueError(
+                    f"the SAC batch's {key!r} must be {list(shape)} (one per transition), got "
+                    f"{list(value.shape)}"
+                )
+        if tensordict.get(nxt(keys.terminated)).dtype != torch.bool:
+            raise ValueError(
+                f"the SAC batch's {nxt(keys.terminated)!r} must be bool, got "
+                f"{tensordict.get(nxt(keys.terminated)).dtype}"
+            )
+        width = sum(tensordict.get(k).shape[-1] for k in self._critic_in_keys)
+        if width != self._critic_in_features:
+            sizes = {k: tensordict.get(k).shape[-1] for k in self._critic_in_keys}
+            raise ValueError(
+                f"the critics read {self._critic_in_features} features from "
+                f"{self._critic_in_keys}; the batch has {sizes}"
+            )
+        for key in needed:
+            value = tensordict.get(key)
+            if value.is_floating_point() and value.dtype != self._dtype:
+                raise ValueError(
+                    f"the SAC batch's {key!r} is {value.dtype}, the networks are {self._dtype}: "
+                    "cast the batch (e.g. batch.float())"
+                )
 
     def _sample(self, observation: Tensor) -> tuple[Tensor, Tensor]:
         """Reparameterised tanh-Gaussian action and its log-probability (TanhNormal's)."""
@@ -135,6 +177,7 @@ class FusedSACLoss(SACLoss):
         return h
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._check_batch(tensordict)
         keys = self.tensor_keys
         next_td = tensordict.get("next")
         critic_inputs = [tensordict.get(k) for k in self._critic_in_keys]

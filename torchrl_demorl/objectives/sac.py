@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -12,6 +13,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_demorl.objectives.fused_sac import FusedSACLoss
+from torchrl_demorl.validation import check_bool, check_int, check_positive, check_range
 
 
 def make_sac_modules(
@@ -46,6 +48,15 @@ def make_sac_modules(
         >>> bool((td["action"].abs() <= 2).all()), qvalue(td)["state_action_value"].shape
         (True, torch.Size([4, 1]))
     """
+    observation_dim = check_int("observation_dim", observation_dim, 1)
+    hidden_sizes = [check_int("hidden_sizes entry", h, 1) for h in hidden_sizes]
+    if not isinstance(action_spec, Bounded) or not bool(
+        torch.isfinite(action_spec.space.low).all() & torch.isfinite(action_spec.space.high).all()
+    ):
+        raise ValueError(
+            "action_spec must be a Bounded spec with finite low and high (the tanh-Gaussian "
+            f"actor maps onto [low, high]), got {action_spec!r}"
+        )
     action_dim = action_spec.shape[-1]
     actor_mlp = MLP(
         in_features=observation_dim,
@@ -120,6 +131,14 @@ def make_sac_loss(
         >>> float(loss.target_entropy)
         -1.0
     """
+    check_range("gamma", gamma, 0, 1, open_low=True)
+    check_range("polyak", polyak, 0, 1)
+    check_positive("alpha_init", alpha_init)
+    if target_entropy != "auto":
+        if isinstance(target_entropy, bool) or not isinstance(target_entropy, numbers.Real):
+            raise ValueError(f"target_entropy must be a number or 'auto', got {target_entropy!r}")
+    fused = check_bool("fused", fused)
+    deactivate_vmap = check_bool("deactivate_vmap", deactivate_vmap)
     loss = (FusedSACLoss if fused else SACLoss)(
         actor_network=actor,
         qvalue_network=qvalue,

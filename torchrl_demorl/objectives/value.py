@@ -10,6 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss
 
 from torchrl_demorl.objectives.fused_sac import FusedSACLoss
+from torchrl_demorl.validation import check_int, check_keys
 
 
 class SoftStateValue(TensorDictModuleBase):
@@ -60,8 +61,7 @@ class SoftStateValue(TensorDictModuleBase):
         value_key: NestedKey = "state_value",
     ) -> None:
         super().__init__()
-        if num_samples < 1:
-            raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+        num_samples = check_int("num_samples", num_samples, 1)
         # Plain attributes (not submodules): the SAC loss owns these parameters.
         self.__dict__["_actor"] = actor
         self.__dict__["_qvalue"] = qvalue_network
@@ -82,6 +82,8 @@ class SoftStateValue(TensorDictModuleBase):
         same law as the tensordict path, ~5x less overhead: it is the planner's
         terminal cost on every candidate batch).
         """
+        if not isinstance(loss, SACLoss):
+            raise TypeError(f"from_sac_loss needs a torchrl SACLoss, got {type(loss).__name__}")
         params = loss.target_qvalue_network_params if use_target else loss.qvalue_network_params
         value = cls(
             loss.actor_network,
@@ -107,19 +109,25 @@ class SoftStateValue(TensorDictModuleBase):
 
     def _fused_value(self, observation: torch.Tensor) -> torch.Tensor:
         loss = self.__dict__["_fused"]
+        n = observation.shape[0]
         if self.num_samples > 1:
-            observation = observation.unsqueeze(0).expand(self.num_samples, *observation.shape)
+            # [S * N, D]: the batched critics take one flat batch (a [S, N, D] one fails)
+            observation = observation.repeat(self.num_samples, 1)
         action, log_prob = loss._sample(observation)
         inputs = [action if k == "action" else observation for k in loss._critic_in_keys]
         q = loss._critics(self._qvalue_params, inputs).min(0).values
         value = q - self._log_alpha.exp() * log_prob.unsqueeze(-1)
-        return value.mean(0) if self.num_samples > 1 else value
+        return value.reshape(self.num_samples, n, 1).mean(0) if self.num_samples > 1 else value
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        check_keys("the tensordict given to SoftStateValue", tensordict, self.in_keys)
         batch = tensordict.batch_size
         if "_fused" in self.__dict__:
             observation = tensordict.get(self.in_keys[0])
+            dtype = self._log_alpha.dtype
+            if observation.dtype != dtype:  # e.g. float64 states: the networks' own dtype
+                observation = observation.to(dtype)
             flat = observation.reshape(-1, observation.shape[-1])
             value = self._fused_value(flat).reshape(*batch, 1)
             tensordict.set(self.value_key, value)
