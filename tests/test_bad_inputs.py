@@ -1,0 +1,594 @@
+"""Bad inputs to the library parts (issue 21): one clear error naming what is wrong, or the
+right behaviour. Tiny models on CPU; each test takes well under a second."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded, Unbounded
+
+from torchrl_demorl.collectors import ModelRolloutCollector
+from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.model_based import ModelBasedImagination
+from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.models.normalizer import Normalizer
+from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+from torchrl_demorl.objectives.value import SoftStateValue
+from torchrl_demorl.planners import CEMEliteUtility, MPPIUtility
+from torchrl_demorl.schedules import TruncatedLinearSchedule
+from torchrl_demorl.validation import NonFiniteError
+
+NAN, INF = math.nan, math.inf
+ACTION_SPEC = Bounded(-1.0, 1.0, shape=(1,))
+
+
+def _ensemble(**kwargs) -> ProbabilisticEnsemble:
+    kwargs = {"num_members": 3, "num_elites": 2, "hidden_features": 8, **kwargs}
+    return ProbabilisticEnsemble(4, 4, **kwargs)
+
+
+def _world_model(**kwargs) -> WorldModel:
+    return WorldModel(_ensemble(), observation_dim=3, action_dim=1, **kwargs)
+
+
+def _env(world_model: WorldModel | None = None) -> EnsembleModelEnv:
+    return EnsembleModelEnv(world_model or _world_model(), action_spec=ACTION_SPEC)
+
+
+def _transitions(n: int, *, reward_shape=(1,), dtype=torch.float32) -> TensorDict:
+    obs, act = torch.randn(n, 3, dtype=dtype), torch.rand(n, 1, dtype=dtype) * 2 - 1
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": act,
+            "next": {
+                "observation": obs + 0.1 * act,
+                "reward": torch.randn(n, *reward_shape, dtype=dtype),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
+
+
+def _buffer(data: TensorDict) -> object:
+    buffer = make_transition_buffer(1000)
+    buffer.extend(data)
+    return buffer
+
+
+def _policy(out_key: str = "action", scale: float = 1.0) -> TensorDictModule:
+    return TensorDictModule(
+        lambda o: scale * o[..., :1].tanh(), in_keys=["observation"], out_keys=[out_key]
+    )
+
+
+def _inputs(n: int = 4, **values) -> TensorDict:
+    td = TensorDict({"observation": torch.randn(n, 3), "action": torch.zeros(n, 1)}, [n])
+    for key, value in values.items():
+        td.set(key, value)
+    return td
+
+
+# -- 1. WorldModel refuses non-finite inputs, naming the key ---------------------------------
+@pytest.mark.parametrize("key", ["observation", "action"])
+@pytest.mark.parametrize("bad", [NAN, INF, -INF])
+def test_world_model_refuses_non_finite_inputs_naming_the_key(key, bad):
+    td = _inputs()
+    td[key][1, 0] = bad
+    with pytest.raises(NonFiniteError, match=rf"WorldModel inputs: {key} "):
+        _world_model()(td)
+
+
+def test_world_model_names_a_renamed_key():
+    wm = _world_model().set_keys(observation="state")
+    td = TensorDict({"state": torch.full((2, 3), NAN), "action": torch.zeros(2, 1)}, [2])
+    with pytest.raises(NonFiniteError, match="state"):
+        wm(td)
+
+
+def test_world_model_finite_inputs_still_predict():
+    td = _world_model()(_inputs(5))
+    assert bool(torch.isfinite(td["next", "observation"]).all())
+
+
+# -- 2. the rollout collector refuses NaN start states and never yields non-finite data ----
+def test_collector_refuses_non_finite_start_states():
+    data = _transitions(16)
+    data["observation"][::2] = NAN
+    collector = ModelRolloutCollector(
+        _env(), _buffer(data), policy=_policy(), num_start_states=16, horizon=3
+    )
+    torch.manual_seed(0)
+    with pytest.raises(NonFiniteError, match="start states sampled from the real buffer"):
+        collector.next_batch()
+
+
+def test_model_env_reset_refuses_non_finite_start_states():
+    with pytest.raises(NonFiniteError, match="observation"):
+        _env().reset(TensorDict({"observation": torch.full((2, 3), INF)}, [2]))
+    with pytest.raises(NonFiniteError, match="start states"):
+        _env().set_start_states(torch.full((2, 3), NAN))
+
+
+def test_a_diverging_model_writes_nothing_to_d_mpc():
+    wm = _world_model()
+    env = _env(wm)
+    mb = ModelBasedImagination(
+        WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1),
+        env,
+        policy=_policy(),
+        horizon=2,
+        start_states=8,
+    )
+    mb.fit(_buffer(_transitions(64)))
+    with torch.no_grad():
+        wm.ensemble.biases[-1].fill_(INF)  # finite start states, infinite predictions
+    with pytest.raises(NonFiniteError, match="imagined transitions"):
+        mb.imagine(epoch=0)
+    assert len(mb.d_mpc) == 0
+
+
+def test_collector_yields_only_finite_transitions():
+    collector = ModelRolloutCollector(
+        _env(), _buffer(_transitions(32)), policy=_policy(), num_start_states=16, horizon=3
+    )
+    batch = collector.next_batch()
+    assert all(
+        bool(torch.isfinite(v).all()) for v in batch.values(True, True) if v.is_floating_point()
+    )
+
+
+# -- 3. utilities: +inf shares the weight, -inf gets none, NaN / all -inf refused ----------
+UTILITIES = [
+    MPPIUtility(temperature=1.0),
+    CEMEliteUtility(elite_fraction=0.5),
+    CEMEliteUtility(elite_fraction=0.5, weighting="uniform"),
+]
+
+
+@pytest.mark.parametrize("utility", UTILITIES, ids=repr)
+def test_utility_plus_inf_returns_share_the_weight(utility):
+    weights = utility(torch.tensor([[0.0, INF, 1.0, INF], [0.0, INF, 1.0, 2.0]]))
+    expected = torch.tensor([[0.0, 0.5, 0.0, 0.5], [0.0, 1.0, 0.0, 0.0]])
+    if getattr(utility, "weighting", None) == "uniform":  # elites share equally, whatever R
+        expected[1] = torch.tensor([0.0, 0.5, 0.0, 0.5])
+    torch.testing.assert_close(weights, expected)
+
+
+@pytest.mark.parametrize("utility", UTILITIES, ids=repr)
+def test_utility_minus_inf_returns_get_no_weight(utility):
+    returns = torch.tensor([[0.0, -INF, 1.0, -INF], [-INF, -INF, -INF, 3.0]])
+    weights = utility(returns)
+    assert bool(torch.isfinite(weights).all())
+    assert bool((weights[returns == -INF] == 0).all())
+    torch.testing.assert_close(weights.sum(-1), torch.ones(2))
+    assert float(weights[1, 3]) == 1.0
+
+
+@pytest.mark.parametrize("utility", UTILITIES, ids=repr)
+@pytest.mark.parametrize(
+    "returns, match",
+    [
+        ([[0.0, 1.0], [-INF, -INF]], "0 hold a NaN return and 1 only -inf"),
+        ([[0.0, NAN], [0.0, 1.0]], "1 hold a NaN return"),
+    ],
+)
+def test_utility_refuses_nan_or_all_minus_inf_returns(utility, returns, match):
+    with pytest.raises(NonFiniteError, match=match):
+        utility(torch.tensor(returns))
+
+
+# -- 4. MixedReplayBuffer: the real count averages real_ratio * batch_size ----------------
+def _mixed(real_ratio: float, batch_size: int = 8) -> MixedReplayBuffer:
+    real, imagined = _transitions(50), _transitions(50)
+    real["observation"][:] = 1.0
+    imagined["observation"][:] = 0.0
+    return MixedReplayBuffer(
+        _buffer(real), _buffer(imagined), real_ratio=real_ratio, batch_size=batch_size
+    )
+
+
+def test_mixed_buffer_real_count_has_the_right_mean():
+    mixed = _mixed(0.05)
+    torch.manual_seed(0)
+    counts = [int(mixed.sample()["observation"][:, 0].sum()) for _ in range(2000)]
+    assert set(counts) == {0, 1}  # 0.4 rounds down or up, never further
+    assert abs(np.mean(counts) - 0.4) < 0.04  # 4 standard errors
+
+
+def test_mixed_buffer_split_is_reproducible_and_whole_counts_are_exact():
+    mixed = _mixed(0.05)
+    torch.manual_seed(1)
+    first = [mixed.split() for _ in range(50)]
+    torch.manual_seed(1)
+    assert [mixed.split() for _ in range(50)] == first
+    assert {_mixed(0.25).split() for _ in range(20)} == {(2, 6)}
+
+
+# -- 5. obscure errors made clear ----------------------------------------------------------
+def test_model_env_step_without_action_names_it():
+    env = _env()
+    td = env.reset(TensorDict({"observation": torch.randn(2, 3)}, [2]))
+    with pytest.raises(KeyError, match="lacks 'action'"):
+        env.step(td)
+
+
+def test_trainer_refuses_a_reward_per_transition_of_two_values():
+    trainer = WorldModelTrainer(_world_model(), max_epochs=1)
+    with pytest.raises(ValueError, match=r"'reward'\) has shape \[20, 2\].*\[20\] or \[20, 1\]"):
+        trainer.fit(_transitions(20, reward_shape=(2,)))
+
+
+def test_mixed_buffer_refuses_buffers_with_different_reward_shapes():
+    real = _buffer(_transitions(10))
+    imagined = _buffer(_transitions(10, reward_shape=(2,)))
+    mixed = MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4)
+    with pytest.raises(ValueError, match=r"'reward'\) differs between the real buffer"):
+        mixed.sample()
+
+
+def test_numpy_integers_are_integers():
+    env = _env()
+    real = _buffer(_transitions(20))
+    collector = ModelRolloutCollector(
+        env, real, policy=_policy(), horizon=np.int64(3), num_start_states=np.int64(4)
+    )
+    assert collector.horizon == 3 and collector.next_batch().batch_size.numel() <= 12
+    trainer = WorldModelTrainer(env.world_model, batch_size=np.int64(8), max_epochs=1)
+    mb = ModelBasedImagination(trainer, env, policy=_policy(), horizon=np.int64(3))
+    assert mb.horizon == 3
+    assert TruncatedLinearSchedule.from_spec(np.int32(5), integer=True)(0) == 5
+    assert TruncatedLinearSchedule(np.int64(0), 10, 1, np.int64(5), integer=True)(10) == 5
+
+
+def test_trainer_fits_from_three_transitions_as_it_says():
+    trainer = WorldModelTrainer(_world_model(), max_epochs=1, min_steps_per_epoch=1)
+    assert trainer.fit(_transitions(3))["num_transitions"] == 3
+    with pytest.raises(ValueError, match="need at least 3 transitions"):
+        trainer.fit(_transitions(2))
+
+
+def test_collector_refuses_a_policy_that_writes_another_key():
+    with pytest.raises(KeyError, match=r"writes \['act'\].*'action'"):
+        ModelRolloutCollector(_env(), _buffer(_transitions(8)), policy=_policy("act"))
+
+
+# -- 6. what else was tried (item 3 of the issue): one clear error each ---------------------
+def _sac():
+    actor, qvalue = make_sac_modules(3, ACTION_SPEC, hidden_sizes=(8,))
+    return actor, qvalue
+
+
+def _sac_batch(**values) -> TensorDict:
+    td = _transitions(8)
+    for key, value in values.items():
+        td.set(tuple(key.split(".")) if "." in key else key, value)
+    return td
+
+
+def _loss(batch):
+    return make_sac_loss(*_sac())[0](batch)
+
+
+def _fit(data):
+    return WorldModelTrainer(_world_model(), max_epochs=1, min_steps_per_epoch=1).fit(data)
+
+
+BAD_INPUTS = {
+    # ProbabilisticEnsemble
+    "ensemble in_features=2.5": (
+        lambda: ProbabilisticEnsemble(2.5, 4),
+        "in_features must be an integer",
+    ),
+    "ensemble in_features=True": (
+        lambda: ProbabilisticEnsemble(True, 4),
+        "in_features must be an integer",
+    ),
+    "ensemble num_elites=2.0": (lambda: _ensemble(num_elites=2.0), "num_elites must be an integer"),
+    "ensemble negative weight decay": (
+        lambda: _ensemble(weight_decays=[-1.0] * 5),
+        r"weight_decays\[0\] must lie in \[0, inf\]",
+    ),
+    "ensemble integer dtype": (lambda: _ensemble(dtype=torch.int64), "floating-point torch.dtype"),
+    "ensemble float elites": (lambda: _ensemble().set_elites([0.5, 1.2]), "must be integers"),
+    "ensemble loss target shape": (
+        lambda: _ensemble().loss(torch.randn(5, 4), torch.randn(5, 3)),
+        r"target must be \[K, N, 4\]",
+    ),
+    # Normalizer
+    "normalizer num_features='3'": (lambda: Normalizer("3"), "num_features must be an integer"),
+    "normalizer negative min_std": (lambda: Normalizer(2, min_std=-1.0), "min_std must lie in"),
+    "normalizer fit on NaN": (
+        lambda: Normalizer(2).fit(torch.tensor([[0.0, NAN], [1.0, 2.0]])),
+        "non-finite values in the data given to Normalizer.fit",
+    ),
+    "normalizer fit on a list": (lambda: Normalizer(2).fit([[0.0, 1.0]]), "expects a tensor"),
+    # termination rules
+    "termination rule on numpy arrays": (
+        lambda: WorldModel(
+            _ensemble(), observation_dim=3, action_dim=1, termination_fn="Hopper-v5"
+        ).termination_fn(np.zeros((2, 11)), np.zeros((2, 3)), np.zeros((2, 11))),
+        "expects torch tensors",
+    ),
+    "termination fn of the wrong shape": (
+        lambda: _world_model(
+            termination_fn=lambda o, a, n: torch.zeros(n.shape[0], dtype=torch.bool)
+        )(_inputs()),
+        r"must return \[..., 1\]",
+    ),
+    # WorldModel
+    "world model observation_dim='3'": (
+        lambda: WorldModel(_ensemble(), observation_dim="3", action_dim=1),
+        "observation_dim must be an integer",
+    ),
+    "world model member=1.5": (
+        lambda: _world_model(propagation="member", member=1.5),
+        "needs an integer member in",
+    ),
+    "world model member=True": (
+        lambda: _world_model(propagation="member", member=True),
+        "needs an integer member in",
+    ),
+    "world model sample='no'": (lambda: _world_model(sample="no"), "sample must be True or False"),
+    "world model generator=3": (lambda: _world_model(generator=3), "torch.Generator"),
+    "world model of a Linear": (
+        lambda: WorldModel(torch.nn.Linear(4, 4), observation_dim=3, action_dim=1),
+        "must be a ProbabilisticEnsemble",
+    ),
+    "world model member slot out of range": (
+        lambda: _world_model()(_inputs(model_member=torch.tensor([0, 1, 5, 0]))),
+        r"outside \[0, 2\)",
+    ),
+    "world model float member slots": (
+        lambda: _world_model()(_inputs(model_member=torch.zeros(4))),
+        "integer elite slots",
+    ),
+    "world model noise of the wrong shape": (
+        lambda: _world_model().predict(
+            torch.randn(4, 3), torch.randn(4, 1), noise=torch.zeros(4, 2)
+        ),
+        r"noise must be \[..., 4\]",
+    ),
+    # WorldModelTrainer
+    "trainer lr=True": (lambda: WorldModelTrainer(_world_model(), lr=True), "lr must be"),
+    "trainer holdout_ratio='0.2'": (
+        lambda: WorldModelTrainer(_world_model(), holdout_ratio="0.2"),
+        r"holdout_ratio must be in \(0, 1\)",
+    ),
+    "trainer max_epochs=True": (
+        lambda: WorldModelTrainer(_world_model(), max_epochs=True),
+        "max_epochs must be an integer",
+    ),
+    "trainer max_holdout=0": (
+        lambda: WorldModelTrainer(_world_model(), max_holdout=0),
+        "max_holdout must be an integer >= 1",
+    ),
+    "trainer elite MSE on 0 rows": (
+        lambda: WorldModelTrainer(_world_model()).elite_mean_mse(_transitions(0)),
+        r"0 rows",
+    ),
+    "trainer state without keys": (
+        lambda: WorldModelTrainer(_world_model()).load_state_dict({}),
+        "needs 'optimizer' and 'total_epochs'",
+    ),
+    "trainer observation of the wrong size": (
+        lambda: _fit(_sac_batch(observation=torch.randn(8, 4))),
+        r"'observation' has shape \[8, 4\]",
+    ),
+    # EnsembleModelEnv
+    "model env action_spec=None": (
+        lambda: EnsembleModelEnv(_world_model(), action_spec=None),
+        "action_spec must be a torchrl spec",
+    ),
+    "model env of a Linear": (
+        lambda: EnsembleModelEnv(torch.nn.Linear(2, 2), action_spec=ACTION_SPEC),
+        "world_model must be a WorldModel",
+    ),
+    # ModelRolloutCollector / ModelBasedImagination
+    "collector over a tensordict": (
+        lambda: ModelRolloutCollector(_env(), _transitions(5), policy=_policy()),
+        "real_buffer must be a torchrl ReplayBuffer",
+    ),
+    "collector total_batches=1.5": (
+        lambda: ModelRolloutCollector(_env(), None, policy=_policy(), total_batches=1.5),
+        "total_batches must be an integer",
+    ),
+    "collector horizon=2.5": (
+        lambda: ModelRolloutCollector(_env(), None, policy=_policy(), horizon=2.5),
+        "must be a whole number",
+    ),
+    "collector epoch '3'": (
+        lambda: ModelRolloutCollector(_env(), None, policy=_policy()).set_epoch("3"),
+        "evaluated at a number",
+    ),
+    "collector policy outside the action spec": (
+        lambda: ModelRolloutCollector(
+            _env(), _buffer(_transitions(8)), policy=_policy(scale=5.0), num_start_states=8
+        ).next_batch(),
+        r"outside the model env's action spec \[-1, 1\]",
+    ),
+    "collector buffer without observation": (
+        lambda: ModelRolloutCollector(
+            _env(), _buffer(TensorDict({"obs": torch.zeros(5, 3)}, [5])), policy=_policy()
+        ).next_batch(),
+        "lacks 'observation'",
+    ),
+    "imagination retain_epochs=1.5": (
+        lambda: ModelBasedImagination(
+            WorldModelTrainer(_world_model()), _env(), policy=_policy(), retain_epochs=1.5
+        ),
+        "retain_epochs must be an integer",
+    ),
+    "imagination reinitialize='no'": (
+        lambda: ModelBasedImagination(
+            WorldModelTrainer(_world_model()), _env(), policy=_policy(), reinitialize="no"
+        ),
+        "reinitialize must be True or False",
+    ),
+    "imagination of a world model, not a trainer": (
+        lambda: ModelBasedImagination(_world_model(), _env(), policy=_policy()),
+        "trainer must be a WorldModelTrainer",
+    ),
+    # MixedReplayBuffer / make_transition_buffer
+    "mixed real_ratio=True": (lambda: _mixed(True), "real_ratio must lie in"),
+    "mixed over a tensordict": (
+        lambda: MixedReplayBuffer(_transitions(4), None, real_ratio=0.5, batch_size=4),
+        "real must be a torchrl ReplayBuffer",
+    ),
+    "mixed float64 imagined data": (
+        lambda: MixedReplayBuffer(
+            _buffer(_transitions(8)),
+            _buffer(_transitions(8, dtype=torch.float64)),
+            real_ratio=0.5,
+            batch_size=4,
+        ).sample(),
+        "'observation' differs between",
+    ),
+    "mixed both empty": (
+        lambda: MixedReplayBuffer(
+            make_transition_buffer(4), make_transition_buffer(4), real_ratio=0.5, batch_size=4
+        ).sample(),
+        "both replay buffers are empty",
+    ),
+    "transition buffer capacity 2.5": (lambda: make_transition_buffer(2.5), "capacity must be"),
+    "transition buffer batch_size 0": (
+        lambda: make_transition_buffer(4, batch_size=0),
+        "batch_size must be an integer >= 1",
+    ),
+    # TruncatedLinearSchedule
+    "schedule of a string": (
+        lambda: TruncatedLinearSchedule.from_spec("5"),
+        "a schedule is a number",
+    ),
+    "schedule of NaN": (
+        lambda: TruncatedLinearSchedule(0, 1, NAN, 1),
+        "y_a must be a finite number",
+    ),
+    "schedule integer='yes'": (
+        lambda: TruncatedLinearSchedule(0, 1, 1, 2, integer="yes"),
+        "integer must be True or False",
+    ),
+    # utilities
+    "MPPI temperature '1'": (lambda: MPPIUtility(temperature="1"), "temperature must be > 0"),
+    "CEM elite_fraction=True": (
+        lambda: CEMEliteUtility(elite_fraction=True),
+        r"elite_fraction must lie in \(0, 1\]",
+    ),
+    "utility on no candidates": (
+        lambda: MPPIUtility(temperature=1.0)(torch.zeros(3, 0)),
+        "M >= 1 candidates",
+    ),
+    # SAC
+    "sac modules observation_dim=2.5": (
+        lambda: make_sac_modules(2.5, ACTION_SPEC),
+        "observation_dim must be an integer",
+    ),
+    "sac modules unbounded actions": (
+        lambda: make_sac_modules(3, Unbounded(shape=(1,))),
+        "must be a Bounded spec",
+    ),
+    "sac loss gamma=1.5": (
+        lambda: make_sac_loss(*_sac(), gamma=1.5),
+        r"gamma must lie in \(0, 1\]",
+    ),
+    "sac loss alpha_init=0": (
+        lambda: make_sac_loss(*_sac(), alpha_init=0.0),
+        "alpha_init must be > 0",
+    ),
+    "sac loss target_entropy='x'": (
+        lambda: make_sac_loss(*_sac(), target_entropy="x"),
+        "target_entropy must be a number or 'auto'",
+    ),
+    "sac batch without reward": (
+        lambda: _loss(_sac_batch().exclude(("next", "reward"))),
+        r"lacks \('next', 'reward'\)",
+    ),
+    "sac batch reward [N]": (
+        lambda: _loss(_sac_batch(**{"next.reward": torch.randn(8)})),
+        r"must be \[8, 1\]",
+    ),
+    "sac batch float terminated": (
+        lambda: _loss(_sac_batch(**{"next.terminated": torch.zeros(8, 1)})),
+        "must be bool",
+    ),
+    "sac batch of 0 rows": (lambda: _loss(_transitions(0)), "empty"),
+    "sac batch float64": (
+        lambda: _loss(_transitions(8, dtype=torch.float64)),
+        "float64, the networks are torch.float32",
+    ),
+    "sac batch observation of the wrong size": (
+        lambda: _loss(_sac_batch(observation=torch.randn(8, 4))),
+        "the critics read 4 features",
+    ),
+    # SoftStateValue
+    "soft value num_samples=True": (
+        lambda: SoftStateValue.from_sac_loss(make_sac_loss(*_sac())[0], num_samples=True),
+        "num_samples must be an integer",
+    ),
+    "soft value without observation": (
+        lambda: SoftStateValue.from_sac_loss(make_sac_loss(*_sac())[0])(
+            TensorDict({"obs": torch.zeros(2, 3)}, [2])
+        ),
+        "lacks 'observation'",
+    ),
+    "soft value of an int": (lambda: SoftStateValue.from_sac_loss(3), "needs a torchrl SACLoss"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_INPUTS))
+def test_bad_input_gets_one_clear_error(name):
+    make, match = BAD_INPUTS[name]
+    with pytest.raises((ValueError, TypeError, KeyError, RuntimeError), match=match):
+        make()
+
+
+@pytest.fixture(scope="module")
+def pendulum_replay():
+    pytest.importorskip("gymnasium")
+    return SimulatorReplay("Pendulum-v1")
+
+
+def _zero(n: int = 1, size: int = 1):
+    return lambda obs, h: torch.zeros(n, size)
+
+
+@pytest.mark.parametrize(
+    "observations, action_fn, horizon, match",
+    [
+        (torch.zeros(1, 3), _zero(), 0, "horizon must be an integer >= 1"),
+        (torch.zeros(1, 5), _zero(), 2, r"observations must be \[N, 3\]"),
+        (torch.zeros(0, 3), _zero(0), 2, r"observations must be \[N, 3\] with N >= 1"),
+        (torch.full((1, 3), NAN), _zero(), 2, "start observations"),
+        (torch.tensor([[1.0, 0.0, 0.0]]), _zero(1, 3), 2, r"action_fn must return \[N, 1\]"),
+        (torch.tensor([[1.0, 0.0, 0.0]]), lambda o, h: torch.full((1, 1), NAN), 2, "actions"),
+    ],
+)
+def test_simulator_replay_bad_inputs(pendulum_replay, observations, action_fn, horizon, match):
+    with pytest.raises(ValueError, match=match):
+        pendulum_replay.returns(observations, action_fn, horizon=horizon)
+
+
+# -- what the fixes made work ------------------------------------------------------------------
+def test_float64_ensemble_fits_and_predicts():
+    wm = WorldModel(_ensemble(dtype=torch.float64), observation_dim=3, action_dim=1)
+    WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1).fit(_transitions(20))
+    assert wm(_inputs())["next", "observation"].dtype == torch.float64
+
+
+def test_world_model_predicts_zero_rows():
+    assert _world_model()(_inputs(0))["next", "observation"].shape == (0, 3)
+
+
+def test_soft_value_averages_several_samples_on_the_fused_loss():
+    loss = make_sac_loss(*_sac())[0]
+    td = TensorDict({"observation": torch.randn(4, 3)}, [4])
+    assert SoftStateValue.from_sac_loss(loss, num_samples=3)(td)["state_value"].shape == (4, 1)
