@@ -592,3 +592,9 @@ def test_soft_value_averages_several_samples_on_the_fused_loss():
     loss = make_sac_loss(*_sac())[0]
     td = TensorDict({"observation": torch.randn(4, 3)}, [4])
     assert SoftStateValue.from_sac_loss(loss, num_samples=3)(td)["state_value"].shape == (4, 1)
+
+
+def test_soft_value_names_an_observation_of_the_wrong_size():
+    value = SoftStateValue.from_sac_loss(make_sac_loss(*_sac())[0])
+    with pytest.raises(ValueError, match=r"expects 'observation' \[..., 3\], got \(4, 5\)"):
+        value(TensorDict({"observation": torch.randn(4, 5)}, [4]))

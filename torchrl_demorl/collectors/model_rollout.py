@@ -214,15 +214,23 @@ def _key_name(key) -> str:
 
 
 def _check_actions_in_spec(action, spec) -> None:
-    """Refuse imagined actions the real env could never take (an unbounded policy)."""
-    if action.numel() == 0 or spec.is_in(action):
-        return
+    """Refuse imagined actions the real env could never take (an unbounded policy).
+
+    A float tolerance of ``1e-5`` of the range: a tanh-squashed action mapped onto
+    ``[low, high]`` can land one rounding step outside it.
+    """
     low, high = getattr(spec, "low", None), getattr(spec, "high", None)
-    bounds = f" [{low.min().item():g}, {high.max().item():g}]" if low is not None else ""
+    if action.numel() == 0 or low is None or high is None:
+        return
+    low, high = low.to(action), high.to(action)
+    tol = 1e-5 * (high - low).clamp_min(1.0)
+    if bool(((action >= low - tol) & (action <= high + tol)).all()):
+        return
     raise ValueError(
-        f"the policy's actions lie outside the model env's action spec{bounds} (got min "
-        f"{action.min().item():g}, max {action.max().item():g}): bound the policy (e.g. "
-        "TanhNormal, as make_sac_modules does) or clip its actions"
+        f"the policy's actions lie outside the model env's action spec "
+        f"[{low.min().item():g}, {high.max().item():g}] (got min {action.min().item():g}, max "
+        f"{action.max().item():g}): bound the policy (e.g. TanhNormal, as make_sac_modules "
+        "does) or clip its actions"
     )
 
 

@@ -95,6 +95,8 @@ class SoftStateValue(TensorDictModuleBase):
         )
         if isinstance(loss, FusedSACLoss) and list(value.in_keys) == [loss._obs_key]:
             value.__dict__["_fused"] = loss
+            linear = next(m for m in loss._actor_net.modules() if isinstance(m, torch.nn.Linear))
+            value._observation_dim = linear.in_features
         return value
 
     def _q_min(self, td: TensorDictBase) -> torch.Tensor:
@@ -125,6 +127,12 @@ class SoftStateValue(TensorDictModuleBase):
         batch = tensordict.batch_size
         if "_fused" in self.__dict__:
             observation = tensordict.get(self.in_keys[0])
+            expected = self._observation_dim
+            if observation.shape[-1] != expected:
+                raise ValueError(
+                    f"SoftStateValue expects {self.in_keys[0]!r} [..., {expected}], got "
+                    f"{tuple(observation.shape)}"
+                )
             dtype = self._log_alpha.dtype
             if observation.dtype != dtype:  # e.g. float64 states: the networks' own dtype
                 observation = observation.to(dtype)
