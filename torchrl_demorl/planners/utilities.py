@@ -196,7 +196,7 @@ def _check_returns(returns: torch.Tensor) -> None:
 
 def _check_weights(weights: torch.Tensor, returns: torch.Tensor) -> None:
     """One check per call (a host sync on CUDA): NaN returns, or rows of only ``-inf`` returns."""
-    if bool(torch.isfinite(weights).all()) and not bool(torch.isnan(returns).any()):
+    if bool(torch.isfinite(weights).all() & ~torch.isnan(returns).any()):  # one sync
         return
     nan_rows = torch.isnan(returns).any(-1)
     lost_rows = (returns == -math.inf).all(-1)
