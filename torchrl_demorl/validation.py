@@ -25,6 +25,7 @@ __all__ = [
     "check_keys",
     "check_positive",
     "check_range",
+    "key_name",
 ]
 
 
@@ -168,6 +169,16 @@ def check_positive(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
         raise ValueError(f"{name} must be > 0; got {value!r}")
     return float(value)
+
+
+def key_name(key: NestedKey) -> str:
+    """A key as messages name it: ``"observation"``, ``"next.reward"``.
+
+    Examples:
+        >>> key_name(("next", "reward"))
+        'next.reward'
+    """
+    return key if isinstance(key, str) else ".".join(key)
 
 
 def check_keys(what: str, td: TensorDictBase, keys: Iterable[NestedKey], hint: str = "") -> None:

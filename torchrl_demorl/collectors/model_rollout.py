@@ -14,7 +14,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
 from torchrl_demorl.schedules import TruncatedLinearSchedule
-from torchrl_demorl.validation import check_finite, check_int, check_keys
+from torchrl_demorl.validation import check_finite, check_int, check_keys, key_name
 
 
 class ModelRolloutCollector:
@@ -178,7 +178,7 @@ class ModelRolloutCollector:
         # finite starts can still give NaN/inf (a diverging model, a NaN policy): never yield them
         check_finite(
             "the imagined transitions (model rollout from finite start states)",
-            {_key_name(key): batch.get(key) for key in TRANSITION_KEYS},
+            {key_name(key): batch.get(key) for key in TRANSITION_KEYS},
         )
         if self.planner is None:
             _check_actions_in_spec(batch.get("action"), self.model_env.action_spec)
@@ -207,10 +207,6 @@ class ModelRolloutCollector:
             "predicted_gain": summary["mean_predicted_gain"],
             "true_gain_sign_agreement": summary["sign_agreement"],
         }
-
-
-def _key_name(key) -> str:
-    return key if isinstance(key, str) else ".".join(key)
 
 
 def _check_actions_in_spec(action, spec) -> None:

@@ -15,7 +15,7 @@ from torchrl_demorl._utils import check_choice
 from torchrl_demorl.models.ensemble import ProbabilisticEnsemble
 from torchrl_demorl.models.normalizer import Normalizer
 from torchrl_demorl.models.termination import TerminationFn, get_termination_fn
-from torchrl_demorl.validation import check_bool, check_finite, check_int
+from torchrl_demorl.validation import check_bool, check_finite, check_int, key_name
 
 PROPAGATIONS = ("ts1", "expectation", "member")
 
@@ -371,7 +371,7 @@ class WorldModel(TensorDictModuleBase):
         self._check_inputs(observation, action)
         check_finite(
             "the WorldModel inputs",
-            {_key_name(k.observation): observation, _key_name(k.action): action},
+            {key_name(k.observation): observation, key_name(k.action): action},
         )
         member_slot = None
         if self.propagation == "ts1":
@@ -386,8 +386,3 @@ class WorldModel(TensorDictModuleBase):
         tensordict.set(k.reward, reward)
         tensordict.set(k.terminated, terminated)
         return tensordict
-
-
-def _key_name(key: NestedKey) -> str:
-    """``"observation"`` or ``"next.observation"``: a key as error messages name it."""
-    return key if isinstance(key, str) else ".".join(key)
