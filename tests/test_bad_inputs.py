@@ -187,7 +187,7 @@ def test_utility_refuses_nan_or_all_minus_inf_returns(utility, returns, match):
         utility(torch.tensor(returns))
 
 
-# -- 4. MixedReplayBuffer: the real count averages real_ratio * batch_size ----------------
+# -- 4. MixedReplayBuffer: a ratio that rounds to no real (or imagined) row is refused -----
 def _mixed(real_ratio: float, batch_size: int = 8) -> MixedReplayBuffer:
     real, imagined = _transitions(50), _transitions(50)
     real["observation"][:] = 1.0
@@ -197,21 +197,29 @@ def _mixed(real_ratio: float, batch_size: int = 8) -> MixedReplayBuffer:
     )
 
 
-def test_mixed_buffer_real_count_has_the_right_mean():
-    mixed = _mixed(0.05)
-    torch.manual_seed(0)
-    counts = [int(mixed.sample()["observation"][:, 0].sum()) for _ in range(2000)]
-    assert set(counts) == {0, 1}  # 0.4 rounds down or up, never further
-    assert abs(np.mean(counts) - 0.4) < 0.04  # 4 standard errors
+@pytest.mark.parametrize(
+    "real_ratio, batch_size, match",
+    [
+        (0.05, 8, r"0.4 real rows, which rounds to no real row .* batch_size >= 11"),
+        (0.95, 8, r"rounds to no imagined row .* batch_size >= 11"),
+    ],
+)
+def test_mixed_buffer_refuses_a_ratio_that_rounds_to_one_buffer_alone(
+    real_ratio, batch_size, match
+):
+    with pytest.raises(ValueError, match=match):
+        _mixed(real_ratio, batch_size)
+    mixed = _mixed(0.5, batch_size)
+    with pytest.raises(ValueError, match=match):  # a schedule's later value too
+        mixed.real_ratio = real_ratio
 
 
-def test_mixed_buffer_split_is_reproducible_and_whole_counts_are_exact():
-    mixed = _mixed(0.05)
-    torch.manual_seed(1)
-    first = [mixed.split() for _ in range(50)]
-    torch.manual_seed(1)
-    assert [mixed.split() for _ in range(50)] == first
+def test_mixed_buffer_real_count_is_the_rounded_share_in_every_batch():
+    mixed = _mixed(0.05, batch_size=20)  # one real row of 20
+    counts = {int(mixed.sample()["observation"][:, 0].sum()) for _ in range(200)}
+    assert counts == {1}
     assert {_mixed(0.25).split() for _ in range(20)} == {(2, 6)}
+    assert _mixed(0.0).split() == (0, 8) and _mixed(1.0).split() == (8, 0)
 
 
 # -- 5. obscure errors made clear ----------------------------------------------------------

@@ -64,11 +64,13 @@ class MixedReplayBuffer:
     """Samples ``real_ratio`` of each batch from ``D_ENV``, the rest from ``D_MPC``.
 
     MBPO trains SAC on 5% real and 95% imagined transitions; MoPAC on 80%
-    real. When ``real_ratio * batch_size`` is not a whole number the real
-    count is rounded up or down at random (up with probability the fraction,
-    from torch's generator), so it averages exactly ``real_ratio *
-    batch_size``: ``0.05`` of ``8`` is one real row in 40% of the batches, not
-    ``round(0.4) = 0`` in every batch. While ``D_MPC`` is empty (before the first imagined rollout, or in
+    real. The real count is ``round(real_ratio * batch_size)``, the same in
+    every batch (MBPO and mbrl-lib take ``int()``; rounding is within half a
+    row of the ratio, and draws no random number, so the rest of a run's
+    random stream does not depend on it). A ratio strictly inside ``(0, 1)``
+    that rounds to no real row (``0.05`` of ``8`` is ``0.4``) or no imagined
+    row is refused, naming the smallest batch that gives one: silently
+    training on one buffer alone is not what the ratio asked for. While ``D_MPC`` is empty (before the first imagined rollout, or in
     the model-free preset) the whole batch comes from ``D_ENV``. Only
     :data:`TRANSITION_KEYS` (or ``keys``) are returned, so extra keys of
     either buffer (e.g. ``truncated``, the model's member index) don't clash.
@@ -124,30 +126,36 @@ class MixedReplayBuffer:
 
     @real_ratio.setter
     def real_ratio(self, value: float) -> None:
-        self._real_ratio = check_range("real_ratio", value, 0, 1)
+        value = check_range("real_ratio", value, 0, 1)
+        num_real = round(self.batch_size * value)
+        if 0.0 < value < 1.0 and num_real in (0, self.batch_size):
+            which, share = ("real", value) if num_real == 0 else ("imagined", 1.0 - value)
+            smallest = math.ceil(0.5 / share + 1e-9)
+            raise ValueError(
+                f"real_ratio={value:g} of batch_size={self.batch_size} is "
+                f"{self.batch_size * value:g} real rows, which rounds to no {which} row in every "
+                f"batch: use batch_size >= {smallest}, or real_ratio 0 or 1 for one buffer alone"
+            )
+        self._real_ratio = value
 
     def split(self) -> tuple[int, int]:
-        """``(real, imagined)`` counts of the next batch (the real count drawn, see above).
+        """``(real, imagined)`` counts of the next batch.
 
         Examples:
             >>> from tensordict import TensorDict
             >>> real, imagined = make_transition_buffer(10), make_transition_buffer(10)
             >>> _ = real.extend(TensorDict({"x": torch.zeros(5)}, [5]))
             >>> _ = imagined.extend(TensorDict({"x": torch.zeros(5)}, [5]))
-            >>> mixed = MixedReplayBuffer(real, imagined, real_ratio=0.05, batch_size=8)
-            >>> _ = torch.manual_seed(0)
-            >>> sum(mixed.split()[0] for _ in range(1000)) / 1000  # 0.05 * 8 on average
-            0.404
+            >>> MixedReplayBuffer(real, imagined, real_ratio=0.05, batch_size=256).split()
+            (13, 243)
+            >>> MixedReplayBuffer(real, imagined, real_ratio=0.05, batch_size=8)
+            Traceback (most recent call last):
+            ...
+            ValueError: real_ratio=0.05 of batch_size=8 is 0.4 real rows, which rounds to no real row in every batch: use batch_size >= 11, or real_ratio 0 or 1 for one buffer alone
         """
         if self.imagined is None or len(self.imagined) == 0:
             return self.batch_size, 0
-        # rounded to 9 digits first so that a float error (0.1 * 30) draws nothing
-        expected = round(self.batch_size * self._real_ratio, 9)
-        num_real = math.floor(expected)
-        if expected > num_real and bool(torch.rand(()) < expected - num_real):
-            num_real += 1
-        if len(self.real) == 0:
-            num_real = 0
+        num_real = 0 if len(self.real) == 0 else round(self.batch_size * self._real_ratio)
         return num_real, self.batch_size - num_real
 
     def sample(self) -> TensorDictBase:
