@@ -18,11 +18,14 @@ from torch import Tensor
 
 __all__ = [
     "NonFiniteError",
+    "check_bool",
     "check_choice",
     "check_finite",
     "check_int",
     "check_keys",
+    "check_positive",
     "check_range",
+    "key_name",
 ]
 
 
@@ -54,6 +57,24 @@ def check_finite(what: str, tensors: dict[str, Tensor]) -> None:
         bad.append(f"{name} ({nan} NaN, {inf} inf of {value.numel()})")
     if bad:
         raise NonFiniteError(f"non-finite values in {what}: " + ", ".join(bad))
+
+
+def check_bool(name: str, value) -> bool:
+    """``value`` as a Python ``bool`` (``numpy.bool_`` too); anything else is one ``ValueError``.
+
+    A string such as ``"no"`` is truthy: accepting it would silently mean ``True``.
+
+    Examples:
+        >>> check_bool("sample", False)
+        False
+        >>> check_bool("sample", "no")
+        Traceback (most recent call last):
+        ...
+        ValueError: sample must be True or False; got 'no'
+    """
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return bool(value)
+    raise ValueError(f"{name} must be True or False; got {value!r}")
 
 
 def check_choice(name: str, value, choices: Iterable) -> None:
@@ -105,8 +126,10 @@ def check_int(name: str, value, minimum: int | None = None) -> int:
     return int(value)
 
 
-def check_range(name: str, value, lo: float, hi: float) -> float:
-    """``value`` as a ``float`` in ``[lo, hi]``, or one ``ValueError`` naming the range.
+def check_range(name: str, value, lo: float, hi: float, *, open_low: bool = False) -> float:
+    """``value`` as a ``float`` in ``[lo, hi]`` (``(lo, hi]`` with ``open_low``), or one ``ValueError``.
+
+    Bools, strings and NaN are refused like any value outside the range.
 
     Examples:
         >>> check_range("alpha", 0.5, 0.0, 1.0)
@@ -115,10 +138,47 @@ def check_range(name: str, value, lo: float, hi: float) -> float:
         Traceback (most recent call last):
         ...
         ValueError: alpha must lie in [0.0, 1.0]; got nan
+        >>> check_range("temperature", 0, 0.0, float("inf"), open_low=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: temperature must lie in (0.0, inf]; got 0
     """
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not lo <= value <= hi:
-        raise ValueError(f"{name} must lie in [{lo}, {hi}]; got {value!r}")
+    in_range = (
+        not isinstance(value, bool)
+        and isinstance(value, numbers.Real)
+        and (lo < value if open_low else lo <= value)
+        and value <= hi
+    )
+    if not in_range:
+        low = "(" if open_low else "["
+        raise ValueError(f"{name} must lie in {low}{lo}, {hi}]; got {value!r}")
     return float(value)
+
+
+def check_positive(name: str, value) -> float:
+    """``value`` as a ``float > 0`` (``inf`` included), or one ``ValueError``; never a bool.
+
+    Examples:
+        >>> check_positive("temperature", 2)
+        2.0
+        >>> check_positive("temperature", "1.0")
+        Traceback (most recent call last):
+        ...
+        ValueError: temperature must be > 0; got '1.0'
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
+        raise ValueError(f"{name} must be > 0; got {value!r}")
+    return float(value)
+
+
+def key_name(key: NestedKey) -> str:
+    """A key as messages name it: ``"observation"``, ``"next.reward"``.
+
+    Examples:
+        >>> key_name(("next", "reward"))
+        'next.reward'
+    """
+    return key if isinstance(key, str) else ".".join(key)
 
 
 def check_keys(what: str, td: TensorDictBase, keys: Iterable[NestedKey], hint: str = "") -> None:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
+
+from torchrl_demorl.validation import check_int, check_keys, check_range
 
 #: The keys SAC's loss reads; both buffers store (at least) these.
 TRANSITION_KEYS: tuple[NestedKey, ...] = (
@@ -37,8 +40,9 @@ def make_transition_buffer(
         >>> len(rb)
         0
     """
-    if capacity < 1:
-        raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+    capacity = check_int("buffer capacity", capacity, 1)
+    if batch_size is not None:
+        batch_size = check_int("batch_size", batch_size, 1)
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity, device=device), batch_size=batch_size
     )
@@ -60,7 +64,13 @@ class MixedReplayBuffer:
     """Samples ``real_ratio`` of each batch from ``D_ENV``, the rest from ``D_MPC``.
 
     MBPO trains SAC on 5% real and 95% imagined transitions; MoPAC on 80%
-    real. While ``D_MPC`` is empty (before the first imagined rollout, or in
+    real. The real count is ``round(real_ratio * batch_size)``, the same in
+    every batch (MBPO and mbrl-lib take ``int()``; rounding is within half a
+    row of the ratio, and draws no random number, so the rest of a run's
+    random stream does not depend on it). A ratio strictly inside ``(0, 1)``
+    that rounds to no real row (``0.05`` of ``8`` is ``0.4``) or no imagined
+    row is refused, naming the smallest batch that gives one: silently
+    training on one buffer alone is not what the ratio asked for. While ``D_MPC`` is empty (before the first imagined rollout, or in
     the model-free preset) the whole batch comes from ``D_ENV``. Only
     :data:`TRANSITION_KEYS` (or ``keys``) are returned, so extra keys of
     either buffer (e.g. ``truncated``, the model's member index) don't clash.
@@ -98,11 +108,15 @@ class MixedReplayBuffer:
         batch_size: int,
         keys: Sequence[NestedKey] = TRANSITION_KEYS,
     ) -> None:
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        for name, buffer in (("real", real), ("imagined", imagined)):
+            if not isinstance(buffer, ReplayBuffer) and not (name == "imagined" and buffer is None):
+                raise TypeError(
+                    f"{name} must be a torchrl ReplayBuffer (e.g. make_transition_buffer)"
+                    f"{' or None' if name == 'imagined' else ''}, got {type(buffer).__name__}"
+                )
         self.real = real
         self.imagined = imagined
-        self.batch_size = batch_size
+        self.batch_size = check_int("batch_size", batch_size, 1)
         self.keys = list(keys)
         self.real_ratio = real_ratio
 
@@ -112,27 +126,61 @@ class MixedReplayBuffer:
 
     @real_ratio.setter
     def real_ratio(self, value: float) -> None:
-        if not 0.0 <= value <= 1.0:
-            raise ValueError(f"real_ratio must be in [0, 1], got {value}")
-        self._real_ratio = float(value)
+        value = check_range("real_ratio", value, 0, 1)
+        num_real = round(self.batch_size * value)
+        if 0.0 < value < 1.0 and num_real in (0, self.batch_size):
+            which, share = ("real", value) if num_real == 0 else ("imagined", 1.0 - value)
+            smallest = math.ceil(0.5 / share + 1e-9)
+            raise ValueError(
+                f"real_ratio={value:g} of batch_size={self.batch_size} is "
+                f"{self.batch_size * value:g} real rows, which rounds to no {which} row in every "
+                f"batch: use batch_size >= {smallest}, or real_ratio 0 or 1 for one buffer alone"
+            )
+        self._real_ratio = value
 
     def split(self) -> tuple[int, int]:
-        """``(real, imagined)`` counts of the next batch."""
+        """``(real, imagined)`` counts of the next batch.
+
+        Examples:
+            >>> from tensordict import TensorDict
+            >>> real, imagined = make_transition_buffer(10), make_transition_buffer(10)
+            >>> _ = real.extend(TensorDict({"x": torch.zeros(5)}, [5]))
+            >>> _ = imagined.extend(TensorDict({"x": torch.zeros(5)}, [5]))
+            >>> MixedReplayBuffer(real, imagined, real_ratio=0.05, batch_size=256).split()
+            (13, 243)
+            >>> MixedReplayBuffer(real, imagined, real_ratio=0.05, batch_size=8)
+            Traceback (most recent call last):
+            ...
+            ValueError: real_ratio=0.05 of batch_size=8 is 0.4 real rows, which rounds to no real row in every batch: use batch_size >= 11, or real_ratio 0 or 1 for one buffer alone
+        """
         if self.imagined is None or len(self.imagined) == 0:
             return self.batch_size, 0
-        num_real = int(round(self.batch_size * self._real_ratio))
-        if len(self.real) == 0:
-            num_real = 0
+        num_real = 0 if len(self.real) == 0 else round(self.batch_size * self._real_ratio)
         return num_real, self.batch_size - num_real
 
     def sample(self) -> TensorDictBase:
         """One mixed batch of ``batch_size`` transitions."""
         num_real, num_imagined = self.split()
-        parts = []
-        if num_real:
-            parts.append(self.real.sample(num_real).select(*self.keys))
-        if num_imagined:
-            parts.append(self.imagined.sample(num_imagined).select(*self.keys))
-        if not parts:
+        if num_real and len(self.real) == 0:
             raise RuntimeError("both replay buffers are empty: nothing to sample")
-        return parts[0] if len(parts) == 1 else torch.cat(parts, 0)
+        parts = {}
+        for name, buffer, count in (
+            ("the real buffer (D_ENV)", self.real, num_real),
+            ("the imagined buffer (D_MPC)", self.imagined, num_imagined),
+        ):
+            if count:
+                part = buffer.sample(count)
+                check_keys(f"{name}'s transitions", part, self.keys)
+                parts[name] = part.select(*self.keys)
+        if len(parts) == 1:
+            return next(iter(parts.values()))
+        (real_name, real), (imagined_name, imagined) = parts.items()
+        for key in self.keys:  # torch.cat would promote dtypes or fail with no key named
+            a, b = real.get(key), imagined.get(key)
+            if a.shape[1:] != b.shape[1:] or a.dtype != b.dtype:
+                raise ValueError(
+                    f"{key!r} differs between {real_name} ({a.dtype}, {list(a.shape[1:])} per "
+                    f"transition) and {imagined_name} ({b.dtype}, {list(b.shape[1:])}): both "
+                    "buffers must store the same transitions"
+                )
+        return torch.cat([real, imagined], 0)
