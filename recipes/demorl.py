@@ -40,6 +40,7 @@ from utils import (
     buffer_state,
     clear_run_dir,
     evaluate,
+    hydra_record_on_acceptance,
     load_buffer_state,
     load_checkpoint,
     logger_state,
@@ -70,15 +71,16 @@ cloudpickle.register_pickle_by_value(utils)
 
 @hydra.main(config_path="config", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> float:
-    try:  # the schema (recipes/schema.py): every bad value refused here, before any work
-        overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
-        check_config(cfg, overrides=overrides)
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}") from None
-    run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)  # Hydra only makes it in single-run mode
-    ckpt_path = run_dir / "checkpoint.pt"
-    ckpt = open_run(cfg, run_dir, ckpt_path)  # the checkpoint to resume, or None
+    with hydra_record_on_acceptance():  # a refused start keeps the run dir's .hydra/ record
+        try:  # the schema (recipes/schema.py): every bad value refused here, before any work
+            overrides = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+            check_config(cfg, overrides=overrides)
+        except ConfigError as err:
+            raise SystemExit(f"error: {err}") from None
+        run_dir = Path(cfg.run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)  # Hydra only makes it in single-run mode
+        ckpt_path = run_dir / "checkpoint.pt"
+        ckpt = open_run(cfg, run_dir, ckpt_path)  # the checkpoint to resume, or None
     device = torch.device(cfg.device)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)

@@ -37,6 +37,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from utils import (
     CHECKPOINT_FORMAT,
     Progress,
+    hydra_record_on_acceptance,
     load_checkpoint,
     make_env,
     make_logger,
@@ -173,28 +174,29 @@ class Learner:
 
 @hydra.main(config_path="config", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> dict:
-    try:  # the schema (recipes/schema.py): every bad value refused before any work
-        check_config(cfg, overrides=list(HydraConfig.get().overrides.task))
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}") from None
-    if "link" not in cfg.task:
-        raise ValueError(
-            f"task={cfg.task.name!r} has no robot link; valid tasks for recipes/hil.py: "
-            + ", ".join(LINK_TASKS)
-        )
-    task, link = cfg.task, cfg.task.link
-    run_dir = Path(cfg.run_dir)
-    log_path = run_dir / "real_transitions"
-    ckpt_path = run_dir / "checkpoint.pt"
-    resume = (log_path.exists() or ckpt_path.exists()) if cfg.resume == "auto" else cfg.resume
-    if (log_path.exists() or ckpt_path.exists()) and not resume:
-        if not cfg.overwrite:
-            raise FileExistsError(
-                f"{run_dir} holds a run: pass resume=true to continue it, overwrite=true to "
-                "start over in the same directory, or another run_dir"
+    with hydra_record_on_acceptance():  # a refused start keeps the run dir's .hydra/
+        try:  # the schema (recipes/schema.py): every bad value refused before any work
+            check_config(cfg, overrides=list(HydraConfig.get().overrides.task))
+        except ConfigError as err:
+            raise SystemExit(f"error: {err}") from None
+        if "link" not in cfg.task:
+            raise SystemExit(
+                f"error: task={cfg.task.name!r} has no robot link; valid tasks for "
+                "recipes/hil.py: " + ", ".join(LINK_TASKS)
             )
-        shutil.rmtree(log_path, ignore_errors=True)
-        ckpt_path.unlink(missing_ok=True)
+        task, link = cfg.task, cfg.task.link
+        run_dir = Path(cfg.run_dir)
+        log_path = run_dir / "real_transitions"
+        ckpt_path = run_dir / "checkpoint.pt"
+        resume = (log_path.exists() or ckpt_path.exists()) if cfg.resume == "auto" else cfg.resume
+        if (log_path.exists() or ckpt_path.exists()) and not resume:
+            if not cfg.overwrite:
+                raise SystemExit(
+                    f"error: {run_dir} holds a run: pass resume=true to continue it, "
+                    "overwrite=true to start over in the same directory, or another run_dir"
+                )
+            shutil.rmtree(log_path, ignore_errors=True)
+            ckpt_path.unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     device = torch.device(cfg.device)
     if cfg.threads is not None:

@@ -111,17 +111,40 @@ def target_entropy():
     return (lambda v: v == "auto" or _is_num(v)), "auto or a number"
 
 
-def device():
-    def check(v) -> bool:
-        import torch
+def available_devices() -> list[str]:
+    """The torch devices this machine can run on (``cpu`` first).
 
-        try:
-            torch.device(v)
-        except (RuntimeError, TypeError):
-            return False
+    Examples:
+        >>> available_devices()[0]
+        'cpu'
+    """
+    import torch
+
+    devices = ["cpu"]
+    for kind in ("cuda", "xpu"):
+        backend = getattr(torch, kind, None)
+        if backend is not None and backend.is_available():
+            devices += [kind] + [f"{kind}:{i}" for i in range(backend.device_count())]
+    if torch.backends.mps.is_available():
+        devices.append("mps")
+    return devices
+
+
+def _device_problem(spec: str) -> bool:
+    """Whether ``spec`` is not a torch device this machine has (parsed, then its backend asked)."""
+    import torch
+
+    try:
+        device = torch.device(spec)
+    except (RuntimeError, TypeError):
         return True
+    return device.type != "cpu" and str(device) not in available_devices()
 
-    return check, "a torch device string (cpu, cuda, cuda:0, ...)"
+
+def device():
+    return (lambda v: isinstance(v, str) and not _device_problem(v)), (
+        "a torch device string that this machine has: " + ", ".join(available_devices())
+    )
 
 
 def resume_value():
@@ -403,6 +426,12 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             f"(preset {p['name']} has inner_loop={p['inner_loop']})"
         )
     problems += _termination_problem(t)
+    if c["overwrite"] and c["resume"] is not False:
+        problems.append(
+            f"overwrite=true with resume={str(c['resume']).lower()}: contradictory (overwrite "
+            "deletes the checkpoint that resume would continue); allowed: overwrite=true with "
+            "resume=false to start over, or resume=true/auto without overwrite"
+        )
     # An override of a value the inner loop never reads is refused, not ignored.
     unread = {"policy": ("preset.planner.",), "none": ("preset.planner.", "model.")}.get(
         p["inner_loop"], ()
@@ -447,10 +476,21 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
 
 
 def _termination_problem(task: dict) -> list[str]:
+    from torchrl_demorl.models.termination import known_termination_ids
+
+    spec, env_id = task["termination"], task["env_id"]
     try:
-        resolve_termination(task["termination"])
+        resolve_termination(spec)
     except ValueError as err:
-        return [f"task.termination={task['termination']!r}: {err}"]
+        return [f"task.termination={spec!r}: {err}"]
+    if spec in known_termination_ids() and spec != env_id:
+        # another env's rule reads another observation layout: wrong, or a late crash
+        return [
+            f"task.termination={spec!r}: {spec}'s rule, but the task's env is "
+            f"task.env_id={env_id!r}; allowed: {env_id} (the env's own rule, what a task's "
+            "termination defaults to), none, or a dotted path package.module.function (a "
+            "deliberate other rule)"
+        ]
     return []
 
 

@@ -9,11 +9,14 @@ from __future__ import annotations
 import math
 import os
 import random
+import shutil
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from schema import resolve_termination
 from torchrl.checkpoint import GlobalRNGState
@@ -169,7 +172,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         ensemble,
         observation_dim=obs_dim,
         action_dim=act_dim,
-        termination_fn=resolve_termination(cfg.task.termination),
+        termination_fn=termination_for(cfg, env),
         propagation=m.propagation,
     )
     trainer = WorldModelTrainer(
@@ -212,6 +215,29 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         true_gain_states=cfg.true_gain_states,
         device=device,
     )
+
+
+def termination_for(cfg: DictConfig, env):
+    """``task.termination``'s function, tried on one transition of the env's shape.
+
+    A rule written for another observation layout (a dotted path's function, say)
+    is refused here, before any work, not at the first model rollout.
+    """
+    fn = resolve_termination(cfg.task.termination)
+    if fn is None:
+        return None
+    obs = env.observation_spec["observation"].zero().unsqueeze(0)
+    action = env.action_spec.zero().unsqueeze(0)
+    try:
+        fn(obs, action, obs)
+    except Exception as err:
+        raise SystemExit(
+            f"error: task.termination={cfg.task.termination!r} does not fit "
+            f"task.env_id={cfg.task.env_id!r} (observation {tuple(obs.shape[1:])}, action "
+            f"{tuple(action.shape[1:])}): {err}; allowed: the env's own rule "
+            f"(task.termination={cfg.task.env_id}), none, or a function for this env"
+        ) from None
+    return fn
 
 
 def make_true_gain_replay(cfg: DictConfig) -> SimulatorReplay | None:
@@ -317,10 +343,33 @@ def truncate_logs(run_dir: Path, step: int) -> int:
     return dropped
 
 
+@contextmanager
+def hydra_record_on_acceptance():
+    """Hydra's record of this command replaces the run dir's ``.hydra/`` only if the run starts.
+
+    Hydra writes ``config.yaml`` and ``overrides.yaml`` before ``main`` runs, into
+    ``hydra.output_subdir`` (``.hydra.pending`` in ``config/config.yaml``): a start
+    refused inside this block (a bad config, a finished run, a resume mismatch)
+    deletes that pending record and leaves the run's own ``.hydra/`` as it was; an
+    accepted one moves it into place.
+    """
+    pending = None
+    if HydraConfig.initialized() and HydraConfig.get().output_subdir is not None:
+        pending = Path(HydraConfig.get().runtime.output_dir) / HydraConfig.get().output_subdir
+    try:
+        yield
+    except BaseException:
+        if pending is not None:
+            shutil.rmtree(pending, ignore_errors=True)
+        raise
+    if pending is not None and pending.name != ".hydra" and pending.exists():
+        record = pending.with_name(".hydra")
+        shutil.rmtree(record, ignore_errors=True)
+        os.replace(pending, record)
+
+
 def clear_run_dir(run_dir: Path) -> None:
     """``overwrite=true``: remove the previous run's checkpoint, logs, curve and eval table."""
-    import shutil
-
     shutil.rmtree(run_dir / LOG_DIR, ignore_errors=True)
     for name in ("checkpoint.pt", "checkpoint.tmp", "eval.csv", "learning_curve.png"):
         (run_dir / name).unlink(missing_ok=True)
@@ -431,7 +480,48 @@ def load_checkpoint(path: Path) -> dict:
             f", this recipe writes {CHECKPOINT_FORMAT}); refusing to resume from it: "
             "overwrite=true starts over"
         )
+    check_checkpoint_state(path, ckpt)
     return ckpt
+
+
+#: The checkpoint entries holding learned state (networks, optimisers, the world model and its
+#: trainer); the data buffers are checked where they are read (a model fit names bad rows).
+LEARNED_STATE = ("sac", "optimizers", "model_based")
+DATA_STATE = ("d_mpc",)
+
+
+def check_checkpoint_state(path: Path, ckpt: dict) -> None:
+    """Refuse a checkpoint whose learned state holds NaN/inf, naming the file and the tensors.
+
+    Raises:
+        RuntimeError: one message: the file, how many tensors are bad and the first ones.
+    """
+    bad = [
+        f"{name} ({int(value.isnan().sum())} NaN, {int(value.isinf().sum())} inf "
+        f"of {value.numel()})"
+        for name, value in _tensors({k: ckpt.get(k) for k in LEARNED_STATE})
+        if value.is_floating_point() and not bool(value.isfinite().all())
+    ]
+    if bad:
+        shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+        raise RuntimeError(
+            f"checkpoint {path} is bad: non-finite values in {len(bad)} of its learned "
+            f"tensors: {shown}; refusing to resume from it (the run diverged before this "
+            "checkpoint was written): resume from an earlier copy, or overwrite=true starts over"
+        )
+
+
+def _tensors(tree, prefix: str = ""):
+    """``(dotted name, tensor)`` of every tensor in nested dicts and lists (not data buffers)."""
+    if isinstance(tree, torch.Tensor):
+        yield prefix.rstrip("."), tree
+    elif isinstance(tree, dict) or hasattr(tree, "items"):
+        for key, value in tree.items():
+            if key not in DATA_STATE:
+                yield from _tensors(value, f"{prefix}{key}.")
+    elif isinstance(tree, list | tuple):
+        for i, value in enumerate(tree):
+            yield from _tensors(value, f"{prefix}{i}.")
 
 
 def write_eval_csv(path: Path, steps, returns) -> None:

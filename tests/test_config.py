@@ -190,6 +190,47 @@ def test_unknown_termination_id_says_how_to_set_it():
     assert "task.termination=" in message and "recipes/config/task" in message
 
 
+def test_termination_follows_the_env_id_unless_set():
+    cfg = composed("task=pendulum", "task.env_id=InvertedPendulum-v5")
+    assert cfg.task.termination == "InvertedPendulum-v5"  # not Pendulum's stale rule
+    check_config(cfg, overrides=[])
+
+
+def test_another_envs_termination_rule_is_refused_naming_both():
+    message = refusal("task=hopper", "task.termination=Walker2d-v5")
+    assert "task.termination='Walker2d-v5'" in message and "task.env_id='Hopper-v5'" in message
+    assert "allowed: Hopper-v5" in message and "none" in message
+
+
+@pytest.mark.parametrize("resume", ["true", "auto"])
+def test_resume_with_overwrite_is_refused_as_contradictory(resume):
+    message = refusal(f"resume={resume}", "overwrite=true")
+    assert f"overwrite=true with resume={resume}: contradictory" in message
+    assert "overwrite=true with resume=false" in message
+
+
+def test_a_device_this_machine_lacks_is_refused_naming_the_available_ones():
+    import torch
+
+    missing = [
+        spec
+        for spec, present in (
+            ("mps", torch.backends.mps.is_available()),
+            ("cuda", torch.cuda.is_available()),
+            ("cuda:7", torch.cuda.device_count() > 7),
+            ("xpu", torch.xpu.is_available()),
+        )
+        if not present
+    ]
+    assert missing, "every probed device is present"
+    for spec in missing:
+        message = refusal(f"device={spec}")
+        assert f"device={spec!r}: allowed: a torch device string that this machine has: cpu" in (
+            message
+        )
+    check_config(composed("device=cpu"), overrides=[])
+
+
 def test_termination_as_dotted_path_or_none():
     for spec in ("none", "torchrl_demorl.models.termination.hopper_termination"):
         check_config(composed(f"task.termination={spec}"), overrides=[])

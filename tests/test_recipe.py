@@ -294,7 +294,7 @@ def test_sigint_saves_finishes_and_resumes_without_duplicate_logs(tmp_path, sign
     no_duplicate_steps(run_dir)
 
 
-def test_nan_weights_stop_the_run_with_a_clear_message_checkpoint_intact(tmp_path):
+def test_a_checkpoint_with_nan_weights_is_refused_on_load_naming_file_and_tensors(tmp_path):
     run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     for name, value in ckpt["sac"].items():
@@ -306,9 +306,35 @@ def test_nan_weights_stop_the_run_with_a_clear_message_checkpoint_intact(tmp_pat
         "scale=tiny", "task.total_steps=120", f"run_dir={tmp_path}", "resume=true", check=False
     )
     assert proc.returncode != 0
-    assert "non-finite values in" in proc.stderr and "last good checkpoint is intact" in proc.stderr
+    assert f"checkpoint {tmp_path / 'checkpoint.pt'} is bad: non-finite values in" in proc.stderr
+    assert "sac.actor_network_params" in proc.stderr  # the tensors, named
+    assert "env output" not in proc.stderr  # not blamed on the environment
     assert "Traceback" not in proc.stderr
     assert (tmp_path / "checkpoint.pt").read_bytes() == stored
+
+
+def test_a_refused_start_keeps_the_runs_hydra_record(tmp_path):
+    run_recipe("scale=tiny", "task.total_steps=60", f"run_dir={tmp_path}")
+    record = {p.name: p.read_bytes() for p in (tmp_path / ".hydra").iterdir()}
+    assert b"task.total_steps=60" in record["overrides.yaml"]
+    stored = (tmp_path / "checkpoint.pt").read_bytes()
+    for refused in (["seed=3"], ["resume=true", "overwrite=true"], ["model.lr=-1"]):
+        proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", *refused, check=False)
+        assert proc.returncode != 0 and "Traceback" not in proc.stderr, refused
+        assert {p.name: p.read_bytes() for p in (tmp_path / ".hydra").iterdir()} == record
+        assert (tmp_path / "checkpoint.pt").read_bytes() == stored
+    assert not (tmp_path / ".hydra.pending").exists()
+    # an accepted start records its own command
+    run_recipe("scale=tiny", "task.total_steps=60", f"run_dir={tmp_path}", "overwrite=true")
+    assert b"overwrite=true" in (tmp_path / ".hydra" / "overrides.yaml").read_bytes()
+
+
+def test_a_termination_rule_for_another_observation_is_refused_before_training(tmp_path):
+    rule = "torchrl_demorl.models.termination.hopper_termination"  # Hopper's 11-dim layout
+    proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", f"task.termination={rule}", check=False)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert f"task.termination={rule!r} does not fit task.env_id='Pendulum-v1'" in proc.stderr
+    assert not (tmp_path / "checkpoint.pt").exists() and not (tmp_path / "logs").exists()
 
 
 def test_nan_in_d_env_stops_the_model_fit_with_counts_checkpoint_intact(tmp_path):

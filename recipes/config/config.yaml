@@ -58,6 +58,10 @@ model:
   max_seconds: null      # wall-time guard, off: with it on, same-seed runs do not repeat
 
 hydra:
+  # Hydra's record of the command (config.yaml, overrides.yaml) waits here until the run is
+  # accepted, then becomes .hydra/ (recipes/utils.py:hydra_record_on_acceptance): a refused
+  # start leaves the run dir's own record as it was.
+  output_subdir: .hydra.pending
   run:
     dir: ${run_dir}
   sweep:

@@ -2,7 +2,7 @@
 # 1000, target_entropy -4). MBPO ran AntTruncatedObs (no contact forces); this is Ant-v5.
 name: ant
 env_id: Ant-v5
-termination: Ant-v5   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 100000
 epoch_steps: 1000
 init_random_steps: 5000

@@ -2,7 +2,7 @@
 # epoch_length 1000, target_entropy -2). MBPO ran HumanoidTruncatedObs; this is Humanoid-v5.
 name: humanoid
 env_id: Humanoid-v5
-termination: Humanoid-v5   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 100000
 epoch_steps: 1000
 init_random_steps: 5000

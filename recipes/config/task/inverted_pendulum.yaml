@@ -3,7 +3,7 @@
 # target_entropy -0.05; MBPO runs 80 epochs = 20,000 steps, the budget here is 3,000).
 name: inverted_pendulum
 env_id: InvertedPendulum-v5
-termination: InvertedPendulum-v5   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 3000
 epoch_steps: 250          # MBPO's epoch for InvertedPendulum
 init_random_steps: 500

@@ -1,7 +1,7 @@
 # The paper's 2R leg tracking an end-foot semi-ellipse (MuJoCo, 500 Hz).
 name: leg2r
 env_id: torchrl_demorl/Leg2R-v0
-termination: torchrl_demorl/Leg2R-v0   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 20000
 epoch_steps: 1000
 init_random_steps: 1000

@@ -4,7 +4,7 @@
 # env_kwargs.host / env_kwargs.port to its controller's address.
 name: leg2r_link
 env_id: torchrl_demorl/Leg2RLink-v0
-termination: torchrl_demorl/Leg2RLink-v0   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 env_kwargs:
   host: 127.0.0.1
   port: 0              # 0 with spawn_server: the port the spawned server picked

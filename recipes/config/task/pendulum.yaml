@@ -1,7 +1,7 @@
 # Pendulum-v1 (not in MBPO's benchmarks): the demo and smoke-test task.
 name: pendulum
 env_id: Pendulum-v1
-termination: Pendulum-v1   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 2000
 epoch_steps: 200
 init_random_steps: 200

@@ -1,7 +1,7 @@
 # A1 quadruped walking with an elliptical trajectory generator shaped by the policy (PyBullet).
 name: quadruped
 env_id: torchrl_demorl/QuadrupedTG-v0
-termination: torchrl_demorl/QuadrupedTG-v0   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 50000
 epoch_steps: 1000
 init_random_steps: 2000

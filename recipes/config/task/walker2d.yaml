@@ -2,7 +2,7 @@
 # epoch_length 1000, target_entropy -3; 5,000 initial random steps as MBPO's default).
 name: walker2d
 env_id: Walker2d-v5
-termination: Walker2d-v5   # model termination: env id with a known rule, none, or module.function
+termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 total_steps: 100000
 epoch_steps: 1000
 init_random_steps: 5000
