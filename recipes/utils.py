@@ -6,6 +6,7 @@ the only places that do.
 
 from __future__ import annotations
 
+import importlib
 import math
 import os
 import random
@@ -18,7 +19,6 @@ import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
-from schema import resolve_termination
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import DoubleToFloat, GymEnv, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -34,6 +34,7 @@ from torchrl_demorl.model_based import (
     load_filled_buffer_state,
 )
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.models.termination import known_termination_ids
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, MPPIUtility
 from torchrl_demorl.schedules import TruncatedLinearSchedule
@@ -215,6 +216,64 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         true_gain_states=cfg.true_gain_states,
         device=device,
     )
+
+
+def resolve_termination(spec: str):
+    """``task.termination`` -> the termination function (or ``None``: never terminates).
+
+    ``spec`` is an env id with a known termination function
+    (``torchrl_demorl.models.termination``), ``none``, or a dotted path
+    ``package.module.function`` to a function
+    ``(observation, action, next_observation) -> bool [..., 1]``.
+
+    Examples:
+        >>> resolve_termination("none") is None
+        True
+        >>> resolve_termination("Hopper-v5").__name__
+        'hopper_termination'
+        >>> resolve_termination("torchrl_demorl.models.termination.no_termination").__name__
+        'no_termination'
+    """
+    from torchrl_demorl.models.termination import _REGISTRY
+
+    if spec == "none":
+        return None
+    if spec in _REGISTRY:
+        return _REGISTRY[spec]
+    if "." in spec and "-" not in spec:
+        module, _, name = spec.rpartition(".")
+        try:
+            fn = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"cannot import {spec!r} ({err})") from err
+        if not callable(fn):
+            raise ValueError(f"{spec!r} is not callable")
+        return fn
+    raise ValueError(
+        "allowed: an env id with a known termination rule ("
+        + ", ".join(known_termination_ids())
+        + "), none (the model never predicts termination), or a dotted path "
+        "package.module.function to (observation, action, next_observation) -> bool [..., 1]; "
+        "set it as termination: in the task's yaml (recipes/config/task/<name>.yaml) or "
+        "task.termination=... on the command line"
+    )
+
+
+def termination_problem(spec: str, env_id: str) -> list[str]:
+    """``task.termination``'s problem, if any: unknown, or another env's rule than ``env_id``'s."""
+    try:
+        resolve_termination(spec)
+    except ValueError as err:
+        return [f"task.termination={spec!r}: {err}"]
+    if spec in known_termination_ids() and spec != env_id:
+        # another env's rule reads another observation layout: wrong, or a late crash
+        return [
+            f"task.termination={spec!r}: {spec}'s rule, but the task's env is "
+            f"task.env_id={env_id!r}; allowed: {env_id} (the env's own rule, what a task's "
+            "termination defaults to), none, or a dotted path package.module.function (a "
+            "deliberate other rule)"
+        ]
+    return []
 
 
 def termination_for(cfg: DictConfig, env):

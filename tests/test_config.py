@@ -77,6 +77,44 @@ def test_bad_value_names_key_value_and_what_is_allowed(override, expected):
 @pytest.mark.parametrize(
     ("overrides", "expected"),
     [
+        # found by trying every key with a wrong type, range and unknown value
+        (("resume=0",), "resume=0: allowed: true, false or auto"),  # was read as false
+        (("preset.horizon=1e9",), "preset.horizon=1000000000.0: allowed: an integer >= 1"),
+        (("task.env_id=Pendulum-v9",), "task.env_id='Pendulum-v9': allowed: a registered gym"),
+        (("scale=tiny", "preset.horizon=40"), "allowed: at most task.max_episode_steps=30"),
+        # the robot link's block and env kwargs were not checked at all
+        (
+            ("task=leg2r_link", "task.link.model_time_share=1.5"),
+            "task.link.model_time_share=1.5: allowed: a number in (0.0, 1.0)",
+        ),
+        (
+            ("task=leg2r_link", "task.link.updates_per_round=abc"),
+            "task.link.updates_per_round='abc': allowed: an integer >= 1",
+        ),
+        (("task=leg2r_link", "+task.link.spawn=false"), "task.link.spawn: unknown key"),
+        (
+            ("task=leg2r_link", "task.env_kwargs.port=abc"),
+            "task.env_kwargs.port='abc': allowed: an integer in [0, 65535]",
+        ),
+        (("task=leg2r_link", "+task.env_kwargs.hots=x"), "task.env_kwargs.hots: unknown key"),
+    ],
+)
+def test_values_found_by_probing_every_key_are_refused(overrides, expected):
+    assert expected in refusal(*overrides)
+
+
+def test_the_schema_holds_no_default_values_the_yaml_is_their_one_source():
+    node = plain(composed())
+    del node["model"]["lr"], node["sac"]["gamma"]
+    with pytest.raises(ConfigError) as info:
+        check_config(node)
+    assert "model.lr: missing; allowed: a number > 0" in str(info.value)
+    assert "sac.gamma: missing; allowed: a number in (0.0, 1.0]" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
         # total_steps below init_random_steps: nothing would ever learn
         (
             ("task.total_steps=100", "task.init_random_steps=200"),
