@@ -23,33 +23,27 @@ from __future__ import annotations
 import copy
 import functools
 import os
-import shutil
 import time
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from learner import Learner, open_run
 from omegaconf import DictConfig, OmegaConf
-from schema import ConfigError, check_config, plain
+from schema import ConfigError, check_config
 from torch import multiprocessing as mp
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from utils import (
-    CHECKPOINT_FORMAT,
-    Progress,
     hydra_record_on_acceptance,
-    load_checkpoint,
     make_env,
     make_logger,
-    make_mixed_buffer,
-    make_model_based,
-    make_sac,
-    make_sac_update,
     save_checkpoint,
     seed_everything,
 )
 
-from torchrl_demorl.data import TRANSITION_KEYS, DiskTransitionReader, make_transition_buffer
+from torchrl_demorl.data import DiskTransitionReader
+from torchrl_demorl.models import NonFiniteError
 from torchrl_demorl.robots.link import start_server_process
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
 
@@ -62,8 +56,8 @@ def spec_env(cfg: DictConfig, env_kwargs: dict, device: torch.device) -> Transfo
     return TransformedEnv(GymEnv(cfg.task.env_id, device=device, **env_kwargs), DoubleToFloat())
 
 
-class Learner:
-    """The learning side of the hil recipe, one round per :meth:`step`.
+class LinkRounds:
+    """The learning side of the hil recipe, one round per :meth:`step`, on a :class:`Learner`.
 
     A round reads the transitions the acting process logged since the last one
     into ``D_ENV``; runs a model round (fit, then DMD-MPC imagination into
@@ -78,40 +72,18 @@ class Learner:
     ``task.link.model_time_share`` of the learner's time (the first one always).
     """
 
-    def __init__(
-        self,
-        cfg: DictConfig,
-        *,
-        reader,
-        real_buffer,
-        mb,
-        mixed,
-        real_ratio,
-        sac_update,
-        actor,
-        weights: SharedPolicyWeights,
-        progress: Progress,
-        device: torch.device,
-        log=None,
-    ) -> None:
+    def __init__(self, cfg: DictConfig, learner: Learner, *, reader, weights, log) -> None:
         self.task, self.link, self.preset = cfg.task, cfg.task.link, cfg.preset
-        share = float(self.link.model_time_share)
-        if not 0.0 < share < 1.0:
-            raise ValueError(f"task.link.model_time_share={share} must lie in (0, 1)")
-        self.share = share
-        self.reader, self.real_buffer, self.mb = reader, real_buffer, mb
-        self.mixed, self.real_ratio, self.sac_update = mixed, real_ratio, sac_update
-        self.actor, self.weights, self.progress = actor, weights, progress
-        self.device, self.log = device, log or (lambda metrics: None)
-        self.timers = progress.timers
+        self.learner, self.reader, self.weights, self.log = learner, reader, weights, log
         self.returns: list[tuple[int, float]] = []
         self._episode_return = 0.0
         self._last_publish = time.monotonic()
         self.model_rounds = 0
 
     def owed_updates(self) -> int:
-        learning_steps = max(0, self.progress.env_steps - self.task.init_random_steps)
-        return self.preset.utd_ratio * learning_steps - self.progress.updates
+        progress = self.learner.progress
+        learning_steps = max(0, progress.env_steps - self.task.init_random_steps)
+        return self.preset.utd_ratio * learning_steps - progress.updates
 
     def caught_up(self) -> bool:
         """Everything logged is read and every owed SAC update is made."""
@@ -121,53 +93,34 @@ class Learner:
         new = self.reader.read_new()
         if not len(new):
             return 0
-        self.real_buffer.extend(new.select(*TRANSITION_KEYS).to(self.device))
-        self.progress.env_steps = self.reader.position
+        self.learner.add_real(new, env_steps=self.reader.position)  # the whole log, on resume
         rewards = new["next", "reward"].view(-1).tolist()
         for reward, done in zip(rewards, new["next", "done"].view(-1).tolist()):
             self._episode_return += reward
             if done:
-                self.returns.append((self.progress.env_steps, self._episode_return))
+                self.returns.append((self.learner.progress.env_steps, self._episode_return))
                 self.log({"train/return": self._episode_return})
                 self._episode_return = 0.0
         return len(new)
 
     def step(self) -> bool:
         """One round; returns whether it did anything."""
-        progress, timers, task = self.progress, self.timers, self.task
+        learner, task = self.learner, self.task
         worked = self._read() > 0
-        learning = progress.env_steps >= task.init_random_steps
-        epoch = progress.env_steps // task.epoch_steps
+        epoch = learner.progress.env_steps // task.epoch_steps
+        timers = learner.timers()
         model_time = timers["model"] + timers["imagine"]
-        owes_model = (
-            self.mb is not None
-            and learning
-            and progress.env_steps - progress.last_model_fit >= self.preset.model_train_every
-            and (self.model_rounds == 0 or model_time <= self.share * (model_time + timers["sac"]))
-        )
-        if owes_model:
-            t0 = time.perf_counter()
-            metrics = self.mb.fit(self.real_buffer)  # f_phi on D_ENV
-            timers["model"] += time.perf_counter() - t0
-            progress.last_model_fit = progress.env_steps
-            t0 = time.perf_counter()
-            self.mb.imagine(epoch)  # the inner loop fills D_MPC
-            timers["imagine"] += time.perf_counter() - t0
+        within_share = model_time <= self.link.model_time_share * (model_time + timers["sac"])
+        if learner.model_due() and (self.model_rounds == 0 or within_share):
+            self.log(learner.model_round(epoch))
             self.model_rounds += 1
-            self.log({"model/holdout_mse": metrics["elite_holdout_mse"]})
             worked = True
         owed = self.owed_updates()
-        if learning and owed > 0:
-            t0 = time.perf_counter()
-            self.mixed.real_ratio = self.real_ratio(epoch)
-            for _ in range(min(self.link.updates_per_round, owed)):
-                losses = self.sac_update(self.mixed.sample().to(self.device))
-                progress.updates += 1
-            timers["sac"] += time.perf_counter() - t0
-            self.log({f"train/{k}": v for k, v in losses.items()})
+        if learner.progress.env_steps >= task.init_random_steps and owed > 0:
+            self.log(learner.sac_updates(min(self.link.updates_per_round, owed), epoch))
             worked = True
         if time.monotonic() - self._last_publish > self.link.weight_sync_seconds:
-            self.weights.publish(self.actor)
+            self.weights.publish(learner.actor)
             self._last_publish = time.monotonic()
         return worked
 
@@ -186,17 +139,9 @@ def main(cfg: DictConfig) -> dict:
             )
         task, link = cfg.task, cfg.task.link
         run_dir = Path(cfg.run_dir)
-        log_path = run_dir / "real_transitions"
+        log_path = run_dir / "real_transitions"  # D_ENV's durable copy: a run too
         ckpt_path = run_dir / "checkpoint.pt"
-        resume = (log_path.exists() or ckpt_path.exists()) if cfg.resume == "auto" else cfg.resume
-        if (log_path.exists() or ckpt_path.exists()) and not resume:
-            if not cfg.overwrite:
-                raise SystemExit(
-                    f"error: {run_dir} holds a run: pass resume=true to continue it, "
-                    "overwrite=true to start over in the same directory, or another run_dir"
-                )
-            shutil.rmtree(log_path, ignore_errors=True)
-            ckpt_path.unlink(missing_ok=True)
+        ckpt = open_run(cfg, run_dir, also_held=(log_path,))  # config checked on resume
     run_dir.mkdir(parents=True, exist_ok=True)
     device = torch.device(cfg.device)
     if cfg.threads is not None:
@@ -221,23 +166,13 @@ def main(cfg: DictConfig) -> dict:
     acting_cfg["task"]["env_kwargs"] = env_kwargs
     acting_cfg = OmegaConf.create(acting_cfg)
 
-    # --- Initialise SAC, model and buffers (the same factories as recipes/demorl.py) ---
+    # --- Initialise SAC, model and buffers (the same Learner as recipes/demorl.py) ------
     env = spec_env(cfg, env_kwargs, device)
-    actor, loss, target_updater, optimizers = make_sac(cfg, env, device)
-    sac_update = make_sac_update(loss, target_updater, optimizers, compile=cfg.compile)
-    real_buffer = make_transition_buffer(task.buffer_size, device=device)  # D_ENV
-    mb = make_model_based(cfg, env, actor, loss, device)
-    mixed, real_ratio = make_mixed_buffer(cfg, real_buffer, mb)
-    progress = Progress()
-    if resume and ckpt_path.exists():
-        ckpt = load_checkpoint(ckpt_path)
-        loss.load_state_dict(ckpt["sac"])
-        for name, opt in optimizers.items():
-            opt.load_state_dict(ckpt["optimizers"][name])
-        if mb is not None:
-            mb.load_state_dict(ckpt["model_based"])
-        progress = Progress(**ckpt["progress"])
-        print(f"resumed networks from {ckpt_path} ({progress.updates} updates)")
+    learner = Learner(cfg, env, device)
+    if ckpt is not None:
+        learner.load_state_dict(ckpt)
+        print(f"resumed networks from {ckpt_path} ({learner.progress.updates} updates)")
+    progress = learner.progress
     logger = make_logger(cfg, run_dir)
 
     def log(metrics: dict) -> None:
@@ -245,22 +180,14 @@ def main(cfg: DictConfig) -> dict:
             for name, value in metrics.items():
                 logger.log_scalar(name, float(value), step=progress.env_steps)
 
-    def checkpoint() -> None:
-        payload = {
-            "format": CHECKPOINT_FORMAT,
-            "sac": loss.state_dict(),
-            "optimizers": {name: opt.state_dict() for name, opt in optimizers.items()},
-            "progress": progress.state_dict(),
-            "config": plain(cfg),
-            "model_based": mb.state_dict() if mb is not None else None,
-        }  # D_ENV is not in it: the transition log on disk is D_ENV's durable copy
-        save_checkpoint(ckpt_path, payload)
+    def checkpoint() -> None:  # D_ENV is not in it: the transition log is its durable copy
+        save_checkpoint(ckpt_path, learner.state_dict(d_env=False))
 
     # --- The acting process ------------------------------------------------------------
     ctx = mp.get_context("spawn")
-    acting_policy = copy.deepcopy(actor).cpu()
+    acting_policy = copy.deepcopy(learner.actor).cpu()
     weights = SharedPolicyWeights(acting_policy, context=ctx)
-    weights.publish(actor)
+    weights.publish(learner.actor)
     stop, results = ctx.Event(), ctx.Queue()
     acting = ctx.Process(
         target=run_acting_loop,
@@ -285,32 +212,26 @@ def main(cfg: DictConfig) -> dict:
         os.nice(int(link.learner_nice))
 
     # --- The learner: D_ENV from the log, model, imagination, SAC ------------------------
-    learner = Learner(
-        cfg,
-        reader=DiskTransitionReader(log_path),
-        real_buffer=real_buffer,
-        mb=mb,
-        mixed=mixed,
-        real_ratio=real_ratio,
-        sac_update=sac_update,
-        actor=actor,
-        weights=weights,
-        progress=progress,
-        device=device,
-        log=log,
+    rounds = LinkRounds(
+        cfg, learner, reader=DiskTransitionReader(log_path), weights=weights, log=log
     )
     acting_result = None
     try:
         while True:
-            worked = learner.step()
+            worked = rounds.step()
             if not worked:
-                if not acting.is_alive() and learner.caught_up():
+                if not acting.is_alive() and rounds.caught_up():
                     break
                 time.sleep(0.005)  # nothing to learn from yet
             if progress.env_steps // task.epoch_steps > progress.epoch:
                 progress.epoch = progress.env_steps // task.epoch_steps
                 checkpoint()
                 log({"train/updates_per_real_step": progress.updates / max(progress.env_steps, 1)})
+    except NonFiniteError as err:
+        raise SystemExit(
+            f"error: {err} at {progress.env_steps} env steps; stopping. The last good "
+            f"checkpoint is intact ({ckpt_path}); lower a learning rate, then resume=true"
+        ) from None
     finally:
         stop.set()
         try:
@@ -324,12 +245,12 @@ def main(cfg: DictConfig) -> dict:
             server_stats = server.stop()
             print(f"robot server counters: {server_stats}")
     checkpoint()
-    lines = ["env_steps,train_return"] + [f"{s},{r:.6g}" for s, r in learner.returns]
+    lines = ["env_steps,train_return"] + [f"{s},{r:.6g}" for s, r in rounds.returns]
     (run_dir / "train_returns.csv").write_text("\n".join(lines) + "\n")
     summary = {
         "env_steps": progress.env_steps,
         "updates": progress.updates,
-        "episodes": len(learner.returns),
+        "episodes": len(rounds.returns),
         "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
     }
     print(f"hil run: {summary}")

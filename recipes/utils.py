@@ -427,8 +427,11 @@ def hydra_record_on_acceptance():
         os.replace(pending, record)
 
 
-def clear_run_dir(run_dir: Path) -> None:
-    """``overwrite=true``: remove the previous run's checkpoint, logs, curve and eval table."""
+def clear_run_dir(run_dir: Path, *, also: tuple[Path, ...] = ()) -> None:
+    """``overwrite=true``: remove the previous run's checkpoint, logs, curve and eval table
+    (and ``also``: ``recipes/hil.py``'s transition log)."""
+    for path in also:
+        shutil.rmtree(path, ignore_errors=True)
     shutil.rmtree(run_dir / LOG_DIR, ignore_errors=True)
     for name in ("checkpoint.pt", "checkpoint.tmp", "eval.csv", "learning_curve.png"):
         (run_dir / name).unlink(missing_ok=True)

@@ -14,12 +14,14 @@ from torchrl_demorl.data import DiskTransitionReader
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 
-def _run(run_dir: Path, *overrides: str) -> str:
+def _run(run_dir: Path, *overrides: str, check: bool = True):
     cmd = [sys.executable, str(RECIPES / "hil.py"), "task=leg2r_link", "preset=demorl",
            "scale=tiny", f"run_dir={run_dir}", "logger.backend=none", "threads=1",
            # a loaded 2-core machine can stall the simulated robot for ~0.1 s
            "task.env_kwargs.timeout=1.0", *overrides]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=RECIPES.parent)
+    if not check:
+        return done
     assert done.returncode == 0, done.stderr[-3000:]
     return done.stdout
 
@@ -35,6 +37,11 @@ def test_hil_recipe_trains_over_the_link_and_a_restart_picks_up_the_log(tmp_path
     ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
     assert ckpt["progress"]["updates"] == 40  # utd 1 x (80 - 40 random steps)
     assert ckpt["progress"]["last_model_fit"] >= 40  # the world model was fitted
+
+    # a resume checks the config as recipes/demorl.py does: a run-shaping change is refused
+    refused = _run(run_dir, "task.total_steps=120", "resume=true", "seed=1", check=False)
+    assert refused.returncode != 0 and "refusing to resume" in refused.stderr
+    assert "seed: 0 -> 1" in refused.stderr and "Traceback" not in refused.stderr
 
     out = _run(run_dir, "task.total_steps=120", "resume=true")
     assert "hil run: {'env_steps': 120" in out, out

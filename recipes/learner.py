@@ -1,0 +1,197 @@
+"""The learner both recipes drive: SAC, the model ``f_phi``, ``D_ENV`` and ``D_MPC``.
+
+``recipes/demorl.py`` collects real steps itself; ``recipes/hil.py`` reads them
+from the acting process's log. Both build, train and checkpoint the same
+objects through :class:`Learner` and open their run directory with
+:func:`open_run` (the resume check included), so a rule about either holds for
+both recipes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from schema import config_differences, plain
+from torchrl import timeit
+from utils import (
+    CHECKPOINT_FORMAT,
+    Progress,
+    buffer_state,
+    clear_run_dir,
+    load_buffer_state,
+    load_checkpoint,
+    make_mixed_buffer,
+    make_model_based,
+    make_sac,
+    make_sac_update,
+    rng_state,
+    set_rng_state,
+)
+
+from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer
+from torchrl_demorl.models import check_finite
+
+#: The stages timed with ``timeit`` (seconds, kept across resumes in the checkpoint).
+STAGES = ("env", "model", "imagine", "sac")
+
+
+class Learner:
+    """SAC, the world model and its inner loop, ``D_ENV`` and ``D_MPC`` of one run.
+
+    Args:
+        cfg: the recipe's (checked) config.
+        env: the real env (its specs size the networks).
+        device: where the networks and buffers live.
+    """
+
+    def __init__(self, cfg: DictConfig, env, device: torch.device) -> None:
+        self.cfg, self.device, self.preset = cfg, device, cfg.preset
+        self.actor, self.loss, target_updater, self.optimizers = make_sac(cfg, env, device)
+        self.sac_update = make_sac_update(
+            self.loss, target_updater, self.optimizers, compile=cfg.compile
+        )
+        self.d_env = make_transition_buffer(cfg.task.buffer_size, device=device)
+        # f_phi, its trainer, the inner loop (DMD-MPC or the policy's rollouts) and D_MPC
+        self.model_based = make_model_based(cfg, env, self.actor, self.loss, device)
+        # SAC's batches: D_ENV U D_MPC, a share real_ratio(epoch) from D_ENV
+        self.sac_batches, self.real_ratio = make_mixed_buffer(cfg, self.d_env, self.model_based)
+        self.progress = Progress()
+        self._timer_offsets = dict(self.progress.timers)
+        timeit.erase()
+
+    # --- the two steps of a round ----------------------------------------------------------
+
+    def model_due(self) -> bool:
+        """Whether a model round is owed (every ``preset.model_train_every`` real steps)."""
+        progress = self.progress
+        return (
+            self.model_based is not None
+            and progress.env_steps >= self.cfg.task.init_random_steps
+            and progress.env_steps - progress.last_model_fit >= self.preset.model_train_every
+        )
+
+    def model_round(self, epoch: int) -> dict:
+        """Fit ``f_phi`` on ``D_ENV``, then the inner loop fills ``D_MPC``; the metrics to log."""
+        with timeit("model"):
+            fit = self.model_based.fit(self.d_env)
+        with timeit("imagine"):
+            d_mpc = self.model_based.imagine(epoch)
+        self.progress.last_model_fit = self.progress.env_steps
+        return model_metrics(fit, self.model_based, len(d_mpc))
+
+    def sac_updates(self, updates: int, epoch: int, *, stop=None) -> dict:
+        """``updates`` SAC steps on ``D_ENV U D_MPC`` (fewer if ``stop.requested``); losses."""
+        self.sac_batches.real_ratio = self.real_ratio(epoch)
+        with timeit("sac"):
+            for _ in range(updates):
+                losses = self.sac_update(self.sac_batches.sample().to(self.device))
+                self.progress.updates += 1
+                if stop is not None and stop.requested:  # finish this update, then stop
+                    break
+        check_finite("SAC's losses and weights", {**losses, **dict(self.loss.named_parameters())})
+        return {f"train/{k}": v for k, v in losses.items()}
+
+    def add_real(self, data, *, env_steps: int | None = None) -> None:
+        """Real transitions into ``D_ENV`` (refused if not finite).
+
+        ``env_steps``: the real-step count after them, where it is not the stored one plus
+        these (``recipes/hil.py`` reads its whole log back on a resume).
+        """
+        check_finite("the real transitions (env output)", dict(data.items(True, True)))
+        self.d_env.extend(data.select(*TRANSITION_KEYS).to(self.device))
+        self.progress.env_steps = (
+            env_steps if env_steps is not None else (self.progress.env_steps + data.numel())
+        )
+
+    # --- timing and checkpoints ------------------------------------------------------------
+
+    def timers(self) -> dict:
+        """Seconds per stage: the checkpoint's, plus this process's (``timeit``)."""
+        now = timeit.todict(percall=False)
+        return {k: self._timer_offsets.get(k, 0.0) + now.get(k, 0.0) for k in STAGES}
+
+    def state_dict(self, *, d_env: bool = True) -> dict:
+        """The one checkpoint payload (``d_env=False``: ``D_ENV`` has a durable copy elsewhere)."""
+        self.progress.timers = self.timers()
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": plain(self.cfg),
+            "sac": self.loss.state_dict(),
+            "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()},
+            "real_buffer": buffer_state(self.d_env) if d_env else None,  # D_ENV (format 2 key)
+            "model_based": self.model_based.state_dict() if self.model_based else None,
+            "progress": self.progress.state_dict(),
+            "rng": rng_state(),
+        }
+
+    def load_state_dict(self, ckpt: dict) -> None:
+        self.loss.load_state_dict(ckpt["sac"])
+        for name, opt in self.optimizers.items():
+            opt.load_state_dict(ckpt["optimizers"][name])
+        if ckpt.get("real_buffer") is not None:
+            load_buffer_state(self.d_env, ckpt["real_buffer"])
+        if self.model_based is not None:
+            self.model_based.load_state_dict(ckpt["model_based"])
+        self.progress = Progress(**ckpt["progress"])
+        if ckpt.get("rng") is not None:
+            set_rng_state(ckpt["rng"])
+        self._timer_offsets = dict(self.progress.timers)
+        timeit.erase()
+
+
+def open_run(cfg: DictConfig, run_dir: Path, *, also_held: tuple[Path, ...] = ()) -> dict | None:
+    """Start, resume or overwrite ``run_dir``; the checkpoint to resume from, checked.
+
+    A run dir holds a run when it has a checkpoint (or one of ``also_held``:
+    ``recipes/hil.py``'s transition log). A checkpoint is resumed only with the
+    config it was written with, but for budget keys (``schema.BUDGET_KEYS``,
+    printed when they change): any other difference (task, preset values, seed,
+    networks, model) is refused with the list of differing keys.
+
+    Raises:
+        SystemExit: one line saying why the run cannot start, and how to proceed.
+    """
+    ckpt_path = run_dir / "checkpoint.pt"
+    held = ckpt_path.exists() or any(path.exists() for path in also_held)
+    # "auto" (for sweeps rerun after a stop): continue where a run exists, else start.
+    resume = held if cfg.resume == "auto" else bool(cfg.resume)
+    if cfg.overwrite:  # (resume with overwrite is refused by the schema)
+        clear_run_dir(run_dir, also=also_held)  # fresh logs, no old rows
+        return None
+    if held and not resume:
+        raise SystemExit(
+            f"error: {ckpt_path if ckpt_path.exists() else run_dir} holds a run: pass "
+            "resume=true to continue that run, overwrite=true to start over in the same "
+            "directory, or another run_dir"
+        )
+    if not resume or (also_held and not ckpt_path.exists() and held):
+        return None  # a fresh start, or a log without networks yet: read it back, fresh nets
+    try:
+        ckpt = load_checkpoint(ckpt_path)
+    except (FileNotFoundError, RuntimeError) as err:
+        raise SystemExit(f"error: {err}") from None
+    shaping, budget = config_differences(ckpt["config"], plain(cfg))
+    if shaping:
+        raise SystemExit(
+            f"error: refusing to resume {ckpt_path}: its run was configured differently "
+            "(stored -> now):\n  " + "\n  ".join(shaping) + "\nrerun with the stored values, "
+            "or start a new run with another run_dir (or overwrite=true)"
+        )
+    if budget:
+        print("resuming with changed budget keys (stored -> now): " + "; ".join(budget))
+    return ckpt
+
+
+def model_metrics(fit: dict, model_based, d_mpc_size: int) -> dict:
+    if fit["stopped_by"] == "max_seconds":
+        print(f"world-model fit stopped by model.max_seconds after {fit['epochs']} epochs")
+    return {
+        "model/holdout_mse": fit["elite_holdout_mse"],
+        "model/holdout_nll": sum(fit["holdout_nll"]) / len(fit["holdout_nll"]),
+        "model/epochs": fit["epochs"],
+        "planner/horizon": model_based.horizon,
+        "planner/d_mpc_size": d_mpc_size,
+        **{f"planner/{k}": v for k, v in model_based.last_stats.items() if k != "d_mpc_size"},
+    }
