@@ -10,12 +10,13 @@ The acting process (``torchrl_demorl.robots.link.acting.run_acting_loop``) steps
 the robot through TorchRL's ``GymEnv`` over the UDP link and appends every real
 transition to a memory-mapped log in ``<run_dir>/real_transitions`` as it arrives.
 This process reads the log into ``D_ENV``, fits the world model, fills ``D_MPC``
-with DMD-MPC rollouts and runs SAC updates, exactly as ``recipes/demorl.py`` (same
-factories from ``utils``), and publishes the actor's weights every
+with DMD-MPC rollouts and runs SAC updates, exactly as ``recipes/demorl.py`` (the
+same ``recipes/learner.py``: ``Learner`` and ``open_run``), and publishes the actor's weights every
 ``link.weight_sync_seconds``; the acting side picks them up between two steps,
 never waiting. A crash of either side loses no transition: ``resume=true``
 reopens the log (the acting side appends after it, this side reads it all back)
-and the networks' last checkpoint.
+and the networks' last checkpoint, refusing a run-shaping config change as
+``recipes/demorl.py`` does.
 """
 
 from __future__ import annotations
