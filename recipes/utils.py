@@ -6,16 +6,19 @@ the only places that do.
 
 from __future__ import annotations
 
+import importlib
 import math
 import os
 import random
+import shutil
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
-from schema import resolve_termination
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import DoubleToFloat, GymEnv, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -31,6 +34,7 @@ from torchrl_demorl.model_based import (
     load_filled_buffer_state,
 )
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.models.termination import known_termination_ids
 from torchrl_demorl.objectives import SACUpdate, SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import DMDMPCPlannerConfig
 from torchrl_demorl.schedules import TruncatedLinearSchedule
@@ -129,7 +133,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         ensemble,
         observation_dim=obs_dim,
         action_dim=act_dim,
-        termination_fn=resolve_termination(cfg.task.termination),
+        termination_fn=termination_for(cfg, env),
         propagation=m.propagation,
     )
     trainer = WorldModelTrainer(
@@ -166,6 +170,87 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         true_gain_states=cfg.true_gain_states,
         device=device,
     )
+
+
+def resolve_termination(spec: str):
+    """``task.termination`` -> the termination function (or ``None``: never terminates).
+
+    ``spec`` is an env id with a known termination function
+    (``torchrl_demorl.models.termination``), ``none``, or a dotted path
+    ``package.module.function`` to a function
+    ``(observation, action, next_observation) -> bool [..., 1]``.
+
+    Examples:
+        >>> resolve_termination("none") is None
+        True
+        >>> resolve_termination("Hopper-v5").__name__
+        'hopper_termination'
+        >>> resolve_termination("torchrl_demorl.models.termination.no_termination").__name__
+        'no_termination'
+    """
+    from torchrl_demorl.models.termination import _REGISTRY
+
+    if spec == "none":
+        return None
+    if spec in _REGISTRY:
+        return _REGISTRY[spec]
+    if "." in spec and "-" not in spec:
+        module, _, name = spec.rpartition(".")
+        try:
+            fn = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"cannot import {spec!r} ({err})") from err
+        if not callable(fn):
+            raise ValueError(f"{spec!r} is not callable")
+        return fn
+    raise ValueError(
+        "allowed: an env id with a known termination rule ("
+        + ", ".join(known_termination_ids())
+        + "), none (the model never predicts termination), or a dotted path "
+        "package.module.function to (observation, action, next_observation) -> bool [..., 1]; "
+        "set it as termination: in the task's yaml (recipes/config/task/<name>.yaml) or "
+        "task.termination=... on the command line"
+    )
+
+
+def termination_problem(spec: str, env_id: str) -> list[str]:
+    """``task.termination``'s problem, if any: unknown, or another env's rule than ``env_id``'s."""
+    try:
+        resolve_termination(spec)
+    except ValueError as err:
+        return [f"task.termination={spec!r}: {err}"]
+    if spec in known_termination_ids() and spec != env_id:
+        # another env's rule reads another observation layout: wrong, or a late crash
+        return [
+            f"task.termination={spec!r}: {spec}'s rule, but the task's env is "
+            f"task.env_id={env_id!r}; allowed: {env_id} (the env's own rule, what a task's "
+            "termination defaults to), none, or a dotted path package.module.function (a "
+            "deliberate other rule)"
+        ]
+    return []
+
+
+def termination_for(cfg: DictConfig, env):
+    """``task.termination``'s function, tried on one transition of the env's shape.
+
+    A rule written for another observation layout (a dotted path's function, say)
+    is refused here, before any work, not at the first model rollout.
+    """
+    fn = resolve_termination(cfg.task.termination)
+    if fn is None:
+        return None
+    obs = env.observation_spec["observation"].zero().unsqueeze(0)
+    action = env.action_spec.zero().unsqueeze(0)
+    try:
+        fn(obs, action, obs)
+    except Exception as err:
+        raise SystemExit(
+            f"error: task.termination={cfg.task.termination!r} does not fit "
+            f"task.env_id={cfg.task.env_id!r} (observation {tuple(obs.shape[1:])}, action "
+            f"{tuple(action.shape[1:])}): {err}; allowed: the env's own rule "
+            f"(task.termination={cfg.task.env_id}), none, or a function for this env"
+        ) from None
+    return fn
 
 
 def make_true_gain_replay(cfg: DictConfig) -> SimulatorReplay | None:
@@ -271,10 +356,36 @@ def truncate_logs(run_dir: Path, step: int) -> int:
     return dropped
 
 
-def clear_run_dir(run_dir: Path) -> None:
-    """``overwrite=true``: remove the previous run's checkpoint, logs, curve and eval table."""
-    import shutil
+@contextmanager
+def hydra_record_on_acceptance():
+    """Hydra's record of this command replaces the run dir's ``.hydra/`` only if the run starts.
 
+    Hydra writes ``config.yaml`` and ``overrides.yaml`` before ``main`` runs, into
+    ``hydra.output_subdir`` (``.hydra.pending`` in ``config/config.yaml``): a start
+    refused inside this block (a bad config, a finished run, a resume mismatch)
+    deletes that pending record and leaves the run's own ``.hydra/`` as it was; an
+    accepted one moves it into place.
+    """
+    pending = None
+    if HydraConfig.initialized() and HydraConfig.get().output_subdir is not None:
+        pending = Path(HydraConfig.get().runtime.output_dir) / HydraConfig.get().output_subdir
+    try:
+        yield
+    except BaseException:
+        if pending is not None:
+            shutil.rmtree(pending, ignore_errors=True)
+        raise
+    if pending is not None and pending.name != ".hydra" and pending.exists():
+        record = pending.with_name(".hydra")
+        shutil.rmtree(record, ignore_errors=True)
+        os.replace(pending, record)
+
+
+def clear_run_dir(run_dir: Path, *, also: tuple[Path, ...] = ()) -> None:
+    """``overwrite=true``: remove the previous run's checkpoint, logs, curve and eval table
+    (and ``also``: ``recipes/hil.py``'s transition log)."""
+    for path in also:
+        shutil.rmtree(path, ignore_errors=True)
     shutil.rmtree(run_dir / LOG_DIR, ignore_errors=True)
     for name in ("checkpoint.pt", "checkpoint.tmp", "eval.csv", "learning_curve.png"):
         (run_dir / name).unlink(missing_ok=True)
@@ -385,7 +496,48 @@ def load_checkpoint(path: Path) -> dict:
             f", this recipe writes {CHECKPOINT_FORMAT}); refusing to resume from it: "
             "overwrite=true starts over"
         )
+    check_checkpoint_state(path, ckpt)
     return ckpt
+
+
+#: The checkpoint entries holding learned state (networks, optimisers, the world model and its
+#: trainer); the data buffers are checked where they are read (a model fit names bad rows).
+LEARNED_STATE = ("sac", "optimizers", "model_based")
+DATA_STATE = ("d_mpc",)
+
+
+def check_checkpoint_state(path: Path, ckpt: dict) -> None:
+    """Refuse a checkpoint whose learned state holds NaN/inf, naming the file and the tensors.
+
+    Raises:
+        RuntimeError: one message: the file, how many tensors are bad and the first ones.
+    """
+    bad = [
+        f"{name} ({int(value.isnan().sum())} NaN, {int(value.isinf().sum())} inf "
+        f"of {value.numel()})"
+        for name, value in _tensors({k: ckpt.get(k) for k in LEARNED_STATE})
+        if value.is_floating_point() and not bool(value.isfinite().all())
+    ]
+    if bad:
+        shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+        raise RuntimeError(
+            f"checkpoint {path} is bad: non-finite values in {len(bad)} of its learned "
+            f"tensors: {shown}; refusing to resume from it (the run diverged before this "
+            "checkpoint was written): resume from an earlier copy, or overwrite=true starts over"
+        )
+
+
+def _tensors(tree, prefix: str = ""):
+    """``(dotted name, tensor)`` of every tensor in nested dicts and lists (not data buffers)."""
+    if isinstance(tree, torch.Tensor):
+        yield prefix.rstrip("."), tree
+    elif isinstance(tree, dict) or hasattr(tree, "items"):
+        for key, value in tree.items():
+            if key not in DATA_STATE:
+                yield from _tensors(value, f"{prefix}{key}.")
+    elif isinstance(tree, list | tuple):
+        for i, value in enumerate(tree):
+            yield from _tensors(value, f"{prefix}{i}.")
 
 
 def write_eval_csv(path: Path, steps, returns) -> None:

@@ -77,6 +77,44 @@ def test_bad_value_names_key_value_and_what_is_allowed(override, expected):
 @pytest.mark.parametrize(
     ("overrides", "expected"),
     [
+        # found by trying every key with a wrong type, range and unknown value
+        (("resume=0",), "resume=0: allowed: true, false or auto"),  # was read as false
+        (("preset.horizon=1e9",), "preset.horizon=1000000000.0: allowed: an integer >= 1"),
+        (("task.env_id=Pendulum-v9",), "task.env_id='Pendulum-v9': allowed: a registered gym"),
+        (("scale=tiny", "preset.horizon=40"), "allowed: at most task.max_episode_steps=30"),
+        # the robot link's block and env kwargs were not checked at all
+        (
+            ("task=leg2r_link", "task.link.model_time_share=1.5"),
+            "task.link.model_time_share=1.5: allowed: a number in (0.0, 1.0)",
+        ),
+        (
+            ("task=leg2r_link", "task.link.updates_per_round=abc"),
+            "task.link.updates_per_round='abc': allowed: an integer >= 1",
+        ),
+        (("task=leg2r_link", "+task.link.spawn=false"), "task.link.spawn: unknown key"),
+        (
+            ("task=leg2r_link", "task.env_kwargs.port=abc"),
+            "task.env_kwargs.port='abc': allowed: an integer in [0, 65535]",
+        ),
+        (("task=leg2r_link", "+task.env_kwargs.hots=x"), "task.env_kwargs.hots: unknown key"),
+    ],
+)
+def test_values_found_by_probing_every_key_are_refused(overrides, expected):
+    assert expected in refusal(*overrides)
+
+
+def test_the_schema_holds_no_default_values_the_yaml_is_their_one_source():
+    node = plain(composed())
+    del node["model"]["lr"], node["sac"]["gamma"]
+    with pytest.raises(ConfigError) as info:
+        check_config(node)
+    assert "model.lr: missing; allowed: a number > 0" in str(info.value)
+    assert "sac.gamma: missing; allowed: a number in (0.0, 1.0]" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
         # total_steps below init_random_steps: nothing would ever learn
         (
             ("task.total_steps=100", "task.init_random_steps=200"),
@@ -188,6 +226,47 @@ def test_unknown_termination_id_says_how_to_set_it():
     assert "Pendulum-v1" in message  # the known ids
     assert "none" in message and "module.function" in message
     assert "task.termination=" in message and "recipes/config/task" in message
+
+
+def test_termination_follows_the_env_id_unless_set():
+    cfg = composed("task=pendulum", "task.env_id=InvertedPendulum-v5")
+    assert cfg.task.termination == "InvertedPendulum-v5"  # not Pendulum's stale rule
+    check_config(cfg, overrides=[])
+
+
+def test_another_envs_termination_rule_is_refused_naming_both():
+    message = refusal("task=hopper", "task.termination=Walker2d-v5")
+    assert "task.termination='Walker2d-v5'" in message and "task.env_id='Hopper-v5'" in message
+    assert "allowed: Hopper-v5" in message and "none" in message
+
+
+@pytest.mark.parametrize("resume", ["true", "auto"])
+def test_resume_with_overwrite_is_refused_as_contradictory(resume):
+    message = refusal(f"resume={resume}", "overwrite=true")
+    assert f"overwrite=true with resume={resume}: contradictory" in message
+    assert "overwrite=true with resume=false" in message
+
+
+def test_a_device_this_machine_lacks_is_refused_naming_the_available_ones():
+    import torch
+
+    missing = [
+        spec
+        for spec, present in (
+            ("mps", torch.backends.mps.is_available()),
+            ("cuda", torch.cuda.is_available()),
+            ("cuda:7", torch.cuda.device_count() > 7),
+            ("xpu", torch.xpu.is_available()),
+        )
+        if not present
+    ]
+    assert missing, "every probed device is present"
+    for spec in missing:
+        message = refusal(f"device={spec}")
+        assert f"device={spec!r}: allowed: a torch device string that this machine has: cpu" in (
+            message
+        )
+    check_config(composed("device=cpu"), overrides=[])
 
 
 def test_termination_as_dotted_path_or_none():
