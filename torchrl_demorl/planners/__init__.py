@@ -1,7 +1,9 @@
-"""Planners: DMD-MPC over a model env, composed of a shift, a proposal, a utility and a stepper."""
+"""Planners: DMD-MPC over a model env, composed of a shift, a proposal, a utility and a stepper
+(and, optionally, the cost-aware options of :mod:`.budget`)."""
 
 from __future__ import annotations
 
+from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
 from torchrl_demorl.planners.config import DMDMPCPlannerConfig
 from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
@@ -29,12 +31,15 @@ __all__ = [
     "DMDShift",
     "DMDUtility",
     "EnsembleStepper",
+    "EliteCarryOver",
     "EnvStepper",
     "FeedbackShift",
     "GaussianProposal",
     "MPPIUtility",
+    "MeanChangeStop",
     "ModelStepper",
     "PolicyShift",
+    "PopulationDecay",
     "PreviousMeanShift",
     "ZeroShift",
     "make_shift",

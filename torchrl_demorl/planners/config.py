@@ -16,8 +16,9 @@ from dataclasses import dataclass
 
 import torch
 
+from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
 from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner
-from torchrl_demorl.planners.proposals import GaussianProposal
+from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import (
     DMDShift,
     FeedbackShift,
@@ -39,7 +40,7 @@ class DMDMPCPlannerConfig:
     Attributes:
         alpha: DMD step size in ``[0, 1]``.
         num_candidates: sampled sequences per start state.
-        optim_steps: DMD iterations per round.
+        optim_steps: DMD iterations per round (an upper bound with ``early_stop_tolerance``).
         gamma: discount (the recipes pass SAC's).
         utility: ``"cem"`` (:class:`CEMEliteUtility`) or ``"mppi"`` (:class:`MPPIUtility`).
         elite_fraction: CEM's elite fraction (``utility="cem"``).
@@ -54,6 +55,12 @@ class DMDMPCPlannerConfig:
         action_std: the proposal's std (``None``: a quarter of the action range).
         std_source: ``"fixed"`` or ``"policy"``.
         covariance_step: the proposal's covariance step in ``[0, 1]``.
+        noise_beta: colored-noise exponent of the proposal (:class:`ColoredNoiseProposal`);
+            ``0``: white noise (:class:`GaussianProposal`).
+        population_decay: :class:`PopulationDecay`'s rate ``>= 1`` (``1``: none).
+        elite_carry_fraction: :class:`EliteCarryOver`'s fraction of elites kept (``0``: none).
+        elite_carry_across_rounds: the kept elites also go to the next round.
+        early_stop_tolerance: :class:`MeanChangeStop`'s tolerance (``None``: no early stop).
         scoring: candidate scoring of the :class:`EnsembleStepper` (``"mean"``,
             ``"sample"``, ``"elite_mean"``; ``None``: the env's default stepper).
         max_batch_elements: the stepper's cap on start states x candidates per pass.
@@ -90,6 +97,11 @@ class DMDMPCPlannerConfig:
     action_std: float | None = None
     std_source: str = "fixed"
     covariance_step: float = 0.0
+    noise_beta: float = 0.0
+    population_decay: float = 1.0
+    elite_carry_fraction: float = 0.0
+    elite_carry_across_rounds: bool = True
+    early_stop_tolerance: float | None = None
     scoring: str | None = None
     max_batch_elements: int | None = None
     never_worse: bool = True
@@ -143,12 +155,32 @@ class DMDMPCPlannerConfig:
         return ZeroShift()
 
     def make_proposal(self) -> GaussianProposal:
-        """The :class:`GaussianProposal` from ``action_std``, ``std_source``, ``covariance_step``."""
-        return GaussianProposal(
+        """:class:`GaussianProposal` (or :class:`ColoredNoiseProposal` with ``noise_beta > 0``)."""
+        kwargs = dict(
             action_std=self.action_std,
             std_source=self.std_source,
             covariance_step=self.covariance_step,
         )
+        if self.noise_beta == 0:
+            return GaussianProposal(**kwargs)
+        return ColoredNoiseProposal(beta=self.noise_beta, **kwargs)
+
+    def make_population(self) -> PopulationDecay | None:
+        """:class:`PopulationDecay` of ``population_decay``, ``None`` at ``1``."""
+        return None if self.population_decay == 1 else PopulationDecay(rate=self.population_decay)
+
+    def make_elite_carry(self) -> EliteCarryOver | None:
+        """:class:`EliteCarryOver` of ``elite_carry_fraction``, ``None`` at ``0``."""
+        if self.elite_carry_fraction == 0:
+            return None
+        return EliteCarryOver(
+            fraction=self.elite_carry_fraction, across_rounds=self.elite_carry_across_rounds
+        )
+
+    def make_early_stop(self) -> MeanChangeStop | None:
+        """:class:`MeanChangeStop` of ``early_stop_tolerance``, ``None`` without one."""
+        tolerance = self.early_stop_tolerance
+        return None if tolerance is None else MeanChangeStop(tolerance=tolerance)
 
     def make_stepper(self, env) -> ModelStepper:
         """The stepper of ``env``: :class:`EnsembleStepper` (``scoring``) where it has ``step_tensors``."""
@@ -183,6 +215,9 @@ class DMDMPCPlannerConfig:
             proposal=self.make_proposal(),
             stepper=self.make_stepper(env),
             optim_steps=self.optim_steps,
+            population=self.make_population(),
+            elite_carry=self.make_elite_carry(),
+            early_stop=self.make_early_stop(),
             gamma=self.gamma,
             never_worse=self.never_worse,
             generator=generator,

@@ -28,6 +28,7 @@ from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.planners._tensor_policy import policy_action, tanh_normal_actor_on_tensors
+from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
 from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
@@ -67,7 +68,12 @@ class DMDMPCPlanner(MPCPlannerBase):
     4. **DMD step** ``g = sum_i w_i U_i`` with ``w = utility(C)``, then
        ``mu = (1 - alpha) mu~ + alpha g``, and the proposal's update (e.g. its
        covariance step). Steps 2-4 repeat ``optim_steps`` times (the proposal
-       may stop earlier), each re-centred on the new mean.
+       or ``early_stop`` may stop earlier), each re-centred on the new mean.
+
+    The cost-aware options of :mod:`.budget` (iCEM's, off by default) change
+    how many candidates each iteration samples (``population``), which are
+    evaluated again (``elite_carry``) and when to stop (``early_stop``);
+    :meth:`plan_rollout`'s statistics count what a round spent.
 
     All of it runs over the ``[*B, M]`` batch at once (one loop of ``H`` model
     steps per iteration; noise and candidate starts drawn whole before the
@@ -97,7 +103,12 @@ class DMDMPCPlanner(MPCPlannerBase):
             (:class:`~.steppers.EnsembleStepper` with ``scoring="mean"`` for an
             :class:`~torchrl_demorl.envs.EnsembleModelEnv`, else
             :class:`~.steppers.EnvStepper`).
-        optim_steps: DMD iterations per round (an upper bound for a proposal that stops).
+        optim_steps: DMD iterations per round (an upper bound with ``early_stop``).
+        population: a :class:`~.budget.PopulationDecay` (fewer candidates per
+            iteration); ``None``: ``num_candidates`` every iteration.
+        elite_carry: an :class:`~.budget.EliteCarryOver` (elites evaluated again
+            in the next iteration and round); ``None``: none carried.
+        early_stop: a :class:`~.budget.MeanChangeStop`; ``None``: ``optim_steps`` iterations.
         gamma: discount in ``(0, 1]``.
         never_worse: keep, per start state, the policy's rollout where it scores
             higher than the plan's (:meth:`plan_rollout`).
@@ -137,6 +148,8 @@ class DMDMPCPlanner(MPCPlannerBase):
             previous_mean: where the ``"previous"`` shift carries its mean.
             valid: bool ``[*B, H]`` key of :meth:`plan_rollout`'s output, ``False``
                 after the first predicted ``done``.
+            carried_elites: where an :class:`~.budget.EliteCarryOver` with
+                ``across_rounds`` carries its elites ``[*B, k, H, *A]``.
         """
 
         action: NestedKey = "action"
@@ -146,6 +159,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         is_init: NestedKey = "is_init"
         previous_mean: NestedKey = "_dmd_previous_mean"
         valid: NestedKey = "valid"
+        carried_elites: NestedKey = "_dmd_carried_elites"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -164,6 +178,9 @@ class DMDMPCPlanner(MPCPlannerBase):
         proposal: GaussianProposal | None = None,
         stepper: ModelStepper | None = None,
         optim_steps: int = 1,
+        population: PopulationDecay | None = None,
+        elite_carry: EliteCarryOver | None = None,
+        early_stop: MeanChangeStop | None = None,
         gamma: float = 0.99,
         never_worse: bool = True,
         generator: torch.Generator | None = None,
@@ -200,6 +217,14 @@ class DMDMPCPlanner(MPCPlannerBase):
                 setattr(self.tensor_keys, key, getattr(shift, attr))
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
         self.proposal, self.stepper = proposal, stepper
+        for name, value, cls in [
+            ("population", population, PopulationDecay),
+            ("elite_carry", elite_carry, EliteCarryOver),
+            ("early_stop", early_stop, MeanChangeStop),
+        ]:
+            if value is not None and not isinstance(value, cls):
+                raise ValueError(f"{name} must be a {cls.__name__} or None; got {value!r}")
+        self.population, self.elite_carry, self.early_stop = population, elite_carry, early_stop
         self.gamma = float(gamma)
         self.never_worse = bool(never_worse)
         self.generator = generator
@@ -278,8 +303,26 @@ class DMDMPCPlanner(MPCPlannerBase):
             >>> list(planner.make_tensordict_primer().primers.keys())
             ['_dmd_previous_mean']
         """
-        spec = self.shift.state_spec(self.horizon, self.action_spec.shape)
+        shape = self.action_spec.shape
+        spec = self.shift.state_spec(self.horizon, shape)
+        if self._carried_count and self.elite_carry.across_rounds:
+            from torchrl.data import Unbounded
+
+            spec[self.tensor_keys.carried_elites] = Unbounded(
+                shape=(self._carried_count, self.horizon, *shape)
+            )
         return TensorDictPrimer(spec, expand_specs=True)
+
+    @property
+    def _carried_count(self) -> int:
+        """How many elites an :class:`~.budget.EliteCarryOver` keeps (0 without one)."""
+        if self.elite_carry is None:
+            return 0
+        return self.elite_carry.count(num_elites=self._num_elites(self.num_candidates))
+
+    def _num_elites(self, num_candidates: int) -> int:
+        num_elites = getattr(self.utility, "num_elites", None)
+        return num_elites(num_candidates) if callable(num_elites) else 1
 
     # ------------------------------------------------------------------ public API
     def forward(self, tensordict: TensorDictBase, tensordict_out=None, **kwargs) -> TensorDictBase:
@@ -292,6 +335,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         tensordict_out = tensordict if tensordict_out is None else tensordict_out
         tensordict_out.set(self.tensor_keys.action, self.action_spec.project(out["first"]))
         self.shift.write(tensordict_out, out["mean"])
+        self._write_elites(tensordict_out, out)
         return tensordict_out
 
     def planning(self, td: TensorDictBase) -> torch.Tensor:
@@ -326,7 +370,13 @@ class DMDMPCPlanner(MPCPlannerBase):
             ``done``). With ``return_stats`` also ``[*B]`` statistics:
             ``"plan_return"`` (model score of the optimised sequence, terminal
             value included), ``"policy_return"`` (of the policy's own rollout,
-            NaN without a policy) and ``"improvement"`` (of the kept data).
+            NaN without a policy), ``"improvement"`` (of the kept data), and
+            the round's cost: ``"iterations"`` (DMD iterations run),
+            ``"model_steps"`` (model steps per start state spent scoring
+            candidates, ``sum_i M_i H`` over the iterations run, carried and
+            policy candidates included; the policy's and the plan's own
+            rollouts add ``H`` each) and ``"best_candidate_score"`` (the best
+            candidate score of the last iteration; NaN when none ran).
 
         Examples:
             >>> import torch
@@ -348,6 +398,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         """
         out = self._plan(td, rollout=True)
         self.shift.write(td, out["mean"])
+        self._write_elites(td, out)
         if return_stats:
             return out["rollout"], out["stats"]
         return out["rollout"]
@@ -428,10 +479,11 @@ class DMDMPCPlanner(MPCPlannerBase):
         std = self._base_std.expand(horizon, *act_shape).expand(n, horizon, *act_shape)
         skip = self.alpha == 0.0 and self.shift.uses_policy  # MBPO: the policy's own rollout
         if skip:
-            mean = prior
+            mean, spent = prior, None
         else:
             proposal_state = self.proposal.begin(std, None if nominal is None else nominal.scale)
-            mean = self._optimise(start_td, start, prior, proposal_state)
+            carried = self._read_elites(td, prior)
+            mean, spent = self._optimise(start_td, start, prior, proposal_state, carried)
         if not bool(torch.isfinite(mean).all()):
             raise NonFiniteError(
                 "DMDMPCPlanner produced a non-finite action sequence (NaN/inf in the model, "
@@ -443,9 +495,18 @@ class DMDMPCPlanner(MPCPlannerBase):
             "mean": mean.reshape(*batch_size, horizon, *act_shape).to(out_device),
             "first": self._project(mean[:, 0]).reshape(*batch_size, *act_shape).to(out_device),
         }
+        if spent is not None and spent["elites"] is not None:
+            elites = self.elite_carry.shift(spent["elites"])
+            out["elites"] = elites.reshape(*batch_size, *elites.shape[1:]).to(out_device)
         if rollout:
             plan = nominal if skip else self._rollout(start, self._controller(mean, prior))
             data, stats = self._rollout_data(plan, nominal, skip, mean, prior)
+            if spent is None:
+                spent = {"iterations": 0, "model_steps": 0}
+                spent["best_candidate_score"] = torch.full_like(stats["plan_return"], math.nan)
+            for key in ("iterations", "model_steps"):
+                stats[key] = torch.full((n,), spent[key], dtype=torch.long, device=mean.device)
+            stats["best_candidate_score"] = spent["best_candidate_score"]
             out["rollout"] = data.reshape(*batch_size, horizon).to(out_device)
             out["stats"] = stats.reshape(batch_size).to(out_device)
         return out
@@ -453,36 +514,81 @@ class DMDMPCPlanner(MPCPlannerBase):
     def _controller(self, mean: torch.Tensor, prior: torch.Tensor):
         return self.shift.controller(mean, prior, project=self._project, policy=self._policy)
 
-    def _optimise(self, start_td, start, prior: torch.Tensor, proposal_state) -> torch.Tensor:
+    def _read_elites(self, td: TensorDictBase, prior: torch.Tensor) -> torch.Tensor | None:
+        """The previous round's carried elites ``[n, k, H, *A]``, the prior where ``is_init``."""
+        k = self._carried_count
+        if not k or not self.elite_carry.across_rounds:
+            return None
+        carried = td.get(self.tensor_keys.carried_elites, None)
+        n, shape = prior.shape[0], prior.shape[1:]
+        if carried is None or carried.shape[td.batch_dims :] != (k, *shape):
+            return None  # first round, or another horizon / count
+        carried = carried.reshape(n, k, *shape).to(prior)
+        is_init = td.get(self.tensor_keys.is_init, None)
+        if is_init is not None:
+            is_init = is_init.reshape(n, -1).any(-1).to(prior.device)
+            reset = is_init.view(n, *([1] * (carried.ndim - 1)))
+            carried = torch.where(reset, prior[:, None].expand_as(carried), carried)
+        return carried
+
+    def _write_elites(self, td: TensorDictBase, out: dict) -> None:
+        if "elites" in out and self.elite_carry.across_rounds:
+            elites = out["elites"]
+            td.set(
+                self.tensor_keys.carried_elites,
+                elites if td.device is None else elites.to(td.device),
+            )
+
+    def _optimise(self, start_td, start, prior: torch.Tensor, proposal_state, carried):
+        """The DMD iterations; returns the mean and what they spent (and the last elites)."""
         n, cap, mean = prior.shape[0], self.stepper.max_batch_elements, prior
+        num_elites = self._num_elites(self.num_candidates)
+        keep = self._carried_count
+        model_steps = 0
         for iteration in range(self.optim_steps):
+            m = self.num_candidates
+            if self.population is not None:
+                m = self.population.size(m, iteration, num_elites=num_elites)
             samples = self.proposal.sample(
-                proposal_state, mean, self.num_candidates, iteration, generator=self.generator
+                proposal_state, mean, m, iteration, generator=self.generator
             )  # [n, M_i, H, *A]: a proposal may change its population per iteration
+            if carried is not None:  # evaluated again among the new samples
+                samples = torch.cat([samples, carried], dim=1)
             m_all = samples.shape[1] + self.shift.policy_candidates
             chunk = n if cap is None else max(1, cap // m_all)
             # per-candidate model state for the whole [n, M] batch before chunking, so that
             # random per-trajectory state (e.g. an ensemble member) does not depend on it
             candidates = self.stepper.candidates(start_td, start, m_all)
-            weights, params = [], []
+            scores, params = [], []
             for lo in range(0, n, chunk):
                 sl = slice(lo, min(n, lo + chunk))
                 act = self.shift.candidate_actions(
                     samples[sl], prior[sl], project=self._project, policy=self._policy
                 )
                 traj = self._rollout(candidates[sl], act)
-                weights.append(self.utility(self._score(traj)[0]))  # [n_chunk, M]
+                scores.append(self._score(traj)[0])  # [n_chunk, M]
                 params.append(self.shift.parameters(samples[sl], traj.action))
-            params = torch.cat(params)  # weights broadcast over [H, *action_shape]:
-            weights = torch.cat(weights).reshape(n, m_all, *([1] * (prior.ndim - 1)))
+            params, scores = torch.cat(params), torch.cat(scores)
+            model_steps += m_all * self.horizon
+            # weights broadcast over [H, *action_shape]:
+            weights = self.utility(scores).reshape(n, m_all, *([1] * (prior.ndim - 1)))
             g = (weights * params).sum(1)
             new_mean = (1 - self.alpha) * mean + self.alpha * g
             proposal_state = self.proposal.update(proposal_state, params, weights, g)
             stop = self.proposal.converged(mean, new_mean)
+            stop = stop or (self.early_stop is not None and self.early_stop(mean, new_mean))
+            # what the mean averages is what is evaluated again (the executed actions open loop)
+            carried = self.elite_carry.select(params, scores, keep) if keep else None
             mean = new_mean
             if stop:
                 break
-        return mean
+        spent = {
+            "iterations": iteration + 1,
+            "model_steps": model_steps,
+            "best_candidate_score": scores.amax(1),
+            "elites": carried,
+        }
+        return mean, spent
 
     # ------------------------------------------------------------------ rollouts
     def _rollout(self, state, act) -> Trajectory:
