@@ -187,6 +187,14 @@ def test_elites_carried_into_the_next_round_join_its_candidates(
     assert stats["model_steps"].tolist() == [(40 + 2) * H] * 6
     assert ref["model_steps"].tolist() == [40 * H] * 6
     assert (stats["best_candidate_score"] >= ref["best_candidate_score"]).all()
+    # a new episode (is_init) evaluates the prior (zero here) in place of the carried elites
+    reset = td.clone().set("is_init", torch.ones(6, 1, dtype=torch.bool))
+    as_prior = td.clone().set(key, torch.zeros_like(td[key]))
+    plans = [
+        planner(make_generator, seed=5, optim_steps=1, elite_carry=carry).plan_rollout(t)["action"]
+        for t in (reset, as_prior)
+    ]
+    assert torch.equal(*plans)
     # online: the primer carries them from step to step of the env
     online = planner(make_generator, optim_steps=2, elite_carry=carry)
     env = PendulumDynamicsEnv().append_transform(online.make_tensordict_primer())

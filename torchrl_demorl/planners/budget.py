@@ -81,7 +81,10 @@ class EliteCarryOver:
     sampled ones. Across rounds they travel in the tensordict (the planner's
     ``carried_elites`` key, part of its :meth:`~.dmd_mpc.DMDMPCPlanner.make_tensordict_primer`),
     so one planner still serves parallel envs; entries flagged ``is_init``
-    evaluate the prior instead.
+    evaluate the prior instead. What is carried is what the mean averages
+    (the shift's ``parameters``: the executed actions open loop; for a
+    :class:`~.shifts.FeedbackShift` the sampled sequences, executed in the next
+    round as offsets around that round's prior).
 
     Args:
         fraction: fraction of the elites kept, in ``[0, 1]`` (iCEM: 0.3).

@@ -12,11 +12,14 @@ is updated between DMD iterations, and the noise itself. The planner's loop is
         w = utility(score(U))
         mean = (1 - alpha) mu + alpha sum_i w_i U_i    # the DMD step (the planner's)
         state = proposal.update(state, U, w, mean)
-        if proposal.converged(state, old_mean, mean): break
+        if proposal.converged(old_mean, mean): break
 
-so that the cost-saving strategies of iCEM (Pinneri et al., CoRL 2020) --
-colored noise, elites kept across iterations, a population that shrinks per
-iteration, an early stop -- are each a small subclass overriding one hook.
+so that a proposal may change its population per iteration (``M``) or stop
+early by overriding one hook. iCEM's (Pinneri et al., CoRL 2020) colored
+noise is a proposal (:class:`ColoredNoiseProposal`); its other cost-saving
+strategies (population decay, elites kept across iterations and rounds, an
+early stop) are objects of :mod:`.budget` that the planner composes with any
+proposal.
 :class:`GaussianProposal` is DMD-MPC's diagonal Gaussian (Wagener et al. 2019);
 :class:`ColoredNoiseProposal` is iCEM's colored-noise Gaussian.
 """
