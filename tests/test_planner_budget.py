@@ -247,3 +247,34 @@ def test_the_options_compose_and_the_count_matches_the_stepper(
     assert stats["model_steps"].tolist() == [sum(sizes) * H] * 4
     assert p.stepper.steps == 4 * (sum(sizes) + 1) * H  # and the plan's own rollout
     assert data["action"].abs().max() <= 2.0 and torch.isfinite(stats["plan_return"]).all()
+
+
+def test_the_options_on_every_device(device):
+    from tensordict import TensorDict
+    from torchrl.data import Bounded
+
+    from torchrl_demorl.envs import EnsembleModelEnv
+    from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
+
+    torch.manual_seed(0)
+    ens = ProbabilisticEnsemble(
+        4, 4, num_members=4, num_elites=3, hidden_features=16, device=device
+    )
+    generator = torch.Generator(device=device).manual_seed(0)
+    model = WorldModel(ens, observation_dim=3, action_dim=1, generator=generator)
+    env = EnsembleModelEnv(model, action_spec=Bounded(-2.0, 2.0, shape=(1,), device=device))
+    config = DMDMPCPlannerConfig(
+        shift="previous",
+        num_candidates=20,
+        optim_steps=3,
+        noise_beta=2.0,
+        population_decay=2.0,
+        elite_carry_fraction=0.5,
+        early_stop_tolerance=1e-6,
+    )
+    p = config.make(env, horizon=4, generator=torch.Generator(device=device).manual_seed(1))
+    start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
+    data, stats = p.plan_rollout(start, return_stats=True)
+    assert data["action"].device == device and stats["model_steps"].device == device
+    assert start[p.tensor_keys.carried_elites].device == device
+    assert p(start)["action"].shape == (5, 1)
