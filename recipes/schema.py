@@ -171,6 +171,11 @@ class PlannerBlock(Section):
     execution: Literal["open_loop", "feedback"]
     never_worse: bool  # keep a plan only where it beats the policy's
     max_start_states: Count | None = None  # a compute budget: start states per round
+    noise_beta: number(ge=0.0, le=10.0)  # the cost-aware options (DMDMPCPlannerConfig)
+    population_decay: number(ge=1.0)
+    elite_carry_fraction: number(ge=0.0, le=1.0)
+    elite_carry_across_rounds: bool
+    early_stop_tolerance: Positive | None = None
 
 
 class PresetBlock(Section):

@@ -276,6 +276,9 @@ def make_mixed_buffer(
         real_ratio=real_ratio(0),
         batch_size=cfg.task.batch_size,
     )
+    for bound in real_ratio.bounds:  # a schedule's every value lies between its bounds:
+        mixed.real_ratio = bound  # refused now, not at the epoch that reaches it
+    mixed.real_ratio = real_ratio(0)
     return mixed, real_ratio
 
 

@@ -31,6 +31,12 @@ planner:
   execution: open_loop    # play mu_t open loop into D_MPC, Algorithm 1 (feedback: never better)
   never_worse: true       # keep a start state's plan only where it scores >= the policy's rollout
   max_start_states: null  # compute cap on start states per round (scale=cpu sets one)
+  # Cost-aware options (issue 20; iCEM, Pinneri et al. CoRL 2020), off: today's planner.
+  noise_beta: 0.0                  # colored-noise exponent of the proposal (0: white)
+  population_decay: 1.0            # candidates / rate^i at iteration i (1: none)
+  elite_carry_fraction: 0.0        # share of elites kept into the next iteration (0: none)
+  elite_carry_across_rounds: true  # ... and, shifted one step, into the next round
+  early_stop_tolerance: null       # stop iterating when the mean moves less (null: never)
 horizon: [1, 20, 5, 15]          # paper: horizon 5 -> 15
 start_states: [1, 20, 2000, 10000]  # paper: up to 10,000
 # Algorithm 1 writes "Initialize D_MPC" inside the loop; MBPO keeps a FIFO of
