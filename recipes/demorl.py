@@ -20,14 +20,11 @@ exit; ``resume=true`` continues, refusing a run-shaping config change.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-import cloudpickle
 import hydra
-import learner as learner_module
-import schema
 import torch
-import utils
 from hydra.core.hydra_config import HydraConfig
 from learner import Learner, open_run
 from omegaconf import DictConfig
@@ -53,10 +50,14 @@ from utils import (
 from torchrl_demorl.data import TRANSITION_KEYS
 from torchrl_demorl.models import NonFiniteError
 
-# Launchers that pickle ``main`` for other processes (submitit, Ray) must carry recipes/utils.py,
-# recipes/schema.py and recipes/learner.py with it: their workers do not have recipes/ on sys.path.
-for module in (schema, utils, learner_module):
-    cloudpickle.register_pickle_by_value(module)
+# Launchers that pickle ``main`` for other processes (joblib, submitit, Ray) refer to
+# recipes/utils.py, schema.py and learner.py by module name: their workers import them from
+# recipes/, put on the PYTHONPATH they inherit (a cluster needs the same path on a shared
+# filesystem). Pickling these modules by value is not an option: pydantic's models (schema.py)
+# do not survive it.
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    p for p in (str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH")) if p
+)
 
 
 @hydra.main(config_path="config", config_name="config", version_base=None)

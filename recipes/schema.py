@@ -402,6 +402,12 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             "(no D_MPC)",
         ),
         (
+            p["inner_loop"] != "none" and _one_buffer_alone(p["real_ratio"], t["batch_size"]),
+            f"preset.real_ratio={p['real_ratio']}: allowed: a share of task.batch_size="
+            f"{t['batch_size']} that rounds to at least one real and one imagined row, or "
+            "0 or 1 (MixedReplayBuffer refuses a share that rounds to one buffer alone)",
+        ),
+        (
             p["inner_loop"] != "none" and max(_values(p["horizon"])) > t["max_episode_steps"],
             f"preset.horizon={p['horizon']}: allowed: at most task.max_episode_steps="
             f"{t['max_episode_steps']} (a model rollout longer than an episode)",
@@ -434,6 +440,13 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
 
 def _values(spec) -> list:
     return spec[2:] if isinstance(spec, list) else [spec]
+
+
+def _one_buffer_alone(real_ratio, batch_size: int) -> bool:
+    """Whether a value of the real-ratio schedule (its ends bound it) rounds to one buffer."""
+    return any(
+        0.0 < r < 1.0 and round(r * batch_size) in (0, batch_size) for r in _values(real_ratio)
+    )
 
 
 def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:

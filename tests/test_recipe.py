@@ -337,6 +337,14 @@ def test_a_termination_rule_for_another_observation_is_refused_before_training(t
     assert not (tmp_path / "checkpoint.pt").exists() and not (tmp_path / "logs").exists()
 
 
+def test_a_real_ratio_that_rounds_to_no_real_row_is_refused_before_any_work(tmp_path):
+    # tiny's batch is 32: 0.01 of it is 0.32 real rows, no real row in any batch
+    proc = run_recipe("scale=tiny", f"run_dir={tmp_path}", "preset.real_ratio=0.01", check=False)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "preset.real_ratio=0.01: allowed: a share of task.batch_size=32" in proc.stderr
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
 def test_nan_in_d_env_stops_the_model_fit_with_counts_checkpoint_intact(tmp_path):
     run_recipe("scale=tiny", "task.total_steps=80", f"run_dir={tmp_path}")
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
