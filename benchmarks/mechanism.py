@@ -1,7 +1,7 @@
-"""The mechanism experiment: does SAC learn faster from the planner's imagined data than from MBPO's?
+"""The mechanism experiment at fair volume: what SAC learns from each kind of imagined data.
 
-    python benchmarks/mechanism.py                                # everything missing, then the report
-    python benchmarks/mechanism.py --updates 4000 --workers 2     # the budget, two runs side by side
+    python benchmarks/mechanism.py --tasks hopper --arms none mbpo demorl --seeds 0 1 2 3 4 5 6
+    python benchmarks/mechanism.py --workers 2                    # every arm, two runs side by side
     python benchmarks/mechanism.py --report-only                  # tables, figures, JSON from the runs
 
 The claim of the paper, isolated from exploration and budgets (``benchmarks/experiment.py``):
@@ -10,28 +10,35 @@ from ONE short SAC recipe run) and the same world model (fitted on it once for
 :data:`MODEL_EPOCHS` epochs), both saved under ``--out``. From identical initial SAC weights
 per seed, SAC (``make_sac_loss`` and the library's ``SACUpdate``: polyak 0.995, Adam 3e-4,
 batch 256, gamma 0.99, MBPO's target entropy) makes ``--updates`` updates on
-``MixedReplayBuffer(D_ENV, D_MPC, real_ratio=0.05)`` (MBPO's ratio). ``D_MPC`` (a
-``ModelBasedImagination`` on the fixed model, keeping the last :data:`RETAIN_ROUNDS` rounds as
-MBPO keeps one epoch of 4) is refilled every ``--refresh-every`` updates with the current actor:
+``MixedReplayBuffer(D_ENV, D_MPC)``. ``D_MPC`` (a ``ModelBasedImagination`` on the fixed
+model, keeping the last :data:`RETAIN_ROUNDS` rounds as MBPO keeps one epoch of 4) is refilled
+every ``--refresh-every`` updates with the current actor.
 
-- ``mbpo``: MBPO's policy rollouts (sampled), of its length at 10k steps (1; jannerm/mbpo);
-- ``demorl``: the DMD-MPC planner with the CEM elite utility (:data:`PLANNERS`), horizon 5
-  (the paper's schedule starts at 5); ``mopac``: the same with MPPI's, temperature 1;
-- ``none``: no imagined data (``real_ratio`` 1): what the real buffer alone gives.
+Unlike the first design (``results/mechanism``, ``results/mechanism_long``: MBPO's arm got a
+fifth of the planner's transitions, each reused 30-600 times), every imagined arm of
+:data:`ARMS` gets the same imagined transitions per SAC update (``--imagined-per-update``),
+or MBPO's own volume (``volume="mbpo"``); the arms differ in what the data is:
 
-The same start states each round in every arm (``--start-states``, seeded by seed and round,
-outside SAC's random stream): one transition each for MBPO, up to 5 for the planners; the
-budget is MBPO's scaled down (:data:`SIZING`). Each run evaluates the deterministic actor at
-``--eval-points`` evenly spaced update counts on ``--eval-episodes`` episodes with fixed
-seeds; the planner arms also log the planner's true gain per round (``SimulatorReplay``,
-first 32 start states, replayed in MuJoCo).
+- ``none`` (real data only), ``mbpo`` (MBPO's sampled policy rollouts at H = 1) and
+  ``demorl`` (the DMD-MPC planner, :data:`PLANNERS`, H = 5, its whole rollout stored);
+- the decomposition: the policy's own H = 5 rollouts, sampled and mean (imagined states,
+  determinism), the plan's first step alone and with the policy's noise;
+- one inner-loop option each on top of ``demorl`` (labels, stored actions, terminal value,
+  the TD3+BC term), real ratio 0.8, and MBPO's own volume.
+
+Each round's start states come from a stream seeded by (seed, round), outside SAC's random
+stream (arms drawing more start states draw more of that stream). Each run evaluates the
+deterministic actor at ``--eval-points`` evenly spaced update counts on ``--eval-episodes``
+episodes with fixed seeds; the planner arms also log the planner's true gain per round
+(``SimulatorReplay``, first 32 start states, replayed in MuJoCo).
 
 The report (``benchmarks/report.py``: ``table.md``, a PNG per task, ``README.md``, a JSON
 line last): per task the mean eval return per arm at each update count; the paired
 differences of :data:`COMPARISONS` with bootstrap 95% intervals over seeds, at each update
 count and for the mean over the eval points after 0 (at 0 every arm has the same weights);
-the planners' true gains. :data:`TARGET` was fixed before the runs. Resumable: each run
-writes ``runs/<task>_<arm>_seed<k>.json``; a rerun skips those with the same settings.
+the planners' true gains. :data:`TARGET`, :data:`ARMS` and :data:`DECISION_RULE` were fixed
+before the runs. Resumable: each run writes ``runs/<task>_<arm>_seed<k>.json``; a rerun skips
+those with the same settings.
 """
 
 from __future__ import annotations
@@ -66,7 +73,7 @@ from torchrl_demorl.objectives import (
 )
 from torchrl_demorl.planners import DMDMPCPlanner, DMDMPCPlannerConfig
 
-RESULTS = ROOT / "benchmarks" / "results" / "mechanism"
+RESULTS = ROOT / "benchmarks" / "results" / "mechanism_fair"
 
 # ---------------------------------------------------------------- frozen settings
 # Fixed before the runs; the planner settings were chosen on the planner-gain diagnostic
@@ -101,14 +108,114 @@ PLANNERS = {
 }
 # the same planner with MPPI's exponential utility (not the mopac preset's own settings)
 PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": "mppi", "temperature": 1.0}
-ARMS = ("mbpo", "demorl", "mopac", "none")
-COMPARISONS = (("demorl", "mbpo"), ("mopac", "mbpo"), ("demorl", "none"))
+# alpha = 0 with a policy shift: the policy's own H-step rollout (its mean, or sampled)
+PLANNERS["policy_mean"] = {**PLANNERS["demorl"], "alpha": 0.0}
+PLANNERS["policy_sampled"] = {**PLANNERS["demorl"], "alpha": 0.0, "sample_shift": True}
+
+
+@dataclass(frozen=True)
+class Arm:
+    """Where an arm's imagined data comes from, and how much of it per SAC update.
+
+    Every arm but ``none`` gets the same number of imagined transitions per SAC update
+    (``--imagined-per-update``; ``volume="mbpo"``: MBPO's own, 10 / 20 start states per
+    update at H = 1), so arms differ in what the data is, not in how often each transition
+    is reused: start states per round = volume x updates per round / transitions stored per
+    start state (``store_steps`` or the horizon).
+
+    Attributes:
+        planner: a :data:`PLANNERS` key; ``None``: MBPO's sampled policy rollouts.
+        horizon: model steps per start state.
+        planner_overrides: :class:`DMDMPCPlannerConfig` fields on top of the planner's.
+        labels, label_penalty, stored_actions, store_steps: the inner loop's stored-data
+            options (:mod:`torchrl_demorl.collectors.stored_data`; ``None``: today's).
+        planned_action_weight: the TD3+BC term toward the planned actions (0: off).
+        real_ratio: share of real rows in each SAC batch.
+        volume: ``"equal"`` (``--imagined-per-update``) or ``"mbpo"`` (MBPO's own).
+        imagined: ``False`` for the real-data-only arm.
+    """
+
+    planner: str | None = None
+    horizon: int = 1
+    planner_overrides: tuple = ()
+    labels: str | None = None
+    label_penalty: float = 1.0
+    stored_actions: str | None = None
+    store_steps: int | None = None
+    planned_action_weight: float = 0.0
+    real_ratio: float = REAL_RATIO
+    volume: str = "equal"
+    imagined: bool = True
+
+    @property
+    def stored_per_start(self) -> int:
+        return self.store_steps or self.horizon
+
+
+H = PLANNER_HORIZON
+# Written before any run of this design (fair volume, issue 18 item 3); the arms in the
+# order they are run. The demorl options are each one change on top of ``demorl``.
+ARMS = {
+    # the comparison
+    "none": Arm(real_ratio=1.0, imagined=False),
+    "mbpo": Arm(),
+    "demorl": Arm(planner="demorl", horizon=H),
+    # decomposition: imagined states and determinism (policy H5), the plan's first step
+    "policy_h5_sampled": Arm(planner="policy_sampled", horizon=H),
+    "policy_h5_mean": Arm(planner="policy_mean", horizon=H),
+    "demorl_first_step": Arm(planner="demorl", horizon=H, store_steps=1),
+    "demorl_first_step_noise": Arm(
+        planner="demorl", horizon=H, store_steps=1, stored_actions="plan_with_policy_noise"
+    ),
+    # inner-loop options (issue 18 item 2)
+    "demorl_independent": Arm(planner="demorl", horizon=H, labels="independent"),
+    "demorl_elite_mean": Arm(planner="demorl", horizon=H, labels="elite_mean"),
+    "demorl_pessimistic": Arm(planner="demorl", horizon=H, labels="pessimistic"),
+    "demorl_noise": Arm(planner="demorl", horizon=H, stored_actions="plan_with_policy_noise"),
+    "demorl_no_value": Arm(
+        planner="demorl", horizon=H, planner_overrides=(("terminal_value", False),)
+    ),
+    "demorl_target_value": Arm(
+        planner="demorl",
+        horizon=H,
+        planner_overrides=(("terminal_value_critic", "target"), ("terminal_value_samples", 4)),
+    ),
+    "demorl_bc": Arm(planner="demorl", horizon=H, planned_action_weight=2.5),
+    # real ratio 0.8 (MoPAC's)
+    "mbpo_real08": Arm(real_ratio=0.8),
+    "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),
+    # MBPO's own volume (10 / 20 start states per update at H = 1)
+    "mbpo_own": Arm(volume="mbpo"),
+    "demorl_own": Arm(planner="demorl", horizon=H, store_steps=1, volume="mbpo"),
+}
+COMPARISONS = (
+    ("demorl", "mbpo"),
+    ("demorl", "none"),
+    ("mbpo", "none"),
+    *((name, "demorl") for name in ARMS if name.startswith(("demorl_", "policy_h5"))),
+    ("mbpo_real08", "mbpo"),
+    ("mbpo_own", "mbpo"),
+)
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
-    "at equal updates (the full budget, the last eval point), SAC trained on the demorl "
-    "planner's data beats SAC trained on MBPO's rollouts: the bootstrap 95% interval of the "
-    "paired difference demorl - mbpo above zero on at least one of the two tasks"
+    "at equal imagined transitions per SAC update, SAC trained on the demorl planner's data "
+    "does at least as well as SAC trained on MBPO's rollouts (paired mean of demorl - mbpo "
+    ">= 0 at the last eval point), with the bootstrap 95% interval above zero on at least one "
+    "task; and demorl - none >= 0 on at least one task"
 )
+# The decision rule, fixed before the runs: an option arm ``demorl_X`` becomes the demorl
+# preset's default only if, on every task run with >= 7 paired seeds, its difference
+# ``demorl_X - demorl`` over the mean of the eval points after 0 has its bootstrap 95%
+# interval above zero and its paired mean at the last eval point is >= 0; of several
+# winners, the one with the largest mean difference. No arm is chosen on one eval point.
+DECISION_RULE = (
+    "an option arm replaces demorl's default only if, on every task run with >= 7 paired "
+    "seeds, its difference to demorl over the mean of the eval points after 0 has its 95% "
+    "interval above zero and its paired mean at the last eval point is >= 0 (largest mean "
+    "difference among several winners)"
+)
+MIN_SEEDS = 7
+DEFAULT_IMAGINED_PER_UPDATE = 2.0  # 1,250 imagined transitions per 625-update round
 
 
 @dataclass(frozen=True)
@@ -117,6 +224,12 @@ class Task:
     target_entropy: float  # MBPO's: -|A| rounded as in its configs
     mbpo_rollout_length: int  # MBPO's rollout length at 10k real steps
     mbpo_updates_per_round: int  # 250 env steps x MBPO's updates per step
+
+    @property
+    def mbpo_rollouts_per_update(self) -> float:
+        """MBPO's own volume: 100,000 rollouts per model round over its updates."""
+        return MBPO_ROLLOUTS_PER_ROUND / self.mbpo_updates_per_round
+
     recipe_task: str | None  # recipe task that makes the buffer; None: random transitions
     max_episode_steps: int
 
@@ -129,18 +242,13 @@ TASKS = {
 }
 MBPO_ROLLOUTS_PER_ROUND = 100_000
 SIZING = (
-    "The whole design was kept (2 tasks x 4 arms x 5 paired seeds, 10 eval episodes of up to "
-    "1,000 steps); the SAC budget was cut to fit about 80 minutes on the 2 shared CPU cores "
-    "with two runs side by side, one thread each. A timing run (HalfCheetah, 1,500 updates, "
-    "3 rounds of 200 start states) took 66 s for mbpo and 88 s for demorl: SAC ~34 ms an "
-    "update, the planner ~50 ms a start state (100 candidates x 5 steps x 5 iterations), an "
-    "evaluation ~5 s. Hence 2,500 updates per run (MBPO makes 10,000 / 5,000 updates per "
-    "model round alone), 4 rounds of 250 start states (0.4 start states per update; MBPO: "
-    "10 on HalfCheetah, 20 on Hopper), evaluated at 0, 625, 1,250, 1,875 and 2,500 updates."
+    "Fair volume (issue 18 item 3): every imagined arm gets the same imagined transitions per "
+    "SAC update; 2,500 updates per run, a D_MPC round every 625 updates (4 rounds), evaluated at "
+    "0, 625, 1,250, 1,875 and 2,500 updates on 10 episodes of up to 1,000 steps."
 )
 
 
-RUN_SETTINGS = ("updates", "refresh_every", "start_states", "eval_points", "eval_episodes")
+RUN_SETTINGS = ("updates", "refresh_every", "imagined_per_update", "eval_points", "eval_episodes")
 
 
 @dataclass(frozen=True)
@@ -150,7 +258,7 @@ class RunSpec:
     seed: int
     updates: int
     refresh_every: int
-    start_states: int
+    imagined_per_update: float
     eval_points: int
     eval_episodes: int
     max_episode_steps: int
@@ -160,8 +268,23 @@ class RunSpec:
     def path(self) -> Path:
         return Path(self.out) / "runs" / f"{self.task}_{self.arm}_seed{self.seed}.json"
 
+    @property
+    def start_states(self) -> int:
+        """Start states per round: the arm's volume over the transitions each one stores."""
+        arm = ARMS[self.arm]
+        per_update = (
+            TASKS[self.task].mbpo_rollouts_per_update
+            if arm.volume == "mbpo"
+            else self.imagined_per_update
+        )
+        return max(1, round(per_update * self.refresh_every / arm.stored_per_start))
+
     def settings(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k != "out"}
+        return {k: v for k, v in asdict(self).items() if k != "out"} | {
+            "arm_settings": asdict(ARMS[self.arm])
+            | {"planner_overrides": [list(o) for o in ARMS[self.arm].planner_overrides]},
+            "start_states": self.start_states,
+        }
 
     def done(self) -> bool:
         """Its result exists, with these settings."""
@@ -192,35 +315,55 @@ def prepare_task(name: str, out: str, model_epochs: int, real_steps: int) -> str
 
 
 # ---------------------------------------------------------------- one run
-def make_planner(arm: str, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
-    return DMDMPCPlannerConfig.from_config(PLANNERS[arm]).make(
+def make_planner(arm: Arm, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
+    settings = {**PLANNERS[arm.planner], **dict(arm.planner_overrides)}
+    config = DMDMPCPlannerConfig.from_config(settings)
+    return config.make(
         model_env,
         actor,
         SoftStateValue.from_sac_loss(loss),
-        horizon=PLANNER_HORIZON,
+        horizon=arm.horizon,
         generator=torch.Generator().manual_seed(seed),
     )
+
+
+def stored_data_options(arm: Arm, actor) -> dict:
+    """The arm's stored-data strategies for :class:`ModelBasedImagination` (none: today's)."""
+    if arm.labels is None and arm.stored_actions is None and arm.store_steps is None:
+        return {}
+    from torchrl_demorl.collectors import make_labels, make_stored_actions
+
+    options = {"store_steps": arm.store_steps}
+    if arm.labels is not None:
+        options["labels"] = make_labels(arm.labels, penalty=arm.label_penalty)
+    if arm.stored_actions is not None:
+        options["stored_actions"] = make_stored_actions(arm.stored_actions)
+    return options
 
 
 def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
     """The arm's ``D_MPC`` filler on the fixed model (``None`` for ``none``)."""
     if spec.arm not in ARMS:
-        raise ValueError(f"unknown arm {spec.arm!r}; expected one of {ARMS}")
-    if spec.arm == "none":
+        raise ValueError(f"unknown arm {spec.arm!r}; expected one of {list(ARMS)}")
+    arm = ARMS[spec.arm]
+    if not arm.imagined:
         return None
     task = TASKS[spec.task]
-    planned = spec.arm in PLANNERS
-    planner = make_planner(spec.arm, model_env, actor, loss, spec.seed) if planned else None
+    planned = arm.planner is not None
+    planner = make_planner(arm, model_env, actor, loss, spec.seed) if planned else None
     imagination = ModelBasedImagination(
         WorldModelTrainer(model_env.world_model),  # never fitted here: the model is fixed
         model_env,
         planner=planner,
         policy=actor,
-        horizon=PLANNER_HORIZON if planned else task.mbpo_rollout_length,
+        horizon=arm.horizon if planned else task.mbpo_rollout_length,
         start_states=spec.start_states,
         rounds_per_epoch=RETAIN_ROUNDS,  # D_MPC keeps one "epoch" of RETAIN_ROUNDS rounds
-        true_gain=SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed) if planned else None,
+        true_gain=SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed)
+        if planned and PLANNERS[arm.planner]["alpha"] > 0
+        else None,
         true_gain_states=min(TRUE_GAIN_STATES, spec.start_states),
+        **stored_data_options(arm, actor),
     )
     imagination.sample_start_states_from(real_buffer)
     return imagination
@@ -272,12 +415,21 @@ def run_one(spec: RunSpec) -> dict:
         actor, qvalue, gamma=GAMMA, polyak=POLYAK, target_entropy=task.target_entropy
     )
     sac_update = SACUpdate(loss, target_updater, make_sac_optimizers(loss, lr=LR))
+    if ARMS[spec.arm].planned_action_weight > 0:
+        from torchrl_demorl.objectives import PlannedActionConstraint
+
+        sac_update = SACUpdate(
+            loss,
+            target_updater,
+            make_sac_optimizers(loss, lr=LR),
+            constraint=PlannedActionConstraint(weight=ARMS[spec.arm].planned_action_weight),
+        )
     imagination = make_imagination(spec, model_env, real_buffer, actor, loss)
     d_mpc = imagination.d_mpc if imagination is not None else None
     mixed = MixedReplayBuffer(
         real_buffer,
         d_mpc,
-        real_ratio=REAL_RATIO if d_mpc is not None else 1.0,
+        real_ratio=ARMS[spec.arm].real_ratio if d_mpc is not None else 1.0,
         batch_size=BATCH_SIZE,
     )
     evaluator = experiment.SeededEvaluator(
@@ -354,12 +506,13 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
         report.runs_paragraph(out),
         f"This report: `{command}`",
         f"Sizing: {note or SIZING}",
-        f"Settings of the runs: {one}; real ratio {REAL_RATIO}, batch {BATCH_SIZE}, planner horizon\n"
+        f"Settings of the runs: {one}; real ratio {REAL_RATIO} (unless the arm says), batch {BATCH_SIZE}, planner horizon\n"
         f"{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs. MBPO makes\n"
         f"{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for\n"
         f"{TASKS['halfcheetah'].mbpo_updates_per_round:,} (HalfCheetah) /\n"
-        f"{TASKS['hopper'].mbpo_updates_per_round:,} (Hopper) updates; here every arm draws\n"
-        f"{one['start_states']} start states per {one['refresh_every']} updates.",
+        f"{TASKS['hopper'].mbpo_updates_per_round:,} (Hopper) updates; here every imagined arm gets\n"
+        f"{one['imagined_per_update']} imagined transitions per update (or MBPO's own), a "
+        f"round every {one['refresh_every']} updates. Decision rule: {DECISION_RULE}.",
         "Data and model:\n" + "\n".join(files),
         f"{len(runs)} runs, {sum(seconds) / 60:.0f} process-minutes ({min(seconds):.0f}-"
         f"{max(seconds):.0f} s per run).\nCommit {prov['commit']}, {prov['machine']}, one thread "
@@ -400,7 +553,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--updates", type=int, default=2500, help="SAC updates per run")
     parser.add_argument("--refresh-every", type=int, default=625, help="updates per D_MPC round")
-    parser.add_argument("--start-states", type=int, default=250, help="start states per round")
+    parser.add_argument(
+        "--imagined-per-update",
+        type=float,
+        default=DEFAULT_IMAGINED_PER_UPDATE,
+        help="imagined transitions per SAC update of every arm at equal volume",
+    )
     parser.add_argument("--eval-points", type=int, default=5)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--max-episode-steps", type=int, default=None, help="default: the task's")

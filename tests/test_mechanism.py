@@ -51,10 +51,27 @@ def test_summary_pairs_seeds_and_checks_the_target():
     assert "|" in mechanism.markdown_table({"t": s})
 
 
+ARMS_RUN = ("none", "mbpo", "demorl", "policy_h5_mean")
+
+
+def test_arms_get_equal_imagined_volume():
+    """Start states per round scale with 1 / transitions stored per start state."""
+    spec = lambda arm: mechanism.RunSpec(  # noqa: E731
+        "hopper", arm, 0, updates=2500, refresh_every=625, imagined_per_update=2.0,
+        eval_points=5, eval_episodes=10, max_episode_steps=1000, out="/tmp",
+    )  # fmt: skip
+    assert spec("mbpo").start_states == 1250  # H = 1
+    assert spec("demorl").start_states == 250  # H = 5: 1,250 transitions too
+    assert spec("demorl_first_step").start_states == 1250  # one stored step each
+    assert spec("mbpo_own").start_states == 625 * 20  # MBPO's 100k rollouts / 5,000 updates
+    assert spec("demorl").settings()["arm_settings"]["horizon"] == 5
+
+
 def test_tiny_end_to_end_run_writes_the_results(tmp_path, capsys):
     args = [
         "--tasks", "pendulum", "--seeds", "0", "1", "--updates", "12", "--refresh-every", "6",
-        "--start-states", "8", "--eval-points", "3", "--eval-episodes", "2",
+        "--imagined-per-update", "4", "--eval-points", "3", "--eval-episodes", "2",
+        "--arms", *ARMS_RUN,
         "--max-episode-steps", "10", "--workers", "1", "--model-epochs", "1", "--real-steps", "1000",
         "--out", str(tmp_path),
     ]  # fmt: skip
@@ -63,7 +80,7 @@ def test_tiny_end_to_end_run_writes_the_results(tmp_path, capsys):
     assert {"pendulum_real_buffer.pt", "pendulum_world_model.pt"} <= files
     assert {"table.md", "pendulum.png", "README.md"} <= files
     runs = sorted(p.name for p in (tmp_path / "runs").glob("*.json"))
-    assert runs == sorted(f"pendulum_{a}_seed{s}.json" for a in mechanism.ARMS for s in (0, 1))
+    assert runs == sorted(f"pendulum_{a}_seed{s}.json" for a in ARMS_RUN for s in (0, 1))
     last_line = capsys.readouterr().out.strip().splitlines()[-1]
     assert json.loads(last_line)["benchmark"] == "mechanism" == result["benchmark"]
     s = result["summary"]["pendulum"]
