@@ -55,6 +55,19 @@ import experiment
 import numpy as np
 import report
 import torch
+from mechanism_design import (
+    ARMS,
+    COMPARISONS,
+    DECISION_RULE,
+    DEFAULT_IMAGINED_PER_UPDATE,
+    MIN_SEEDS,
+    PLANNER_HORIZON,
+    PLANNERS,
+    PRIMARY,
+    REAL_RATIO,
+    TARGET,
+    Arm,
+)
 from provenance import ROOT, provenance
 from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-exported)
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
@@ -82,140 +95,13 @@ REAL_STEPS = 10_000  # real transitions in the fixed buffer
 BUFFER_SEED = 0  # the one recipe run that makes the buffer, and the model fit
 MODEL_EPOCHS = 25  # fixed number of epochs (no early stop): the fit repeats; ~1,600 steps
 MODEL_LR = 3e-3  # the recipe's model learning rate
-REAL_RATIO = 0.05  # MBPO's share of real transitions in each SAC batch
 BATCH_SIZE = 256
 GAMMA = 0.99
 POLYAK = 0.995
 LR = 3e-4  # actor, critics and entropy coefficient
-PLANNER_HORIZON = 5  # the paper's horizon schedule starts at 5
 RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model rounds)
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
-
-PLANNERS = {
-    "demorl": dict(
-        utility="cem",
-        elite_fraction=0.1,
-        alpha=1.0,
-        optim_steps=5,
-        action_std=0.5,
-        num_candidates=100,
-        sample_shift=False,
-        scoring="mean",
-        execution="open_loop",
-        never_worse=True,
-    ),
-}
-# the same planner with MPPI's exponential utility (not the mopac preset's own settings)
-PLANNERS["mopac"] = {**PLANNERS["demorl"], "utility": "mppi", "temperature": 1.0}
-# alpha = 0 with a policy shift: the policy's own H-step rollout (its mean, or sampled)
-PLANNERS["policy_mean"] = {**PLANNERS["demorl"], "alpha": 0.0}
-PLANNERS["policy_sampled"] = {**PLANNERS["demorl"], "alpha": 0.0, "sample_shift": True}
-
-
-@dataclass(frozen=True)
-class Arm:
-    """Where an arm's imagined data comes from, and how much of it per SAC update.
-
-    Every arm but ``none`` gets the same number of imagined transitions per SAC update
-    (``--imagined-per-update``; ``volume="mbpo"``: MBPO's own, 10 / 20 start states per
-    update at H = 1), so arms differ in what the data is, not in how often each transition
-    is reused: start states per round = volume x updates per round / transitions stored per
-    start state (``store_steps`` or the horizon).
-
-    Attributes:
-        planner: a :data:`PLANNERS` key; ``None``: MBPO's sampled policy rollouts.
-        horizon: model steps per start state.
-        planner_overrides: :class:`DMDMPCPlannerConfig` fields on top of the planner's.
-        labels, label_penalty, stored_actions, store_steps: the inner loop's stored-data
-            options (:mod:`torchrl_demorl.collectors.stored_data`; ``None``: today's).
-        planned_action_weight: the TD3+BC term toward the planned actions (0: off).
-        real_ratio: share of real rows in each SAC batch.
-        volume: ``"equal"`` (``--imagined-per-update``) or ``"mbpo"`` (MBPO's own).
-        imagined: ``False`` for the real-data-only arm.
-    """
-
-    planner: str | None = None
-    horizon: int = 1
-    planner_overrides: tuple = ()
-    labels: str | None = None
-    label_penalty: float = 1.0
-    stored_actions: str | None = None
-    store_steps: int | None = None
-    planned_action_weight: float = 0.0
-    real_ratio: float = REAL_RATIO
-    volume: str = "equal"
-    imagined: bool = True
-
-    @property
-    def stored_per_start(self) -> int:
-        return self.store_steps or self.horizon
-
-
-H = PLANNER_HORIZON
-# Written before any run of this design (fair volume, issue 18 item 3); the arms in the
-# order they are run. The demorl options are each one change on top of ``demorl``.
-ARMS = {
-    # the comparison
-    "none": Arm(real_ratio=1.0, imagined=False),
-    "mbpo": Arm(),
-    "demorl": Arm(planner="demorl", horizon=H),
-    # decomposition: imagined states and determinism (policy H5), the plan's first step
-    "policy_h5_sampled": Arm(planner="policy_sampled", horizon=H),
-    "policy_h5_mean": Arm(planner="policy_mean", horizon=H),
-    "demorl_first_step": Arm(planner="demorl", horizon=H, store_steps=1),
-    "demorl_first_step_noise": Arm(
-        planner="demorl", horizon=H, store_steps=1, stored_actions="plan_with_policy_noise"
-    ),
-    # inner-loop options (issue 18 item 2)
-    "demorl_independent": Arm(planner="demorl", horizon=H, labels="independent"),
-    "demorl_elite_mean": Arm(planner="demorl", horizon=H, labels="elite_mean"),
-    "demorl_pessimistic": Arm(planner="demorl", horizon=H, labels="pessimistic"),
-    "demorl_noise": Arm(planner="demorl", horizon=H, stored_actions="plan_with_policy_noise"),
-    "demorl_no_value": Arm(
-        planner="demorl", horizon=H, planner_overrides=(("terminal_value", False),)
-    ),
-    "demorl_target_value": Arm(
-        planner="demorl",
-        horizon=H,
-        planner_overrides=(("terminal_value_critic", "target"), ("terminal_value_samples", 4)),
-    ),
-    "demorl_bc": Arm(planner="demorl", horizon=H, planned_action_weight=2.5),
-    # real ratio 0.8 (MoPAC's)
-    "mbpo_real08": Arm(real_ratio=0.8),
-    "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),
-    # MBPO's own volume (10 / 20 start states per update at H = 1)
-    "mbpo_own": Arm(volume="mbpo"),
-    "demorl_own": Arm(planner="demorl", horizon=H, store_steps=1, volume="mbpo"),
-}
-COMPARISONS = (
-    ("demorl", "mbpo"),
-    ("demorl", "none"),
-    ("mbpo", "none"),
-    *((name, "demorl") for name in ARMS if name.startswith(("demorl_", "policy_h5"))),
-    ("mbpo_real08", "mbpo"),
-    ("mbpo_own", "mbpo"),
-)
-PRIMARY = "demorl-mbpo"  # the comparison of the target
-TARGET = (
-    "at equal imagined transitions per SAC update, SAC trained on the demorl planner's data "
-    "does at least as well as SAC trained on MBPO's rollouts (paired mean of demorl - mbpo "
-    ">= 0 at the last eval point), with the bootstrap 95% interval above zero on at least one "
-    "task; and demorl - none >= 0 on at least one task"
-)
-# The decision rule, fixed before the runs: an option arm ``demorl_X`` becomes the demorl
-# preset's default only if, on every task run with >= 7 paired seeds, its difference
-# ``demorl_X - demorl`` over the mean of the eval points after 0 has its bootstrap 95%
-# interval above zero and its paired mean at the last eval point is >= 0; of several
-# winners, the one with the largest mean difference. No arm is chosen on one eval point.
-DECISION_RULE = (
-    "an option arm replaces demorl's default only if, on every task run with >= 7 paired "
-    "seeds, its difference to demorl over the mean of the eval points after 0 has its 95% "
-    "interval above zero and its paired mean at the last eval point is >= 0 (largest mean "
-    "difference among several winners)"
-)
-MIN_SEEDS = 7
-DEFAULT_IMAGINED_PER_UPDATE = 2.0  # 1,250 imagined transitions per 625-update round
 
 
 @dataclass(frozen=True)
@@ -521,6 +407,31 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
     )
 
 
+def decision(summary: dict) -> dict:
+    """:data:`DECISION_RULE` applied to every option arm ``demorl_*`` that has runs.
+
+    Returns ``{"arms": {arm: {"tasks": {task: wins}, "wins": bool}}, "winner": arm or None}``.
+    """
+    verdicts = {}
+    for arm in (a for a in ARMS if a.startswith("demorl_")):
+        tasks, means = {}, []
+        for name, s in summary.items():
+            d = s["differences"].get(f"{arm}-demorl")
+            if d is None:
+                continue
+            last = d[str(s["eval_points"][-1])]
+            tasks[name] = (
+                d["mean"]["n"] >= MIN_SEEDS and excludes_zero_above(d["mean"]) and last["mean"] >= 0
+            )
+            means.append(d["mean"]["mean"])
+        if tasks:
+            verdicts[arm] = {"tasks": tasks, "wins": all(tasks.values()), "mean": min(means)}
+    winners = sorted(
+        (a for a, v in verdicts.items() if v["wins"]), key=lambda a: -verdicts[a]["mean"]
+    )
+    return {"arms": verdicts, "winner": winners[0] if winners else None, "rule": DECISION_RULE}
+
+
 def make_report(out: Path, command: str, note: str | None = None) -> dict:
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
     if not runs:
@@ -532,6 +443,12 @@ def make_report(out: Path, command: str, note: str | None = None) -> dict:
         title = f"{s['env_id']}: fixed real buffer, imagined data by arm"
         report.plot_curves(out / f"{name}.png", kept, title=title, xlabel="SAC updates")
     table = markdown_table(summary)
+    verdict = decision(summary)
+    table += "\n\n" + "\n".join(
+        [f"Decision rule: {DECISION_RULE}.", ""]
+        + [f"- {arm}: {v['tasks']} -> wins: **{v['wins']}**" for arm, v in verdict["arms"].items()]
+        + ["", f"Winner: **{verdict['winner']}**"]
+    )
     return report.publish(
         out,
         "mechanism",
@@ -539,6 +456,7 @@ def make_report(out: Path, command: str, note: str | None = None) -> dict:
         readme_text=readme(out, runs, summary, table, command, note),
         target=TARGET,
         target_met_on=[n for n, s in summary.items() if s.get("target_met")],
+        decision=verdict,
         runs=len(runs),
         figures=[f"{name}.png" for name in summary],
         summary=summary,

@@ -95,3 +95,33 @@ def test_tiny_end_to_end_run_writes_the_results(tmp_path, capsys):
     mechanism.main([*args, "--no-report"])
     assert (tmp_path / "runs" / "pendulum_mbpo_seed0.json").stat().st_mtime_ns == mtime
     assert "8 of 8 runs done" in capsys.readouterr().out
+
+
+def test_decision_rule_needs_seven_seeds_and_an_interval_above_zero():
+    def run(arm, seed, curve):
+        evals = [{"updates": u, "mean": v} for u, v in curve]
+        return {
+            "task": "t",
+            "env_id": "T-v0",
+            "arm": arm,
+            "seed": seed,
+            "evals": evals,
+            "rounds": [],
+        }
+
+    def summary(seeds, lift):
+        runs = [run("demorl", s, [(0, 0.0), (10, 10.0 + s)]) for s in range(seeds)]
+        runs += [
+            run("demorl_independent", s, [(0, 0.0), (10, 10.0 + s + lift + 0.1 * s)])
+            for s in range(seeds)
+        ]
+        runs += [
+            run("demorl_noise", s, [(0, 0.0), (10, 10.0 + s + (-1) ** s * 5)]) for s in range(seeds)
+        ]
+        return mechanism.summarise(runs)
+
+    verdict = mechanism.decision(summary(7, 3.0))
+    assert verdict["winner"] == "demorl_independent"
+    assert not verdict["arms"]["demorl_noise"]["wins"]  # its interval straddles zero
+    assert mechanism.decision(summary(6, 3.0))["winner"] is None  # fewer than 7 paired seeds
+    assert mechanism.decision(summary(7, -3.0))["winner"] is None  # it loses
