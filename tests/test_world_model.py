@@ -162,6 +162,13 @@ def test_replay_buffer_input_and_caps(cheetah_data):
     assert metrics["epochs"] == 2 and metrics["num_transitions"] == 1000
     metrics = WorldModelTrainer(wm, max_seconds=0.01).fit(rb)
     assert metrics["epochs"] == 1
+    # a stop request (a recipe's SIGTERM) ends the fit after the epoch it arrives in
+    calls = []
+    metrics = WorldModelTrainer(wm, max_epochs=50, min_steps_per_epoch=1, patience=50).fit(
+        rb, stop=lambda: calls.append(1) or len(calls) >= 3
+    )
+    assert metrics["epochs"] == 3 and metrics["stopped_by"] == "stop"
+    assert len(metrics["elites"]) == wm.ensemble.num_elites
 
 
 def test_early_stopping_stops_before_cap():

@@ -242,15 +242,22 @@ class WorldModelTrainer:
         return float((mean.mean(0) - y).pow(2).mean())
 
     # -- training ---------------------------------------------------------
-    def fit(self, data: TensorDictBase | ReplayBuffer) -> dict:
+    def fit(self, data: TensorDictBase | ReplayBuffer, *, stop=None) -> dict:
         """Train on all transitions in ``data``; returns metrics for logging.
+
+        Args:
+            data: the transitions (a TensorDict or a replay buffer, e.g. ``D_ENV``).
+            stop: optional callable checked after every epoch; when it returns ``True``
+                the fit ends there (``stopped_by="stop"``) with the best weights so far
+                restored and the elites chosen, as at any other end (a recipe's SIGTERM
+                does not wait for patience).
 
         Returns:
             a dict with ``train_mse``, ``train_nll``, ``holdout_mse``,
             ``holdout_nll`` (lists, one value per member, at the restored
             best weights), ``elites``, ``elite_holdout_mse`` (mean over
             elites), ``epochs``, ``stopped_by`` (``"patience"``,
-            ``"max_epochs"`` or ``"max_seconds"``), ``seconds`` and
+            ``"max_epochs"``, ``"max_seconds"`` or ``"stop"``), ``seconds`` and
             ``num_transitions``.
 
         Raises:
@@ -319,6 +326,8 @@ class WorldModelTrainer:
                 stopped_by = "max_epochs"
             elif self.max_seconds is not None and elapsed >= self.max_seconds:
                 stopped_by = "max_seconds"
+            elif stop is not None and stop():
+                stopped_by = "stop"
             else:
                 continue
             break
