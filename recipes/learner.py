@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
+from tensordict import TensorDict
 from schema import config_differences, plain
 from torchrl import timeit
 from utils import (
@@ -22,6 +23,7 @@ from utils import (
     clear_run_dir,
     load_buffer_state,
     load_checkpoint,
+    make_diagnostics_replays,
     make_mixed_buffer,
     make_model_based,
     make_sac,
@@ -31,7 +33,20 @@ from utils import (
 )
 
 from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer
+from torchrl_demorl.evaluation import (
+    critic_overestimation,
+    label_errors,
+    newest_transitions,
+    reuse_statistics,
+)
 from torchrl_demorl.models import check_finite
+
+#: ``label_errors``' and ``critic_overestimation``'s results logged as ``data/label_*``,
+#: ``data/critic_*`` (``diagnostics=true``).
+LABEL_LOGS = ("reward_bias", "reward_bias_stderr", "reward_mae", "next_observation_rmse")
+LABEL_LOGS += ("terminated_mismatch",)
+CRITIC_LOGS = ("q", "soft_return", "overestimation", "overestimation_stderr")
+_NO_TRANSITIONS = TensorDict({}, [0])
 
 #: The stages timed with ``timeit`` (seconds, kept across resumes in the checkpoint).
 STAGES = ("env", "model", "imagine", "sac")
@@ -57,6 +72,8 @@ class Learner:
         self.model_based = make_model_based(cfg, env, self.actor, self.loss, device)
         # SAC's batches: D_ENV U D_MPC, a share real_ratio(epoch) from D_ENV
         self.sac_batches, self.real_ratio = make_mixed_buffer(cfg, self.d_env, self.model_based)
+        # diagnostics=true: the real simulator for data/label_* and data/critic_* (or None)
+        self.diagnostics = make_diagnostics_replays(cfg) if self.model_based is not None else None
         self.progress = Progress()
         self._timer_offsets = dict(self.progress.timers)
         timeit.erase()
@@ -79,7 +96,51 @@ class Learner:
         with timeit("imagine"):
             d_mpc = self.model_based.imagine(epoch)
         self.progress.last_model_fit = self.progress.env_steps
-        return model_metrics(fit, self.model_based, len(d_mpc))
+        return {**model_metrics(fit, self.model_based, len(d_mpc)), **self.data_metrics(epoch)}
+
+    def data_metrics(self, epoch: int) -> dict:
+        """``data/...`` of the round just imagined (issue 18; ``evaluation.data_quality``).
+
+        Every round: how often SAC will draw each transition of ``D_ENV`` and ``D_MPC``
+        before the next round (its updates x each buffer's rows of a batch / its size),
+        and ``D_MPC``'s terminal share (its stored ``next/terminated``). With
+        ``diagnostics=true`` (a task whose simulator state can be set): the stored labels
+        of ``diagnostics_states`` of the round's newest imagined transitions against the
+        simulator at the same ``(s, a)``, and the critic's ``Q(s, pi(s))`` minus the
+        policy's soft Monte-Carlo return from as many real states of ``D_ENV``. The same
+        keys every round (``nan`` where a round has nothing to measure). Measurement only:
+        the subsamples are evenly spaced (no random draw) and the policy's samples run
+        inside ``torch.random.fork_rng``, so the run is the same with and without it.
+        """
+        d_mpc, preset = self.model_based.d_mpc, self.preset
+        self.sac_batches.real_ratio = self.real_ratio(epoch)  # the coming updates' split
+        reuse = reuse_statistics(
+            len(self.d_env),
+            d_mpc[:] if len(d_mpc) else _NO_TRANSITIONS,
+            updates=preset.utd_ratio * preset.model_train_every,
+            split=self.sac_batches.split(),
+        )
+        metrics = {
+            "data/real_draws_per_transition": reuse["real_draws_per_transition"],
+            "data/imagined_draws_per_transition": reuse["imagined_draws_per_transition"],
+            "data/terminal_share": reuse["terminal_share"],
+        }
+        if self.diagnostics is None:
+            return metrics
+        label_replay, value_replay = self.diagnostics
+        count = self.cfg.diagnostics_states
+        added = int(self.model_based.last_stats.get("transitions", 0))
+        labels = dict.fromkeys(LABEL_LOGS, float("nan"))
+        device = self.device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            if added and len(d_mpc):
+                newest = newest_transitions(d_mpc, min(added, len(d_mpc)), count=count)
+                labels.update(label_errors(newest, label_replay))
+            states = newest_transitions(self.d_env, len(self.d_env), count=count)
+            critic = critic_overestimation(self.loss, states["observation"], value_replay)
+        metrics.update({f"data/label_{k}": labels[k] for k in LABEL_LOGS})
+        metrics.update({f"data/critic_{k}": critic[k] for k in CRITIC_LOGS})
+        return metrics
 
     def sac_updates(self, updates: int, epoch: int, *, stop=None) -> dict:
         """``updates`` SAC steps on ``D_ENV U D_MPC`` (fewer if ``stop.requested``); losses."""
@@ -187,11 +248,16 @@ def open_run(cfg: DictConfig, run_dir: Path, *, also_held: tuple[Path, ...] = ()
 def model_metrics(fit: dict, model_based, d_mpc_size: int) -> dict:
     if fit["stopped_by"] == "max_seconds":
         print(f"world-model fit stopped by model.max_seconds after {fit['epochs']} epochs")
+    stats = model_based.last_stats
+    gap = {}  # true_gain=true: the model's promise over the simulator's (issue 18 target <= 0.1)
+    if "predicted_gain" in stats and "true_gain" in stats:
+        gap = {"planner/predicted_minus_true_gain": stats["predicted_gain"] - stats["true_gain"]}
     return {
         "model/holdout_mse": fit["elite_holdout_mse"],
         "model/holdout_nll": sum(fit["holdout_nll"]) / len(fit["holdout_nll"]),
         "model/epochs": fit["epochs"],
         "planner/horizon": model_based.horizon,
         "planner/d_mpc_size": d_mpc_size,
-        **{f"planner/{k}": v for k, v in model_based.last_stats.items() if k != "d_mpc_size"},
+        **{f"planner/{k}": v for k, v in stats.items() if k != "d_mpc_size"},
+        **gap,
     }

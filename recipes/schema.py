@@ -255,6 +255,8 @@ class RecipeConfig(Section):
     max_run_seconds: Positive | None = None  # like SIGTERM at that wall time: save and exit
     true_gain: bool  # log planner/true_gain: plans and policy replayed in the real simulator
     true_gain_states: Count
+    diagnostics: bool  # log data/label_* and data/critic_* each round (the real simulator)
+    diagnostics_states: Count
 
 
 #: Keys that set a run's budget or bookkeeping, not what it computes: a resumed run may
@@ -262,7 +264,7 @@ class RecipeConfig(Section):
 BUDGET_KEYS = tuple(
     "task.total_steps task.eval_episodes threads logger.backend logger.project "
     "logger.wandb_mode resume overwrite run_dir device compile max_run_seconds true_gain "
-    "true_gain_states".split()
+    "true_gain_states diagnostics diagnostics_states".split()
 )
 
 

@@ -265,6 +265,24 @@ def make_true_gain_replay(cfg: DictConfig) -> SimulatorReplay | None:
     return SimulatorReplay(env_id, gamma=cfg.sac.gamma, seed=cfg.seed, env_kwargs=kwargs)
 
 
+def make_diagnostics_replays(cfg: DictConfig) -> tuple[SimulatorReplay, SimulatorReplay] | None:
+    """The real simulators of ``diagnostics=true`` (one-step labels, soft returns), or ``None``.
+
+    Their own simulators (not ``true_gain``'s): measuring never moves another replay's state.
+    """
+    if not cfg.diagnostics or cfg.preset.inner_loop == "none":
+        return None
+    env_id = cfg.task.env_id
+    if not SimulatorReplay.supports(env_id):
+        print(f"diagnostics: {env_id} has no simulator state to set from an observation; not logged")
+        return None
+    kwargs = dict(cfg.task.get("env_kwargs", {}) or {})
+    return (
+        SimulatorReplay(env_id, gamma=1.0, seed=cfg.seed, env_kwargs=kwargs),
+        SimulatorReplay(env_id, gamma=cfg.sac.gamma, seed=cfg.seed, env_kwargs=kwargs),
+    )
+
+
 def make_mixed_buffer(
     cfg: DictConfig, real_buffer, mb: ModelBasedImagination | None
 ) -> tuple[MixedReplayBuffer, TruncatedLinearSchedule]:

@@ -30,6 +30,15 @@ run_dir: outputs/${task.name}/${preset.name}/seed${seed}
 # only: it does not change the run (its random draws are isolated); on in benchmarks/learning.py.
 true_gain: false
 true_gain_states: 32
+# Log the data-quality diagnostics each model round (issue 18; torchrl_demorl.evaluation.
+# data_quality): data/label_* (the round's newest imagined transitions against the real
+# simulator at the same (s, a)) and data/critic_* (Q(s, pi(s)) minus the policy's soft
+# Monte-Carlo return from real states), each from diagnostics_states transitions or states, on
+# tasks whose simulator state can be set from an observation. Measurement only: its random
+# draws are isolated (same run with and without it). data/*_draws_per_transition and
+# data/terminal_share are logged every round regardless.
+diagnostics: false
+diagnostics_states: 32
 
 logger:
   backend: csv        # csv | wandb | tensorboard | none

@@ -5,7 +5,9 @@ from __future__ import annotations
 from torchrl_demorl.evaluation.data_quality import (
     critic_overestimation,
     label_errors,
+    newest_transitions,
     pool_statistics,
+    reuse_statistics,
 )
 from torchrl_demorl.evaluation.planner_gain import (
     SIMULATOR_STATE_FROM_OBSERVATION,
@@ -22,6 +24,8 @@ __all__ = [
     "gain_summary",
     "label_errors",
     "measure_planner_gain",
+    "newest_transitions",
     "pool_statistics",
+    "reuse_statistics",
     "true_gain_of_round",
 ]

@@ -14,7 +14,10 @@ an observation (:class:`~torchrl_demorl.evaluation.SimulatorReplay`):
   against what the policy earns.
 - :func:`pool_statistics`: the pool's terminal share and how often SAC draws each
   imagined transition (MBPO: 3-6 times a round; far more means SAC fits a few
-  transitions many times over).
+  transitions many times over); :func:`reuse_statistics` adds the same for the
+  real buffer, from a mixed batch's split.
+- :func:`newest_transitions`: the last-written rows of a replay buffer (the round's
+  new imagined data), an evenly spaced subsample of them drawing no random number.
 """
 
 from __future__ import annotations
@@ -28,7 +31,13 @@ from tensordict.utils import NestedKey
 from torchrl_demorl.evaluation.planner_gain import SimulatorReplay
 from torchrl_demorl.validation import check_finite, check_int, check_keys, check_range
 
-__all__ = ["critic_overestimation", "label_errors", "pool_statistics"]
+__all__ = [
+    "critic_overestimation",
+    "label_errors",
+    "newest_transitions",
+    "pool_statistics",
+    "reuse_statistics",
+]
 
 _OBS: NestedKey = "observation"
 _ACTION: NestedKey = "action"
@@ -232,3 +241,90 @@ def pool_statistics(
         "terminal_share": share,
         "draws_per_transition": draws / n if n else math.inf,
     }
+
+
+def reuse_statistics(
+    real: TensorDictBase | int,
+    imagined: TensorDictBase,
+    *,
+    updates: int,
+    split: tuple[int, int],
+    terminated_key: NestedKey = _TERMINATED,
+) -> dict[str, float]:
+    """How often SAC draws each real and each imagined transition in a round, and the
+    imagined pool's terminal share.
+
+    Args:
+        real: ``D_ENV``'s content or its size.
+        imagined: ``D_MPC``'s content (its ``terminated_key`` is read, if stored).
+        updates: SAC updates in the round (updates per real step x real steps per round).
+        split: ``(real, imagined)`` rows of each batch
+            (:meth:`~torchrl_demorl.data.MixedReplayBuffer.split`).
+
+    Returns:
+        ``{"real_size", "imagined_size", "terminal_share", "real_draws_per_transition",
+        "imagined_draws_per_transition"}``: the draws are ``updates x rows / size``
+        (``inf`` for an empty buffer that is drawn from, ``0`` if not drawn from).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> pool = TensorDict({"next": {"terminated": torch.tensor([[True], [False]] * 50)}}, [100])
+        >>> stats = reuse_statistics(1000, pool, updates=10, split=(13, 243))
+        >>> stats["imagined_draws_per_transition"], stats["real_draws_per_transition"]
+        (24.3, 0.13)
+        >>> stats["terminal_share"]
+        0.5
+    """
+    updates = check_int("updates", updates, 0)
+    real_rows, imagined_rows = (check_int("split's rows", r, 0) for r in split)
+    real_size = real if isinstance(real, int) else real.numel()
+    pool = pool_statistics(imagined, draws=updates * imagined_rows, terminated_key=terminated_key)
+    real_draws = updates * real_rows
+    return {
+        "real_size": real_size,
+        "imagined_size": pool["pool_size"],
+        "terminal_share": pool["terminal_share"],
+        "real_draws_per_transition": real_draws / real_size if real_size else _none(real_draws),
+        "imagined_draws_per_transition": pool["draws_per_transition"]
+        if pool["pool_size"]
+        else _none(updates * imagined_rows),
+    }
+
+
+def _none(draws: int) -> float:
+    return math.inf if draws else 0.0
+
+
+def newest_transitions(buffer, newest: int, *, count: int | None = None) -> TensorDictBase:
+    """The ``newest`` rows last written to a round-robin replay buffer, or ``count`` of them.
+
+    ``count`` rows are evenly spaced over the newest ones (newest first), so taking
+    them draws no random number: a measurement with them leaves the run's random
+    stream as it was.
+
+    Args:
+        buffer: a TorchRL replay buffer with a round-robin writer (``D_MPC``, ``D_ENV``).
+        newest: how many of the last-written rows to consider (at most the buffer's length).
+        count: how many of those to return (``None``: all).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import TensorDictReplayBuffer, TensorStorage
+        >>> rb = TensorDictReplayBuffer(storage=TensorStorage(TensorDict({"x": torch.zeros(5)}, [5])))
+        >>> _ = rb.extend(TensorDict({"x": torch.arange(7.0)}, [7]))  # 5, 6 overwrote 0, 1
+        >>> newest_transitions(rb, 3)["x"].tolist()
+        [6.0, 5.0, 4.0]
+        >>> newest_transitions(rb, 5, count=3)["x"].tolist()
+        [6.0, 4.0, 2.0]
+    """
+    size = len(buffer)
+    newest = min(check_int("newest", newest, 1), size)
+    if size == 0:
+        raise ValueError("newest_transitions got an empty buffer")
+    positions = torch.arange(newest)
+    if count is not None and check_int("count", count, 1) < newest:
+        positions = torch.linspace(0, newest - 1, count).round().long()
+    cursor = int(buffer.writer.state_dict()["_cursor"])
+    return buffer[(cursor - 1 - positions) % size]
