@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
-from tensordict import TensorDict
 from schema import config_differences, plain
+from tensordict import TensorDict
 from torchrl import timeit
 from utils import (
     CHECKPOINT_FORMAT,
@@ -65,7 +65,11 @@ class Learner:
         self.cfg, self.device, self.preset = cfg, device, cfg.preset
         self.actor, self.loss, target_updater, self.optimizers = make_sac(cfg, env, device)
         self.sac_update = make_sac_update(
-            self.loss, target_updater, self.optimizers, compile=cfg.compile
+            self.loss,
+            target_updater,
+            self.optimizers,
+            compile=cfg.compile,
+            planned_action_weight=cfg.preset.planned_action_weight,
         )
         self.d_env = make_transition_buffer(cfg.task.buffer_size, device=device)
         # f_phi, its trainer, the inner loop (DMD-MPC or the policy's rollouts) and D_MPC

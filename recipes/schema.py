@@ -166,6 +166,8 @@ class PlannerBlock(Section):
     optim_steps: Count
     sample_shift: bool
     terminal_value: bool
+    terminal_value_critic: Literal["online", "target"]  # issue 18: SAC's online or target critics
+    terminal_value_samples: Count  # actions per state of the soft value V(x_H)
     max_batch_elements: Count
     scoring: Literal["sample", "mean", "elite_mean"] | None = None  # null: the model env's
     execution: Literal["open_loop", "feedback"]
@@ -192,6 +194,8 @@ class PresetBlock(Section):
     model_train_every: Count
     real_ratio: schedule(integer=False, low=0.0, high=1.0)
     utd_ratio: Count
+    # TD3+BC's term toward D_MPC's planned actions (PlannedActionConstraint); 0: off
+    planned_action_weight: number(ge=0.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -457,6 +461,7 @@ def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:
     unread = {"policy": ["preset.planner."], "none": ["preset.planner.", "model."]}.get(inner, [])
     if inner == "none":
         keys = ("horizon", "start_states", "retain_epochs", "reinit_d_mpc", "model_train_every")
+        keys += ("planned_action_weight",)  # no D_MPC rows to constrain on
         unread += [f"preset.{k}" for k in keys]
     problems = []
     for override in overrides:

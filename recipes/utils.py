@@ -35,7 +35,12 @@ from torchrl_demorl.model_based import (
 )
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.models.termination import known_termination_ids
-from torchrl_demorl.objectives import SACUpdate, SoftStateValue, make_sac_loss, make_sac_modules
+from torchrl_demorl.objectives import (
+    PlannedActionConstraint,
+    SACUpdate,
+    make_sac_loss,
+    make_sac_modules,
+)
 from torchrl_demorl.planners import DMDMPCPlannerConfig
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
@@ -99,9 +104,22 @@ def make_sac(cfg: DictConfig, env, device: torch.device):
     return actor, loss, target_updater, optimizers
 
 
-def make_sac_update(loss, target_updater, optimizers, *, compile: bool = False):
-    """One SAC gradient step on a batch (the library's ``SACUpdate``); returns detached losses."""
-    return SACUpdate(loss, target_updater, optimizers, compile=compile)
+#: Where SAC's batches mark their ``D_MPC`` rows (``preset.planned_action_weight > 0``).
+IMAGINED_KEY = "imagined"
+
+
+def make_sac_update(
+    loss, target_updater, optimizers, *, compile: bool = False, planned_action_weight: float = 0.0
+):
+    """One SAC gradient step on a batch (the library's ``SACUpdate``); returns detached losses.
+
+    ``planned_action_weight > 0`` (``preset.planned_action_weight``) adds TD3+BC's term toward
+    the stored actions of the batch's imagined rows (:class:`PlannedActionConstraint`).
+    """
+    constraint = None
+    if planned_action_weight > 0:
+        constraint = PlannedActionConstraint(planned_action_weight, imagined_key=IMAGINED_KEY)
+    return SACUpdate(loss, target_updater, optimizers, compile=compile, constraint=constraint)
 
 
 def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedImagination | None:
@@ -151,7 +169,8 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
     if p.inner_loop == "planner":
         horizon0 = TruncatedLinearSchedule.from_spec(_plain(p.horizon), integer=True)(0)
         planner_config = DMDMPCPlannerConfig.from_config(p.planner, gamma=cfg.sac.gamma)
-        value = SoftStateValue.from_sac_loss(loss)  # used with planner.terminal_value
+        # used with planner.terminal_value: terminal_value_critic's critics, _samples actions
+        value = planner_config.make_value(loss)
         planner = planner_config.make(model_env, actor, value, horizon=horizon0, device=device)
     t = cfg.task
     return ModelBasedImagination(
@@ -274,7 +293,9 @@ def make_diagnostics_replays(cfg: DictConfig) -> tuple[SimulatorReplay, Simulato
         return None
     env_id = cfg.task.env_id
     if not SimulatorReplay.supports(env_id):
-        print(f"diagnostics: {env_id} has no simulator state to set from an observation; not logged")
+        print(
+            f"diagnostics: {env_id} has no simulator state to set from an observation; not logged"
+        )
         return None
     kwargs = dict(cfg.task.get("env_kwargs", {}) or {})
     return (
@@ -293,6 +314,8 @@ def make_mixed_buffer(
         mb.d_mpc if mb is not None else None,
         real_ratio=real_ratio(0),
         batch_size=cfg.task.batch_size,
+        # the batch marks its D_MPC rows where the planned-action term reads them
+        imagined_key=IMAGINED_KEY if cfg.preset.planned_action_weight > 0 else None,
     )
     for bound in real_ratio.bounds:  # a schedule's every value lies between its bounds:
         mixed.real_ratio = bound  # refused now, not at the epoch that reaches it

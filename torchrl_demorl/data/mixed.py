@@ -75,6 +75,11 @@ class MixedReplayBuffer:
     :data:`TRANSITION_KEYS` (or ``keys``) are returned, so extra keys of
     either buffer (e.g. ``truncated``, the model's member index) don't clash.
 
+    With ``imagined_key`` each batch also says which rows came from ``D_MPC``: a bool
+    ``[batch_size]`` entry, ``True`` on the imagined rows (the last ones of a batch),
+    e.g. for :class:`~torchrl_demorl.objectives.PlannedActionConstraint`; the mark is one
+    cached tensor per split, set into each batch (a few us, ~1 % of a batch's sampling).
+
     Args:
         real: the real-transition buffer ``D_ENV``.
         imagined: the imagined-transition buffer ``D_MPC`` (or ``None``).
@@ -83,6 +88,7 @@ class MixedReplayBuffer:
         real_ratio: fraction in ``[0, 1]`` of each batch drawn from ``D_ENV``.
         batch_size: total batch size.
         keys: keys to return.
+        imagined_key: where to mark the imagined rows (``None``: no mark, as before).
 
     Examples:
         >>> import torch
@@ -97,6 +103,10 @@ class MixedReplayBuffer:
         >>> batch = MixedReplayBuffer(real, imagined, real_ratio=0.25, batch_size=8).sample()
         >>> int(batch["observation"][:, 0].sum())  # 2 of 8 are real
         2
+        >>> mixed = MixedReplayBuffer(real, imagined, real_ratio=0.25, batch_size=8,
+        ...     imagined_key="imagined")
+        >>> mixed.sample()["imagined"].tolist()
+        [False, False, True, True, True, True, True, True]
     """
 
     def __init__(
@@ -107,6 +117,7 @@ class MixedReplayBuffer:
         real_ratio: float,
         batch_size: int,
         keys: Sequence[NestedKey] = TRANSITION_KEYS,
+        imagined_key: NestedKey | None = None,
     ) -> None:
         for name, buffer in (("real", real), ("imagined", imagined)):
             if not isinstance(buffer, ReplayBuffer) and not (name == "imagined" and buffer is None):
@@ -118,6 +129,8 @@ class MixedReplayBuffer:
         self.imagined = imagined
         self.batch_size = check_int("batch_size", batch_size, 1)
         self.keys = list(keys)
+        self.imagined_key = imagined_key
+        self._marks: dict[tuple[int, int], torch.Tensor] = {}
         self.real_ratio = real_ratio
 
     @property
@@ -173,7 +186,7 @@ class MixedReplayBuffer:
                 check_keys(f"{name}'s transitions", part, self.keys)
                 parts[name] = part.select(*self.keys)
         if len(parts) == 1:
-            return next(iter(parts.values()))
+            return self._mark(next(iter(parts.values())), num_real)
         (real_name, real), (imagined_name, imagined) = parts.items()
         for key in self.keys:  # torch.cat would promote dtypes or fail with no key named
             a, b = real.get(key), imagined.get(key)
@@ -183,4 +196,15 @@ class MixedReplayBuffer:
                     f"transition) and {imagined_name} ({b.dtype}, {list(b.shape[1:])}): both "
                     "buffers must store the same transitions"
                 )
-        return torch.cat([real, imagined], 0)
+        return self._mark(torch.cat([real, imagined], 0), num_real)
+
+    def _mark(self, batch: TensorDictBase, num_real: int) -> TensorDictBase:
+        """``imagined_key``: ``True`` on the rows after the first ``num_real`` (the imagined)."""
+        if self.imagined_key is None:
+            return batch
+        n = batch.shape[0]
+        cached = self._marks.get((n, num_real))
+        if cached is None:  # one tensor per split, reused (read-only: do not write into it)
+            device = batch.get(self.keys[0]).device
+            cached = self._marks[(n, num_real)] = torch.arange(n, device=device) >= num_real
+        return batch.set(self.imagined_key, cached)

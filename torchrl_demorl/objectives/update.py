@@ -5,8 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.objectives import SACLoss, SoftUpdate
+
+from torchrl_demorl.validation import check_keys, check_range
 
 #: The entries of the loss's output that :class:`SACUpdate` returns (detached).
 SAC_LOGS = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
@@ -44,6 +47,93 @@ def make_sac_optimizers(
     }
 
 
+class PlannedActionConstraint:
+    """TD3+BC's behaviour-cloning term toward the planned actions, on a batch's imagined rows.
+
+    The planner's stored actions in ``D_MPC`` are better than the policy's in the model
+    (issue 18); SAC alone learns them only through its critic. This term pulls the actor
+    toward them directly, as TD3+BC (Fujimoto & Gu 2021) does toward a data set's
+    actions and TD-M(PC)^2 (arXiv 2502.03550) toward a planner's:
+
+    ``weight * lambda * mean_{imagined rows} || mu_pi(s) - a ||^2``
+
+    added to SAC's loss, where ``mu_pi(s)`` is the actor's deterministic action (its
+    ``TanhNormal``'s ``deterministic_sample``, in the action bounds), ``a`` the stored
+    action, the squared norm summed over action dimensions and averaged over the
+    imagined rows only (``imagined_key``: ``True`` for a ``D_MPC`` row; real rows never
+    enter the term). With ``normalize=True`` (default) ``lambda`` is TD3+BC's scale:
+    the batch's mean ``|min_i Q_i(s, mu_pi(s))|`` over all its rows, detached, so that
+    ``weight`` is the term's size relative to the critic's (SAC's actor loss is
+    ``alpha log pi - min Q``): TD3+BC's ``alpha = 2.5`` (its ``lambda Q`` against an
+    unscaled MSE) is ``weight = 1 / 2.5 = 0.4`` here, up to TD3+BC's MSE being a mean over
+    action dimensions (here their sum) and its first critic (here the min of both).
+    ``normalize=False``: ``lambda = 1``. The term's gradient reaches the actor only (the
+    critics' value is detached). A batch with no imagined row adds zero.
+
+    Args:
+        weight: the term's weight ``>= 0`` (``0``: SAC's update unchanged).
+
+    Keyword Args:
+        normalize: scale by the batch's mean ``|Q|`` (TD3+BC).
+        imagined_key: the batch's bool ``[B]`` key marking imagined rows
+            (:class:`~torchrl_demorl.data.MixedReplayBuffer`'s ``imagined_key``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+        >>> _ = torch.manual_seed(0)
+        >>> actor, qvalue = make_sac_modules(3, Bounded(-1.0, 1.0, shape=(1,)), hidden_sizes=(8,))
+        >>> loss, _ = make_sac_loss(actor, qvalue)
+        >>> batch = TensorDict({"observation": torch.randn(4, 3), "action": torch.ones(4, 1),
+        ...     "imagined": torch.tensor([False, False, True, True])}, [4])
+        >>> term = PlannedActionConstraint(0.5, normalize=False)(loss, batch)
+        >>> bool(term > 0), term.requires_grad
+        (True, True)
+    """
+
+    def __init__(
+        self, weight: float, *, normalize: bool = True, imagined_key: NestedKey = "imagined"
+    ) -> None:
+        self.weight = check_range("planned_action weight", weight, 0.0, float("inf"))
+        self.normalize = bool(normalize)
+        self.imagined_key = imagined_key
+
+    def __repr__(self) -> str:
+        return f"PlannedActionConstraint(weight={self.weight:g}, normalize={self.normalize})"
+
+    def __call__(self, loss: SACLoss, batch: TensorDictBase) -> torch.Tensor:
+        """The term (a scalar with the actor's graph) for ``batch`` under ``loss``'s networks."""
+        check_keys("the batch of PlannedActionConstraint", batch, [self.imagined_key])
+        mask = batch.get(self.imagined_key).reshape(-1).to(batch.get("action").dtype)
+        observation = batch.get("observation")
+        td = TensorDict({"observation": observation}, batch.batch_size)
+        actor = loss.actor_network
+        with loss.actor_network_params.to_module(actor):
+            mean = actor.get_dist(td).deterministic_sample
+        squared = (mean - batch.get("action")).pow(2).reshape(mask.shape[0], -1).sum(-1)
+        # a mean over the imagined rows, without a data-dependent shape (torch.compile)
+        term = (squared * mask).sum() / mask.sum().clamp(min=1.0)
+        if self.normalize:
+            with torch.no_grad():
+                scale = _min_q(loss, td.set("action", mean.detach())).abs().mean()
+            term = term * scale
+        return self.weight * term
+
+
+def _min_q(loss: SACLoss, td: TensorDictBase) -> torch.Tensor:
+    """``min_i Q_i(s, a)`` of the loss's online critics (vmapped over their parameters)."""
+    qvalue = loss.qvalue_network
+
+    def one_critic(params, data):
+        with params.to_module(qvalue):
+            return qvalue(data).get("state_action_value")
+
+    q = torch.vmap(one_critic, (0, None), randomness="same")(loss.qvalue_network_params, td)
+    return q.min(0).values
+
+
 class SACUpdate:
     """One SAC gradient step on a batch: the three losses summed, one backward, every
     optimiser steps, then the target networks' ``SoftUpdate``.
@@ -56,8 +146,13 @@ class SACUpdate:
 
     Keyword Args:
         compile: run the step through ``torch.compile``.
+        constraint: an optional extra actor term ``constraint(loss, batch) -> scalar``
+            added to the summed losses (e.g. :class:`PlannedActionConstraint`); ``None``
+            (or a constraint of weight 0): SAC's step exactly. Its value is returned as
+            ``loss_constraint``.
 
-    Calling it on a batch returns the detached :data:`SAC_LOGS` of the loss.
+    Calling it on a batch returns the detached :data:`SAC_LOGS` of the loss (and
+    ``loss_constraint`` with a constraint).
 
     Examples:
         >>> import torch
@@ -85,7 +180,11 @@ class SACUpdate:
         optimizers: Mapping[str, torch.optim.Optimizer] | Iterable[torch.optim.Optimizer],
         *,
         compile: bool = False,
+        constraint=None,
     ) -> None:
+        if constraint is not None and getattr(constraint, "weight", 1.0) == 0:
+            constraint = None  # weight 0: today's step, bit for bit (no extra forward)
+        self.constraint = constraint
         self.loss = loss
         self.target_updater = target_updater
         values = optimizers.values() if isinstance(optimizers, Mapping) else optimizers
@@ -97,13 +196,19 @@ class SACUpdate:
         def step(batch: TensorDictBase) -> TensorDictBase:
             losses = loss(batch)
             total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+            if constraint is not None:
+                extra = constraint(loss, batch)
+                total = total + extra
             for opt in opts:
                 opt.zero_grad(set_to_none=True)
             total.backward()
             for opt in opts:
                 opt.step()
             target_updater.step()
-            return losses.select(*SAC_LOGS).detach()
+            logs = losses.select(*SAC_LOGS).detach()
+            if constraint is not None:
+                logs.set("loss_constraint", extra.detach())
+            return logs
 
         self._step = torch.compile(step) if compile else step
 

@@ -74,17 +74,44 @@ class SoftStateValue(TensorDictModuleBase):
         self.value_key = value_key
 
     @classmethod
-    def from_sac_loss(cls, loss: SACLoss, *, use_target: bool = False, **kwargs) -> SoftStateValue:
-        """Soft value of a TorchRL ``SACLoss`` (current or target critics).
+    def from_sac_loss(
+        cls,
+        loss: SACLoss,
+        *,
+        target: bool = False,
+        use_target: bool | None = None,
+        **kwargs,
+    ) -> SoftStateValue:
+        """Soft value of a TorchRL ``SACLoss`` (its online or its target critics).
+
+        ``target=True`` reads the loss's ``target_qvalue_network_params`` (the
+        polyak-averaged critics that ``SoftUpdate`` moves in place), so a planner
+        scoring its candidates with ``gamma^H V(x_H)`` does not select on the online
+        critic's latest errors (issue 18; TD-M(PC)^2, arXiv 2502.03550). With
+        ``num_samples=n`` (a keyword argument of the constructor) the expectation over
+        ``a ~ pi`` is a mean of ``n`` samples: variance ``1/n`` of one sample's.
+        ``use_target`` is the former name of ``target``.
 
         With a :class:`~torchrl_demorl.objectives.FusedSACLoss` the value is
         computed on tensors by the loss's own sampler and batched critics (the
         same law as the tensordict path, ~5x less overhead: it is the planner's
         terminal cost on every candidate batch).
+
+        Examples:
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+            >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(8,))
+            >>> loss, _ = make_sac_loss(actor, qvalue)
+            >>> value = SoftStateValue.from_sac_loss(loss, target=True, num_samples=4)
+            >>> value._qvalue_params is loss.target_qvalue_network_params, value.num_samples
+            (True, 4)
         """
         if not isinstance(loss, SACLoss):
             raise TypeError(f"from_sac_loss needs a torchrl SACLoss, got {type(loss).__name__}")
-        params = loss.target_qvalue_network_params if use_target else loss.qvalue_network_params
+        target = bool(use_target) if use_target is not None else target
+        if not isinstance(target, bool):
+            raise TypeError(f"from_sac_loss's target must be True or False, got {target!r}")
+        params = loss.target_qvalue_network_params if target else loss.qvalue_network_params
         value = cls(
             loss.actor_network,
             loss.qvalue_network,

@@ -66,6 +66,10 @@ class DMDMPCPlannerConfig:
         max_batch_elements: the stepper's cap on start states x candidates per pass.
         never_worse: keep the policy's rollout where the plan scores lower.
         terminal_value: :meth:`make` passes the value module (``False``: none).
+        terminal_value_critic: which critics :meth:`make_value` reads, ``"online"``
+            (SAC's current critics, the paper's) or ``"target"`` (the polyak-averaged ones:
+            the plans are not selected on the online critic's latest errors; issue 18).
+        terminal_value_samples: actions sampled per state in :meth:`make_value`'s soft value.
         max_start_states: cap on start states per round (read by the inner loop, not here).
 
     Examples:
@@ -106,6 +110,8 @@ class DMDMPCPlannerConfig:
     max_batch_elements: int | None = None
     never_worse: bool = True
     terminal_value: bool = True
+    terminal_value_critic: str = "online"
+    terminal_value_samples: int = 1
     max_start_states: int | None = None
 
     @classmethod
@@ -181,6 +187,32 @@ class DMDMPCPlannerConfig:
         """:class:`MeanChangeStop` of ``early_stop_tolerance``, ``None`` without one."""
         tolerance = self.early_stop_tolerance
         return None if tolerance is None else MeanChangeStop(tolerance=tolerance)
+
+    def make_value(self, loss):
+        """The terminal value ``V(x_H)`` of a TorchRL ``SACLoss``: :class:`SoftStateValue` on
+        ``terminal_value_critic``'s critics with ``terminal_value_samples`` actions per state.
+
+        Examples:
+            >>> from torchrl.data import Bounded
+            >>> from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+            >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(8,))
+            >>> loss, _ = make_sac_loss(actor, qvalue)
+            >>> cfg = DMDMPCPlannerConfig(terminal_value_critic="target", terminal_value_samples=4)
+            >>> cfg.make_value(loss).num_samples
+            4
+            >>> DMDMPCPlannerConfig(terminal_value_critic="polyak").make_value(loss)
+            Traceback (most recent call last):
+            ...
+            ValueError: unknown terminal_value_critic 'polyak'; valid choices: 'online', 'target'
+        """
+        from torchrl_demorl.objectives import SoftStateValue
+
+        check_choice("terminal_value_critic", self.terminal_value_critic, ("online", "target"))
+        return SoftStateValue.from_sac_loss(
+            loss,
+            target=self.terminal_value_critic == "target",
+            num_samples=self.terminal_value_samples,
+        )
 
     def make_stepper(self, env) -> ModelStepper:
         """The stepper of ``env``: :class:`EnsembleStepper` (``scoring``) where it has ``step_tensors``."""

@@ -24,6 +24,11 @@ planner:
   optim_steps: 5          # DMD iterations per round: 1 -> 5 is +0.7 -> +2.1 true 5-step gain
   sample_shift: false     # the policy's mean as mu~ (the footnote's sample: noisier, lower gain)
   terminal_value: true    # - gamma^H V(x_H) with SAC's soft value (paper); see the README there
+  # V(x_H) from SAC's online critics with one action sample (paper); target: the polyak-averaged
+  # critics, so that plans are not selected on the online critic's own errors (issue 18 item 2;
+  # TD-M(PC)^2, arXiv 2502.03550, on planner data fed to a SAC-style learner)
+  terminal_value_critic: online
+  terminal_value_samples: 1       # actions sampled per state in V(x_H) (n: variance / n)
   max_batch_elements: 200000
   # the paper's "deterministic reward estimate": every candidate of a start state on that
   # state's elite, mean predictions (sample: own random elite and sampled next states)

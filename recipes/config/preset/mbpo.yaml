@@ -12,3 +12,9 @@ reinit_d_mpc: false      # D_MPC retained across rounds (MBPO)
 model_train_every: 250   # model_train_freq (real steps)
 real_ratio: 0.05
 utd_ratio: 20            # n_train_repeat: SAC updates per real step
+# Beyond the papers (issue 18 item 2), off: TD3+BC's behaviour-cloning term (Fujimoto & Gu,
+# NeurIPS 2021, arXiv 2106.06860) toward the stored actions of D_MPC rows, as TD-M(PC)^2
+# (arXiv 2502.03550) uses it for planner data: SAC's loss + weight * mean|Q| *
+# ||mu_pi(s) - a||^2 on a batch's imagined rows (torchrl_demorl.objectives.
+# PlannedActionConstraint; TD3+BC's alpha 2.5 is weight 0.4). 0: SAC's update unchanged.
+planned_action_weight: 0.0
