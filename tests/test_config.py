@@ -301,3 +301,59 @@ def test_a_failed_checkpoint_write_is_one_clear_error_and_keeps_the_previous(tmp
         utils.save_checkpoint(path, {"step": 2})
     monkeypatch.undo()
     assert torch.load(path)["step"] == 1 and not path.with_suffix(".tmp").exists()
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        # issue 18's keys: each refused before any work, naming what is allowed
+        ("diagnostics=yes", "diagnostics='yes': allowed: true or false"),
+        ("diagnostics_states=0", "diagnostics_states=0: allowed: an integer >= 1"),
+        (
+            "preset.planner.terminal_value_critic=polyak",
+            "preset.planner.terminal_value_critic='polyak': allowed: one of online, target",
+        ),
+        (
+            "preset.planner.terminal_value_samples=0",
+            "preset.planner.terminal_value_samples=0: allowed: an integer >= 1",
+        ),
+        (
+            "preset.planner.terminal_value_samples=2.5",
+            "preset.planner.terminal_value_samples=2.5: allowed: an integer >= 1",
+        ),
+        (
+            "preset.planned_action_weight=-0.1",
+            "preset.planned_action_weight=-0.1: allowed: a number >= 0.0",
+        ),
+        (
+            "preset.planned_action_weight=abc",
+            "preset.planned_action_weight='abc': allowed: a number >= 0.0",
+        ),
+    ],
+)
+def test_issue18_keys_are_checked(override, expected):
+    assert expected in refusal(override)
+
+
+def test_issue18_defaults_keep_todays_run_and_measurement_keys_are_budget_keys():
+    cfg = composed("preset=demorl")
+    assert cfg.diagnostics is False and cfg.diagnostics_states == 32
+    assert cfg.preset.planner.terminal_value_critic == "online"
+    assert cfg.preset.planner.terminal_value_samples == 1
+    for preset in ("demorl", "mopac", "mbpo", "sac"):
+        assert composed(f"preset={preset}").preset.planned_action_weight == 0.0
+    assert {"diagnostics", "diagnostics_states"} <= set(BUDGET_KEYS)  # measurement only
+    # SAC alone has no D_MPC rows for the term to read: an override is refused, not ignored
+    assert "preset.planned_action_weight=0.5: has no effect" in refusal(
+        "preset=sac", "preset.planned_action_weight=0.5"
+    )
+    check_config(
+        composed(
+            "preset=demorl",
+            "preset.planner.terminal_value_critic=target",
+            "preset.planner.terminal_value_samples=4",
+            "preset.planned_action_weight=0.4",
+            "diagnostics=true",
+        ),
+        overrides=[],
+    )

@@ -91,3 +91,37 @@ def test_pool_statistics_counts_draws_and_terminals():
     assert stats == {"pool_size": 4, "terminal_share": 0.25, "draws_per_transition": 100.0}
     with pytest.raises(ValueError, match="draws must be an integer >= 0"):
         pool_statistics(pool, draws=-1)
+
+
+def test_reuse_statistics_count_draws_per_transition_of_each_buffer():
+    from torchrl_demorl.evaluation import reuse_statistics
+
+    terminated = torch.zeros(400, 1, dtype=torch.bool)
+    terminated[:3] = True
+    pool = TensorDict({"next": {"terminated": terminated}}, [400])
+    # MBPO's split of a 256 batch at real ratio 0.05, 20 updates x 250 steps a round
+    stats = reuse_statistics(5000, pool, updates=5000, split=(13, 243))
+    assert stats["imagined_draws_per_transition"] == pytest.approx(5000 * 243 / 400)
+    assert stats["real_draws_per_transition"] == pytest.approx(5000 * 13 / 5000)
+    assert stats["terminal_share"] == pytest.approx(3 / 400)
+    assert (stats["real_size"], stats["imagined_size"]) == (5000, 400)
+    empty = reuse_statistics(10, TensorDict({}, [0]), updates=4, split=(8, 0))
+    assert empty["imagined_draws_per_transition"] == 0.0
+    assert empty["terminal_share"] != empty["terminal_share"]  # nan: no pool to measure
+    with pytest.raises(ValueError):
+        reuse_statistics(10, pool, updates=-1, split=(1, 1))
+
+
+def test_newest_transitions_are_the_last_written_rows_evenly_subsampled():
+    from torchrl_demorl.data import make_transition_buffer
+    from torchrl_demorl.evaluation import newest_transitions
+
+    rb = make_transition_buffer(10)
+    rb.extend(TensorDict({"x": torch.arange(4.0)}, [4]))
+    assert newest_transitions(rb, 2)["x"].tolist() == [3.0, 2.0]  # not yet full
+    rb.extend(TensorDict({"x": torch.arange(4.0, 13.0)}, [9]))  # wraps: 10, 11, 12 at 0, 1, 2
+    assert newest_transitions(rb, 4)["x"].tolist() == [12.0, 11.0, 10.0, 9.0]
+    assert newest_transitions(rb, 100)["x"].shape == (10,)  # at most the buffer
+    state = torch.get_rng_state()
+    picked = newest_transitions(rb, 9, count=3)["x"].tolist()
+    assert picked == [12.0, 8.0, 4.0] and torch.equal(state, torch.get_rng_state())

@@ -178,6 +178,45 @@ def test_true_gain_is_logged_and_does_not_change_the_run(tmp_path):
     )
 
 
+def test_diagnostics_are_logged_every_round_and_do_not_change_the_run(tmp_path):
+    """data/* each model round (Pendulum-v1: a settable simulator); diagnostics on or off, the
+    same seed gives the same SAC losses and evaluations (their random draws are isolated)."""
+    runs = {}
+    for name, extra in (("plain", []), ("measured", ["diagnostics=true", "diagnostics_states=4"])):
+        run_dir = tmp_path / name
+        run_recipe(
+            "scale=tiny", f"run_dir={run_dir}", "true_gain=true", "true_gain_states=4", *extra
+        )
+        runs[name] = run_dir
+    assert (runs["plain"] / "eval.csv").read_text() == (runs["measured"] / "eval.csv").read_text()
+    for key in ("train/loss_qvalue", "train/loss_actor", "planner/true_gain"):
+        assert scalars(runs["plain"], key) == scalars(runs["measured"], key), key
+    rounds = [step for step, _ in scalars(runs["plain"], "model/holdout_mse")]
+    assert len(rounds) == 3  # scale=tiny: a model round every 40 of 120 steps
+    every_round = ["data/imagined_draws_per_transition", "data/real_draws_per_transition"]
+    every_round += ["data/terminal_share", "planner/predicted_minus_true_gain"]
+    measured = [f"data/label_{k}" for k in ("reward_bias", "reward_mae", "next_observation_rmse")]
+    measured += [f"data/critic_{k}" for k in ("q", "soft_return", "overestimation")]
+    for key in every_round + measured:  # one row a round, the same rounds for every key
+        rows = scalars(runs["measured"], key)
+        assert [step for step, _ in rows] == rounds, key
+        assert all(v == v for _, v in rows), key  # finite
+    for key in every_round:
+        assert scalars(runs["plain"], key) == scalars(runs["measured"], key), key
+    for key in measured:
+        assert not list((runs["plain"] / "logs").glob(f"*/scalars/{key}.csv")), key
+    # tiny: 40 updates x 30 imagined rows of a 32 batch (real ratio 0.05: 2 real rows)
+    d_mpc = scalars(runs["plain"], "planner/d_mpc_size")
+    draws = scalars(runs["plain"], "data/imagined_draws_per_transition")
+    assert [v for _, v in draws] == pytest.approx([40 * 30 / size for _, size in d_mpc])
+    gap = scalars(runs["plain"], "planner/predicted_minus_true_gain")
+    gains = zip(
+        scalars(runs["plain"], "planner/predicted_gain"),
+        scalars(runs["plain"], "planner/true_gain"),
+    )
+    assert [v for _, v in gap] == pytest.approx([p - t for (_, p), (_, t) in gains])
+
+
 @pytest.mark.parametrize(
     ("override", "message"),
     [
