@@ -46,7 +46,18 @@ from torchrl_demorl.models import check_finite
 LABEL_LOGS = ("reward_bias", "reward_bias_stderr", "reward_mae", "next_observation_rmse")
 LABEL_LOGS += ("terminated_mismatch",)
 CRITIC_LOGS = ("q", "soft_return", "overestimation", "overestimation_stderr")
-_NO_TRANSITIONS = TensorDict({}, [0])
+_CHUNK = 1 << 16
+
+
+def _terminations(buffer) -> TensorDict:
+    """``("next", "terminated")`` of every stored row, read in chunks (not the whole content)."""
+    key = ("next", "terminated")
+    parts = [buffer[i : i + _CHUNK].get(key) for i in range(0, len(buffer), _CHUNK)]
+    if not parts:
+        return TensorDict({}, [0])
+    terminated = torch.cat(parts)
+    return TensorDict({key: terminated}, [terminated.shape[0]])
+
 
 #: The stages timed with ``timeit`` (seconds, kept across resumes in the checkpoint).
 STAGES = ("env", "model", "imagine", "sac")
@@ -107,7 +118,9 @@ class Learner:
 
         Every round: how often SAC will draw each transition of ``D_ENV`` and ``D_MPC``
         before the next round (its updates x each buffer's rows of a batch / its size),
-        and ``D_MPC``'s terminal share (its stored ``next/terminated``). With
+        and ``D_MPC``'s terminal share (its stored ``next/terminated``); the updates of a
+        round are ``utd_ratio x model_train_every`` (``recipes/hil.py`` may space its model
+        rounds further apart: then it is a lower bound). With
         ``diagnostics=true`` (a task whose simulator state can be set): the stored labels
         of ``diagnostics_states`` of the round's newest imagined transitions against the
         simulator at the same ``(s, a)``, and the critic's ``Q(s, pi(s))`` minus the
@@ -120,7 +133,7 @@ class Learner:
         self.sac_batches.real_ratio = self.real_ratio(epoch)  # the coming updates' split
         reuse = reuse_statistics(
             len(self.d_env),
-            d_mpc[:] if len(d_mpc) else _NO_TRANSITIONS,
+            _terminations(d_mpc),
             updates=preset.utd_ratio * preset.model_train_every,
             split=self.sac_batches.split(),
         )

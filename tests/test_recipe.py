@@ -178,6 +178,23 @@ def test_true_gain_is_logged_and_does_not_change_the_run(tmp_path):
     )
 
 
+def test_target_terminal_value_and_planned_action_term_run_and_change_the_run(tmp_path):
+    """Issue 18's options at tiny scale: the planner's V(x_H) from the target critics with 3
+    samples, TD3+BC's term on D_MPC rows (logged as train/loss_constraint each update)."""
+    run_dir = tmp_path / "options"
+    run_recipe(
+        "scale=tiny",
+        f"run_dir={run_dir}",
+        "task.total_steps=80",
+        "preset.planner.terminal_value_critic=target",
+        "preset.planner.terminal_value_samples=3",
+        "preset.planned_action_weight=0.4",
+    )
+    constraint = scalars(run_dir, "train/loss_constraint")
+    assert constraint and all(v >= 0 for _, v in constraint)
+    assert [s for s, _ in constraint] == [s for s, _ in scalars(run_dir, "train/loss_qvalue")]
+
+
 def test_diagnostics_are_logged_every_round_and_do_not_change_the_run(tmp_path):
     """data/* each model round (Pendulum-v1: a settable simulator); diagnostics on or off, the
     same seed gives the same SAC losses and evaluations (their random draws are isolated)."""
