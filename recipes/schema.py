@@ -166,6 +166,8 @@ class PlannerBlock(Section):
     optim_steps: Count
     sample_shift: bool
     terminal_value: bool
+    terminal_value_critic: Literal["online", "target"]  # issue 18: SAC's online or target critics
+    terminal_value_samples: Count  # actions per state of the soft value V(x_H)
     max_batch_elements: Count
     scoring: Literal["sample", "mean", "elite_mean"] | None = None  # null: the model env's
     execution: Literal["open_loop", "feedback"]
@@ -192,6 +194,8 @@ class PresetBlock(Section):
     model_train_every: Count
     real_ratio: schedule(integer=False, low=0.0, high=1.0)
     utd_ratio: Count
+    # TD3+BC's term toward D_MPC's planned actions (PlannedActionConstraint); 0: off
+    planned_action_weight: number(ge=0.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -255,6 +259,8 @@ class RecipeConfig(Section):
     max_run_seconds: Positive | None = None  # like SIGTERM at that wall time: save and exit
     true_gain: bool  # log planner/true_gain: plans and policy replayed in the real simulator
     true_gain_states: Count
+    diagnostics: bool  # log data/label_* and data/critic_* each round (the real simulator)
+    diagnostics_states: Count
 
 
 #: Keys that set a run's budget or bookkeeping, not what it computes: a resumed run may
@@ -262,7 +268,7 @@ class RecipeConfig(Section):
 BUDGET_KEYS = tuple(
     "task.total_steps task.eval_episodes threads logger.backend logger.project "
     "logger.wandb_mode resume overwrite run_dir device compile max_run_seconds true_gain "
-    "true_gain_states".split()
+    "true_gain_states diagnostics diagnostics_states".split()
 )
 
 
@@ -455,6 +461,7 @@ def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:
     unread = {"policy": ["preset.planner."], "none": ["preset.planner.", "model."]}.get(inner, [])
     if inner == "none":
         keys = ("horizon", "start_states", "retain_epochs", "reinit_d_mpc", "model_train_every")
+        keys += ("planned_action_weight",)  # no D_MPC rows to constrain on
         unread += [f"preset.{k}" for k in keys]
     problems = []
     for override in overrides:
