@@ -53,6 +53,13 @@ class ModelBasedImagination:
         true_gain: optional real-simulator replay for the planner's true gain
             (passed to :class:`~torchrl_demorl.collectors.ModelRolloutCollector`).
         true_gain_states: start states replayed per round for it.
+        labels: the labels of the stored transitions (a
+            :class:`~torchrl_demorl.collectors.TransitionLabels`; ``None``: the
+            rollout's own, :class:`~torchrl_demorl.collectors.SelectingElite`).
+        stored_actions: the stored actions (a
+            :class:`~torchrl_demorl.collectors.StoredActions`; ``None``: the rollout's
+            own, :class:`~torchrl_demorl.collectors.PlannedActions`).
+        store_steps: store only the first ``k`` steps of each rollout (``None``: all).
         device: where ``D_MPC`` is stored.
 
     Examples:
@@ -104,6 +111,9 @@ class ModelBasedImagination:
         reinitialize: bool = False,
         true_gain=None,
         true_gain_states: int = 32,
+        labels=None,
+        stored_actions=None,
+        store_steps: int | None = None,
         device: torch.device | str | None = None,
     ) -> None:
         if not isinstance(trainer, WorldModelTrainer):
@@ -136,6 +146,9 @@ class ModelBasedImagination:
             horizon=1,
             true_gain=true_gain,
             true_gain_states=true_gain_states,
+            labels=labels,
+            stored_actions=stored_actions,
+            store_steps=store_steps,
         )
         # The collector's schedules, capped where asked (a compute budget).
         self.collector.horizon_schedule = horizon_sched
@@ -144,7 +157,10 @@ class ModelBasedImagination:
             if _max(sched, last_epoch) < 1 or sched(0) < 1:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
         self.collector.set_epoch(0)
-        per_round = _max(start_sched, last_epoch) * _max(horizon_sched, last_epoch)
+        steps = _max(horizon_sched, last_epoch)
+        if self.collector.store_steps is not None:  # the first k steps of each rollout only
+            steps = min(steps, self.collector.store_steps)
+        per_round = _max(start_sched, last_epoch) * steps
         self.capacity = max(
             1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs)
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 
 import torch
@@ -12,6 +13,12 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_demorl._utils import valid_until_done
+from torchrl_demorl.collectors.stored_data import (
+    PlannedActions,
+    SelectingElite,
+    StoredActions,
+    TransitionLabels,
+)
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import check_finite, check_int, check_keys, key_name
@@ -63,6 +70,15 @@ class ModelRolloutCollector:
         true_gain: optional real-simulator replay for the true-gain statistics
             (needs a planner with a policy).
         true_gain_states: how many start states of each batch are replayed.
+        labels: a :class:`~torchrl_demorl.collectors.TransitionLabels`
+            (``None``: :class:`~torchrl_demorl.collectors.SelectingElite`, the
+            rollout's own labels).
+        stored_actions: a :class:`~torchrl_demorl.collectors.StoredActions`
+            (``None``: :class:`~torchrl_demorl.collectors.PlannedActions`).
+            :class:`~torchrl_demorl.collectors.PolicyNoiseActions` needs a planner
+            (the policy path already stores the policy's sampled actions) and a
+            policy (its own, the collector's or the planner's).
+        store_steps: store only the first ``k`` steps of each rollout (``None``: all).
 
     Examples:
         >>> import torch
@@ -94,6 +110,9 @@ class ModelRolloutCollector:
         total_batches: int | None = None,
         true_gain=None,
         true_gain_states: int = 32,
+        labels: TransitionLabels | None = None,
+        stored_actions: StoredActions | None = None,
+        store_steps: int | None = None,
     ) -> None:
         if planner is None and policy is None:
             raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
@@ -126,8 +145,47 @@ class ModelRolloutCollector:
             if sched.bounds[0] < 1:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
         self.total_batches = total_batches
+        self._set_stored_data(labels, stored_actions, store_steps)
         self.last_stats: dict[str, float] = {}
         self.set_epoch(0)
+
+    def _set_stored_data(self, labels, stored_actions, store_steps) -> None:
+        """Check and keep the strategies of what is stored (refused before any rollout)."""
+        labels = SelectingElite() if labels is None else labels
+        stored_actions = PlannedActions() if stored_actions is None else stored_actions
+        if not isinstance(labels, TransitionLabels):
+            raise TypeError(
+                "labels must be a TransitionLabels (SelectingElite(), IndependentElite(), "
+                f"EliteMean() or Pessimistic(penalty=...)) or None, got {labels!r}"
+            )
+        if not isinstance(stored_actions, StoredActions):
+            raise TypeError(
+                "stored_actions must be a StoredActions (PlannedActions() or "
+                f"PolicyNoiseActions()) or None, got {stored_actions!r}"
+            )
+        labels.check(self.model_env)
+        if not stored_actions.identity and self.planner is None:
+            raise ValueError(
+                f"stored_actions={stored_actions!r} adds the policy's noise to planned actions, "
+                "but this collector has no planner: the policy's rollout (MBPO) already stores "
+                "the policy's sampled actions; valid choices without a planner: PlannedActions()"
+            )
+        if stored_actions.needs_policy:
+            candidates = (getattr(stored_actions, "policy", None), self.policy)
+            candidates += (getattr(self.planner, "policy", None),)
+            policy = next((p for p in candidates if p is not None), None)
+            if policy is None:
+                raise ValueError(
+                    f"stored_actions={stored_actions!r} needs a policy (its sampling noise): "
+                    "pass one to it, to the collector (policy=) or to the planner; valid "
+                    "choices without a policy: PlannedActions()"
+                )
+            self._actions_policy = policy
+        else:
+            self._actions_policy = None
+        if store_steps is not None:
+            store_steps = check_int("store_steps", store_steps, 1)
+        self.labels, self.stored_actions, self.store_steps = labels, stored_actions, store_steps
 
     def set_epoch(self, epoch: int) -> None:
         """Move the schedules to ``epoch``."""
@@ -173,8 +231,16 @@ class ModelRolloutCollector:
                 )
             valid = valid_until_done(rollout.get(("next", "done")).squeeze(-1))
         valid = valid.reshape(rollout.batch_size)
+        if self.store_steps is not None:  # the first k planned steps of each trajectory
+            steps = torch.arange(valid.shape[-1], device=valid.device) < self.store_steps
+            valid = valid & steps
         check_keys("the model rollout", rollout, TRANSITION_KEYS)
-        batch = rollout.select(*TRANSITION_KEYS)[valid]
+        default = self.labels.identity and self.stored_actions.identity
+        if default:
+            batch = rollout.select(*TRANSITION_KEYS)[valid]
+        else:
+            batch, label_stats = self._stored(rollout, valid)
+            stats.update(label_stats)
         # finite starts can still give NaN/inf (a diverging model, a NaN policy): never yield them
         check_finite(
             "the imagined transitions (model rollout from finite start states)",
@@ -186,8 +252,30 @@ class ModelRolloutCollector:
         stats["mean_reward"] = (
             float(batch["next", "reward"].mean()) if batch.batch_size.numel() else 0.0
         )
+        stats["terminal_share"] = (
+            float(batch["next", "terminated"].float().mean())
+            if batch.batch_size.numel()
+            else math.nan
+        )
         self.last_stats = stats
         return batch
+
+    def _stored(self, rollout: TensorDictBase, valid: torch.Tensor) -> tuple:
+        """The kept transitions with the stored actions and labels, and their statistics."""
+        member_key = getattr(self.model_env, "member_key", "model_member")
+        keys = [*TRANSITION_KEYS] + ([member_key] if member_key in rollout.keys() else [])
+        batch = rollout.select(*keys)[valid]
+        stats = {}
+        batch = self.stored_actions.resample(self.model_env, batch, policy=self._actions_policy)
+        if not self.labels.identity:
+            selecting = batch.get(("next", "reward"))
+            batch = self.labels.relabel(self.model_env, batch)
+            stats["relabel_reward_shift"] = (
+                float((batch.get(("next", "reward")) - selecting).mean())
+                if batch.shape[0]
+                else math.nan
+            )
+        return batch.select(*TRANSITION_KEYS), stats
 
     def _true_gain(self, start: TensorDictBase, plan_stats: TensorDictBase) -> dict[str, float]:
         from torchrl_demorl.evaluation import gain_summary, true_gain_of_round

@@ -341,6 +341,42 @@ class WorldModel(TensorDictModuleBase):
             )
         return next_observation, reward, terminated.to(torch.bool)
 
+    def predict_elites(self, observation: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """Every elite's mean prediction at the same inputs, in one batched forward.
+
+        What the elite mean (``propagation="expectation"``) averages, kept apart so that
+        callers can measure the elites' disagreement (e.g. MOPO's penalty, see
+        :class:`~torchrl_demorl.collectors.Pessimistic`).
+
+        Args:
+            observation: ``[..., observation_dim]``.
+            action: ``[..., action_dim]`` with the same leading shape.
+
+        Returns:
+            next observations ``[num_elites, ..., observation_dim]`` and rewards
+            ``[num_elites, ..., 1]`` (mean predictions, no sampling).
+
+        Examples:
+            >>> ens = ProbabilisticEnsemble(4, 4, num_members=3, num_elites=2, hidden_features=8)
+            >>> wm = WorldModel(ens, observation_dim=3, action_dim=1)
+            >>> obs, act = torch.randn(5, 3), torch.randn(5, 1)
+            >>> nxt, rew = wm.predict_elites(obs, act)
+            >>> nxt.shape, rew.shape
+            (torch.Size([2, 5, 3]), torch.Size([2, 5, 1]))
+            >>> mean = wm.predict(obs, act, propagation="expectation")[1]
+            >>> torch.allclose(rew.mean(0), mean, atol=1e-6)
+            True
+        """
+        self._check_inputs(observation, action)
+        batch_shape = observation.shape[:-1]
+        dtype = self.input_normalizer.mean.dtype
+        observation, action = observation.to(dtype), action.to(dtype)
+        x = torch.cat([observation, action], -1).reshape(-1, self.observation_dim + self.action_dim)
+        mean, _ = self.ensemble(self.input_normalizer.normalize(x), members=self.ensemble.elites)
+        target = self.target_normalizer.denormalize(mean)
+        target = target.reshape(mean.shape[0], *batch_shape, mean.shape[-1])
+        return observation + target[..., :-1], target[..., -1:]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Predict ``next`` observation, reward and terminated for ``tensordict``'s inputs.
 

@@ -1,0 +1,394 @@
+"""What the inner loop stores into D_MPC: labels and actions as strategy objects (issue 18)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+
+from torchrl_demorl.collectors import (
+    EliteMean,
+    IndependentElite,
+    ModelRolloutCollector,
+    Pessimistic,
+    PlannedActions,
+    PolicyNoiseActions,
+    SelectingElite,
+    make_labels,
+    make_stored_actions,
+)
+from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+from torchrl_demorl.model_based import ModelBasedImagination
+from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.objectives import make_sac_modules
+from torchrl_demorl.planners import DMDMPCPlanner
+
+LABEL_NAMES = ("selecting", "independent", "elite_mean", "pessimistic")
+
+
+def _env(*, sample=False, num_elites=3, termination_fn=None, seed=0):
+    torch.manual_seed(seed)
+    ens = ProbabilisticEnsemble(4, 4, num_members=4, num_elites=num_elites, hidden_features=32)
+    wm = WorldModel(
+        ens,
+        observation_dim=3,
+        action_dim=1,
+        sample=sample,
+        termination_fn=termination_fn,
+        generator=torch.Generator().manual_seed(seed),
+    )
+    return EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(1,)))
+
+
+def _damping():
+    return TensorDictModule(
+        lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
+    )
+
+
+def _planner(env, policy=None, seed=0, **kwargs):
+    kwargs = {"horizon": 4, "alpha": 1.0, "num_candidates": 16, **kwargs}
+    return DMDMPCPlanner(
+        env=env,
+        policy=_damping() if policy is None else policy,
+        generator=torch.Generator().manual_seed(seed),
+        **kwargs,
+    )
+
+
+def _real(n=64, seed=0):
+    buffer = make_transition_buffer(200)
+    obs = torch.randn(n, 3, generator=torch.Generator().manual_seed(seed))
+    buffer.extend(TensorDict({"observation": obs}, [n]))
+    return buffer
+
+
+def _planned_batch(env, n=24, seed=0, policy=None):
+    """A flat batch of planned transitions with the elite each ran on (as the collector keeps)."""
+    start = TensorDict(
+        {"observation": torch.randn(n, 3, generator=torch.Generator().manual_seed(seed))}, [n]
+    )
+    rollout = _planner(env, policy=policy, seed=seed).plan_rollout(start)
+    keys = [*TRANSITION_KEYS, env.member_key]
+    return rollout.select(*keys)[rollout["valid"]]
+
+
+def _elite_means(env, obs, action):
+    """Each elite's mean prediction, one elite at a time (the reference, not the batched call)."""
+    wm = env.world_model
+    outs = [
+        wm.predict(obs, action, member_slot=torch.full(obs.shape[:-1], e), sample=False)
+        for e in range(wm.ensemble.num_elites)
+    ]
+    return torch.stack([o[0] for o in outs]), torch.stack([o[1] for o in outs])
+
+
+# ---------------------------------------------------------------------------- labels
+def test_selecting_elite_is_the_identity():
+    env = _env()
+    batch = _planned_batch(env)
+    assert SelectingElite().relabel(env, batch) is batch
+
+
+@pytest.mark.parametrize("sample", [False, True])
+def test_independent_elite_labels_with_another_elite_for_every_transition(sample):
+    env = _env(sample=sample)
+    batch = _planned_batch(env, n=60)
+    out = IndependentElite().relabel(env, batch)
+    selecting, labelling = batch[env.member_key], out[env.member_key]
+    assert (labelling != selecting).all()
+    # uniform over the other elites: both alternatives of a 3-elite ensemble occur
+    assert set(((labelling - selecting) % 3).tolist()) == {1, 2}
+    assert torch.equal(out["observation"], batch["observation"])
+    assert torch.equal(out["action"], batch["action"])
+    if not sample:  # deterministic: exactly that elite's mean prediction at the same (s, a)
+        nxt, rew, _ = env.step_tensors(
+            batch["observation"], batch["action"], member=labelling, scoring="mean"
+        )
+        torch.testing.assert_close(out["next", "observation"], nxt)
+        torch.testing.assert_close(out["next", "reward"], rew)
+        assert not torch.allclose(out["next", "reward"], batch["next", "reward"])
+
+
+def test_independent_elite_with_one_elite_keeps_it():
+    env = _env(num_elites=1)
+    batch = _planned_batch(env)
+    out = IndependentElite().relabel(env, batch)
+    assert (out[env.member_key] == 0).all()
+    torch.testing.assert_close(out["next", "reward"], batch["next", "reward"])
+
+
+def test_elite_mean_labels_are_the_mean_of_the_per_elite_means_terminations_recomputed():
+    def terminates(obs, action, next_obs):
+        return next_obs[..., :1] > 0
+
+    env = _env(sample=True, termination_fn=terminates)
+    batch = _planned_batch(env, n=40)
+    out = EliteMean().relabel(env, batch)
+    nxt, rew = _elite_means(env, batch["observation"], batch["action"])
+    torch.testing.assert_close(out["next", "observation"], nxt.mean(0))
+    torch.testing.assert_close(out["next", "reward"], rew.mean(0))
+    expected = out["next", "observation"][..., :1] > 0
+    assert torch.equal(out["next", "terminated"], expected)
+    assert torch.equal(out["next", "done"], expected)
+    assert expected.any() and not expected.all()  # the rule was exercised both ways
+
+
+def test_pessimistic_reward_is_below_the_elite_mean_equal_iff_the_elites_agree():
+    env = _env()
+    batch = _planned_batch(env, n=40)
+    mean = EliteMean().relabel(env, batch)
+    low = Pessimistic(penalty=2.0).relabel(env, batch)
+    nxt, _ = _elite_means(env, batch["observation"], batch["action"])
+    u = (nxt - nxt.mean(0)).norm(dim=-1).amax(0).unsqueeze(-1)  # MOPO's disagreement
+    assert (u > 0).all()
+    torch.testing.assert_close(low["next", "reward"], mean["next", "reward"] - 2.0 * u)
+    assert (low["next", "reward"] < mean["next", "reward"]).all()
+    torch.testing.assert_close(low["next", "observation"], mean["next", "observation"])
+    zero = Pessimistic(penalty=0.0).relabel(env, batch)
+    torch.testing.assert_close(zero["next", "reward"], mean["next", "reward"])
+    # every elite the same network: no disagreement, no penalty
+    ens = env.world_model.ensemble
+    with torch.no_grad():
+        for w, b in zip(ens.weights, ens.biases):
+            w.copy_(w[:1].expand_as(w))
+            b.copy_(b[:1].expand_as(b))
+    agree = Pessimistic(penalty=2.0).relabel(env, batch)
+    torch.testing.assert_close(
+        agree["next", "reward"], EliteMean().relabel(env, batch)["next", "reward"]
+    )
+
+
+def test_relabelling_is_one_batched_model_call(monkeypatch):
+    env = _env()
+    batch = _planned_batch(env, n=30)
+    calls = []
+    forward = env.world_model.ensemble.forward
+    monkeypatch.setattr(
+        env.world_model.ensemble, "forward", lambda *a, **k: calls.append(1) or forward(*a, **k)
+    )
+    for labels in (IndependentElite(), EliteMean(), Pessimistic()):
+        calls.clear()
+        labels.relabel(env, batch)
+        assert len(calls) == 1, labels
+
+
+def test_factories_name_the_valid_choices():
+    assert [type(make_labels(n)) for n in LABEL_NAMES] == [
+        SelectingElite,
+        IndependentElite,
+        EliteMean,
+        Pessimistic,
+    ]
+    assert make_labels("pessimistic", penalty=0.3).penalty == 0.3
+    with pytest.raises(ValueError, match="valid choices: 'elite_mean', 'independent'"):
+        make_labels("foo")
+    with pytest.raises(ValueError, match="penalty must lie in"):
+        Pessimistic(penalty=-1.0)
+    assert isinstance(make_stored_actions("plan"), PlannedActions)
+    assert isinstance(make_stored_actions("plan_with_policy_noise"), PolicyNoiseActions)
+    with pytest.raises(ValueError, match="'plan', 'plan_with_policy_noise'"):
+        make_stored_actions("noise")
+
+
+# ---------------------------------------------------------------------------- collector
+def _collect(env, *, seed=0, planner=True, **kwargs):
+    torch.manual_seed(seed)
+    actor = kwargs.pop("actor", None)
+    collector = ModelRolloutCollector(
+        env,
+        _real(seed=seed),
+        planner=_planner(env, policy=actor, seed=seed) if planner else None,
+        policy=(actor or _damping()) if not planner else None,
+        num_start_states=32,
+        horizon=4,
+        **kwargs,
+    )
+    return collector.next_batch(), collector.last_stats
+
+
+@pytest.mark.parametrize("sample", [False, True])
+def test_default_collector_output_is_bitwise_todays(sample):
+    env = _env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0)
+    batch, stats = _collect(env)
+    # today's code: the plan's rollout, cut after the first done, TRANSITION_KEYS only
+    env2 = _env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0)
+    torch.manual_seed(0)
+    start = _real(seed=0).sample(32).select("observation")
+    rollout = _planner(env2, seed=0).plan_rollout(start)
+    today = rollout.select(*TRANSITION_KEYS)[rollout["valid"]]
+    assert batch.shape == today.shape and set(batch.keys(True, True)) == set(today.keys(True, True))
+    for key in TRANSITION_KEYS:
+        assert torch.equal(batch[key], today[key]), key
+    explicit, _ = _collect(
+        _env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0),
+        labels=SelectingElite(),
+        stored_actions=PlannedActions(),
+        store_steps=None,
+    )
+    assert (explicit == batch).all()
+    assert stats["terminal_share"] == pytest.approx(
+        float(today["next", "terminated"].float().mean())
+    )
+    assert 0.0 < stats["terminal_share"] < 1.0
+    assert "relabel_reward_shift" not in stats
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_store_steps_keeps_only_the_first_k_planned_steps(k):
+    batch_all, _ = _collect(_env())
+    batch_k, stats = _collect(_env(), store_steps=k)
+    # no termination: every trajectory has all 4 steps; the first k of each are kept, in order
+    assert batch_all.shape[0] == 32 * 4 and batch_k.shape[0] == 32 * k
+    by_state = batch_all.reshape(32, 4)[:, :k].reshape(-1)
+    assert (batch_k == by_state).all()
+    assert stats["transitions"] == 32 * k
+
+
+def test_store_steps_sizes_d_mpc_and_is_passed_through():
+    env = _env()
+    mb = ModelBasedImagination(
+        WorldModelTrainer(env.world_model, max_epochs=1),
+        env,
+        planner=_planner(env),
+        horizon=4,
+        start_states=8,
+        store_steps=1,
+        labels=EliteMean(),
+    )
+    assert mb.capacity == 8  # 8 start states x the 1 stored step, not x H = 4
+    assert isinstance(mb.collector.labels, EliteMean) and mb.collector.store_steps == 1
+    mb.sample_start_states_from(_real())
+    assert len(mb.imagine(epoch=0)) == 8
+    assert "relabel_reward_shift" in mb.last_stats and "terminal_share" in mb.last_stats
+
+
+@pytest.mark.parametrize("planner", [True, False])
+def test_relabel_reward_shift_is_labels_minus_the_selecting_elite(planner):
+    selecting, _ = _collect(_env(), planner=planner)
+    relabelled, stats = _collect(_env(), planner=planner, labels=EliteMean())
+    # the same plans (the relabelling draws nothing), other labels at the same (s, a)
+    assert torch.equal(relabelled["observation"], selecting["observation"])
+    assert torch.equal(relabelled["action"], selecting["action"])
+    expected = float((relabelled["next", "reward"] - selecting["next", "reward"]).mean())
+    assert stats["relabel_reward_shift"] == pytest.approx(expected, abs=1e-6)
+    assert stats["relabel_reward_shift"] != 0.0
+
+
+def test_policy_noise_actions_vary_around_the_plan_in_bounds_and_are_relabelled():
+    env = _env()  # mean predictions: a fresh model step is deterministic given the elite
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
+    with torch.no_grad():  # a wide policy, so that clipping at the bounds is exercised
+        last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.bias[1:] += 2.0  # the scale's half of [loc, scale]
+    batch = _planned_batch(env, n=40, policy=actor)
+    out = PolicyNoiseActions().resample(env, batch, policy=actor)
+    action = out["action"]
+    assert (action != batch["action"]).float().mean() > 0.9
+    assert (action >= -2.0).all() and (action <= 2.0).all()
+    assert ((action == 2.0) | (action == -2.0)).any()
+    assert torch.equal(out[env.member_key], batch[env.member_key])  # same (selecting) elite
+    nxt, rew, term = env.step_tensors(
+        out["observation"], action, member=out[env.member_key], scoring="sample"
+    )
+    torch.testing.assert_close(out["next", "observation"], nxt)
+    torch.testing.assert_close(out["next", "reward"], rew)
+    assert torch.equal(out["next", "terminated"], term)
+    # the noise is the policy's own: a deterministic policy adds none
+    same = PolicyNoiseActions(policy=_damping()).resample(env, batch)
+    assert torch.equal(same["action"], batch["action"])
+
+
+def test_policy_noise_actions_in_the_collector_then_relabelled():
+    env = _env()
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
+    plan, _ = _collect(_env(), actor=actor)
+    noisy, stats = _collect(
+        env, actor=actor, stored_actions=PolicyNoiseActions(), labels=EliteMean()
+    )
+    assert torch.equal(noisy["observation"], plan["observation"])
+    assert not torch.equal(noisy["action"], plan["action"])
+    assert (noisy["action"].abs() <= 2.0).all()
+    # the stored labels are the elite mean at the stored (new) action
+    nxt, rew = _elite_means(env, noisy["observation"], noisy["action"])
+    torch.testing.assert_close(noisy["next", "reward"], rew.mean(0))
+    torch.testing.assert_close(noisy["next", "observation"], nxt.mean(0))
+    assert "relabel_reward_shift" in stats
+
+
+def test_meaningless_combinations_are_refused_naming_the_valid_choices():
+    env = _env()
+    with pytest.raises(ValueError, match="no planner.*valid choices without a planner"):
+        ModelRolloutCollector(env, _real(), policy=_damping(), stored_actions=PolicyNoiseActions())
+    no_policy = DMDMPCPlanner(env=env, horizon=3, alpha=1.0, shift="zero")
+    with pytest.raises(ValueError, match="needs a policy.*PlannedActions"):
+        ModelRolloutCollector(env, _real(), planner=no_policy, stored_actions=PolicyNoiseActions())
+    ModelRolloutCollector(  # a policy given to the collector is enough
+        env, _real(), planner=no_policy, policy=_damping(), stored_actions=PolicyNoiseActions()
+    )
+    analytic = PendulumDynamicsEnv()
+    with pytest.raises(ValueError, match="EnsembleModelEnv.*SelectingElite"):
+        ModelRolloutCollector(analytic, _real(), policy=_damping(), labels=EliteMean())
+    with pytest.raises(TypeError, match="labels must be a TransitionLabels"):
+        ModelRolloutCollector(env, _real(), policy=_damping(), labels="independent")
+    with pytest.raises(TypeError, match="stored_actions must be a StoredActions"):
+        ModelRolloutCollector(env, _real(), policy=_damping(), stored_actions="plan")
+    with pytest.raises(ValueError, match="store_steps must be an integer >= 1"):
+        ModelRolloutCollector(env, _real(), policy=_damping(), store_steps=0)
+
+
+# ---------------------------------------------------------------------------- real dynamics
+@pytest.fixture(scope="module")
+def fitted_pendulum():
+    """An ensemble fitted on 800 random Pendulum-v1 transitions (the analytic simulator)."""
+    torch.manual_seed(0)
+    true = PendulumDynamicsEnv()
+    true.set_seed(0)
+    start = true.reset(TensorDict({}, [800]))
+    data = true.step(start.set("action", torch.rand(800, 1) * 4 - 2))
+    d_env = make_transition_buffer(800)
+    d_env.extend(data.select("observation", "action", "next"))
+    ens = ProbabilisticEnsemble(4, 4, num_members=5, num_elites=3, hidden_features=48)
+    wm = WorldModel(
+        ens,
+        observation_dim=3,
+        action_dim=1,
+        termination_fn="Pendulum-v1",
+        generator=torch.Generator().manual_seed(0),
+    )
+    trainer = WorldModelTrainer(
+        wm, max_epochs=25, batch_size=64, generator=torch.Generator().manual_seed(0)
+    )
+    trainer.fit(d_env)
+    return true, EnsembleModelEnv.from_env(true, wm), d_env
+
+
+def test_relabelled_plans_are_not_more_biased_than_the_selecting_elite_on_pendulum(
+    fitted_pendulum,
+):
+    true, model_env, d_env = fitted_pendulum
+    torch.manual_seed(0)
+    planner = DMDMPCPlanner(
+        env=model_env,
+        policy=_damping(),
+        horizon=5,
+        alpha=1.0,
+        num_candidates=64,
+        optim_steps=2,
+        generator=torch.Generator().manual_seed(0),
+    )
+    rollout = planner.plan_rollout(d_env.sample(500).select("observation"))
+    batch = rollout.select(*TRANSITION_KEYS, model_env.member_key)[rollout["valid"]]
+    truth = true.step(batch.select("observation", "action").clone())["next", "reward"]
+    bias = {
+        name: float((make_labels(name).relabel(model_env, batch)["next", "reward"] - truth).mean())
+        for name in LABEL_NAMES
+    }
+    # the optimiser's curse: the elite that selected the plans promises the most
+    assert bias["selecting"] > 0
+    for name in ("independent", "elite_mean", "pessimistic"):
+        assert abs(bias[name]) <= abs(bias["selecting"]), bias
