@@ -192,6 +192,11 @@ class PresetBlock(Section):
     model_train_every: Count
     real_ratio: schedule(integer=False, low=0.0, high=1.0)
     utd_ratio: Count
+    # what the inner loop stores into D_MPC (torchrl_demorl.collectors.stored_data)
+    labels: Literal["selecting", "independent", "elite_mean", "pessimistic"]
+    label_penalty: number(ge=0.0)  # MOPO's lambda, read by labels=pessimistic
+    stored_actions: Literal["plan", "plan_with_policy_noise"]
+    store_steps: Count | None = None  # null: every step of each rollout
 
     @model_validator(mode="before")
     @classmethod
@@ -424,6 +429,12 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             "resume=false to start over, or resume=true/auto without overwrite",
         ),
         (
+            p["inner_loop"] == "policy" and p["stored_actions"] != "plan",
+            f"preset.stored_actions={p['stored_actions']}: allowed: plan with "
+            "preset.inner_loop=policy (the policy's rollout already stores its sampled actions; "
+            "plan_with_policy_noise adds that noise to planned actions: inner_loop=planner)",
+        ),
+        (
             p["inner_loop"] == "planner"
             and p["planner"]["execution"] == "feedback"
             and p["planner"]["sample_shift"],
@@ -455,6 +466,7 @@ def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:
     unread = {"policy": ["preset.planner."], "none": ["preset.planner.", "model."]}.get(inner, [])
     if inner == "none":
         keys = ("horizon", "start_states", "retain_epochs", "reinit_d_mpc", "model_train_every")
+        keys += ("labels", "label_penalty", "stored_actions", "store_steps")
         unread += [f"preset.{k}" for k in keys]
     problems = []
     for override in overrides:
@@ -464,6 +476,11 @@ def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:
                 f"{override}: has no effect with preset.inner_loop={inner} (preset "
                 f"{preset['name']}); allowed: set preset.inner_loop=planner (or choose "
                 "preset=demorl / preset=mopac) to run the planner"
+            )
+        elif key == "preset.label_penalty" and preset["labels"] != "pessimistic":
+            problems.append(
+                f"{override}: has no effect with preset.labels={preset['labels']}; allowed: "
+                "set preset.labels=pessimistic (the only labels that read it)"
             )
         elif inner == "planner":  # values only the other utility reads
             utility = preset["planner"]["utility"]

@@ -25,6 +25,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
 import torchrl_demorl.robots  # noqa: F401  (registers the robot tasks with gymnasium)
+from torchrl_demorl.collectors import make_labels, make_stored_actions
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay
@@ -168,6 +169,9 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         reinitialize=p.reinit_d_mpc,
         true_gain=make_true_gain_replay(cfg) if planner is not None else None,
         true_gain_states=cfg.true_gain_states,
+        labels=make_labels(p.labels, penalty=p.label_penalty),
+        stored_actions=make_stored_actions(p.stored_actions),  # the policy: the planner's
+        store_steps=p.store_steps,
         device=device,
     )
 

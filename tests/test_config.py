@@ -301,3 +301,49 @@ def test_a_failed_checkpoint_write_is_one_clear_error_and_keeps_the_previous(tmp
         utils.save_checkpoint(path, {"step": 2})
     monkeypatch.undo()
     assert torch.load(path)["step"] == 1 and not path.with_suffix(".tmp").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (
+            ("preset.labels=foo",),
+            "preset.labels='foo': allowed: one of selecting, independent, elite_mean, pessimistic",
+        ),
+        (
+            ("preset.stored_actions=noisy",),
+            "preset.stored_actions='noisy': allowed: one of plan, plan_with_policy_noise",
+        ),
+        (("preset.label_penalty=-1.0",), "preset.label_penalty=-1.0: allowed: a number >= 0.0"),
+        (("preset.store_steps=0",), "preset.store_steps=0: allowed: null or an integer >= 1"),
+        (
+            ("preset=mbpo", "preset.stored_actions=plan_with_policy_noise"),
+            "preset.stored_actions=plan_with_policy_noise: allowed: plan with "
+            "preset.inner_loop=policy",
+        ),
+        (
+            ("preset=demorl", "preset.label_penalty=2.0"),
+            "has no effect with preset.labels=selecting; allowed: set preset.labels=pessimistic",
+        ),
+        (("preset=sac", "preset.labels=independent"), "has no effect with preset.inner_loop=none"),
+    ],
+)
+def test_stored_data_keys_are_refused_naming_the_valid_choices(overrides, expected):
+    message = refusal(*overrides)
+    assert expected in message
+    assert message.count("allowed") == 1  # one error per bad value
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("preset=demorl", "preset.labels=pessimistic", "preset.label_penalty=0.5"),
+        ("preset=mopac", "preset.stored_actions=plan_with_policy_noise", "preset.store_steps=1"),
+        ("preset=mbpo", "preset.labels=elite_mean", "preset.store_steps=3"),
+        ("preset=sac",),
+    ],
+)
+def test_stored_data_keys_accept_their_choices(overrides):
+    cfg = composed(*overrides)
+    check_config(cfg, overrides=list(overrides))
+    assert cfg.preset.labels in ("selecting", "independent", "elite_mean", "pessimistic")

@@ -395,3 +395,33 @@ def test_tensorboard_events_after_a_checkpoint_are_purged_on_resume(tmp_path):
     events.Reload()
     logged = [(e.step, e.value) for e in events.Scalars("eval/return")]
     assert logged == [(100, 100.0), (200, 200.0), (300, -300.0)]
+
+
+def test_bad_stored_data_labels_are_refused_before_any_work_naming_the_choices(tmp_path):
+    proc = run_recipe(
+        "scale=tiny", f"run_dir={tmp_path}", "preset.labels=foo", check=False, timeout=120
+    )
+    assert proc.returncode != 0
+    assert (
+        "preset.labels='foo': allowed: one of selecting, independent, elite_mean, pessimistic"
+        in proc.stderr + proc.stdout
+    )
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "checkpoint.pt").exists() and not (tmp_path / "logs").exists()
+
+
+def test_demorl_with_independent_labels_runs_and_logs_the_relabel_shift(tmp_path):
+    run_recipe(
+        "scale=tiny",
+        "preset=demorl",
+        "preset.labels=independent",
+        "preset.stored_actions=plan_with_policy_noise",
+        "preset.store_steps=2",
+        f"run_dir={tmp_path}",
+    )
+    shift = scalars(tmp_path, "planner/relabel_reward_shift")
+    assert shift and all(v == v for _, v in shift)  # logged every round, not NaN
+    share = scalars(tmp_path, "planner/terminal_share")
+    assert share and all(0.0 <= v <= 1.0 for _, v in share)
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert ckpt["model_based"]["d_mpc"]["length"] > 0

@@ -12,3 +12,15 @@ reinit_d_mpc: false      # D_MPC retained across rounds (MBPO)
 model_train_every: 250   # model_train_freq (real steps)
 real_ratio: 0.05
 utd_ratio: 20            # n_train_repeat: SAC updates per real step
+# What the inner loop stores into D_MPC (issue 18; torchrl_demorl.collectors.stored_data).
+# Defaults: today's data, the rollout's own labels and actions, all its steps.
+labels: selecting        # selecting: the rollout's elite (the one that scored the plan: today);
+                         # independent: another random elite (MoPAC, Morgan et al. 2021);
+                         # elite_mean: the elites' mean prediction (PETS, Chua et al. 2018);
+                         # pessimistic: elite mean, reward - label_penalty x the elites'
+                         # disagreement (MOPO, Yu et al. 2020)
+label_penalty: 1.0       # MOPO's lambda (1.0 on most of its tasks); read by pessimistic only
+stored_actions: plan     # plan: as rolled out; plan_with_policy_noise: the plan plus the policy's
+                         # sampling noise at that state (planner only: a policy rollout already
+                         # stores sampled actions)
+store_steps: null        # store only the first k steps of each rollout (null: all)
