@@ -55,7 +55,7 @@ def _planner(env, policy=None, seed=0, **kwargs):
     return DMDMPCPlanner(
         env=env,
         policy=_damping() if policy is None else policy,
-        generator=torch.Generator().manual_seed(seed),
+        generator=torch.Generator(env.device).manual_seed(seed),
         **kwargs,
     )
 
@@ -392,3 +392,21 @@ def test_relabelled_plans_are_not_more_biased_than_the_selecting_elite_on_pendul
     assert bias["selecting"] > 0
     for name in ("independent", "elite_mean", "pessimistic"):
         assert abs(bias[name]) <= abs(bias["selecting"]), bias
+
+
+def test_every_option_runs_on_the_model_device(device):
+    torch.manual_seed(0)
+    ens = ProbabilisticEnsemble(
+        4, 4, num_members=4, num_elites=3, hidden_features=16, device=device
+    )
+    wm = WorldModel(
+        ens, observation_dim=3, action_dim=1, generator=torch.Generator(device).manual_seed(0)
+    )
+    env = EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(1,)))
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,), device=device)
+    for labels in (SelectingElite(), IndependentElite(), EliteMean(), Pessimistic(penalty=0.5)):
+        batch, stats = _collect(
+            env, actor=actor, labels=labels, stored_actions=PolicyNoiseActions(), store_steps=2
+        )
+        assert batch["action"].device.type == device.type and batch.shape[0] == 32 * 2
+        assert 0.0 <= stats["terminal_share"] <= 1.0
