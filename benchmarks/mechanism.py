@@ -78,8 +78,8 @@ from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import WorldModelTrainer
 from torchrl_demorl.objectives import (
+    PlannedActionConstraint,
     SACUpdate,
-    SoftStateValue,
     make_sac_loss,
     make_sac_modules,
     make_sac_optimizers,
@@ -207,7 +207,7 @@ def make_planner(arm: Arm, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
     return config.make(
         model_env,
         actor,
-        SoftStateValue.from_sac_loss(loss),
+        config.make_value(loss),
         horizon=arm.horizon,
         generator=torch.Generator().manual_seed(seed),
     )
@@ -300,23 +300,20 @@ def run_one(spec: RunSpec) -> dict:
     loss, target_updater = make_sac_loss(
         actor, qvalue, gamma=GAMMA, polyak=POLYAK, target_entropy=task.target_entropy
     )
-    sac_update = SACUpdate(loss, target_updater, make_sac_optimizers(loss, lr=LR))
-    if ARMS[spec.arm].planned_action_weight > 0:
-        from torchrl_demorl.objectives import PlannedActionConstraint
-
-        sac_update = SACUpdate(
-            loss,
-            target_updater,
-            make_sac_optimizers(loss, lr=LR),
-            constraint=PlannedActionConstraint(weight=ARMS[spec.arm].planned_action_weight),
-        )
+    arm = ARMS[spec.arm]
+    constrained = arm.planned_action_weight > 0  # TD3+BC's term on the imagined rows
+    constraint = PlannedActionConstraint(weight=arm.planned_action_weight) if constrained else None
+    sac_update = SACUpdate(
+        loss, target_updater, make_sac_optimizers(loss, lr=LR), constraint=constraint
+    )
     imagination = make_imagination(spec, model_env, real_buffer, actor, loss)
     d_mpc = imagination.d_mpc if imagination is not None else None
     mixed = MixedReplayBuffer(
         real_buffer,
         d_mpc,
-        real_ratio=ARMS[spec.arm].real_ratio if d_mpc is not None else 1.0,
+        real_ratio=arm.real_ratio if d_mpc is not None else 1.0,
         batch_size=BATCH_SIZE,
+        imagined_key="imagined" if constrained else None,
     )
     evaluator = experiment.SeededEvaluator(
         task.env_id, episodes=spec.eval_episodes, max_steps=spec.max_episode_steps, seed=EVAL_SEED

@@ -89,7 +89,12 @@ ARMS = {
     # inner-loop options (issue 18 item 2)
     "demorl_independent": Arm(planner="demorl", horizon=H, labels="independent"),
     "demorl_elite_mean": Arm(planner="demorl", horizon=H, labels="elite_mean"),
-    "demorl_pessimistic": Arm(planner="demorl", horizon=H, labels="pessimistic"),
+    # MOPO's lambda = 1 in raw observation units moved HalfCheetah's labels by -1.47 a step
+    # against a selection bias of +0.01 (benchmarks/results/stored_labels, a label-bias
+    # diagnostic, before any run of this arm): 0.01 puts the penalty at the bias's scale
+    "demorl_pessimistic": Arm(
+        planner="demorl", horizon=H, labels="pessimistic", label_penalty=0.01
+    ),
     "demorl_noise": Arm(planner="demorl", horizon=H, stored_actions="plan_with_policy_noise"),
     "demorl_no_value": Arm(
         planner="demorl", horizon=H, planner_overrides=(("terminal_value", False),)
@@ -99,7 +104,8 @@ ARMS = {
         horizon=H,
         planner_overrides=(("terminal_value_critic", "target"), ("terminal_value_samples", 4)),
     ),
-    "demorl_bc": Arm(planner="demorl", horizon=H, planned_action_weight=2.5),
+    # TD3+BC's alpha = 2.5 is PlannedActionConstraint's weight 0.4 (its docstring)
+    "demorl_bc": Arm(planner="demorl", horizon=H, planned_action_weight=0.4),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),

@@ -153,7 +153,7 @@ def main(cfg: DictConfig) -> float:
                 # Train f_phi on D_ENV, then the inner loop on f_phi fills D_MPC: DMD-MPC
                 # (MBPO: the policy's rollouts). D_MPC retained or re-initialised: see imagine().
                 if learner.model_due():
-                    log(learner.model_round(epoch))
+                    log(learner.model_round(epoch, stop=stop))
 
                 # Update SAC on D_ENV U D_MPC, each batch a real ratio from D_ENV.
                 if progress.env_steps >= task.init_random_steps:

@@ -104,10 +104,19 @@ class Learner:
             and progress.env_steps - progress.last_model_fit >= self.preset.model_train_every
         )
 
-    def model_round(self, epoch: int) -> dict:
-        """Fit ``f_phi`` on ``D_ENV``, then the inner loop fills ``D_MPC``; the metrics to log."""
+    def model_round(self, epoch: int, *, stop=None) -> dict:
+        """Fit ``f_phi`` on ``D_ENV``, then the inner loop fills ``D_MPC``; the metrics to log.
+
+        ``stop`` (e.g. :class:`StopOnSignal`): a stop requested during the fit ends it after
+        that epoch and skips the inner loop, so SIGTERM does not wait for the whole round;
+        the round stays owed (a resumed run fits again).
+        """
         with timeit("model"):
-            fit = self.model_based.fit(self.d_env)
+            fit = self.model_based.fit(
+                self.d_env, stop=None if stop is None else lambda: stop.requested
+            )
+        if fit["stopped_by"] == "stop":
+            return {}
         with timeit("imagine"):
             d_mpc = self.model_based.imagine(epoch)
         self.progress.last_model_fit = self.progress.env_steps

@@ -357,3 +357,73 @@ def test_issue18_defaults_keep_todays_run_and_measurement_keys_are_budget_keys()
         ),
         overrides=[],
     )
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (
+            ("preset.labels=foo",),
+            "preset.labels='foo': allowed: one of selecting, independent, elite_mean, pessimistic",
+        ),
+        (
+            ("preset.stored_actions=noisy",),
+            "preset.stored_actions='noisy': allowed: one of plan, plan_with_policy_noise",
+        ),
+        (("preset.label_penalty=-1.0",), "preset.label_penalty=-1.0: allowed: a number >= 0.0"),
+        (("preset.store_steps=0",), "preset.store_steps=0: allowed: null or an integer >= 1"),
+        (
+            ("preset=mbpo", "preset.stored_actions=plan_with_policy_noise"),
+            "preset.stored_actions=plan_with_policy_noise: allowed: plan with "
+            "preset.inner_loop=policy",
+        ),
+        (
+            ("preset=demorl", "preset.label_penalty=2.0"),
+            "has no effect with preset.labels=selecting; allowed: set preset.labels=pessimistic",
+        ),
+        (("preset=sac", "preset.labels=independent"), "has no effect with preset.inner_loop=none"),
+    ],
+)
+def test_stored_data_keys_are_refused_naming_the_valid_choices(overrides, expected):
+    message = refusal(*overrides)
+    assert expected in message
+    assert message.count("allowed") == 1  # one error per bad value
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("preset=demorl", "preset.labels=pessimistic", "preset.label_penalty=0.5"),
+        ("preset=mopac", "preset.stored_actions=plan_with_policy_noise", "preset.store_steps=1"),
+        ("preset=mbpo", "preset.labels=elite_mean", "preset.store_steps=3"),
+        ("preset=sac",),
+    ],
+)
+def test_stored_data_keys_accept_their_choices(overrides):
+    cfg = composed(*overrides)
+    check_config(cfg, overrides=list(overrides))
+    assert cfg.preset.labels in ("selecting", "independent", "elite_mean", "pessimistic")
+
+
+def test_a_stop_during_the_model_fit_ends_the_round_and_leaves_it_owed():
+    """SIGTERM during a model round: the fit ends after its epoch, the inner loop is skipped."""
+    import torch
+    from learner import Learner
+
+    from torchrl_demorl.data import random_transitions
+
+    cfg = composed("scale=tiny")
+    env = utils.make_env(cfg, seed=0, device=torch.device("cpu"))
+    learner = Learner(cfg, env, torch.device("cpu"))
+    learner.add_real(random_transitions(env, 200))
+
+    class Requested:  # StopOnSignal's interface: a flag set by the signal handler
+        requested = True
+
+    assert learner.model_due()
+    assert learner.model_round(0, stop=Requested()) == {}
+    assert learner.model_based.last_fit["stopped_by"] == "stop"
+    assert learner.model_based.last_fit["epochs"] == 1
+    assert len(learner.model_based.d_mpc) == 0  # no inner loop on a half-fitted model
+    assert learner.model_due()  # still owed: a resumed run fits again
+    assert learner.model_round(0)["model/epochs"] >= 1 and len(learner.model_based.d_mpc) > 0
