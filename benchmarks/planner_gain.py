@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import time
 from pathlib import Path
 
@@ -33,11 +34,17 @@ import torch
 import yaml
 from omegaconf import OmegaConf
 from provenance import ROOT, provenance
+from tensordict import TensorDict
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
 from torchrl_demorl.data import random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
-from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
+from torchrl_demorl.evaluation import (
+    SimulatorReplay,
+    gain_summary,
+    measure_planner_gain,
+    true_gain_of_round,
+)
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import DMDMPCPlanner, DMDMPCPlannerConfig
@@ -72,30 +79,46 @@ DIAGNOSTIC = {
 }
 
 
-def preset_planner_settings(name: str) -> dict:
-    """The planner block of ``recipes/config/preset/<name>.yaml`` (:class:`DMDMPCPlannerConfig` keys)."""
-    path = ROOT / "recipes" / "config" / "preset" / f"{name}.yaml"
-    cfg = OmegaConf.load(path)
-    for parent in [d for d in cfg.get("defaults", []) if d != "_self_"]:
-        cfg = OmegaConf.merge(OmegaConf.load(path.parent / f"{parent}.yaml"), cfg)
-    planner = cfg.get("planner", cfg)
-    keys = (
-        "utility",
-        "elite_fraction",
-        "weighting",
-        "temperature",
-        "alpha",
-        "num_candidates",
-        "action_std",
-        "std_source",
-        "optim_steps",
-        "sample_shift",
-        "terminal_value",
-        "scoring",
-        "execution",
-        "never_worse",
-    )
-    return {k: planner[k] for k in keys if k in planner}
+PLANNER_KEYS = (
+    "utility",
+    "elite_fraction",
+    "weighting",
+    "temperature",
+    "alpha",
+    "num_candidates",
+    "action_std",
+    "std_source",
+    "optim_steps",
+    "sample_shift",
+    "terminal_value",
+    "scoring",
+    "execution",
+    "never_worse",
+    "noise_beta",
+    "population_decay",
+    "elite_carry_fraction",
+    "elite_carry_across_rounds",
+    "early_stop_tolerance",
+)
+
+
+def compose_recipe_config(overrides: list[str]):
+    """The recipe's config as Hydra composes it (``recipes/config``, ``overrides``)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        return compose("config", overrides=list(overrides))
+
+
+def preset_planner_settings(name: str, *overrides: str) -> dict:
+    """The planner block of preset ``name`` as the recipe composes it (:class:`DMDMPCPlannerConfig` keys).
+
+    ``overrides`` are further Hydra overrides, e.g. ``"planner_cost=icem"`` (an option of
+    the ``recipes/config/planner_cost`` group, composed on top of the preset's planner block).
+    """
+    cfg = compose_recipe_config([f"preset={name}", *overrides])
+    planner = OmegaConf.to_container(cfg.preset.planner, resolve=True)
+    return {k: planner[k] for k in PLANNER_KEYS if k in planner}
 
 
 def make_planner(model_env, loss, settings: dict, *, horizon: int, seed: int) -> DMDMPCPlanner:
@@ -198,6 +221,441 @@ def print_table(results: list[dict]) -> None:
         )
 
 
+# ------------------------------------------------------------------ --budget (issue 20)
+BUDGET_RESULTS = ROOT / "benchmarks" / "results" / "planner_budget"
+
+# The decision rule, fixed before the sweep (issue 20, item 3; this constant was committed
+# before any --budget run). On every task x actor cell the variant and the reference (the
+# frozen `demorl` planner, BUDGET_GRID["reference"]) plan from the same start states, so their
+# per-state true gains are paired. A variant QUALIFIES on a cell if
+#     mean(g_v) >= mean(g_ref) - BUDGET_SE_MARGIN * s.e.(g_v - g_ref)     (paired difference)
+#  or mean(g_v) >= BUDGET_GAIN_FRACTION * mean(g_ref).
+# The rule FREEZES the qualifying-on-every-cell variant with the fewest model steps per start
+# state (the `model_steps` stat; its largest value over the cells, as early stopping can
+# differ by cell), ties broken by the larger smallest-over-cells gain ratio g_v / g_ref; it
+# must spend fewer model steps than the reference on every cell, else nothing is frozen.
+# The issue's target (>= 90 % of the gain at <= 25 % of the model steps on every cell) is
+# reported beside it, not used to choose.
+BUDGET_SE_MARGIN = 1.0
+BUDGET_GAIN_FRACTION = 0.9
+BUDGET_RULE = (
+    "on every task x actor cell: mean true gain >= reference - 1 s.e. of the paired "
+    "difference, or >= 90 % of the reference's; of those, the fewest model steps per start "
+    "state (largest over cells), fewer than the reference's"
+)
+# The grid, each entry on top of the `demorl` preset's planner block (N = 100 candidates,
+# 5 iterations, H = 5: 2,500 model steps per start state). Single knobs, then combinations in
+# iCEM's spirit (Pinneri et al., CoRL 2020: colored noise beta 2-4, population decay 1.25,
+# 30 % of the elites kept, fewer candidates and iterations).
+BUDGET_GRID: dict[str, dict] = {
+    "reference": {},
+    "n50": dict(num_candidates=50),
+    "n25": dict(num_candidates=25),
+    "iter3": dict(optim_steps=3),
+    "iter2": dict(optim_steps=2),
+    "iter1": dict(optim_steps=1),
+    "beta2": dict(noise_beta=2.0),
+    "decay1.25": dict(population_decay=1.25),
+    "decay2": dict(population_decay=2.0),
+    "carry0.3": dict(elite_carry_fraction=0.3),
+    "stop0.1": dict(early_stop_tolerance=0.1),
+    "n50_iter3": dict(num_candidates=50, optim_steps=3),
+    "n25_iter3": dict(num_candidates=25, optim_steps=3),
+    "n50_iter2": dict(num_candidates=50, optim_steps=2),
+    "icem": dict(noise_beta=2.0, population_decay=1.25, elite_carry_fraction=0.3),
+    "icem_decay2": dict(noise_beta=2.0, population_decay=2.0, elite_carry_fraction=0.3),
+    "icem_n50": dict(
+        num_candidates=50, noise_beta=2.0, population_decay=1.25, elite_carry_fraction=0.3
+    ),
+    "icem_n50_iter3": dict(
+        num_candidates=50,
+        optim_steps=3,
+        noise_beta=2.0,
+        population_decay=1.25,
+        elite_carry_fraction=0.3,
+    ),
+    "icem_n25": dict(
+        num_candidates=25, noise_beta=2.0, population_decay=1.25, elite_carry_fraction=0.3
+    ),
+    "icem_n25_iter3": dict(
+        num_candidates=25,
+        optim_steps=3,
+        noise_beta=2.0,
+        population_decay=1.25,
+        elite_carry_fraction=0.3,
+    ),
+    "beta2_carry_n25_iter3": dict(
+        num_candidates=25, optim_steps=3, noise_beta=2.0, elite_carry_fraction=0.3
+    ),
+    "beta2_n50_iter2": dict(num_candidates=50, optim_steps=2, noise_beta=2.0),
+    "icem_decay2_stop0.1": dict(
+        noise_beta=2.0, population_decay=2.0, elite_carry_fraction=0.3, early_stop_tolerance=0.1
+    ),
+}
+
+
+def paired_comparison(gain: torch.Tensor, reference: torch.Tensor) -> dict:
+    """Mean gains, the paired difference and its s.e., the ratio, and whether the rule holds.
+
+    Examples:
+        >>> import torch
+        >>> c = paired_comparison(torch.tensor([1.0, 2.0, 3.0]), torch.tensor([1.0, 2.0, 4.0]))
+        >>> round(c["difference"], 3), round(c["ratio"], 3), c["meets_rule"]
+        (-0.333, 0.857, True)
+    """
+    gain, reference = gain.double(), reference.double()
+    diff = gain - reference
+    n = diff.numel()
+    se = float(diff.std() / math.sqrt(n)) if n > 1 else math.nan
+    mean, ref = float(gain.mean()), float(reference.mean())
+    within = mean >= ref - BUDGET_SE_MARGIN * se if n > 1 else mean >= ref
+    share = ref > 0 and mean >= BUDGET_GAIN_FRACTION * ref
+    return {
+        "gain": mean,
+        "reference_gain": ref,
+        "difference": float(diff.mean()),
+        "stderr_difference": se,
+        "ratio": mean / ref if ref != 0 else math.nan,
+        "meets_rule": bool(within or share),
+    }
+
+
+def pareto_front(points: dict[str, tuple[float, float]]) -> list[str]:
+    """Names not dominated in (fewer model steps, higher gain), sorted by model steps.
+
+    A point is dominated when another spends no more model steps and gains at least as
+    much, one of the two strictly.
+
+    Examples:
+        >>> pareto_front({"a": (100, 1.0), "b": (50, 1.0), "c": (200, 2.0), "d": (60, 0.5)})
+        ['b', 'c']
+    """
+
+    def dominated(name):
+        s, g = points[name]
+        return any(
+            (s2 <= s and g2 >= g) and (s2 < s or g2 > g)
+            for other, (s2, g2) in points.items()
+            if other != name
+        )
+
+    return sorted((n for n in points if not dominated(n)), key=lambda n: points[n])
+
+
+def choose_budget_variant(cells: dict[str, dict[str, dict]]) -> str | None:
+    """The variant :data:`BUDGET_RULE` freezes (``None``: none qualifies on every cell).
+
+    Args:
+        cells: ``{cell: {variant: row}}``, each row with ``"model_steps"`` and the
+            :func:`paired_comparison` fields, the reference under ``"reference"``.
+    """
+    names = set.intersection(*(set(rows) for rows in cells.values())) - {"reference"}
+    candidates = []
+    for name in names:
+        rows = [cells[c][name] for c in cells]
+        refs = [cells[c]["reference"] for c in cells]
+        if not all(r["meets_rule"] for r in rows):
+            continue
+        if not all(r["model_steps"] < ref["model_steps"] for r, ref in zip(rows, refs)):
+            continue
+        worst_ratio = min(r["ratio"] for r in rows)
+        candidates.append((max(r["model_steps"] for r in rows), -worst_ratio, name))
+    return min(candidates)[2] if candidates else None
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
+
+
+def run_budget_cell(
+    env_id, kind, *, model_env, loss, observations, replay, grid, horizon, seed, path
+) -> dict[str, dict]:
+    """Every variant of ``grid`` on one task x actor cell; cached in ``path`` per variant.
+
+    A rerun skips the variants whose settings are already in ``path``. Each row keeps the
+    per-state true gains (for the paired comparison with the reference).
+    """
+    cell = json.loads(path.read_text()) if path.exists() else {}
+    base = preset_planner_settings("demorl")
+    for name, delta in grid.items():
+        settings = {**base, **delta}
+        if name in cell and cell[name]["settings"] == settings:
+            continue
+        planner = make_planner(model_env, loss, settings, horizon=horizon, seed=seed)
+        torch.manual_seed(seed)
+        t0 = time.perf_counter()
+        start = TensorDict({"observation": observations}, [observations.shape[0]])
+        _, stats = planner.plan_rollout(start, return_stats=True)
+        plan_s = time.perf_counter() - t0
+        per_state = true_gain_of_round(
+            planner, observations, stats, replay, value=SoftStateValue.from_sac_loss(loss)
+        )
+        summary = gain_summary(per_state)
+        cell[name] = {
+            "task": env_id,
+            "policy": kind,
+            "variant": name,
+            "settings": settings,
+            "model_steps": float(stats["model_steps"].double().mean()),
+            "iterations": float(stats["iterations"].double().mean()),
+            "plan_seconds": round(plan_s, 3),
+            "mean_true_gain": summary["mean_true_gain"],
+            "stderr_true_gain": summary["stderr_true_gain"],
+            "fraction_improved": summary["fraction_improved"],
+            "mean_predicted_gain": summary["mean_predicted_gain"],
+            "true_gain": [round(float(g), 5) for g in per_state["true_gain"]],
+        }
+        print(
+            json.dumps({k: v for k, v in cell[name].items() if k not in ("true_gain", "settings")}),
+            flush=True,
+        )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_json(path, cell)
+    return {name: cell[name] for name in grid}
+
+
+def compare_cell(rows: dict[str, dict]) -> dict[str, dict]:
+    """Each row with its :func:`paired_comparison` against the cell's reference."""
+    ref = torch.tensor(rows["reference"]["true_gain"])
+    return {
+        name: {**row, **paired_comparison(torch.tensor(row["true_gain"]), ref)}
+        for name, row in rows.items()
+    }
+
+
+def budget_table(cells: dict[str, dict[str, dict]], chosen: str | None) -> str:
+    """Markdown: one row per variant, its model steps and each cell's gain (Pareto marked)."""
+    names = list(next(iter(cells.values())))
+    fronts = {
+        c: set(pareto_front({n: (r["model_steps"], r["gain"]) for n, r in rows.items()}))
+        for c, rows in cells.items()
+    }
+    ref_steps = max(cells[c]["reference"]["model_steps"] for c in cells)
+    head = "| variant | model steps / state | of reference | " + " | ".join(cells) + " | rule |"
+    lines = [head, "|" + "---|" * (4 + len(cells))]
+    order = sorted(names, key=lambda n: max(cells[c][n]["model_steps"] for c in cells))
+    for name in order:
+        steps = max(cells[c][name]["model_steps"] for c in cells)
+        parts = []
+        for c in cells:
+            r = cells[c][name]
+            mark = "**" if name in fronts[c] else ""
+            ok = "" if name == "reference" else (" ok" if r["meets_rule"] else " no")
+            parts.append(
+                f"{mark}{r['gain']:+.3f}{mark} ({r['difference']:+.3f} +- "
+                f"{r['stderr_difference']:.3f}, {r['ratio']:.0%}){ok}"
+            )
+        every = all(cells[c][name]["meets_rule"] for c in cells)
+        rule = "reference" if name == "reference" else ("every cell" if every else "no")
+        label = f"**{name}** (frozen)" if name == chosen else name
+        lines.append(
+            f"| {label} | {steps:,.0f} | {steps / ref_steps:.0%} | "
+            + " | ".join(parts)
+            + f" | {rule} |"
+        )
+    return "\n".join(lines)
+
+
+def budget_figure(cells: dict[str, dict[str, dict]], chosen: str | None, path: Path) -> None:
+    """True gain vs model steps per start state (log x), one panel per cell."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cells), figsize=(4.2 * len(cells), 3.8), squeeze=False)
+    for ax, (cell, rows) in zip(axes[0], cells.items()):
+        front = pareto_front({n: (r["model_steps"], r["gain"]) for n, r in rows.items()})
+        for name, r in rows.items():
+            color = "k" if name == "reference" else ("C3" if name == chosen else "C0")
+            ax.errorbar(
+                r["model_steps"],
+                r["gain"],
+                yerr=r["stderr_difference"] if name != "reference" else r["stderr_true_gain"],
+                fmt="*" if name == "reference" else "o",
+                ms=12 if name in ("reference", chosen) else 5,
+                color=color,
+                alpha=0.9,
+            )
+            if name in front or name in ("reference", chosen):
+                ax.annotate(
+                    name,
+                    (r["model_steps"], r["gain"]),
+                    fontsize=6,
+                    xytext=(3, 3),
+                    textcoords="offset points",
+                )
+        xs = [rows[n]["model_steps"] for n in front]
+        ax.plot(xs, [rows[n]["gain"] for n in front], "C1--", lw=1)
+        ref = rows["reference"]["gain"]
+        ax.axhline(ref, color="k", lw=0.5)
+        ax.axhline(BUDGET_GAIN_FRACTION * ref, color="k", lw=0.5, ls=":")
+        ax.set_xscale("log")
+        ax.set_title(cell, fontsize=9)
+        ax.set_xlabel("model steps per start state")
+    axes[0][0].set_ylabel("true 5-step gain (error bar: s.e. of the paired difference)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def budget_timing(model_env, loss, observations, variants: dict[str, dict], *, horizon, seed):
+    """Seconds per start state of a planning round at 1 and 2 threads, beside a bare forward.
+
+    The bare forward is :func:`bare.make_bare_forward` (the elites' MLP as plain
+    ``torch.baddbmm``, the planner's ensemble-layer shapes) on as many inputs as the
+    round's model steps (candidates, the policy's and the plan's rollouts: ``model_steps
+    + 2 H`` per start state), in chunks of the planner's ``max_batch_elements``.
+    """
+    from bare import make_bare_forward
+
+    ensemble = model_env.world_model.ensemble
+    n = observations.shape[0]
+    start = TensorDict({"observation": observations}, [n])
+    weights = [w[ensemble.elites] for w in ensemble.weights]
+    flops_per_input = sum(2 * w.shape[-2] * w.shape[-1] for w in weights)
+    e, fan_in = len(ensemble.elites), weights[0].shape[-2]
+    out = []
+    threads_before = torch.get_num_threads()
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for name, settings in variants.items():
+            planner = make_planner(model_env, loss, settings, horizon=horizon, seed=seed)
+            _, stats = planner.plan_rollout(start[:16], return_stats=True)  # warm-up
+            times = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                _, stats = planner.plan_rollout(start, return_stats=True)
+                times.append(time.perf_counter() - t0)
+            steps = float(stats["model_steps"].double().mean()) + 2 * horizon
+            cap = settings.get("max_batch_elements") or 200_000
+            chunk = min(cap - cap % e, int(steps * n) - int(steps * n) % e) or e
+            bare = make_bare_forward(ensemble, torch.randn(e, chunk // e, fan_in), sample=False)
+            bare()
+            repeats = max(1, round(steps * n / chunk))
+            bare_times = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                for _ in range(repeats):
+                    bare()
+                bare_times.append((time.perf_counter() - t0) / (repeats * chunk))
+            per_input = min(bare_times)
+            round_s = min(times) / n
+            out.append(
+                {
+                    "variant": name,
+                    "threads": threads,
+                    "model_steps_per_state": steps,
+                    "seconds_per_state": round_s,
+                    "bare_seconds_per_state": per_input * steps,
+                    "ratio_to_bare": per_input * steps / round_s,
+                    "bare_gflops": flops_per_input / per_input / 1e9,
+                    "planner_gflops": flops_per_input * steps / round_s / 1e9,
+                }
+            )
+            print(json.dumps(out[-1]), flush=True)
+    torch.set_num_threads(threads_before)
+    return out
+
+
+def run_budget(args) -> None:
+    """``--budget``: the grid on every task x actor cell, the table, the figure, the choice."""
+    out_dir = args.budget_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    grid = {k: BUDGET_GRID[k] for k in (args.budget_variants or BUDGET_GRID)}
+    if "reference" not in grid:
+        grid = {"reference": {}, **grid}
+    cells, envs = {}, {}
+    for env_id in args.tasks:
+        t0 = time.perf_counter()
+        world_model, data, fit = fit_world_model(
+            env_id, transitions=args.transitions, seed=args.seed, cache=args.cache
+        )
+        print(f"# {env_id}: model fit {time.perf_counter() - t0:.1f} s {fit}", flush=True)
+        real = TransformedEnv(GymEnv(env_id), DoubleToFloat())
+        model_env = EnsembleModelEnv.from_env(real, world_model)
+        g = torch.Generator().manual_seed(args.seed + 1)
+        idx = torch.randperm(len(data), generator=g)[: args.states]
+        observations = data["observation"][idx].float()
+        replay = SimulatorReplay(env_id, gamma=0.99, seed=args.seed)
+        envs[env_id] = (model_env, observations)
+        for kind in args.policies:
+            if kind == "trained" and not (POLICIES / f"{env_id}.pt").exists():
+                print(f"# {env_id}: no trained policy, untrained only", flush=True)
+                continue
+            loss = make_loss(env_id, observations.shape[-1], model_env.action_spec, kind, args.seed)
+            t1 = time.perf_counter()
+            path = out_dir / "cells" / f"{env_id}_{kind}_states{args.states}_seed{args.seed}.json"
+            rows = run_budget_cell(
+                env_id,
+                kind,
+                model_env=model_env,
+                loss=loss,
+                observations=observations,
+                replay=replay,
+                grid=grid,
+                horizon=args.horizon,
+                seed=args.seed,
+                path=path,
+            )
+            cells[f"{env_id} {kind}"] = compare_cell(rows)
+            print(f"# {env_id} {kind}: {time.perf_counter() - t1:.1f} s", flush=True)
+    chosen = choose_budget_variant(cells)
+    ref_steps = max(cells[c]["reference"]["model_steps"] for c in cells)
+    target = [
+        n
+        for n in next(iter(cells.values()))
+        if n != "reference"
+        and all(cells[c][n]["ratio"] >= 0.9 for c in cells)
+        and max(cells[c][n]["model_steps"] for c in cells) <= 0.25 * ref_steps
+    ]
+    table = budget_table(cells, chosen)
+    print(table, flush=True)
+    print(f"# rule: {BUDGET_RULE}\n# chosen: {chosen}; issue target met by: {target}", flush=True)
+    (out_dir / "pareto.md").write_text(
+        f"Rule (fixed before the sweep): {BUDGET_RULE}.\n\nFrozen by the rule: "
+        f"{chosen or 'none'}. Issue target (>= 90 % of the gain at <= 25 % of the model "
+        f"steps, every cell) met by: {', '.join(target) or 'none'}.\n\n{table}\n"
+    )
+    budget_figure(cells, chosen, out_dir / "gain_vs_model_steps.png")
+    timing = []
+    if args.budget_timing and args.tasks:
+        env_id = args.tasks[0]
+        model_env, observations = envs[env_id]
+        loss = make_loss(
+            env_id, observations.shape[-1], model_env.action_spec, "untrained", args.seed
+        )
+        base = preset_planner_settings("demorl")
+        timed = {"reference": base}
+        if chosen is not None:
+            timed[chosen] = {**base, **grid[chosen]}
+        timing = budget_timing(
+            model_env, loss, observations, timed, horizon=args.horizon, seed=args.seed
+        )
+    summary = {
+        "benchmark": "planner_budget",
+        "rule": BUDGET_RULE,
+        "chosen": chosen,
+        "target_met_by": target,
+        "states": args.states,
+        "horizon": args.horizon,
+        "transitions": args.transitions,
+        "model_epochs": MODEL_EPOCHS,
+        "grid": grid,
+        "cells": {
+            c: {n: {k: v for k, v in r.items() if k != "true_gain"} for n, r in rows.items()}
+            for c, rows in cells.items()
+        },
+        "timing": timing,
+        "timing_task": args.tasks[0] if timing else None,
+        **provenance(),
+    }
+    _write_json(out_dir / "planner_budget.json", summary)
+    print(json.dumps({k: summary[k] for k in ("chosen", "target_met_by", "commit")}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["HalfCheetah-v5", "InvertedPendulum-v5"])
@@ -227,9 +685,25 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=Path("/tmp/planner_gain_cache"))
     parser.add_argument("--train-policies", action="store_true")
+    parser.add_argument(
+        "--budget",
+        action="store_true",
+        help="true gain vs model steps of BUDGET_GRID (issue 20): Pareto table, figure, JSON",
+    )
+    parser.add_argument("--budget-variants", nargs="+", help="a subset of BUDGET_GRID's names")
+    parser.add_argument("--budget-dir", type=Path, default=BUDGET_RESULTS)
+    parser.add_argument(
+        "--budget-timing",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="seconds per start state at 1 and 2 threads, reference and chosen variant",
+    )
     args = parser.parse_args()
     if args.train_policies:
         train_policies(args.tasks)
+        return
+    if args.budget:
+        run_budget(args)
         return
 
     variants: dict[str, dict] = {}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -385,3 +387,85 @@ def test_one_elite_for_all_inputs_is_that_elites_prediction(n):
     out, _, _ = wm.predict(obs, act, member_slot=mixed)
     first = mixed == 2
     torch.testing.assert_close(out[first], alone[first])
+
+
+# ------------------------------------------------------------------ planner_gain.py --budget
+def _budget_module():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import planner_gain as benchmark
+
+    return benchmark
+
+
+def test_budget_rule_and_pareto_front():
+    """The rule of the budget sweep: fewest model steps among the variants good on every cell."""
+    bm = _budget_module()
+    g = torch.Generator().manual_seed(0)
+    ref = torch.randn(100, generator=g) + 2.0
+
+    def row(steps, gain):
+        return {"model_steps": steps, **bm.paired_comparison(gain, ref)}
+
+    cells = {
+        c: {
+            "reference": row(2500, ref),
+            "cheap_good": row(500, ref - 0.05),  # within 1 s.e. / >= 90 %: qualifies
+            "cheaper_bad": row(250, 0.5 * ref),  # half the gain: fails the rule
+            "dear_good": row(1000, ref + 0.1),
+        }
+        for c in ("a", "b")
+    }
+    assert bm.choose_budget_variant(cells) == "cheap_good"
+    cells["b"]["cheap_good"] = row(500, 0.5 * ref)  # fails on one cell: the next one
+    assert bm.choose_budget_variant(cells) == "dear_good"
+    for c in cells:
+        cells[c].pop("dear_good")
+    assert bm.choose_budget_variant(cells) is None  # none on every cell: freeze nothing
+    points = {n: (r["model_steps"], r["gain"]) for n, r in cells["a"].items()}
+    front = bm.pareto_front(points)
+    for name, (s, gain) in points.items():
+        dominated = any(
+            s2 <= s and g2 >= gain and (s2 < s or g2 > gain)
+            for n2, (s2, g2) in points.items()
+            if n2 != name
+        )
+        assert (name in front) != dominated
+
+
+def test_budget_sweep_counts_model_steps_and_resumes(tmp_path, monkeypatch):
+    """Tiny --budget run: fewer candidates or iterations spend fewer model steps; a rerun skips."""
+    import argparse
+
+    bm = _budget_module()
+    monkeypatch.setattr(bm, "MODEL_EPOCHS", 2)
+    args = argparse.Namespace(
+        tasks=["InvertedPendulum-v5"],
+        policies=["untrained"],
+        budget_variants=["n25", "iter1", "icem_n25"],
+        states=6,
+        horizon=5,
+        transitions=300,
+        seed=0,
+        cache=tmp_path / "cache",
+        budget_dir=tmp_path / "out",
+        budget_timing=False,
+    )
+    bm.run_budget(args)
+    summary = json.loads((tmp_path / "out" / "planner_budget.json").read_text())
+    rows = summary["cells"]["InvertedPendulum-v5 untrained"]
+    steps = {n: r["model_steps"] for n, r in rows.items()}
+    assert steps["reference"] == 100 * 5 * 5  # N x iterations x H of the demorl preset
+    assert steps["iter1"] == 100 * 5
+    assert steps["n25"] == 25 * 5 * 5 < steps["reference"]
+    assert steps["icem_n25"] < steps["n25"]  # population decay, two elites carried
+    assert (tmp_path / "out" / "gain_vs_model_steps.png").stat().st_size > 0
+    assert "| variant |" in (tmp_path / "out" / "pareto.md").read_text()
+
+    def refuse(*a, **k):
+        raise AssertionError("a cached variant was planned again")
+
+    monkeypatch.setattr(bm, "make_planner", refuse)
+    bm.run_budget(args)  # every variant cached: nothing planned
