@@ -27,6 +27,7 @@ import argparse
 import itertools
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -293,6 +294,16 @@ BUDGET_GRID: dict[str, dict] = {
     ),
 }
 
+# Added AFTER the sweep (commit dd2f7bd fixed BUDGET_GRID and the rule; the sweep found no
+# variant meeting the rule): colored noise was the one knob that raised the gain at equal
+# cost, so these combine it with fewer candidates / iterations. Exploratory only: `--budget
+# --budget-posthoc` runs them; the rule never freezes them (choose_budget_variant skips them).
+BUDGET_POSTHOC: dict[str, dict] = {
+    "beta2_n50": dict(num_candidates=50, noise_beta=2.0),
+    "beta2_iter3": dict(optim_steps=3, noise_beta=2.0),
+    "beta2_n50_iter3": dict(num_candidates=50, optim_steps=3, noise_beta=2.0),
+}
+
 
 def paired_comparison(gain: torch.Tensor, reference: torch.Tensor) -> dict:
     """Mean gains, the paired difference and its s.e., the ratio, and whether the rule holds.
@@ -350,6 +361,7 @@ def choose_budget_variant(cells: dict[str, dict[str, dict]]) -> str | None:
             :func:`paired_comparison` fields, the reference under ``"reference"``.
     """
     names = set.intersection(*(set(rows) for rows in cells.values())) - {"reference"}
+    names -= set(BUDGET_POSTHOC)  # exploratory, added after the sweep: never frozen
     candidates = []
     for name in names:
         rows = [cells[c][name] for c in cells]
@@ -450,6 +462,7 @@ def budget_table(cells: dict[str, dict[str, dict]], chosen: str | None) -> str:
         every = all(cells[c][name]["meets_rule"] for c in cells)
         rule = "reference" if name == "reference" else ("every cell" if every else "no")
         label = f"**{name}** (frozen)" if name == chosen else name
+        label += " (post hoc)" if name in BUDGET_POSTHOC else ""
         lines.append(
             f"| {label} | {steps:,.0f} | {steps / ref_steps:.0%} | "
             + " | ".join(parts)
@@ -465,8 +478,12 @@ def budget_figure(cells: dict[str, dict[str, dict]], chosen: str | None, path: P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(cells), figsize=(4.2 * len(cells), 3.8), squeeze=False)
-    for ax, (cell, rows) in zip(axes[0], cells.items()):
+    cols = min(3, len(cells))
+    rows_n = math.ceil(len(cells) / cols)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(5 * cols, 4 * rows_n), squeeze=False)
+    for ax in axes.flat[len(cells) :]:
+        ax.axis("off")
+    for ax, (cell, rows) in zip(axes.flat, cells.items()):
         front = pareto_front({n: (r["model_steps"], r["gain"]) for n, r in rows.items()})
         for name, r in rows.items():
             color = "k" if name == "reference" else ("C3" if name == chosen else "C0")
@@ -495,19 +512,43 @@ def budget_figure(cells: dict[str, dict[str, dict]], chosen: str | None, path: P
         ax.set_xscale("log")
         ax.set_title(cell, fontsize=9)
         ax.set_xlabel("model steps per start state")
-    axes[0][0].set_ylabel("true 5-step gain (error bar: s.e. of the paired difference)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("true 5-step gain")
+    fig.suptitle(
+        "true gain vs model steps per start state (star: the frozen demorl planner; dotted: "
+        "90 % of it; error bars: s.e. of the paired difference; dashed: Pareto front)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def budget_timing(model_env, loss, observations, variants: dict[str, dict], *, horizon, seed):
+def online_latency_ms(model_env, loss, settings, observation, *, horizon, seed, repeats=30):
+    """Median ms of one online plan (``planner.planning``: one real state, as ``act_with_planner``)."""
+    import statistics
+
+    planner = make_planner(model_env, loss, settings, horizon=horizon, seed=seed)
+    state = TensorDict({"observation": observation}, [])
+    latencies = []
+    for i in range(repeats + 5):
+        t0 = time.perf_counter()
+        planner.planning(state)
+        if i >= 5:
+            latencies.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(latencies)
+
+
+def budget_timing(
+    model_env, loss, observations, variants: dict[str, dict], *, horizon, seed, online_horizon=15
+):
     """Seconds per start state of a planning round at 1 and 2 threads, beside a bare forward.
 
     The bare forward is :func:`bare.make_bare_forward` (the elites' MLP as plain
     ``torch.baddbmm``, the planner's ensemble-layer shapes) on as many inputs as the
     round's model steps (candidates, the policy's and the plan's rollouts: ``model_steps
-    + 2 H`` per start state), in chunks of the planner's ``max_batch_elements``.
+    + 2 H`` per start state), in chunks of the planner's ``max_batch_elements``. At one
+    thread also the online latency (:func:`online_latency_ms`, horizon ``online_horizon``).
     """
     from bare import make_bare_forward
 
@@ -543,18 +584,24 @@ def budget_timing(model_env, loss, observations, variants: dict[str, dict], *, h
                 bare_times.append((time.perf_counter() - t0) / (repeats * chunk))
             per_input = min(bare_times)
             round_s = min(times) / n
-            out.append(
-                {
-                    "variant": name,
-                    "threads": threads,
-                    "model_steps_per_state": steps,
-                    "seconds_per_state": round_s,
-                    "bare_seconds_per_state": per_input * steps,
-                    "ratio_to_bare": per_input * steps / round_s,
-                    "bare_gflops": flops_per_input / per_input / 1e9,
-                    "planner_gflops": flops_per_input * steps / round_s / 1e9,
-                }
-            )
+            row = {
+                "variant": name,
+                "threads": threads,
+                "model_steps_per_state": steps,
+                "seconds_per_state": round_s,
+                "bare_seconds_per_state": per_input * steps,
+                "ratio_to_bare": per_input * steps / round_s,
+                "bare_gflops": flops_per_input / per_input / 1e9,
+                "planner_gflops": flops_per_input * steps / round_s / 1e9,
+                # other jobs on the machine: the figures are only as good as this is low
+                "load_average_1min": os.getloadavg()[0],
+            }
+            if threads == 1 and online_horizon:
+                row["online_horizon"] = online_horizon
+                row["online_latency_ms"] = online_latency_ms(
+                    model_env, loss, settings, observations[0], horizon=online_horizon, seed=seed
+                )
+            out.append(row)
             print(json.dumps(out[-1]), flush=True)
     torch.set_num_threads(threads_before)
     return out
@@ -565,6 +612,8 @@ def run_budget(args) -> None:
     out_dir = args.budget_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     grid = {k: BUDGET_GRID[k] for k in (args.budget_variants or BUDGET_GRID)}
+    if getattr(args, "budget_posthoc", False):
+        grid.update(BUDGET_POSTHOC)
     if "reference" not in grid:
         grid = {"reference": {}, **grid}
     cells, envs = {}, {}
@@ -610,6 +659,7 @@ def run_budget(args) -> None:
         if n != "reference"
         and all(cells[c][n]["ratio"] >= 0.9 for c in cells)
         and max(cells[c][n]["model_steps"] for c in cells) <= 0.25 * ref_steps
+        and n not in BUDGET_POSTHOC
     ]
     table = budget_table(cells, chosen)
     print(table, flush=True)
@@ -629,8 +679,9 @@ def run_budget(args) -> None:
         )
         base = preset_planner_settings("demorl")
         timed = {"reference": base}
-        if chosen is not None:
-            timed[chosen] = {**base, **grid[chosen]}
+        for name in [chosen, *(args.budget_time_variants or [])]:
+            if name is not None:
+                timed[name] = {**base, **{**BUDGET_GRID, **BUDGET_POSTHOC}[name]}
         timing = budget_timing(
             model_env, loss, observations, timed, horizon=args.horizon, seed=args.seed
         )
@@ -697,6 +748,14 @@ def main() -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="seconds per start state at 1 and 2 threads, reference and chosen variant",
+    )
+    parser.add_argument(
+        "--budget-posthoc",
+        action="store_true",
+        help="also run BUDGET_POSTHOC (added after the sweep; never frozen by the rule)",
+    )
+    parser.add_argument(
+        "--budget-time-variants", nargs="+", help="also time these (beside reference, chosen)"
     )
     args = parser.parse_args()
     if args.train_policies:
