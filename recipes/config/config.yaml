@@ -7,7 +7,6 @@ defaults:
   - task: pendulum
   - preset: demorl
   - optional preset_task: ${preset}/${task}
-  - planner_cost: null   # a cost option on the preset's planner block (planner_cost/)
   - scale: full
 
 seed: 0
