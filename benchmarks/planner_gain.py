@@ -114,8 +114,7 @@ def compose_recipe_config(overrides: list[str]):
 def preset_planner_settings(name: str, *overrides: str) -> dict:
     """The planner block of preset ``name`` as the recipe composes it (:class:`DMDMPCPlannerConfig` keys).
 
-    ``overrides`` are further Hydra overrides, e.g. ``"planner_cost=icem"`` (an option of
-    the ``recipes/config/planner_cost`` group, composed on top of the preset's planner block).
+    ``overrides`` are further Hydra overrides, e.g. ``"preset.planner.num_candidates=50"``.
     """
     cfg = compose_recipe_config([f"preset={name}", *overrides])
     planner = OmegaConf.to_container(cfg.preset.planner, resolve=True)
@@ -303,6 +302,14 @@ BUDGET_POSTHOC: dict[str, dict] = {
     "beta2_iter3": dict(optim_steps=3, noise_beta=2.0),
     "beta2_n50_iter3": dict(num_candidates=50, optim_steps=3, noise_beta=2.0),
 }
+
+# The confirmation, written after the seed-0 sweep and committed before its run: the cheapest
+# post-hoc variant meeting the rule on every cell at seed 0 (beta2_n50, 1,250 model steps
+# per start state, 50 %) is measured again with --seed 1: a fresh model fit on fresh random
+# transitions, fresh start states, a fresh untrained actor and fresh planner draws (the
+# trained actors are the same files). It is CONFIRMED if it meets BUDGET_RULE's per-cell test
+# on every cell at seed 1. Being post hoc, it is not frozen either way: the lead decides.
+BUDGET_CONFIRM = ("beta2_n50", 1)
 
 
 def paired_comparison(gain: torch.Tensor, reference: torch.Tensor) -> dict:
@@ -611,7 +618,8 @@ def run_budget(args) -> None:
     """``--budget``: the grid on every task x actor cell, the table, the figure, the choice."""
     out_dir = args.budget_dir
     out_dir.mkdir(parents=True, exist_ok=True)
-    grid = {k: BUDGET_GRID[k] for k in (args.budget_variants or BUDGET_GRID)}
+    known = {**BUDGET_GRID, **BUDGET_POSTHOC}
+    grid = {k: known[k] for k in (args.budget_variants or BUDGET_GRID)}
     if getattr(args, "budget_posthoc", False):
         grid.update(BUDGET_POSTHOC)
     if "reference" not in grid:
