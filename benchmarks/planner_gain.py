@@ -3,6 +3,7 @@
     python benchmarks/planner_gain.py                                  # presets, both tasks, both policies
     python benchmarks/planner_gain.py --variants diagnostic --policies untrained
     python benchmarks/planner_gain.py --tasks Hopper-v5 --horizon 10 --variants demorl feedback
+    python benchmarks/planner_gain.py --budget --tasks HalfCheetah-v5 InvertedPendulum-v5 Hopper-v5
 
 For each task: an ensemble fitted on 5,000 random transitions (a fixed number
 of epochs, so that the figures repeat), ``--states`` start states from those
@@ -10,8 +11,8 @@ transitions, and two policies: an untrained SAC actor (seeded) and one
 trained by a short recipe run (its SAC loss saved under
 ``benchmarks/results/planner_gain/policies/``; ``--train-policies`` makes
 them, the command is in that folder's README). Each variant is a set of
-planner settings; the presets' settings are read from the recipe's preset
-files, so the figures follow the presets. For every (task, policy, variant):
+planner settings; the presets' settings are composed by Hydra from the
+recipe's config (``recipes/config``), so the figures follow the presets. For every (task, policy, variant):
 the mean true ``H``-step gain of the plans over the policy's own closed-loop
 sequence (:func:`torchrl_demorl.evaluation.measure_planner_gain`), its
 standard error, the fraction of start states improved, the gain of what goes
@@ -19,6 +20,14 @@ into ``D_MPC`` (plans kept only where they beat the policy on the model), the
 model's predicted gain and the sign agreement of the two.
 
 Prints one JSON line per result, then all of them as one JSON line last.
+
+``--budget`` (issue 20): every variant of :data:`BUDGET_GRID` (cost-aware settings on top
+of the ``demorl`` planner) on every task x actor cell, its true gain against the counted
+model steps per start state (the planner's ``model_steps`` statistic), each compared with
+the reference on the same start states (paired); a Pareto table, a figure and JSON under
+``benchmarks/results/planner_budget/`` (cells cached per variant: a rerun skips what is
+done), the variant :data:`BUDGET_RULE` picks, and the seconds per start state at one and two
+threads beside the bare ``baddbmm`` forward of the same shapes.
 """
 
 from __future__ import annotations

@@ -421,6 +421,9 @@ def test_budget_rule_and_pareto_front():
     assert bm.choose_budget_variant(cells) == "cheap_good"
     cells["b"]["cheap_good"] = row(500, 0.5 * ref)  # fails on one cell: the next one
     assert bm.choose_budget_variant(cells) == "dear_good"
+    posthoc = next(iter(bm.BUDGET_POSTHOC))  # added after the sweep: never frozen
+    with_posthoc = {c: {**rows, posthoc: row(100, ref)} for c, rows in cells.items()}
+    assert bm.choose_budget_variant(with_posthoc) == "dear_good"
     for c in cells:
         cells[c].pop("dear_good")
     assert bm.choose_budget_variant(cells) is None  # none on every cell: freeze nothing
