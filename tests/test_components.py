@@ -136,6 +136,38 @@ def test_collector_with_planner_and_schedule():
         ModelRolloutCollector(env, real, policy=policy, horizon=0)
 
 
+def test_collector_is_a_torchrl_collector_iterates_resumes_and_takes_weights():
+    from torchrl.collectors import BaseCollector
+
+    env = PendulumDynamicsEnv()
+    real = make_transition_buffer(100)
+    real.extend(TensorDict({"observation": torch.randn(30, 3)}, [30]))
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(8,))
+    collector = ModelRolloutCollector(
+        env, real, policy=actor, num_start_states=4, horizon=[0, 4, 1, 3], total_batches=3
+    )
+    assert isinstance(collector, BaseCollector) and len(collector) == 3
+    assert [b.batch_size for b in collector] == [torch.Size([4])] * 3
+    assert list(collector) == []  # total_batches counts across calls, as TorchRL's do
+    collector.set_epoch(4)
+    state = collector.state_dict()
+    fresh = ModelRolloutCollector(env, real, policy=actor, num_start_states=4, horizon=[0, 4, 1, 3])
+    fresh.load_state_dict(state)
+    assert (fresh.epoch, fresh.batches, fresh.horizon) == (4, 3, 3)
+    assert isinstance(collector.set_seed(0), int)
+    # update_policy_weights_: another actor's weights copied into the collector's, in place
+    other, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(8,))
+    before = TensorDict.from_module(actor).clone()
+    collector.update_policy_weights_(other)
+    after = TensorDict.from_module(actor)
+    assert (after == TensorDict.from_module(other)).all()
+    assert not (after == before).all()
+    collector.update_policy_weights_(before)  # a TensorDict of weights too
+    assert (TensorDict.from_module(actor) == before).all()
+    collector.update_policy_weights_()  # shared module: nothing to copy
+    collector.shutdown()
+
+
 def _sac_batch(n: int, obs_dim: int, act_dim: int, high: float) -> TensorDict:
     g = torch.Generator().manual_seed(3)
     terminated = torch.rand(n, 1, generator=g) < 0.2

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Iterator
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import BaseCollector
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -24,7 +26,7 @@ from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import check_finite, check_int, check_keys, key_name
 
 
-class ModelRolloutCollector:
+class ModelRolloutCollector(BaseCollector):
     """Yields batches of imagined transitions for ``D_MPC`` (Algorithm 1's inner loop).
 
     Each batch samples ``num_start_states`` observations uniformly from the
@@ -40,10 +42,16 @@ class ModelRolloutCollector:
     first predicted ``done`` of each trajectory, flattened to ``[N]`` and
     restricted to :data:`~torchrl_demorl.data.TRANSITION_KEYS`. Horizon and
     number of start states follow truncated-linear schedules over epochs
-    (:meth:`set_epoch`); the planner's horizon is set from the schedule. Like
-    TorchRL's collectors it is an iterator (``for batch in collector``,
-    ``total_batches`` of them, endless by default); :attr:`last_stats` holds
-    the statistics of the last batch (planner improvement, sizes).
+    (:meth:`set_epoch`); the planner's horizon is set from the schedule.
+
+    It is a TorchRL collector (:class:`~torchrl.collectors.BaseCollector`): an
+    iterator (``for batch in collector``, ``total_batches`` of them, endless by
+    default), with ``update_policy_weights_`` (weights copied in place into the
+    policy: the planner's, else the collector's), ``set_seed`` (the model env's
+    generator), ``state_dict``/``load_state_dict`` (epoch and batches made) and
+    ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
+    :attr:`last_stats` holds the statistics of the last batch (planner
+    improvement, sizes).
 
     With a planner, each start state contributes the optimised sequence's
     rollout only where it scores at least as well on the model as the
@@ -144,7 +152,9 @@ class ModelRolloutCollector:
         ):
             if sched.bounds[0] < 1:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
+        super().__init__()
         self.total_batches = total_batches
+        self.batches = 0
         self._set_stored_data(labels, stored_actions, store_steps)
         self.last_stats: dict[str, float] = {}
         self.set_epoch(0)
@@ -195,11 +205,57 @@ class ModelRolloutCollector:
         if self.planner is not None:
             self.planner.horizon = self.horizon
 
-    def __iter__(self) -> Iterator[TensorDictBase]:
-        produced = 0
-        while self.total_batches is None or produced < self.total_batches:
+    # -- TorchRL's collector interface (BaseCollector) ---------------------------
+    def iterator(self) -> Iterator[TensorDictBase]:
+        """``total_batches`` batches (endless if ``None``), counted across calls."""
+        while self.total_batches is None or self.batches < self.total_batches:
             yield self.next_batch()
-            produced += 1
+            self.batches += 1
+
+    def __len__(self) -> int:
+        if self.total_batches is None:
+            raise RuntimeError(
+                "an endless ModelRolloutCollector (total_batches=None) has no length"
+            )
+        return self.total_batches
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Seed the model env's generator (its member draws and sampling); returns its next seed."""
+        return self.model_env.set_seed(seed, static_seed=static_seed)
+
+    def state_dict(self) -> OrderedDict:
+        """The schedules' epoch and the batches made (the buffers and model save themselves)."""
+        return OrderedDict(epoch=self.epoch, batches=self.batches)
+
+    def load_state_dict(self, state_dict: OrderedDict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.set_epoch(int(state_dict["epoch"]))
+        self.batches = int(state_dict["batches"])
+
+    def shutdown(
+        self, timeout: float | None = None, close_env: bool = True, raise_on_error: bool = True
+    ) -> None:
+        """Nothing to release: no worker processes; the model env belongs to its owner."""
+
+    def _maybe_fallback_update(
+        self, policy_or_weights=None, *, model_id: str | None = None
+    ) -> None:
+        """``update_policy_weights_`` without a weight-sync scheme: copy the weights in place.
+
+        The policy is usually the learner's own module (shared, so ``None`` is a no-op);
+        a module or a TensorDict / dict of weights is copied into it.
+        """
+        if policy_or_weights is None:
+            return
+        target = self.planner.policy if self.planner is not None else self.policy
+        if target is None:
+            raise RuntimeError("update_policy_weights_: this collector has no policy to update")
+        if isinstance(policy_or_weights, torch.nn.Module):
+            policy_or_weights = TensorDict.from_module(policy_or_weights)
+        elif isinstance(policy_or_weights, dict):
+            policy_or_weights = TensorDict(policy_or_weights).unflatten_keys(".")
+        with torch.no_grad():
+            TensorDict.from_module(target).update_(policy_or_weights.detach())
 
     @torch.no_grad()
     def next_batch(self) -> TensorDictBase:
