@@ -180,6 +180,33 @@ class PlannerBlock(Section):
     early_stop_tolerance: Positive | None = None
 
 
+# DMDMPCPlannerConfig's fields that a preset's planner block does not set: gamma is SAC's
+# (sac.gamma); the others are library options no preset uses (their defaults apply).
+PLANNER_FIELDS_NOT_IN_PRESETS = frozenset(
+    {"gamma", "shift", "policy_candidates", "previous_fill", "covariance_step"}
+)
+
+
+def _planner_block_matches_the_config() -> None:
+    """The planner block is DMDMPCPlannerConfig's fields: a field added to one and not the
+    other fails at import, naming it (one source for the planner's settings)."""
+    import dataclasses
+
+    from torchrl_demorl.planners import DMDMPCPlannerConfig
+
+    config = {f.name for f in dataclasses.fields(DMDMPCPlannerConfig)}
+    block = set(PlannerBlock.model_fields)
+    extra, missing = block - config, config - block - PLANNER_FIELDS_NOT_IN_PRESETS
+    if extra or missing:
+        raise TypeError(
+            f"recipes/schema.py PlannerBlock and DMDMPCPlannerConfig disagree: in the block only "
+            f"{sorted(extra)}, in the config only {sorted(missing)}"
+        )
+
+
+_planner_block_matches_the_config()
+
+
 class PresetBlock(Section):
     """The algorithm: inner loop, its schedules and SAC's data mixing (data, not names)."""
 
