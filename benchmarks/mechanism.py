@@ -74,7 +74,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
-from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.evaluation import SimulatorReplay, label_errors, newest_transitions
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import WorldModelTrainer
 from torchrl_demorl.objectives import (
@@ -101,6 +101,7 @@ POLYAK = 0.995
 LR = 3e-4  # actor, critics and entropy coefficient
 RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model rounds)
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
+LABEL_STATES = 32  # newest imagined transitions per round checked against the simulator
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
 
 
@@ -255,6 +256,24 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
     return imagination
 
 
+def data_figures(imagination, arm: Arm, spec: RunSpec, label_replay) -> dict:
+    """Issue 18's figures of a round's data: draws per imagined transition until the next
+    round, and the one-step label bias of :data:`LABEL_STATES` of the newest transitions
+    against the simulator at the same ``(s, a)`` (evenly spaced: no random draw)."""
+    d_mpc, new = imagination.d_mpc, int(imagination.last_stats.get("transitions", 0))
+    figures = {
+        "imagined_draws_per_transition": spec.refresh_every
+        * BATCH_SIZE
+        * (1 - arm.real_ratio)
+        / max(1, len(d_mpc))
+    }
+    if new:
+        newest = newest_transitions(d_mpc, new, count=min(LABEL_STATES, new))
+        errors = label_errors(newest, label_replay)
+        figures |= {f"label_{k}": float(v) for k, v in errors.items() if k != "transitions"}
+    return figures
+
+
 def eval_schedule(updates: int, points: int) -> list[int]:
     """``points`` evenly spaced update counts from 0 to ``updates``.
 
@@ -319,6 +338,8 @@ def run_one(spec: RunSpec) -> dict:
         task.env_id, episodes=spec.eval_episodes, max_steps=spec.max_episode_steps, seed=EVAL_SEED
     )
 
+    # the round's stored labels against the simulator at the same (s, a) (gamma 1: one step)
+    label_replay = SimulatorReplay(task.env_id, gamma=1.0, seed=spec.seed)
     eval_at = eval_schedule(spec.updates, spec.eval_points)
     evals, rounds = [], []
     timers = {"sac": 0.0, "imagine": 0.0, "eval": 0.0}
@@ -340,6 +361,7 @@ def run_one(spec: RunSpec) -> dict:
                 torch.manual_seed(1_000_003 * spec.seed + round_index)
                 imagination.imagine(epoch=round_index)
             stats = {k: float(v) for k, v in imagination.last_stats.items()}
+            stats |= data_figures(imagination, arm, spec, label_replay)
             rounds.append(
                 stats | {"updates": update, "seconds": round(time.perf_counter() - t0, 2)}
             )

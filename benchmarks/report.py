@@ -222,12 +222,16 @@ def round_figures(rounds: list[list[dict]]) -> dict:
         out["predicted_gain"] = float(np.mean([g["predicted_gain"] for r in rounds for g in r]))
     if transitions := [g["transitions"] for r in rounds for g in r]:
         out["imagined_per_round"] = float(np.mean(transitions))
+    for key in ("label_reward_bias", "imagined_draws_per_transition", "terminal_share"):
+        if values := [g[key] for r in rounds for g in r if key in g and np.isfinite(g[key])]:
+            out[key] = float(np.mean(values))
     return out
 
 
 GAIN_HEADER = (
     "arm", "true {horizon}-step gain of the plan over the policy [95%]", "by round",
     "true gain of the data kept", "predicted gain", "plans kept", "imagined transitions per round",
+    "stored reward bias per step (vs simulator)", "draws per imagined transition", "terminal share",
 )  # fmt: skip
 
 
@@ -272,12 +276,18 @@ def arms_table(summary: dict, *, horizon: int, target: str) -> str:
 
 
 def _gain_row(arm: str, a: dict) -> list[str]:
+    data = [
+        f"{a['label_reward_bias']:+.4f}" if "label_reward_bias" in a else "",
+        f"{a['imagined_draws_per_transition']:.1f}" if "imagined_draws_per_transition" in a else "",
+        f"{a['terminal_share']:.2%}" if "terminal_share" in a else "",
+    ]
     if "true_gain" not in a:
-        return [arm, "(policy rollouts)", "", "", "", "", f"{a['imagined_per_round']:.0f}"]
+        return [arm, "(policy rollouts)", "", "", "", "", f"{a['imagined_per_round']:.0f}", *data]
     by_round = ", ".join(f"{g:+.2f}" for g in a["true_gain_by_round"])
     return [
         arm, fmt_interval(a["true_gain"], 3), by_round, f"{a['true_data_gain']:+.3f}",
         f"{a['predicted_gain']:+.3f}", f"{a['plan_used_fraction']:.0%}", f"{a['imagined_per_round']:.0f}",
+        *data,
     ]  # fmt: skip
 
 

@@ -87,6 +87,12 @@ def test_tiny_end_to_end_run_writes_the_results(tmp_path, capsys):
     assert s["eval_points"] == [0, 6, 12]
     demorl = json.loads((tmp_path / "runs" / "pendulum_demorl_seed0.json").read_text())
     assert len(demorl["rounds"]) == 2 and "true_gain" in demorl["rounds"][0]
+    # issue 18's data figures every round: draws per transition, labels vs the simulator
+    first = demorl["rounds"][0]
+    assert first["imagined_draws_per_transition"] == pytest.approx(
+        6 * 256 * 0.95 / first["d_mpc_size"]
+    )
+    assert "label_reward_bias" in first and "terminal_share" in first
     # same seed, same initial weights: every arm scores the same at update 0
     assert s["differences"]["demorl-mbpo"]["0"]["mean"] == 0.0
     assert "true_gain" in s["arms"]["demorl"] and "true_gain" not in s["arms"]["mbpo"]
