@@ -60,13 +60,13 @@ from mechanism_design import (
     COMPARISONS,
     DECISION_RULE,
     DEFAULT_IMAGINED_PER_UPDATE,
-    MIN_SEEDS,
     PLANNER_HORIZON,
     PLANNERS,
     PRIMARY,
     REAL_RATIO,
     TARGET,
     Arm,
+    decision,
 )
 from provenance import ROOT, provenance
 from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-exported)
@@ -424,31 +424,6 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
         f"per run, torch {prov['torch']}, {prov['date']}.",
         table,
     )
-
-
-def decision(summary: dict) -> dict:
-    """:data:`DECISION_RULE` applied to every option arm ``demorl_*`` that has runs.
-
-    Returns ``{"arms": {arm: {"tasks": {task: wins}, "wins": bool}}, "winner": arm or None}``.
-    """
-    verdicts = {}
-    for arm in (a for a in ARMS if a.startswith("demorl_")):
-        tasks, means = {}, []
-        for name, s in summary.items():
-            d = s["differences"].get(f"{arm}-demorl")
-            if d is None:
-                continue
-            last = d[str(s["eval_points"][-1])]
-            tasks[name] = (
-                d["mean"]["n"] >= MIN_SEEDS and excludes_zero_above(d["mean"]) and last["mean"] >= 0
-            )
-            means.append(d["mean"]["mean"])
-        if tasks:
-            verdicts[arm] = {"tasks": tasks, "wins": all(tasks.values()), "mean": min(means)}
-    winners = sorted(
-        (a for a, v in verdicts.items() if v["wins"]), key=lambda a: -verdicts[a]["mean"]
-    )
-    return {"arms": verdicts, "winner": winners[0] if winners else None, "rule": DECISION_RULE}
 
 
 def make_report(out: Path, command: str, note: str | None = None) -> dict:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from stats import excludes_zero_above
+
 REAL_RATIO = 0.05  # MBPO's share of real transitions in each SAC batch
 PLANNER_HORIZON = 5  # the paper's horizon schedule starts at 5
 
@@ -141,3 +143,28 @@ DECISION_RULE = (
 )
 MIN_SEEDS = 7
 DEFAULT_IMAGINED_PER_UPDATE = 2.0  # 1,250 imagined transitions per 625-update round
+
+
+def decision(summary: dict) -> dict:
+    """:data:`DECISION_RULE` applied to every option arm ``demorl_*`` that has runs.
+
+    Returns ``{"arms": {arm: {"tasks": {task: wins}, "wins": bool}}, "winner": arm or None}``.
+    """
+    verdicts = {}
+    for arm in (a for a in ARMS if a.startswith("demorl_")):
+        tasks, means = {}, []
+        for name, s in summary.items():
+            d = s["differences"].get(f"{arm}-demorl")
+            if d is None:
+                continue
+            last = d[str(s["eval_points"][-1])]
+            tasks[name] = (
+                d["mean"]["n"] >= MIN_SEEDS and excludes_zero_above(d["mean"]) and last["mean"] >= 0
+            )
+            means.append(d["mean"]["mean"])
+        if tasks:
+            verdicts[arm] = {"tasks": tasks, "wins": all(tasks.values()), "mean": min(means)}
+    winners = sorted(
+        (a for a, v in verdicts.items() if v["wins"]), key=lambda a: -verdicts[a]["mean"]
+    )
+    return {"arms": verdicts, "winner": winners[0] if winners else None, "rule": DECISION_RULE}
