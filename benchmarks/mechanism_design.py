@@ -136,21 +136,26 @@ TARGET = (
 # interval above zero and its paired mean at the last eval point is >= 0; of several
 # winners, the one with the largest mean difference. No arm is chosen on one eval point.
 DECISION_RULE = (
-    "an option arm replaces demorl's default only if, on every task run with >= 7 paired "
-    "seeds, its difference to demorl over the mean of the eval points after 0 has its 95% "
-    "interval above zero and its paired mean at the last eval point is >= 0 (largest mean "
-    "difference among several winners)"
+    "an option arm replaces demorl's default only if, on every task of the design "
+    "(HalfCheetah and Hopper) with >= 7 paired seeds, its difference to demorl over the mean "
+    "of the eval points after 0 has its 95% interval above zero and its paired mean at the "
+    "last eval point is >= 0 (largest mean difference among several winners)"
 )
+# Made stricter on 2026-12-17 06:58 UTC, after the first Hopper seeds, before any arm had 7:
+# "every task run" -> every task of the design, so that one task alone cannot decide.
+DESIGN_TASKS = ("halfcheetah", "hopper")
 MIN_SEEDS = 7
 DEFAULT_IMAGINED_PER_UPDATE = 2.0  # 1,250 imagined transitions per 625-update round
 
 
-def decision(summary: dict) -> dict:
+def decision(summary: dict, *, tasks=DESIGN_TASKS) -> dict:
     """:data:`DECISION_RULE` applied to every option arm ``demorl_*`` that has runs.
+
+    A task of ``tasks`` without the arm's runs counts as not won.
 
     Returns ``{"arms": {arm: {"tasks": {task: wins}, "wins": bool}}, "winner": arm or None}``.
     """
-    verdicts = {}
+    verdicts, tasks_needed = {}, tuple(tasks)
     for arm in (a for a in ARMS if a.startswith("demorl_")):
         tasks, means = {}, []
         for name, s in summary.items():
@@ -163,7 +168,8 @@ def decision(summary: dict) -> dict:
             )
             means.append(d["mean"]["mean"])
         if tasks:
-            verdicts[arm] = {"tasks": tasks, "wins": all(tasks.values()), "mean": min(means)}
+            won = all(tasks.get(name, False) for name in tasks_needed)
+            verdicts[arm] = {"tasks": tasks, "wins": won, "mean": min(means)}
     winners = sorted(
         (a for a, v in verdicts.items() if v["wins"]), key=lambda a: -verdicts[a]["mean"]
     )

@@ -126,8 +126,11 @@ def test_decision_rule_needs_seven_seeds_and_an_interval_above_zero():
         ]
         return mechanism.summarise(runs)
 
-    verdict = mechanism.decision(summary(7, 3.0))
+    verdict = mechanism.decision(summary(7, 3.0), tasks=["t"])
     assert verdict["winner"] == "demorl_independent"
     assert not verdict["arms"]["demorl_noise"]["wins"]  # its interval straddles zero
-    assert mechanism.decision(summary(6, 3.0))["winner"] is None  # fewer than 7 paired seeds
-    assert mechanism.decision(summary(7, -3.0))["winner"] is None  # it loses
+    assert (
+        mechanism.decision(summary(6, 3.0), tasks=["t"])["winner"] is None
+    )  # fewer than 7 paired seeds
+    assert mechanism.decision(summary(7, -3.0), tasks=["t"])["winner"] is None  # it loses
+    assert mechanism.decision(summary(7, 3.0))["winner"] is None  # not on both design tasks
