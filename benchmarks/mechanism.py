@@ -426,16 +426,26 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
     )
 
 
-def make_report(out: Path, command: str, note: str | None = None) -> dict:
+def make_report(
+    out: Path, command: str, note: str | None = None, *, arms=None, report_dir: Path | None = None
+) -> dict:
+    """The report of ``out``'s runs (of ``arms`` only, if given) into ``report_dir`` (or ``out``).
+
+    Every figure is over the seeds that all its arms finished: a group of arms run on fewer
+    seeds (a decomposition) gets its own ``report_dir`` so as not to cut the others' seeds.
+    """
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    runs = [r for r in runs if arms is None or r["arm"] in arms]
     if not runs:
         raise SystemExit(f"no runs under {out / 'runs'}")
+    dest = report_dir or out
+    dest.mkdir(parents=True, exist_ok=True)
     summary = summarise(runs)
     curves = report.run_curves(runs)
     for name, s in summary.items():  # the table's seeds, every arm
         kept = {arm: {k: curves[name][arm][k] for k in a["seeds"]} for arm, a in s["arms"].items()}
         title = f"{s['env_id']}: fixed real buffer, imagined data by arm"
-        report.plot_curves(out / f"{name}.png", kept, title=title, xlabel="SAC updates")
+        report.plot_curves(dest / f"{name}.png", kept, title=title, xlabel="SAC updates")
     table = markdown_table(summary)
     verdict = decision(summary)
     table += "\n\n" + "\n".join(
@@ -444,7 +454,7 @@ def make_report(out: Path, command: str, note: str | None = None) -> dict:
         + ["", f"Winner: **{verdict['winner']}**"]
     )
     return report.publish(
-        out,
+        dest,
         "mechanism",
         table + "\n",
         readme_text=readme(out, runs, summary, table, command, note),
@@ -480,6 +490,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--model-epochs", type=int, default=MODEL_EPOCHS, help=argparse.SUPPRESS)
     parser.add_argument("--real-steps", type=int, default=REAL_STEPS, help=argparse.SUPPRESS)
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument(
+        "--report-dir", type=Path, help="write the report of --arms' runs here (default: --out)"
+    )
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--note", help="the README's sizing paragraph (default: the defaults')")
     return parser.parse_args(argv)
@@ -512,7 +525,9 @@ def main(argv=None) -> dict | None:
         for spec, r in zip(todo, experiment.side_by_side(run_one, todo, args.workers), strict=True):
             final = r["evals"][-1]["mean"]
             print(f"# {spec.task}/{spec.arm}/seed{spec.seed}: final {final:.1f}, {r['seconds']}")
-    return None if args.no_report else make_report(out, command, args.note)
+    if args.no_report:
+        return None
+    return make_report(out, command, args.note, arms=args.arms, report_dir=args.report_dir)
 
 
 if __name__ == "__main__":
