@@ -1,9 +1,14 @@
-"""Planners: DMD-MPC over a model env, composed of a shift, a proposal, a utility and a stepper
-(and, optionally, the cost-aware options of :mod:`.budget`)."""
+"""Planners: DMD-MPC over a model env, composed of a shift, a proposal, a utility, a stepper and
+an iteration budget (:class:`DMDIterations`, with the cost-aware options of :mod:`.budget`)."""
 
 from __future__ import annotations
 
-from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
+from torchrl_demorl.planners.budget import (
+    DMDIterations,
+    EliteCarryOver,
+    MeanChangeStop,
+    PopulationDecay,
+)
 from torchrl_demorl.planners.config import DMDMPCPlannerConfig
 from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
@@ -26,6 +31,7 @@ from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility, MPPIU
 __all__ = [
     "CEMEliteUtility",
     "ColoredNoiseProposal",
+    "DMDIterations",
     "DMDMPCPlanner",
     "DMDMPCPlannerConfig",
     "DMDShift",

@@ -1,7 +1,10 @@
-"""Cost-aware DMD-MPC options: how many candidates each iteration, which are kept, when to stop.
+"""The DMD-MPC iteration budget: how many iterations, how many candidates each, which are kept,
+when to stop.
 
-Each is a small object the planner composes (``DMDMPCPlanner(population=...,
-elite_carry=..., early_stop=...)``), off when not given, and works with any
+:class:`DMDIterations` is the one object the planner takes for it
+(``DMDMPCPlanner(iterations=DMDIterations(steps=..., population=...,
+elite_carry=..., early_stop=...))``, as mbrl-lib's trajectory optimiser owns its
+iteration count); the cost-aware options it composes are off when not given, and work with any
 proposal (:class:`~.proposals.GaussianProposal`,
 :class:`~.proposals.ColoredNoiseProposal`). They are the sample-saving
 strategies of iCEM (Pinneri et al., "Sample-efficient Cross-Entropy Method for
@@ -12,7 +15,7 @@ Real-time Planning", CoRL 2020, Sec. 3), cast as DMD-MPC choices:
   again in the next one, and those of a round (shifted by one step) in the
   next round;
 - :class:`MeanChangeStop`: stop iterating once the mean stops moving, so that
-  ``optim_steps`` is an upper bound.
+  ``steps`` is an upper bound.
 
 The planner reports what a round spent, counted rather than timed, in the
 statistics of :meth:`~.dmd_mpc.DMDMPCPlanner.plan_rollout` (``"iterations"``,
@@ -24,10 +27,11 @@ from __future__ import annotations
 import math
 
 import torch
+from tensordict import NestedKey, TensorDictBase
 
-from torchrl_demorl.validation import check_range
+from torchrl_demorl.validation import check_int, check_range
 
-__all__ = ["EliteCarryOver", "MeanChangeStop", "PopulationDecay"]
+__all__ = ["DMDIterations", "EliteCarryOver", "MeanChangeStop", "PopulationDecay"]
 
 
 class PopulationDecay:
@@ -119,6 +123,32 @@ class EliteCarryOver:
         """``[n, k, H, *A]`` moved one step forward for the next round, the last step repeated."""
         return torch.cat([elites[:, :, 1:], elites[:, :, -1:]], dim=2)
 
+    def read(
+        self,
+        td: TensorDictBase,
+        prior: torch.Tensor,
+        k: int,
+        *,
+        key: NestedKey,
+        is_init_key: NestedKey,
+    ) -> torch.Tensor | None:
+        """The previous round's ``k`` elites ``[n, k, H, *A]`` carried in ``td`` under ``key``.
+
+        ``None`` on a first round (nothing under ``key``, or another horizon or count); the
+        ``prior`` ``[n, H, *A]`` where ``td``'s ``is_init_key`` flags a reset.
+        """
+        carried = td.get(key, None)
+        n, shape = prior.shape[0], prior.shape[1:]
+        if carried is None or carried.shape[td.batch_dims :] != (k, *shape):
+            return None
+        carried = carried.reshape(n, k, *shape).to(prior)
+        is_init = td.get(is_init_key, None)
+        if is_init is not None:
+            is_init = is_init.reshape(n, -1).any(-1).to(prior.device)
+            reset = is_init.view(n, *([1] * (carried.ndim - 1)))
+            carried = torch.where(reset, prior[:, None].expand_as(carried), carried)
+        return carried
+
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(fraction={self.fraction}, across_rounds={self.across_rounds})"
@@ -133,7 +163,7 @@ class MeanChangeStop:
     early exit of iCEM's implementation, Pinneri et al., CoRL 2020): once the
     DMD step moves the mean less than ``tolerance`` in every action
     dimension, horizon step and start state of the batch, the round ends,
-    so ``optim_steps`` becomes an upper bound. The test is over the whole
+    so :class:`DMDIterations`' ``steps`` becomes an upper bound. The test is over the whole
     batch of start states, which the planner iterates together.
 
     Args:
@@ -158,3 +188,72 @@ class MeanChangeStop:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(tolerance={self.tolerance})"
+
+
+class DMDIterations:
+    r"""The iteration budget of one planning round: iterations, their candidates, kept elites, stop.
+
+    Steps 2-4 of a DMD-MPC round (sample, score, mirror-descent step) run
+    ``steps`` times, each re-centred on the new mean; ``population`` sets how
+    many candidates each iteration samples, ``elite_carry`` which are
+    evaluated again, and ``early_stop`` (or the proposal) may end the round
+    earlier. The default is one iteration of ``num_candidates``, none kept.
+
+    Args:
+        steps: DMD iterations per round, ``>= 1`` (an upper bound with ``early_stop``).
+        population: a :class:`PopulationDecay`; ``None``: ``num_candidates`` every iteration.
+        elite_carry: an :class:`EliteCarryOver`; ``None``: none carried.
+        early_stop: a :class:`MeanChangeStop`; ``None``: ``steps`` iterations.
+
+    Examples:
+        >>> iterations = DMDIterations(steps=3, population=PopulationDecay(rate=2.0))
+        >>> [iterations.size(40, i, num_elites=4) for i in range(iterations.steps)]
+        [40, 20, 10]
+        >>> DMDIterations(elite_carry=EliteCarryOver(fraction=0.5)).carried(num_elites=4)
+        2
+        >>> DMDIterations(early_stop=0.1)
+        Traceback (most recent call last):
+        ...
+        ValueError: early_stop must be a MeanChangeStop or None; got 0.1
+    """
+
+    def __init__(
+        self,
+        *,
+        steps: int = 1,
+        population: PopulationDecay | None = None,
+        elite_carry: EliteCarryOver | None = None,
+        early_stop: MeanChangeStop | None = None,
+    ) -> None:
+        self.steps = check_int("steps", steps, 1)
+        for name, value, cls in [
+            ("population", population, PopulationDecay),
+            ("elite_carry", elite_carry, EliteCarryOver),
+            ("early_stop", early_stop, MeanChangeStop),
+        ]:
+            if value is not None and not isinstance(value, cls):
+                raise ValueError(f"{name} must be a {cls.__name__} or None; got {value!r}")
+        self.population, self.elite_carry, self.early_stop = population, elite_carry, early_stop
+
+    def size(self, num_candidates: int, iteration: int, *, num_elites: int) -> int:
+        """The candidates sampled at ``iteration``: ``num_candidates`` without a population decay."""
+        if self.population is None:
+            return num_candidates
+        return self.population.size(num_candidates, iteration, num_elites=num_elites)
+
+    def carried(self, *, num_elites: int, across_rounds: bool = False) -> int:
+        """How many elites go to the next iteration (``across_rounds``: to the next round)."""
+        carry = self.elite_carry
+        if carry is None or (across_rounds and not carry.across_rounds):
+            return 0
+        return carry.count(num_elites=num_elites)
+
+    def stop(self, old_mean: torch.Tensor, new_mean: torch.Tensor) -> bool:
+        """Whether ``early_stop`` ends the round after this iteration (never without one)."""
+        return self.early_stop is not None and self.early_stop(old_mean, new_mean)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(steps={self.steps}, population={self.population!r}, "
+            f"elite_carry={self.elite_carry!r}, early_stop={self.early_stop!r})"
+        )

@@ -16,7 +16,12 @@ from dataclasses import dataclass
 
 import torch
 
-from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
+from torchrl_demorl.planners.budget import (
+    DMDIterations,
+    EliteCarryOver,
+    MeanChangeStop,
+    PopulationDecay,
+)
 from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import (
@@ -188,6 +193,20 @@ class DMDMPCPlannerConfig:
         tolerance = self.early_stop_tolerance
         return None if tolerance is None else MeanChangeStop(tolerance=tolerance)
 
+    def make_iterations(self) -> DMDIterations:
+        """The iteration budget: ``optim_steps`` and the three cost-aware options above.
+
+        Examples:
+            >>> DMDMPCPlannerConfig(optim_steps=3, early_stop_tolerance=0.1).make_iterations()
+            DMDIterations(steps=3, population=None, elite_carry=None, early_stop=MeanChangeStop(tolerance=0.1))
+        """
+        return DMDIterations(
+            steps=self.optim_steps,
+            population=self.make_population(),
+            elite_carry=self.make_elite_carry(),
+            early_stop=self.make_early_stop(),
+        )
+
     def make_value(self, loss):
         """The terminal value ``V(x_H)`` of a TorchRL ``SACLoss``: :class:`SoftStateValue` on
         ``terminal_value_critic``'s critics with ``terminal_value_samples`` actions per state.
@@ -246,10 +265,7 @@ class DMDMPCPlannerConfig:
             shift=self.make_shift(),
             proposal=self.make_proposal(),
             stepper=self.make_stepper(env),
-            optim_steps=self.optim_steps,
-            population=self.make_population(),
-            elite_carry=self.make_elite_carry(),
-            early_stop=self.make_early_stop(),
+            iterations=self.make_iterations(),
             gamma=self.gamma,
             never_worse=self.never_worse,
             generator=generator,

@@ -19,27 +19,21 @@ import math
 from dataclasses import dataclass
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_demorl._utils import valid_until_done
+from torchrl_demorl.planners import _rollouts
 from torchrl_demorl.planners._tensor_policy import policy_action, tanh_normal_actor_on_tensors
-from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
+from torchrl_demorl.planners.budget import DMDIterations
 from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
-from torchrl_demorl.validation import (
-    NonFiniteError,
-    check_finite,
-    check_int,
-    check_keys,
-    check_range,
-)
+from torchrl_demorl.validation import NonFiniteError, check_finite, check_int, check_range
 
 __all__ = ["DMDMPCPlanner"]
 
@@ -67,11 +61,12 @@ class DMDMPCPlanner(MPCPlannerBase):
        and the terminal value dropped for trajectories that are done.
     4. **DMD step** ``g = sum_i w_i U_i`` with ``w = utility(C)``, then
        ``mu = (1 - alpha) mu~ + alpha g``, and the proposal's update (e.g. its
-       covariance step). Steps 2-4 repeat ``optim_steps`` times (the proposal
-       or ``early_stop`` may stop earlier), each re-centred on the new mean.
+       covariance step). Steps 2-4 repeat as ``iterations`` says, each
+       re-centred on the new mean (the proposal may stop earlier).
 
-    The cost-aware options of :mod:`.budget` (iCEM's, off by default) change
-    how many candidates each iteration samples (``population``), which are
+    ``iterations`` (:class:`~.budget.DMDIterations`) is the round's budget:
+    ``steps`` iterations and iCEM's cost-aware options (off by default), how
+    many candidates each iteration samples (``population``), which are
     evaluated again (``elite_carry``) and when to stop (``early_stop``);
     :meth:`plan_rollout`'s statistics count what a round spent.
 
@@ -103,12 +98,8 @@ class DMDMPCPlanner(MPCPlannerBase):
             (:class:`~.steppers.EnsembleStepper` with ``scoring="mean"`` for an
             :class:`~torchrl_demorl.envs.EnsembleModelEnv`, else
             :class:`~.steppers.EnvStepper`).
-        optim_steps: DMD iterations per round (an upper bound with ``early_stop``).
-        population: a :class:`~.budget.PopulationDecay` (fewer candidates per
-            iteration); ``None``: ``num_candidates`` every iteration.
-        elite_carry: an :class:`~.budget.EliteCarryOver` (elites evaluated again
-            in the next iteration and round); ``None``: none carried.
-        early_stop: a :class:`~.budget.MeanChangeStop`; ``None``: ``optim_steps`` iterations.
+        iterations: the iteration budget, a :class:`~.budget.DMDIterations`
+            (``None``: one iteration of ``num_candidates``, nothing carried, no early stop).
         gamma: discount in ``(0, 1]``.
         never_worse: keep, per start state, the policy's rollout where it scores
             higher than the plan's (:meth:`plan_rollout`).
@@ -177,10 +168,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         shift: str | DMDShift = "policy",
         proposal: GaussianProposal | None = None,
         stepper: ModelStepper | None = None,
-        optim_steps: int = 1,
-        population: PopulationDecay | None = None,
-        elite_carry: EliteCarryOver | None = None,
-        early_stop: MeanChangeStop | None = None,
+        iterations: DMDIterations | None = None,
         gamma: float = 0.99,
         never_worse: bool = True,
         generator: torch.Generator | None = None,
@@ -188,43 +176,26 @@ class DMDMPCPlanner(MPCPlannerBase):
     ) -> None:
         shift_arg, shift = shift, make_shift(shift)
         proposal = GaussianProposal() if proposal is None else proposal
-        stepper = make_stepper(env) if stepper is None else stepper
+        stepper = make_stepper(env, stepper=stepper)  # a given one must step env itself
+        iterations = DMDIterations() if iterations is None else iterations
         horizon = check_int("horizon", horizon, 1)
         self.num_candidates = check_int("num_candidates", num_candidates, 0)
-        if self.num_candidates + shift.policy_candidates == 0:
-            raise ValueError("num_candidates must be >= 1 (or the shift must add policy ones)")
-        self.optim_steps = check_int("optim_steps", optim_steps, 1)
         self.alpha = check_range("alpha", alpha, 0.0, 1.0)
         if not 0.0 < float(gamma) <= 1.0:
             raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
         utility = CEMEliteUtility(elite_fraction=0.1) if utility is None else utility
         if not callable(utility):
             raise ValueError(f"utility must be a callable DMDUtility; got {utility!r}")
-        if stepper.env is not env:
-            raise ValueError("stepper steps another env than env=: build it on the same env")
-        needs = [f"shift={shift_arg!r}"] if shift.uses_policy else []
-        needs += ["std_source='policy'"] if proposal.uses_policy else []
-        if policy is None and needs:
-            raise ValueError(
-                f"{' and '.join(needs)} needs a policy; pass policy= or use shift='previous' "
-                "or 'zero' and a proposal with std_source='fixed'"
-            )
-
+        if not isinstance(iterations, DMDIterations):
+            raise ValueError(f"iterations must be a DMDIterations or None; got {iterations!r}")
+        self._validate(self.num_candidates, shift, shift_arg, proposal, policy)
         super().__init__(env=env)
         self.tensor_keys = self._AcceptedKeys(action=env.action_key, reward=env.reward_key)
         for key, attr in _SHIFT_KEYS.items():  # a shift built with its own keys keeps them
             if hasattr(shift, attr):
                 setattr(self.tensor_keys, key, getattr(shift, attr))
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
-        self.proposal, self.stepper = proposal, stepper
-        for name, value, cls in [
-            ("population", population, PopulationDecay),
-            ("elite_carry", elite_carry, EliteCarryOver),
-            ("early_stop", early_stop, MeanChangeStop),
-        ]:
-            if value is not None and not isinstance(value, cls):
-                raise ValueError(f"{name} must be a {cls.__name__} or None; got {value!r}")
-        self.population, self.elite_carry, self.early_stop = population, elite_carry, early_stop
+        self.proposal, self.stepper, self.iterations = proposal, stepper, iterations
         self.gamma = float(gamma)
         self.never_worse = bool(never_worse)
         self.generator = generator
@@ -242,6 +213,19 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.register_buffer("_base_std", std)
         self._horizon = horizon
         self.to(env.device if device is None else device)
+
+    @staticmethod
+    def _validate(num_candidates: int, shift: DMDShift, shift_arg, proposal, policy) -> None:
+        """The checks across arguments: candidates to score, and a policy where one is read."""
+        if num_candidates + shift.policy_candidates == 0:
+            raise ValueError("num_candidates must be >= 1 (or the shift must add policy ones)")
+        needs = [f"shift={shift_arg!r}"] if shift.uses_policy else []
+        needs += ["std_source='policy'"] if proposal.uses_policy else []
+        if policy is None and needs:
+            raise ValueError(
+                f"{' and '.join(needs)} needs a policy; pass policy= or use shift='previous' "
+                "or 'zero' and a proposal with std_source='fixed'"
+            )
 
     # ------------------------------------------------------------------ keys / state
     @property
@@ -305,20 +289,17 @@ class DMDMPCPlanner(MPCPlannerBase):
         """
         shape = self.action_spec.shape
         spec = self.shift.state_spec(self.horizon, shape)
-        if self._carried_count and self.elite_carry.across_rounds:
+        k = self._carried_count(across_rounds=True)
+        if k:
             from torchrl.data import Unbounded
 
-            spec[self.tensor_keys.carried_elites] = Unbounded(
-                shape=(self._carried_count, self.horizon, *shape)
-            )
+            spec[self.tensor_keys.carried_elites] = Unbounded(shape=(k, self.horizon, *shape))
         return TensorDictPrimer(spec, expand_specs=True)
 
-    @property
-    def _carried_count(self) -> int:
-        """How many elites an :class:`~.budget.EliteCarryOver` keeps (0 without one)."""
-        if self.elite_carry is None:
-            return 0
-        return self.elite_carry.count(num_elites=self._num_elites(self.num_candidates))
+    def _carried_count(self, *, across_rounds: bool = False) -> int:
+        """How many elites ``iterations`` carries (to the next round: ``across_rounds``)."""
+        num_elites = self._num_elites(self.num_candidates)
+        return self.iterations.carried(num_elites=num_elites, across_rounds=across_rounds)
 
     def _num_elites(self, num_candidates: int) -> int:
         num_elites = getattr(self.utility, "num_elites", None)
@@ -456,13 +437,8 @@ class DMDMPCPlanner(MPCPlannerBase):
     @torch.no_grad()
     def _plan(self, td: TensorDictBase, *, rollout: bool) -> dict:
         batch_size, horizon, act_shape = td.batch_size, self.horizon, self.action_spec.shape
-        start_td = td.select(*self._obs_keys).reshape(-1).to(self.env.device).clone()
-        try:
-            check_finite("the start states", dict(start_td.items(True, True)))
-        except NonFiniteError as err:  # the message names the keys and counts
-            raise NonFiniteError(f"DMDMPCPlanner got non-finite start states: {err}") from None
-        n = start_td.shape[0]
-        low = self._low
+        start_td = self._start_states(td)
+        n, low = start_td.shape[0], self._low
         zeros = self._project(
             torch.zeros(n, horizon, *act_shape, device=low.device, dtype=low.dtype)
         )
@@ -496,43 +472,60 @@ class DMDMPCPlanner(MPCPlannerBase):
             "first": self._project(mean[:, 0]).reshape(*batch_size, *act_shape).to(out_device),
         }
         if spent is not None and spent["elites"] is not None:
-            elites = self.elite_carry.shift(spent["elites"])
+            elites = self.iterations.elite_carry.shift(spent["elites"])
             out["elites"] = elites.reshape(*batch_size, *elites.shape[1:]).to(out_device)
         if rollout:
-            plan = nominal if skip else self._rollout(start, self._controller(mean, prior))
-            data, stats = self._rollout_data(plan, nominal, skip, mean, prior)
-            if spent is None:
-                spent = {"iterations": 0, "model_steps": 0}
-                spent["best_candidate_score"] = torch.full_like(stats["plan_return"], math.nan)
-            for key in ("iterations", "model_steps"):
-                stats[key] = torch.full((n,), spent[key], dtype=torch.long, device=mean.device)
-            stats["best_candidate_score"] = spent["best_candidate_score"]
+            data, stats = self._round_data(start, nominal, skip, mean, prior, spent)
             out["rollout"] = data.reshape(*batch_size, horizon).to(out_device)
             out["stats"] = stats.reshape(batch_size).to(out_device)
         return out
+
+    def _start_states(self, td: TensorDictBase) -> TensorDictBase:
+        """The observations of ``td`` flattened to ``[n]`` on the env's device, checked finite."""
+        start_td = td.select(*self._obs_keys).reshape(-1).to(self.env.device).clone()
+        try:
+            check_finite("the start states", dict(start_td.items(True, True)))
+        except NonFiniteError as err:  # the message names the keys and counts
+            raise NonFiniteError(f"DMDMPCPlanner got non-finite start states: {err}") from None
+        return start_td
+
+    def _round_data(self, start, nominal, skip: bool, mean, prior, spent):
+        """The plan's rollout (or the policy's where it scores higher) and the round's stats."""
+        plan = nominal if skip else self._rollout(start, self._controller(mean, prior))
+        data, stats = _rollouts.rollout_data(
+            plan,
+            nominal,
+            skip=skip,
+            mean=mean,
+            prior=prior,
+            score=self._score,
+            never_worse=self.never_worse,
+            stepper=self.stepper,
+            valid_key=self.tensor_keys.valid,
+        )
+        if spent is None:
+            spent = {"iterations": 0, "model_steps": 0}
+            spent["best_candidate_score"] = torch.full_like(stats["plan_return"], math.nan)
+        n = mean.shape[0]
+        for key in ("iterations", "model_steps"):
+            stats[key] = torch.full((n,), spent[key], dtype=torch.long, device=mean.device)
+        stats["best_candidate_score"] = spent["best_candidate_score"]
+        return data, stats
 
     def _controller(self, mean: torch.Tensor, prior: torch.Tensor):
         return self.shift.controller(mean, prior, project=self._project, policy=self._policy)
 
     def _read_elites(self, td: TensorDictBase, prior: torch.Tensor) -> torch.Tensor | None:
         """The previous round's carried elites ``[n, k, H, *A]``, the prior where ``is_init``."""
-        k = self._carried_count
-        if not k or not self.elite_carry.across_rounds:
+        k, keys = self._carried_count(across_rounds=True), self.tensor_keys
+        if not k:
             return None
-        carried = td.get(self.tensor_keys.carried_elites, None)
-        n, shape = prior.shape[0], prior.shape[1:]
-        if carried is None or carried.shape[td.batch_dims :] != (k, *shape):
-            return None  # first round, or another horizon / count
-        carried = carried.reshape(n, k, *shape).to(prior)
-        is_init = td.get(self.tensor_keys.is_init, None)
-        if is_init is not None:
-            is_init = is_init.reshape(n, -1).any(-1).to(prior.device)
-            reset = is_init.view(n, *([1] * (carried.ndim - 1)))
-            carried = torch.where(reset, prior[:, None].expand_as(carried), carried)
-        return carried
+        return self.iterations.elite_carry.read(
+            td, prior, k, key=keys.carried_elites, is_init_key=keys.is_init
+        )
 
     def _write_elites(self, td: TensorDictBase, out: dict) -> None:
-        if "elites" in out and self.elite_carry.across_rounds:
+        if "elites" in out and self.iterations.elite_carry.across_rounds:
             elites = out["elites"]
             td.set(
                 self.tensor_keys.carried_elites,
@@ -541,14 +534,12 @@ class DMDMPCPlanner(MPCPlannerBase):
 
     def _optimise(self, start_td, start, prior: torch.Tensor, proposal_state, carried):
         """The DMD iterations; returns the mean and what they spent (and the last elites)."""
-        n, cap, mean = prior.shape[0], self.stepper.max_batch_elements, prior
+        n, cap, mean, its = prior.shape[0], self.stepper.max_batch_elements, prior, self.iterations
         num_elites = self._num_elites(self.num_candidates)
-        keep = self._carried_count
+        keep = self._carried_count()
         model_steps = 0
-        for iteration in range(self.optim_steps):
-            m = self.num_candidates
-            if self.population is not None:
-                m = self.population.size(m, iteration, num_elites=num_elites)
+        for iteration in range(its.steps):
+            m = its.size(self.num_candidates, iteration, num_elites=num_elites)
             samples = self.proposal.sample(
                 proposal_state, mean, m, iteration, generator=self.generator
             )  # [n, M_i, H, *A]: a proposal may change its population per iteration
@@ -575,10 +566,9 @@ class DMDMPCPlanner(MPCPlannerBase):
             g = (weights * params).sum(1)
             new_mean = (1 - self.alpha) * mean + self.alpha * g
             proposal_state = self.proposal.update(proposal_state, params, weights, g)
-            stop = self.proposal.converged(mean, new_mean)
-            stop = stop or (self.early_stop is not None and self.early_stop(mean, new_mean))
+            stop = self.proposal.converged(mean, new_mean) or its.stop(mean, new_mean)
             # what the mean averages is what is evaluated again (the executed actions open loop)
-            carried = self.elite_carry.select(params, scores, keep) if keep else None
+            carried = its.elite_carry.select(params, scores, keep) if keep else None
             mean = new_mean
             if stop:
                 break
@@ -590,39 +580,30 @@ class DMDMPCPlanner(MPCPlannerBase):
         }
         return mean, spent
 
-    # ------------------------------------------------------------------ rollouts
+    # ------------------------------------------------------------------ rollouts and scores
     def _rollout(self, state, act) -> Trajectory:
-        """``H`` model steps from ``state`` (batch ``[*b]``) with ``act(state, h)``: the one loop."""
-        actions, rewards, dones, records = [], [], [], []
-        for h in range(self.horizon):
-            action = act(state, h)
-            state, reward, done, record = self.stepper.step(state, action, h)
-            actions.append(action)
-            rewards.append(reward)
-            dones.append(done)
-            records.append(record)
-        return Trajectory(
-            action=torch.stack(actions, dones[0].ndim),
-            reward=torch.stack(rewards, -1),
-            done=torch.stack(dones, -1),
-            last=state,
-            records=records,
-        )
+        """``H`` model steps from ``state`` with ``act(state, h)`` (:func:`._rollouts.rollout`)."""
+        return _rollouts.rollout(self.stepper, self.horizon, state, act)
 
     def _rollout_policy(self, start) -> Trajectory:
         """The policy's closed-loop rollout (its mean, or sampled, as the shift says)."""
-        scales: list[torch.Tensor] = []
+        return _rollouts.rollout_policy(
+            self.stepper,
+            self.horizon,
+            start,
+            lambda state: self._policy_action(state, self.shift.exploration),
+            self.action_spec.ndim,
+        )
 
-        def act(state, h):
-            action, scale = self._policy_action(state, self.shift.exploration)
-            if scale is not None:
-                scales.append(scale)
-            return action
-
-        traj = self._rollout(start, act)
-        if len(scales) == self.horizon:
-            traj.scale = torch.stack(scales, -1 - self.action_spec.ndim)
-        return traj
+    def _score(self, traj: Trajectory) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``."""
+        return _rollouts.score(
+            traj,
+            gamma=self.gamma,
+            value=self.value,
+            stepper=self.stepper,
+            value_key=self.tensor_keys.state_value,
+        )
 
     def _policy(self, state, exploration: ExplorationType) -> torch.Tensor:
         return self._policy_action(state, exploration)[0]
@@ -639,66 +620,6 @@ class DMDMPCPlanner(MPCPlannerBase):
             self.policy, cached[1], state, exploration, action_key=keys.action, scale_key=keys.scale
         )
         return self._project(action), scale
-
-    # ------------------------------------------------------------------ scores and outputs
-    def _score(self, traj: Trajectory) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``."""
-        valid = valid_until_done(traj.done)
-        disc = self.gamma ** torch.arange(
-            self.horizon, device=traj.reward.device, dtype=torch.float64
-        )
-        ret = (traj.reward * valid * disc.to(traj.reward.dtype)).sum(-1)
-        if self.value is None:
-            return ret, ret
-        lead = traj.done.shape[:-1]
-        out = self.value(self.stepper.value_input(traj.last))
-        key = self.tensor_keys.state_value
-        check_keys(
-            "the value module's output",
-            out,
-            [key],
-            hint=f"the planner reads {key!r}: rename with planner.set_keys(state_value=...)",
-        )
-        v = out.get(key).reshape(*lead, -1).sum(-1)
-        done = traj.done.any(-1)
-        score = ret + torch.where(done, torch.zeros_like(v), self.gamma**self.horizon * v)
-        return score, ret
-
-    def _rollout_data(self, plan, nominal, skip: bool, mean, prior):
-        """The round's transitions (the plan's, or the policy's where it scores higher) and stats."""
-        plan_return, plan_reward_return = self._score(plan)
-        if nominal is None:
-            policy_return = policy_reward_return = torch.full_like(plan_return, math.nan)
-        elif skip:
-            policy_return, policy_reward_return = plan_return, plan_reward_return
-        else:
-            policy_return, policy_reward_return = self._score(nominal)
-        if skip or nominal is None:
-            use_plan = torch.full_like(plan_return, not skip, dtype=torch.bool)
-        elif self.never_worse:
-            use_plan = plan_return >= policy_return
-        else:
-            use_plan = torch.ones_like(plan_return, dtype=torch.bool)
-        data, done = self.stepper.to_tensordict(plan.records), plan.done
-        if nominal is not None and plan is not nominal and not bool(use_plan.all()):
-            policy_data = self.stepper.to_tensordict(nominal.records)
-            if bool(use_plan.any()):
-                policy_data[use_plan] = data[use_plan]
-            data, done = policy_data, torch.where(use_plan[:, None], plan.done, nominal.done)
-        data.set(self.tensor_keys.valid, valid_until_done(done))
-        data_return = torch.where(use_plan, plan_return, policy_return)
-        stats = {
-            "plan_return": plan_return,
-            "policy_return": policy_return,
-            "data_return": data_return,
-            "improvement": data_return - policy_return,
-            "plan_reward_return": plan_reward_return,
-            "policy_reward_return": policy_reward_return,
-            "used_plan": use_plan,
-            "plan_actions": mean,
-            "prior_actions": prior,
-        }
-        return data, TensorDict(stats, batch_size=plan_return.shape)
 
     def _project(self, action: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(action, self._high), self._low)

@@ -296,14 +296,31 @@ class EnsembleStepper(ModelStepper):
         return f"{type(self).__name__}(scoring={self.scoring!r})"
 
 
-def make_stepper(env: ModelBasedEnvBase, *, max_batch_elements: int | None = None) -> ModelStepper:
-    """The default stepper of ``env``: :class:`EnsembleStepper` where it has ``step_tensors``.
+def make_stepper(
+    env: ModelBasedEnvBase,
+    *,
+    stepper: ModelStepper | None = None,
+    max_batch_elements: int | None = None,
+) -> ModelStepper:
+    """The default stepper of ``env`` (:class:`EnsembleStepper` where it has ``step_tensors``).
+
+    A given ``stepper`` is returned as it is, once checked to step ``env``
+    itself (the planner's specs and the stepper's model must be the same env).
 
     Examples:
         >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-        >>> make_stepper(PendulumDynamicsEnv())
+        >>> env = PendulumDynamicsEnv()
+        >>> make_stepper(env)
         EnvStepper(PendulumDynamicsEnv)
+        >>> make_stepper(env, stepper=EnvStepper(PendulumDynamicsEnv()))
+        Traceback (most recent call last):
+        ...
+        ValueError: stepper steps another env than env=: build it on the same env
     """
+    if stepper is not None:
+        if stepper.env is not env:
+            raise ValueError("stepper steps another env than env=: build it on the same env")
+        return stepper
     if isinstance(env, ModelStepper):
         return env
     if callable(getattr(env, "step_tensors", None)):
