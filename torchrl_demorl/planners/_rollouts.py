@@ -17,9 +17,30 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory
-from torchrl_demorl.validation import check_keys
+from torchrl_demorl.validation import NonFiniteError, check_finite, check_keys
 
-__all__ = ["rollout", "rollout_data", "rollout_policy", "score"]
+__all__ = ["rollout", "rollout_data", "rollout_policy", "score", "start_states"]
+
+
+def start_states(td: TensorDictBase, keys: list, device) -> TensorDictBase:
+    """The ``keys`` of ``td`` flattened to ``[n]`` on ``device`` (a copy), checked finite.
+
+    Examples:
+        >>> import torch
+        >>> td = TensorDict({"observation": torch.zeros(2, 3, 3), "other": torch.ones(2, 3)}, [2, 3])
+        >>> start_states(td, ["observation"], "cpu").batch_size
+        torch.Size([6])
+        >>> start_states(td.fill_("observation", float("nan")), ["observation"], "cpu")
+        Traceback (most recent call last):
+        ...
+        torchrl_demorl.validation.NonFiniteError: DMDMPCPlanner got non-finite start states: non-finite values in the start states: observation (18 NaN, 0 inf of 18)
+    """
+    start_td = td.select(*keys).reshape(-1).to(device).clone()
+    try:
+        check_finite("the start states", dict(start_td.items(True, True)))
+    except NonFiniteError as err:  # the message names the keys and counts
+        raise NonFiniteError(f"DMDMPCPlanner got non-finite start states: {err}") from None
+    return start_td
 
 
 def rollout(stepper: ModelStepper, horizon: int, state, act: Callable) -> Trajectory:
@@ -113,6 +134,7 @@ def rollout_data(
     skip: bool,
     mean: torch.Tensor,
     prior: torch.Tensor,
+    spent: dict | None,
     score: Callable,
     never_worse: bool,
     stepper: ModelStepper,
@@ -125,6 +147,8 @@ def rollout_data(
         nominal: the policy's own rollout (``None`` without a policy).
         skip: no optimisation ran (``alpha = 0`` with a policy shift): ``plan`` is ``nominal``.
         mean: the optimised sequence; ``prior``: the shift's.
+        spent: what the iterations spent (``"iterations"``, ``"model_steps"``,
+            ``"best_candidate_score"``); ``None``: none ran.
         score: ``traj -> (C, R)``, :func:`score` with the planner's settings.
         never_worse: keep the policy's rollout where it scores higher than the plan's.
         stepper: the stepper that made the records; ``valid_key``: where the valid mask goes.
@@ -161,4 +185,10 @@ def rollout_data(
         "plan_actions": mean,
         "prior_actions": prior,
     }
+    if spent is None:
+        spent = {"iterations": 0, "model_steps": 0}
+        spent["best_candidate_score"] = torch.full_like(plan_return, math.nan)
+    for key in ("iterations", "model_steps"):
+        stats[key] = torch.full(plan_return.shape, spent[key], dtype=torch.long, device=mean.device)
+    stats["best_candidate_score"] = spent["best_candidate_score"]
     return data, TensorDict(stats, batch_size=plan_return.shape)

@@ -80,6 +80,22 @@ def tanh_normal_actor_on_tensors(policy) -> PolicyOnTensors | None:
     return act
 
 
+def cached_actor_on_tensors(cache: dict, policy) -> PolicyOnTensors | None:
+    """:func:`tanh_normal_actor_on_tensors` of ``policy``, built once and kept in ``cache``.
+
+    Rebuilt when ``policy`` is another object than the cached one (a replaced policy).
+
+    Examples:
+        >>> cache, policy = {}, TensorDictModule(lambda o: o[..., :1], ["observation"], ["action"])
+        >>> cached_actor_on_tensors(cache, policy) is None, cache["_fast_policy"][0] is policy
+        (True, True)
+    """
+    cached = cache.get("_fast_policy")
+    if cached is None or cached[0] is not policy:
+        cached = cache["_fast_policy"] = (policy, tanh_normal_actor_on_tensors(policy))
+    return cached[1]
+
+
 def policy_action(
     policy,
     fast: PolicyOnTensors | None,

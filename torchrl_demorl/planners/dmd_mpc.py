@@ -27,13 +27,13 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_demorl.planners import _rollouts
-from torchrl_demorl.planners._tensor_policy import policy_action, tanh_normal_actor_on_tensors
+from torchrl_demorl.planners._tensor_policy import cached_actor_on_tensors, policy_action
 from torchrl_demorl.planners.budget import DMDIterations
 from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
-from torchrl_demorl.validation import NonFiniteError, check_finite, check_int, check_range
+from torchrl_demorl.validation import NonFiniteError, check_int, check_range
 
 __all__ = ["DMDMPCPlanner"]
 
@@ -61,14 +61,10 @@ class DMDMPCPlanner(MPCPlannerBase):
        and the terminal value dropped for trajectories that are done.
     4. **DMD step** ``g = sum_i w_i U_i`` with ``w = utility(C)``, then
        ``mu = (1 - alpha) mu~ + alpha g``, and the proposal's update (e.g. its
-       covariance step). Steps 2-4 repeat as ``iterations`` says, each
-       re-centred on the new mean (the proposal may stop earlier).
-
-    ``iterations`` (:class:`~.budget.DMDIterations`) is the round's budget:
-    ``steps`` iterations and iCEM's cost-aware options (off by default), how
-    many candidates each iteration samples (``population``), which are
-    evaluated again (``elite_carry``) and when to stop (``early_stop``);
-    :meth:`plan_rollout`'s statistics count what a round spent.
+       covariance step). Steps 2-4 repeat as the ``iterations`` budget says
+       (:class:`~.budget.DMDIterations`: ``steps``, and iCEM's population decay,
+       elite carry-over and early stop, off by default), each re-centred on the
+       new mean; :meth:`plan_rollout`'s statistics count what a round spent.
 
     All of it runs over the ``[*B, M]`` batch at once (one loop of ``H`` model
     steps per iteration; noise and candidate starts drawn whole before the
@@ -437,7 +433,7 @@ class DMDMPCPlanner(MPCPlannerBase):
     @torch.no_grad()
     def _plan(self, td: TensorDictBase, *, rollout: bool) -> dict:
         batch_size, horizon, act_shape = td.batch_size, self.horizon, self.action_spec.shape
-        start_td = self._start_states(td)
+        start_td = _rollouts.start_states(td, self._obs_keys, self.env.device)
         n, low = start_td.shape[0], self._low
         zeros = self._project(
             torch.zeros(n, horizon, *act_shape, device=low.device, dtype=low.dtype)
@@ -480,37 +476,21 @@ class DMDMPCPlanner(MPCPlannerBase):
             out["stats"] = stats.reshape(batch_size).to(out_device)
         return out
 
-    def _start_states(self, td: TensorDictBase) -> TensorDictBase:
-        """The observations of ``td`` flattened to ``[n]`` on the env's device, checked finite."""
-        start_td = td.select(*self._obs_keys).reshape(-1).to(self.env.device).clone()
-        try:
-            check_finite("the start states", dict(start_td.items(True, True)))
-        except NonFiniteError as err:  # the message names the keys and counts
-            raise NonFiniteError(f"DMDMPCPlanner got non-finite start states: {err}") from None
-        return start_td
-
     def _round_data(self, start, nominal, skip: bool, mean, prior, spent):
         """The plan's rollout (or the policy's where it scores higher) and the round's stats."""
         plan = nominal if skip else self._rollout(start, self._controller(mean, prior))
-        data, stats = _rollouts.rollout_data(
+        return _rollouts.rollout_data(
             plan,
             nominal,
             skip=skip,
             mean=mean,
             prior=prior,
+            spent=spent,
             score=self._score,
             never_worse=self.never_worse,
             stepper=self.stepper,
             valid_key=self.tensor_keys.valid,
         )
-        if spent is None:
-            spent = {"iterations": 0, "model_steps": 0}
-            spent["best_candidate_score"] = torch.full_like(stats["plan_return"], math.nan)
-        n = mean.shape[0]
-        for key in ("iterations", "model_steps"):
-            stats[key] = torch.full((n,), spent[key], dtype=torch.long, device=mean.device)
-        stats["best_candidate_score"] = spent["best_candidate_score"]
-        return data, stats
 
     def _controller(self, mean: torch.Tensor, prior: torch.Tensor):
         return self.shift.controller(mean, prior, project=self._project, policy=self._policy)
@@ -526,11 +506,8 @@ class DMDMPCPlanner(MPCPlannerBase):
 
     def _write_elites(self, td: TensorDictBase, out: dict) -> None:
         if "elites" in out and self.iterations.elite_carry.across_rounds:
-            elites = out["elites"]
-            td.set(
-                self.tensor_keys.carried_elites,
-                elites if td.device is None else elites.to(td.device),
-            )
+            elites = out["elites"] if td.device is None else out["elites"].to(td.device)
+            td.set(self.tensor_keys.carried_elites, elites)
 
     def _optimise(self, start_td, start, prior: torch.Tensor, proposal_state, carried):
         """The DMD iterations; returns the mean and what they spent (and the last elites)."""
@@ -611,13 +588,10 @@ class DMDMPCPlanner(MPCPlannerBase):
     def _policy_action(self, state, exploration: ExplorationType) -> tuple[torch.Tensor, ...]:
         """The policy's (projected) action and its ``scale`` (or ``None``) at ``state``."""
         state = state if isinstance(state, torch.Tensor) else self.stepper.observation(state)
-        cached = self.__dict__.get("_fast_policy")  # rebuilt when self.policy is replaced
-        if cached is None or cached[0] is not self.policy:
-            cached = (self.policy, tanh_normal_actor_on_tensors(self.policy))
-            self.__dict__["_fast_policy"] = cached
+        fast = cached_actor_on_tensors(self.__dict__, self.policy)  # rebuilt for a new policy
         keys = self.tensor_keys
         action, scale = policy_action(
-            self.policy, cached[1], state, exploration, action_key=keys.action, scale_key=keys.scale
+            self.policy, fast, state, exploration, action_key=keys.action, scale_key=keys.scale
         )
         return self._project(action), scale
 
