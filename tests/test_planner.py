@@ -20,6 +20,7 @@ from torchrl.modules import CEMPlanner, ProbabilisticActor, TanhNormal
 from torchrl_demorl.envs.analytic import LinearQuadraticEnv, PendulumDynamicsEnv
 from torchrl_demorl.planners import (
     CEMEliteUtility,
+    DMDIterations,
     DMDMPCPlanner,
     EnvStepper,
     GaussianProposal,
@@ -358,7 +359,7 @@ def test_lqr_first_action_within_5_percent():
         shift="zero",
         value=TensorDictModule(QuadraticValue(QF), ["observation"], ["state_value"]),
         num_candidates=500,
-        optim_steps=10,
+        iterations=DMDIterations(steps=10),
         proposal=GaussianProposal(covariance_step=0.5, action_std=2.0),
         generator=gen(),
     )
@@ -379,7 +380,7 @@ def test_good_policy_and_value_are_improved():
         value=value,
         horizon=15,
         alpha=1.0,
-        optim_steps=3,
+        iterations=DMDIterations(steps=3),
         num_candidates=100,
         generator=gen(),
     )
@@ -424,7 +425,7 @@ def _pendulum_online(episodes):
         env=model,
         horizon=H,
         num_candidates=M,
-        optim_steps=K,
+        iterations=DMDIterations(steps=K),
         alpha=1.0,
         shift="previous",
         generator=gen(),
@@ -535,7 +536,12 @@ def test_per_trajectory_model_state_is_kept():
     torch.manual_seed(0)
     policy = TensorDictModule(lambda x: -x[..., :1], ["observation"], ["action"])
     planner = DMDMPCPlanner(
-        env=env, policy=policy, horizon=4, alpha=0.5, num_candidates=8, optim_steps=2
+        env=env,
+        policy=policy,
+        horizon=4,
+        alpha=0.5,
+        num_candidates=8,
+        iterations=DMDIterations(steps=2),
     )
     td = TensorDict({"observation": torch.randn(2, 3, 2)}, [2, 3])
     data, stats = planner.plan_rollout(td, return_stats=True)
@@ -575,7 +581,7 @@ def _planner(
         horizon=6,
         alpha=0.7,
         num_candidates=20 - num_policy_candidates,  # the policy's candidates come on top
-        optim_steps=2,
+        iterations=DMDIterations(steps=2),
         proposal=GaussianProposal(
             action_std=action_std, std_source=std_source, covariance_step=covariance_step
         ),

@@ -10,6 +10,7 @@ from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.planners import (
     CEMEliteUtility,
     ColoredNoiseProposal,
+    DMDIterations,
     DMDMPCPlanner,
     DMDMPCPlannerConfig,
     EliteCarryOver,
@@ -37,9 +38,23 @@ class _CountingStepper(EnvStepper):
         return super().step(state, action, h)
 
 
-def planner(make_generator, proposal="gaussian", *, seed=1, covariance_step=0.0, **kwargs):
+def planner(
+    make_generator,
+    proposal="gaussian",
+    *,
+    seed=1,
+    covariance_step=0.0,
+    optim_steps=1,
+    population=None,
+    elite_carry=None,
+    early_stop=None,
+    **kwargs,
+):
     env = PendulumDynamicsEnv()
     kwargs = {
+        "iterations": DMDIterations(
+            steps=optim_steps, population=population, elite_carry=elite_carry, early_stop=early_stop
+        ),
         "horizon": H,
         "alpha": 1.0,
         "shift": "zero",
@@ -59,7 +74,8 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
 ):
     config = DMDMPCPlannerConfig(num_candidates=24, optim_steps=3, shift="zero")
     by_config = config.make(PendulumDynamicsEnv(), horizon=H, generator=make_generator(2))
-    assert (by_config.population, by_config.elite_carry, by_config.early_stop) == (None,) * 3
+    its = by_config.iterations
+    assert (its.population, its.elite_carry, its.early_stop) == (None,) * 3
     assert type(by_config.proposal) is GaussianProposal
     plain = DMDMPCPlanner(
         env=PendulumDynamicsEnv(),
@@ -67,7 +83,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         alpha=1.0,
         shift="zero",
         num_candidates=24,
-        optim_steps=3,
+        iterations=DMDIterations(steps=3),
         generator=make_generator(2),
     )
     # the options at their neutral values change nothing either
@@ -77,9 +93,9 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         alpha=1.0,
         shift="zero",
         num_candidates=24,
-        optim_steps=3,
-        population=PopulationDecay(rate=1.0),
-        elite_carry=EliteCarryOver(fraction=0.0),
+        iterations=DMDIterations(
+            steps=3, population=PopulationDecay(rate=1.0), elite_carry=EliteCarryOver(fraction=0.0)
+        ),
         generator=make_generator(2),
     )
     td = pendulum_start_states(4)
@@ -103,9 +119,9 @@ def test_the_config_builds_each_option_from_plain_values():
     )
     built = config.make(PendulumDynamicsEnv(), horizon=H)
     assert isinstance(built.proposal, ColoredNoiseProposal) and built.proposal.beta == 2.5
-    assert repr(built.population) == "PopulationDecay(rate=1.25)"
-    assert repr(built.elite_carry) == "EliteCarryOver(fraction=0.3, across_rounds=False)"
-    assert repr(built.early_stop) == "MeanChangeStop(tolerance=0.01)"
+    assert repr(built.iterations.population) == "PopulationDecay(rate=1.25)"
+    assert repr(built.iterations.elite_carry) == "EliteCarryOver(fraction=0.3, across_rounds=False)"
+    assert repr(built.iterations.early_stop) == "MeanChangeStop(tolerance=0.01)"
     with pytest.raises(ValueError, match="unknown planner setting 'elite_fraction_carry'"):
         DMDMPCPlannerConfig.from_config({"elite_fraction_carry": 0.3})
     with pytest.raises(ValueError, match=r"population decay rate must lie in \[1.0, inf\]"):
@@ -113,9 +129,7 @@ def test_the_config_builds_each_option_from_plain_values():
     with pytest.raises(ValueError, match="early stop tolerance must be > 0"):
         DMDMPCPlannerConfig(early_stop_tolerance=0.0).make(PendulumDynamicsEnv(), horizon=H)
     with pytest.raises(ValueError, match="elite_carry must be a EliteCarryOver or None"):
-        DMDMPCPlanner(
-            env=PendulumDynamicsEnv(), horizon=H, alpha=1.0, shift="zero", elite_carry=0.3
-        )
+        DMDIterations(elite_carry=0.3)
 
 
 # ---------------------------------------------------------------- population decay

@@ -19,6 +19,7 @@ from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import (
     ColoredNoiseProposal,
+    DMDIterations,
     DMDMPCPlanner,
     DMDMPCPlannerConfig,
     EnsembleStepper,
@@ -157,7 +158,7 @@ def test_config_equals_the_planner_built_by_hand():
         horizon=5,
         alpha=0.5,
         num_candidates=24,
-        optim_steps=2,
+        iterations=DMDIterations(steps=2),
         proposal=GaussianProposal(action_std=0.7, covariance_step=0.2),
         generator=gen(4),
     )
@@ -235,7 +236,7 @@ def test_planner_on_every_device(device):
         horizon=4,
         alpha=1.0,
         num_candidates=16,
-        optim_steps=2,
+        iterations=DMDIterations(steps=2),
         generator=gen(0, device),
     )
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
@@ -305,7 +306,7 @@ def _counted_round(proposal, optim_steps):
         alpha=1.0,
         shift="zero",
         num_candidates=40,
-        optim_steps=optim_steps,
+        iterations=DMDIterations(steps=optim_steps),
         proposal=proposal,
         stepper=stepper,
         generator=gen(1),

@@ -21,6 +21,7 @@ from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import (
+    DMDIterations,
     DMDMPCPlanner,
     DMDMPCPlannerConfig,
     DMDShift,
@@ -71,7 +72,7 @@ def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
         value=upright_value(),
         horizon=10,
         alpha=1.0,
-        optim_steps=2,
+        iterations=DMDIterations(steps=2),
         num_candidates=64,
         shift=FeedbackShift() if execution == "feedback" else "policy",
         generator=gen(),
@@ -249,7 +250,7 @@ def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
             horizon=5,
             alpha=0.6,
             num_candidates=12 - num_policy_candidates,  # the policy's candidates come on top
-            optim_steps=2,
+            iterations=DMDIterations(steps=2),
             proposal=GaussianProposal(covariance_step=0.3),
             shift=PolicyShift(policy_candidates=num_policy_candidates),
             stepper=EnsembleStepper(env, scoring="sample") if tensor_path else EnvStepper(env),

@@ -25,7 +25,7 @@ from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import make_sac_modules
-from torchrl_demorl.planners import DMDMPCPlanner
+from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner
 
 LABEL_NAMES = ("selecting", "independent", "elite_mean", "pessimistic")
 
@@ -378,7 +378,7 @@ def test_relabelled_plans_are_not_more_biased_than_the_selecting_elite_on_pendul
         horizon=5,
         alpha=1.0,
         num_candidates=64,
-        optim_steps=2,
+        iterations=DMDIterations(steps=2),
         generator=torch.Generator().manual_seed(0),
     )
     rollout = planner.plan_rollout(d_env.sample(500).select("observation"))

@@ -7,7 +7,7 @@ is updated between DMD iterations, and the noise itself. The planner's loop is
 .. code-block:: text
 
     state = proposal.begin(mean, policy_scale)        # once per round
-    for i in range(optim_steps):
+    for i in range(iterations.steps):
         U = proposal.sample(state, mean, M, i)         # [N, M, H, *A]
         w = utility(score(U))
         mean = (1 - alpha) mu + alpha sum_i w_i U_i    # the DMD step (the planner's)
@@ -18,8 +18,8 @@ so that a proposal may change its population per iteration (``M``) or stop
 early by overriding one hook. iCEM's (Pinneri et al., CoRL 2020) colored
 noise is a proposal (:class:`ColoredNoiseProposal`); its other cost-saving
 strategies (population decay, elites kept across iterations and rounds, an
-early stop) are objects of :mod:`.budget` that the planner composes with any
-proposal.
+early stop) are objects of :mod:`.budget` that the planner's iteration budget
+(:class:`~.budget.DMDIterations`) composes with any proposal.
 :class:`GaussianProposal` is DMD-MPC's diagonal Gaussian (Wagener et al. 2019);
 :class:`ColoredNoiseProposal` is iCEM's colored-noise Gaussian.
 """
