@@ -44,7 +44,12 @@ from torchrl_demorl.data import random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlanner, EnsembleStepper
+from torchrl_demorl.planners import (
+    CEMEliteUtility,
+    DMDIterations,
+    DMDMPCPlanner,
+    EnsembleStepper,
+)
 
 
 def peak_memory_mb(device: torch.device) -> float:
@@ -152,7 +157,7 @@ def main() -> None:
             horizon=15,
             alpha=0.5,
             num_candidates=100,
-            optim_steps=optim_steps,
+            iterations=DMDIterations(steps=optim_steps),
             shift=shift,
             device=device,
         )

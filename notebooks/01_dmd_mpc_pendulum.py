@@ -75,7 +75,7 @@ from torchrl.modules import CEMPlanner, MPPIPlanner
 from torchrl.objectives.value import TDLambdaEstimator
 
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-from torchrl_demorl.planners import DMDMPCPlanner
+from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner
 from torchrl_demorl.planners.utilities import CEMEliteUtility, MPPIUtility
 
 torch.set_num_threads(1)  # tiny batched problems: one thread is fastest
@@ -195,7 +195,8 @@ for name, returns in results.items():
 #
 # ## `optim_steps`, and TorchRL's `CEMPlanner` and `MPPIPlanner` at equal evaluations
 #
-# `optim_steps = K` repeats sample-score-update $K$ times per control step, each round
+# `optim_steps = K` (here `iterations=DMDIterations(steps=K)`) repeats sample-score-update
+# $K$ times per control step, each round
 # re-centred on the new mean: $M \times H \times K$ model steps per action. TorchRL ships two
 # sampling planners on the same `MPCPlannerBase`: `CEMPlanner` (mean and std of the top-k
 # candidates) and `MPPIPlanner` (exponentially weighted top-k; its `temperature`
@@ -217,8 +218,10 @@ reward_to_go = TDLambdaEstimator(gamma=1.0, lmbda=1.0, value_network=zero_value)
 
 def same_budget_planners(optim_steps, M=100, H=20):
     return {
-        "DMD-MPC, previous shift": make_planner(optim_steps=optim_steps),
-        "DMD-MPC, zero shift": make_planner(optim_steps=optim_steps, shift="zero"),
+        "DMD-MPC, previous shift": make_planner(iterations=DMDIterations(steps=optim_steps)),
+        "DMD-MPC, zero shift": make_planner(
+            iterations=DMDIterations(steps=optim_steps), shift="zero"
+        ),
         "TorchRL CEMPlanner": CEMPlanner(
             model, planning_horizon=H, optim_steps=optim_steps, num_candidates=M, top_k=M // 10
         ),
@@ -307,7 +310,12 @@ print(f"{'alpha':>5s} {'policy return':>14s} {'plan return':>12s} {'improvement'
 plan_stats = {}
 for alpha in (0.0, 0.2, 0.5, 1.0):
     mbpo_or_dmd = make_planner(
-        policy=policy, shift="policy", alpha=alpha, horizon=30, num_candidates=200, optim_steps=3
+        policy=policy,
+        shift="policy",
+        alpha=alpha,
+        horizon=30,
+        num_candidates=200,
+        iterations=DMDIterations(steps=3),
     )
     data, stats = mbpo_or_dmd.plan_rollout(starts, return_stats=True)
     plan_stats[alpha] = (data, stats)

@@ -46,7 +46,7 @@ from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay, measure_planner_gain
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
-from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
+from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner, GaussianProposal
 
 torch.set_num_threads(1)  # small networks: one thread is fastest
 torch.manual_seed(0)
@@ -223,7 +223,7 @@ planner = DMDMPCPlanner(
     alpha=1.0,
     horizon=30,
     num_candidates=200,
-    optim_steps=3,
+    iterations=DMDIterations(steps=3),
     gamma=1.0,
     generator=torch.Generator().manual_seed(0),
 )
@@ -396,13 +396,16 @@ print(f"largest true gain: action_std={best_std}, alpha={best_alpha}")
 # enough to the policy for SAC to learn from it, and the model is young early in training,
 # so the `demorl` preset uses `alpha = 0.5`.
 #
-# `optim_steps` at the chosen $\sigma$: more DMD iterations per round, each re-centred on
+# `optim_steps` (`DMDIterations(steps=K)`) at the chosen $\sigma$: more DMD iterations per
+# round, each re-centred on
 # the new mean ($M \times H \times K$ model steps):
 
 # %%
 optim_gain = {}
 for optim_steps in (1, 2, 4):
-    planner_k = sweep_planner(action_std=best_std, alpha=0.5, optim_steps=optim_steps)
+    planner_k = sweep_planner(
+        action_std=best_std, alpha=0.5, iterations=DMDIterations(steps=optim_steps)
+    )
     _, optim_gain[optim_steps] = measure_planner_gain(planner_k, sweep_starts, replay)
     print(
         f"optim_steps={optim_steps}: true gain {optim_gain[optim_steps]['mean_true_gain']:.2f}, "
