@@ -98,14 +98,14 @@ def tanh_actor(seed=0):
     )
 
 
-def pendulum_starts(n, seed=0):
-    env = PendulumDynamicsEnv()
+def pendulum_starts(n, seed=0, device=None):
+    env = PendulumDynamicsEnv(device=device)
     env.set_seed(seed)
-    return env.reset(TensorDict({}, [n])).select("observation")
+    return env.reset(TensorDict({}, [n], device=device)).select("observation")
 
 
-def gen(seed=0):
-    return torch.Generator().manual_seed(seed)
+def gen(seed=0, device="cpu"):
+    return torch.Generator(device=device).manual_seed(seed)
 
 
 # ---------------------------------------------------------------- analytic envs
@@ -269,22 +269,24 @@ def test_previous_shift_alpha_one_is_textbook_cem():
     torch.testing.assert_close(make()(fresh)["action"], first_mean[:, 0])
 
 
-def test_previous_shift_state_resets():
-    planner = _planner(policy=None, shift="previous")
-    td = pendulum_starts(3)
+def test_previous_shift_state_resets(device):
+    planner = _planner(policy=None, shift="previous", device=device)
+    td = pendulum_starts(3, device=device)
     planner(td)  # the previous mean travels in the tensordict, not on the planner
     assert td[planner.tensor_keys.previous_mean].shape == (3, 6, 1)
-    a = _planner(policy=None, shift="previous")
-    fresh = a(pendulum_starts(2))["action"]
+    a = _planner(policy=None, shift="previous", device=device)
+    fresh = a(pendulum_starts(2, device=device))["action"]
     # new start states (no carried mean) restart from the zero prior: a fresh planner's first round
-    planner.generator = gen(5)
-    torch.testing.assert_close(planner(pendulum_starts(2))["action"], fresh)
+    planner.generator = gen(5, device)
+    torch.testing.assert_close(planner(pendulum_starts(2, device=device))["action"], fresh)
     # the carried mean is used, and "is_init" forgets it
-    first = _planner(policy=None, shift="previous")(pendulum_starts(3))["action"]
-    planner.generator = gen(5)
+    first = _planner(policy=None, shift="previous", device=device)(
+        pendulum_starts(3, device=device)
+    )["action"]
+    planner.generator = gen(5, device)
     assert not torch.equal(planner(td.clone())["action"], first)
-    planner.generator = gen(5)
-    reset = td.clone().set("is_init", torch.ones(3, 1, dtype=torch.bool))
+    planner.generator = gen(5, device)
+    reset = td.clone().set("is_init", torch.ones(3, 1, dtype=torch.bool, device=device))
     torch.testing.assert_close(planner(reset)["action"], first)
 
 
@@ -370,8 +372,8 @@ def test_lqr_first_action_within_5_percent():
 
 
 # ---------------------------------------------------------------- planner: behaviour
-def test_good_policy_and_value_are_improved():
-    env = PendulumDynamicsEnv()
+def test_good_policy_and_value_are_improved(device):
+    env = PendulumDynamicsEnv(device=device)
     policy = controller_policy()
     value = TensorDictModule(PendulumValue(), ["observation"], ["state_value"])
     planner = DMDMPCPlanner(
@@ -382,13 +384,13 @@ def test_good_policy_and_value_are_improved():
         alpha=1.0,
         iterations=DMDIterations(steps=3),
         num_candidates=100,
-        generator=gen(),
+        generator=gen(device=device),
     )
-    start = pendulum_starts(64)
+    start = pendulum_starts(64, device=device)
     data, stats = planner.plan_rollout(start, return_stats=True)
     # policy_return is the score of the policy's own closed-loop rollout
     own = env.rollout(15, policy, auto_reset=False, tensordict=env.reset(start.clone()))
-    disc = 0.99 ** torch.arange(15.0)
+    disc = 0.99 ** torch.arange(15.0, device=device)
     own_score = (own["next", "reward"][..., 0] * disc).sum(-1) + 0.99**15 * value(
         own[:, -1]["next"].copy()
     )["state_value"][..., 0]
@@ -572,9 +574,10 @@ def _planner(
     covariance_step=0.3,
     max_batch_elements=None,
     num_policy_candidates=0,
+    device="cpu",
     **kwargs,
 ):
-    env = PendulumDynamicsEnv()
+    env = PendulumDynamicsEnv(device=device)
     defaults = dict(
         env=env,
         policy=controller_policy(),
@@ -586,7 +589,7 @@ def _planner(
             action_std=action_std, std_source=std_source, covariance_step=covariance_step
         ),
         stepper=EnvStepper(env, max_batch_elements=max_batch_elements),
-        generator=gen(5),
+        generator=gen(5, device),
         value=TensorDictModule(PendulumValue(), ["observation"], ["state_value"]),
     )
     if num_policy_candidates:
@@ -597,9 +600,9 @@ def _planner(
 
 @pytest.mark.parametrize("max_batch_elements", [1, 20, 45, 1000])
 @pytest.mark.parametrize("num_policy_candidates", [0, 4])
-def test_chunking_gives_identical_results(max_batch_elements, num_policy_candidates):
-    start = pendulum_starts(7)
-    kwargs = dict(num_policy_candidates=num_policy_candidates)
+def test_chunking_gives_identical_results(max_batch_elements, num_policy_candidates, device):
+    start = pendulum_starts(7, device=device)
+    kwargs = dict(num_policy_candidates=num_policy_candidates, device=device)
     ref_data, ref_stats = _planner(**kwargs).plan_rollout(start, return_stats=True)
     data, stats = _planner(max_batch_elements=max_batch_elements, **kwargs).plan_rollout(
         start, return_stats=True
@@ -611,22 +614,24 @@ def test_chunking_gives_identical_results(max_batch_elements, num_policy_candida
     action = _planner(max_batch_elements=max_batch_elements, **kwargs)(start.clone())["action"]
     assert torch.equal(action, ref_action)
     # and the comparison can fail: another seed gives another plan
-    other = _planner(generator=gen(6), **kwargs).plan_rollout(start)["action"]
+    other = _planner(generator=gen(6, device), **kwargs).plan_rollout(start)["action"]
     assert not torch.equal(other, ref_data["action"])
 
 
 @pytest.mark.parametrize("batch_size", [(), (1,), (5,), (2, 3)])
-def test_any_batch_shape(batch_size):
+def test_any_batch_shape(batch_size, device):
     n = math.prod(batch_size)
-    flat = pendulum_starts(n)
+    flat = pendulum_starts(n, device=device)
     td = flat.reshape(batch_size)
-    action = _planner()(td.clone())["action"]
+    action = _planner(device=device)(td.clone())["action"]
     assert action.shape == (*batch_size, 1)
-    data, stats = _planner().plan_rollout(td, return_stats=True)
+    data, stats = _planner(device=device).plan_rollout(td, return_stats=True)
     assert data.batch_size == (*batch_size, 6)
     assert stats.batch_size == batch_size
     # same draws as the flat batch: the layout of the start states does not matter
-    torch.testing.assert_close(action.reshape(n, 1), _planner()(flat.clone())["action"])
+    torch.testing.assert_close(
+        action.reshape(n, 1), _planner(device=device)(flat.clone())["action"]
+    )
 
 
 def test_policy_std_source_and_policy_candidates():
