@@ -74,7 +74,12 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
-from torchrl_demorl.evaluation import SimulatorReplay, label_errors, newest_transitions
+from torchrl_demorl.evaluation import (
+    SimulatorReplay,
+    critic_overestimation,
+    label_errors,
+    newest_transitions,
+)
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import WorldModelTrainer
 from torchrl_demorl.objectives import (
@@ -102,6 +107,7 @@ LR = 3e-4  # actor, critics and entropy coefficient
 RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model rounds)
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
 LABEL_STATES = 32  # newest imagined transitions per round checked against the simulator
+CRITIC_STATES = 16  # real states (evenly spaced in D_ENV) whose Q is checked at each eval point
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
 
 
@@ -274,6 +280,21 @@ def data_figures(imagination, arm: Arm, spec: RunSpec, label_replay) -> dict:
     return figures
 
 
+def critic_figures(loss, real_buffer, replay: SimulatorReplay) -> dict:
+    """SAC's ``min Q(s, pi(s))`` minus the policy's soft Monte-Carlo return in the simulator.
+
+    From :data:`CRITIC_STATES` real states evenly spaced in ``D_ENV`` (the same in every arm),
+    outside SAC's random stream: positive, the critic promises more than its policy earns
+    (issue 18: a critic trained on the planner's actions judged at the policy's own).
+    """
+    data = real_buffer[:]
+    index = torch.linspace(0, len(data) - 1, CRITIC_STATES).round().long()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        out = critic_overestimation(loss, data["observation"][index], replay)
+    return {k: out[k] for k in ("q", "soft_return", "overestimation", "overestimation_stderr")}
+
+
 def eval_schedule(updates: int, points: int) -> list[int]:
     """``points`` evenly spaced update counts from 0 to ``updates``.
 
@@ -340,6 +361,7 @@ def run_one(spec: RunSpec) -> dict:
 
     # the round's stored labels against the simulator at the same (s, a) (gamma 1: one step)
     label_replay = SimulatorReplay(task.env_id, gamma=1.0, seed=spec.seed)
+    critic_replay = SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed)
     eval_at = eval_schedule(spec.updates, spec.eval_points)
     evals, rounds = [], []
     timers = {"sac": 0.0, "imagine": 0.0, "eval": 0.0}
@@ -347,7 +369,11 @@ def run_one(spec: RunSpec) -> dict:
         if update in eval_at:
             t0 = time.perf_counter()
             returns = evaluate(spec, evaluator, actor, update)
-            evals.append({"updates": update, "returns": returns, "mean": float(np.mean(returns))})
+            critic = critic_figures(loss, real_buffer, critic_replay)
+            evals.append(
+                {"updates": update, "returns": returns, "mean": float(np.mean(returns))}
+                | {"critic": critic}
+            )
             timers["eval"] += time.perf_counter() - t0
         if update == spec.updates:
             break
