@@ -107,6 +107,7 @@ LR = 3e-4  # actor, critics and entropy coefficient
 RETAIN_ROUNDS = 4  # D_MPC keeps the last 4 rounds (MBPO: one epoch = 4 model rounds)
 TRUE_GAIN_STATES = 32  # start states per round replayed in the simulator
 LABEL_STATES = 32  # newest imagined transitions per round checked against the simulator
+TAIL_STEPS = 50  # policy steps after a plan's H in its true_tail_gain (planner_gain.py's)
 CRITIC_STATES = 16  # real states (evenly spaced in D_ENV) whose Q is checked at each eval point
 EVAL_SEED = 10_000  # episode i of every evaluation resets with seed EVAL_SEED + i
 
@@ -256,6 +257,7 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
         if planned and PLANNERS[arm.planner]["alpha"] > 0
         else None,
         true_gain_states=min(TRUE_GAIN_STATES, spec.start_states),
+        true_gain_tail_steps=TAIL_STEPS,
         **stored_data_options(arm, actor),
     )
     imagination.sample_start_states_from(real_buffer)

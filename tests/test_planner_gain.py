@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import gymnasium as gym
 import numpy as np
@@ -232,6 +233,42 @@ def test_collector_logs_true_gain_on_a_subsample():
             planner.env, real, policy=damping_policy(), true_gain=SimulatorReplay("Pendulum-v1")
         )
 
+
+
+def test_collector_tail_gain_is_measurement_only():
+    """``true_gain_tail_steps`` adds the plan-then-policy gain and leaves the data alone."""
+    real = make_transition_buffer(500)
+    real.extend(random_transitions("Pendulum-v1", 200))
+    batches, stats = [], []
+    for tail in (0, 20):
+        planner = DMDMPCPlanner(
+            env=PendulumDynamicsEnv(),
+            policy=damping_policy(),
+            horizon=5,
+            alpha=1.0,
+            num_candidates=32,
+            generator=gen(),
+        )
+        collector = ModelRolloutCollector(
+            planner.env,
+            real,
+            planner=planner,
+            num_start_states=40,
+            horizon=5,
+            true_gain=SimulatorReplay("Pendulum-v1"),
+            true_gain_states=8,
+            true_gain_tail_steps=tail,
+        )
+        torch.manual_seed(0)
+        batches.append(collector.next_batch())
+        stats.append(collector.last_stats)
+    assert "true_tail_gain" not in stats[0]
+    assert math.isfinite(stats[1]["true_tail_gain"])
+    # a tail of 20 steps after the plan is not the 5-step gain
+    assert stats[1]["true_tail_gain"] != pytest.approx(stats[1]["true_gain"])
+    assert (batches[0] == batches[1]).all()
+    with pytest.raises(ValueError, match="true_gain_tail_steps"):
+        ModelRolloutCollector(planner.env, real, planner=planner, true_gain_tail_steps=-1)
 
 # ------------------------------------------------------------------ tensor hot path
 @pytest.mark.parametrize("num_policy_candidates", [0, 3])

@@ -53,6 +53,7 @@ class ModelBasedImagination:
         true_gain: optional real-simulator replay for the planner's true gain
             (passed to :class:`~torchrl_demorl.collectors.ModelRolloutCollector`).
         true_gain_states: start states replayed per round for it.
+        true_gain_tail_steps: policy steps after the plan for ``true_tail_gain`` (``0``: off).
         labels: the labels of the stored transitions (a
             :class:`~torchrl_demorl.collectors.TransitionLabels`; ``None``: the
             rollout's own, :class:`~torchrl_demorl.collectors.SelectingElite`).
@@ -111,6 +112,7 @@ class ModelBasedImagination:
         reinitialize: bool = False,
         true_gain=None,
         true_gain_states: int = 32,
+        true_gain_tail_steps: int = 0,
         labels=None,
         stored_actions=None,
         store_steps: int | None = None,
@@ -146,6 +148,7 @@ class ModelBasedImagination:
             horizon=1,
             true_gain=true_gain,
             true_gain_states=true_gain_states,
+            true_gain_tail_steps=true_gain_tail_steps,
             labels=labels,
             stored_actions=stored_actions,
             store_steps=store_steps,

@@ -63,7 +63,11 @@ class ModelRolloutCollector(BaseCollector):
     batch are replayed in the real simulator, plan and policy, and
     :attr:`last_stats` adds ``true_gain`` (mean over those states of the plan's
     true ``H``-step gain over the policy), ``true_data_gain`` (the same for the
-    data kept), ``predicted_gain`` and ``true_gain_sign_agreement``.
+    data kept), ``predicted_gain`` and ``true_gain_sign_agreement``; with
+    ``true_gain_tail_steps > 0`` also ``true_tail_gain``: the plan's ``H`` steps
+    followed by that many steps of the policy, against the policy throughout
+    (whether the states the plans reach are good for the policy afterwards: a
+    myopic plan gains in ``H`` steps and loses after them).
 
     Args:
         model_env: the model env (e.g. :class:`~torchrl_demorl.envs.EnsembleModelEnv`).
@@ -78,6 +82,8 @@ class ModelRolloutCollector(BaseCollector):
         true_gain: optional real-simulator replay for the true-gain statistics
             (needs a planner with a policy).
         true_gain_states: how many start states of each batch are replayed.
+        true_gain_tail_steps: policy steps after the plan's ``H`` for ``true_tail_gain``
+            (``0``: not measured).
         labels: a :class:`~torchrl_demorl.collectors.TransitionLabels`
             (``None``: :class:`~torchrl_demorl.collectors.SelectingElite`, the
             rollout's own labels).
@@ -118,6 +124,7 @@ class ModelRolloutCollector(BaseCollector):
         total_batches: int | None = None,
         true_gain=None,
         true_gain_states: int = 32,
+        true_gain_tail_steps: int = 0,
         labels: TransitionLabels | None = None,
         stored_actions: StoredActions | None = None,
         store_steps: int | None = None,
@@ -132,6 +139,7 @@ class ModelRolloutCollector(BaseCollector):
         if true_gain is not None and (planner is None or planner.policy is None):
             raise ValueError("true_gain needs a planner with a policy (the gain is over it)")
         true_gain_states = check_int("true_gain_states", true_gain_states, 1)
+        self.true_gain_tail_steps = check_int("true_gain_tail_steps", true_gain_tail_steps, 0)
         if total_batches is not None:
             total_batches = check_int("total_batches", total_batches, 1)
         if planner is None:
@@ -342,15 +350,22 @@ class ModelRolloutCollector(BaseCollector):
         device = torch.device(self.model_env.device)
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             per_state = true_gain_of_round(
-                self.planner, start["observation"][:k], plan_stats[:k], self.true_gain
+                self.planner,
+                start["observation"][:k],
+                plan_stats[:k],
+                self.true_gain,
+                tail_steps=self.true_gain_tail_steps,
             )
         summary = gain_summary(per_state)
-        return {
+        out = {
             "true_gain": summary["mean_true_gain"],
             "true_data_gain": summary["mean_true_data_gain"],
             "predicted_gain": summary["mean_predicted_gain"],
             "true_gain_sign_agreement": summary["sign_agreement"],
         }
+        if self.true_gain_tail_steps:
+            out["true_tail_gain"] = summary["mean_true_tail_gain"]
+        return out
 
 
 def _check_actions_in_spec(action, spec) -> None:
