@@ -234,7 +234,6 @@ def test_collector_logs_true_gain_on_a_subsample():
         )
 
 
-
 def test_collector_tail_gain_is_measurement_only():
     """``true_gain_tail_steps`` adds the plan-then-policy gain and leaves the data alone."""
     real = make_transition_buffer(500)
@@ -269,6 +268,7 @@ def test_collector_tail_gain_is_measurement_only():
     assert (batches[0] == batches[1]).all()
     with pytest.raises(ValueError, match="true_gain_tail_steps"):
         ModelRolloutCollector(planner.env, real, planner=planner, true_gain_tail_steps=-1)
+
 
 # ------------------------------------------------------------------ tensor hot path
 @pytest.mark.parametrize("num_policy_candidates", [0, 3])
