@@ -3,11 +3,13 @@
 - a real buffer saved once (:func:`prepare_inputs`): the real transitions of one short
   recipe run (:func:`recipe_buffer`) or random ones (``random_transitions``);
 - a world model fitted on it once, for a fixed number of epochs (:func:`fit_world_model`,
-  seeded, no early stop: the fit repeats), loaded by every run;
+  seeded, no early stop: the fit repeats), loaded by every run (:func:`load_model_env`);
 - evaluation episodes with fixed reset seeds (:class:`SeededEvaluator`), so that every run
-  is scored on the same initial states;
+  is scored on the same initial states, at evenly spaced points (:func:`eval_schedule`),
+  outside the run's random stream (:func:`evaluate`);
+- the figures of a round's imagined data (:func:`round_data_figures`);
 - runs side by side in spawned processes, one thread each (:func:`side_by_side`, :func:`quiet`),
-  each result written atomically (:func:`write_json`).
+  their time per part (:class:`Stopwatch`), each result written atomically (:func:`write_json`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,10 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
+from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -23,9 +28,12 @@ import numpy as np
 import torch
 from provenance import ROOT
 from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer, random_transitions
+from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.evaluation import label_errors, newest_transitions
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 
 
@@ -144,16 +152,18 @@ def load_world_model(path: Path, env_id: str, obs_dim: int, act_dim: int, *, see
     return model.eval(), saved["fit"]
 
 
-def describe_inputs(buffer: Path, model: Path) -> list[str]:
-    """Markdown list items: where the saved buffer came from, and the model's fit."""
+def describe_inputs(out: Path, names: Iterable[str]) -> list[str]:
+    """Markdown list items: per task of ``names``, where its saved buffer under ``out`` came
+    from (:func:`input_files`), and its model's fit."""
     lines = []
-    if buffer.exists():
-        saved = load_buffer(buffer)
-        recipe = saved.get("recipe_eval_returns")
-        recipe = f" (recipe eval returns {recipe})" if recipe is not None else ""
-        lines.append(f"- `{buffer.name}`: `{saved['command']}`{recipe}")
-    if model.exists():
-        lines.append(f"- `{model.name}`: {torch.load(model, weights_only=False)['fit']}")
+    for buffer, model in (input_files(out, name) for name in names):
+        if buffer.exists():
+            saved = load_buffer(buffer)
+            recipe = saved.get("recipe_eval_returns")
+            recipe = f" (recipe eval returns {recipe})" if recipe is not None else ""
+            lines.append(f"- `{buffer.name}`: `{saved['command']}`{recipe}")
+        if model.exists():
+            lines.append(f"- `{model.name}`: {torch.load(model, weights_only=False)['fit']}")
     return lines
 
 
@@ -165,6 +175,28 @@ def load_inputs(buffer: Path, model: Path, env_id: str, *, seed: int):
     d_env = make_transition_buffer(len(data))
     d_env.extend(data)
     return d_env, world_model
+
+
+def load_model_env(buffer: Path, model: Path, env_id: str, *, fit_seed: int, seed: int):
+    """:func:`load_inputs`, and the model env on the world model, its sampling seeded.
+
+    Args:
+        buffer: the buffer's file; model: the world model's file.
+        env_id: the gymnasium env (its specs).
+
+    Keyword Args:
+        fit_seed: the seed :func:`prepare_inputs` fitted the model with.
+        seed: the seed of the model's and the model env's sampling.
+
+    Returns ``D_ENV``, the real env (``DoubleToFloat``: its specs) and the model env.
+    """
+    real_buffer, world_model = load_inputs(buffer, model, env_id, seed=fit_seed)
+    world_model.generator = torch.Generator().manual_seed(seed)
+    spec_env = TransformedEnv(GymEnv(env_id), DoubleToFloat())
+    model_env = EnsembleModelEnv.from_env(
+        spec_env, world_model, generator=torch.Generator().manual_seed(seed)
+    )
+    return real_buffer, spec_env, model_env
 
 
 class SeededEvaluator:
@@ -210,6 +242,86 @@ class SeededEvaluator:
                 if not alive.any():
                     break
         return [round(float(r), 3) for r in returns]
+
+
+def eval_schedule(updates: int, points: int) -> list[int]:
+    """``points`` evenly spaced update counts from 0 to ``updates``.
+
+    Examples:
+        >>> eval_schedule(4000, 5)
+        [0, 1000, 2000, 3000, 4000]
+    """
+    if points < 2:
+        return [updates]
+    return sorted({round(i * updates / (points - 1)) for i in range(points)})
+
+
+def evaluate(evaluator, actor, *, cache: Path | None = None) -> list[float]:
+    """``evaluator(actor)``'s returns, outside the caller's random stream.
+
+    Args:
+        evaluator: a :class:`SeededEvaluator` (or any ``actor -> returns``).
+        actor: the policy scored.
+
+    Keyword Args:
+        cache: a JSON file holding these returns: read if it exists, else written (the
+            same initial weights in every arm of a seed are scored once).
+    """
+    if cache is not None and (cached := read_json(cache)) is not None:
+        return cached
+    with torch.random.fork_rng(devices=[]):
+        returns = evaluator(actor)
+    if cache is not None:
+        write_json(cache, returns)
+    return returns
+
+
+def round_data_figures(d_mpc, new: int, *, imagined_draws: float, label_replay, count: int):
+    """Issue 18's figures of a round's data: draws per imagined transition until the next
+    round, and the one-step label bias of ``count`` of the newest transitions against the
+    simulator at the same ``(s, a)`` (evenly spaced: no random draw).
+
+    Args:
+        d_mpc: the imagined replay buffer after the round.
+        new: the transitions the round added.
+
+    Keyword Args:
+        imagined_draws: imagined rows SAC draws until the next round.
+        label_replay: a ``SimulatorReplay`` with ``gamma=1`` (one step).
+        count: newest transitions checked against the simulator (at most ``new``).
+    """
+    figures = {"imagined_draws_per_transition": imagined_draws / max(1, len(d_mpc))}
+    if new:
+        newest = newest_transitions(d_mpc, new, count=min(count, new))
+        errors = label_errors(newest, label_replay)
+        figures |= {f"label_{k}": float(v) for k, v in errors.items() if k != "transitions"}
+    return figures
+
+
+class Stopwatch:
+    """Seconds spent in each named part of a run: ``with clock("sac"): ...``.
+
+    Args:
+        *parts: the parts' names, in the order of :meth:`seconds`.
+    """
+
+    def __init__(self, *parts: str) -> None:
+        self.start = time.perf_counter()
+        self.parts = dict.fromkeys(parts, 0.0)
+
+    @contextmanager
+    def __call__(self, part: str):
+        """Add the block's time to ``part``; yields the block's seconds so far (a function)."""
+        t0 = time.perf_counter()
+        try:
+            yield lambda: time.perf_counter() - t0
+        finally:
+            self.parts[part] += time.perf_counter() - t0
+
+    def seconds(self) -> dict:
+        """Each part's seconds and the ``total`` since the start, to 0.1 s."""
+        total = round(time.perf_counter() - self.start, 1)
+        return {k: round(v, 1) for k, v in self.parts.items()} | {"total": total}
 
 
 def quiet() -> None:

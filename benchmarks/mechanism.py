@@ -32,21 +32,17 @@ deterministic actor at ``--eval-points`` evenly spaced update counts on ``--eval
 episodes with fixed seeds; the planner arms also log the planner's true gain per round
 (``SimulatorReplay``, first 32 start states, replayed in MuJoCo).
 
-The report (``benchmarks/report.py``: ``table.md``, a PNG per task, ``README.md``, a JSON
-line last): per task the mean eval return per arm at each update count; the paired
-differences of :data:`COMPARISONS` with bootstrap 95% intervals over seeds, at each update
-count and for the mean over the eval points after 0 (at 0 every arm has the same weights);
-the planners' true gains. :data:`TARGET`, :data:`ARMS` and :data:`DECISION_RULE` were fixed
-before the runs. Resumable: each run writes ``runs/<task>_<arm>_seed<k>.json``; a rerun skips
-those with the same settings.
+The report (``benchmarks/report.py``): per task the mean eval return per arm at each update
+count, the paired differences of :data:`COMPARISONS` (bootstrap 95% intervals over seeds) at
+each and over the eval points after 0, the planners' true gains. :data:`TARGET`, :data:`ARMS`
+and :data:`DECISION_RULE` were fixed before the runs. Resumable: each run writes
+``runs/<task>_<arm>_seed<k>.json``; a rerun skips those with the same settings.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -68,13 +64,12 @@ from mechanism_design import (
     Arm,
     decision,
 )
-from provenance import ROOT, provenance
+from provenance import ROOT
 from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-exported)
-from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
+from torchrl_demorl.collectors import make_labels, make_stored_actions
 from torchrl_demorl.data import MixedReplayBuffer
-from torchrl_demorl.envs import EnsembleModelEnv
-from torchrl_demorl.evaluation import SimulatorReplay, label_errors, newest_transitions
+from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import WorldModelTrainer
 from torchrl_demorl.objectives import (
@@ -111,12 +106,6 @@ class Task:
     target_entropy: float  # MBPO's: -|A| rounded as in its configs
     mbpo_rollout_length: int  # MBPO's rollout length at 10k real steps
     mbpo_updates_per_round: int  # 250 env steps x MBPO's updates per step
-
-    @property
-    def mbpo_rollouts_per_update(self) -> float:
-        """MBPO's own volume: 100,000 rollouts per model round over its updates."""
-        return MBPO_ROLLOUTS_PER_ROUND / self.mbpo_updates_per_round
-
     recipe_task: str | None  # recipe task that makes the buffer; None: random transitions
     max_episode_steps: int
 
@@ -133,7 +122,6 @@ SIZING = (
     "SAC update; 2,500 updates per run, a D_MPC round every 625 updates (4 rounds), evaluated at "
     "0, 625, 1,250, 1,875 and 2,500 updates on 10 episodes of up to 1,000 steps."
 )
-
 
 RUN_SETTINGS = ("updates", "refresh_every", "imagined_per_update", "eval_points", "eval_episodes")
 
@@ -156,14 +144,18 @@ class RunSpec:
         return Path(self.out) / "runs" / f"{self.task}_{self.arm}_seed{self.seed}.json"
 
     @property
+    def initial_eval_path(self) -> Path:
+        """The seed's initial actor's eval returns (the same weights in every arm)."""
+        name = f"{self.task}_seed{self.seed}_{self.eval_episodes}x{self.max_episode_steps}.json"
+        return Path(self.out) / "runs" / "initial" / name
+
+    @property
     def start_states(self) -> int:
         """Start states per round: the arm's volume over the transitions each one stores."""
-        arm = ARMS[self.arm]
-        per_update = (
-            TASKS[self.task].mbpo_rollouts_per_update
-            if arm.volume == "mbpo"
-            else self.imagined_per_update
-        )
+        arm, task = ARMS[self.arm], TASKS[self.task]
+        # MBPO's own volume: 100,000 rollouts per model round over its updates
+        mbpo_per_update = MBPO_ROLLOUTS_PER_ROUND / task.mbpo_updates_per_round
+        per_update = mbpo_per_update if arm.volume == "mbpo" else self.imagined_per_update
         return max(1, round(per_update * self.refresh_every / arm.stored_per_start))
 
     def settings(self) -> dict:
@@ -214,24 +206,8 @@ def make_planner(arm: Arm, model_env, actor, loss, seed: int) -> DMDMPCPlanner:
     )
 
 
-def stored_data_options(arm: Arm, actor) -> dict:
-    """The arm's stored-data strategies for :class:`ModelBasedImagination` (none: today's)."""
-    if arm.labels is None and arm.stored_actions is None and arm.store_steps is None:
-        return {}
-    from torchrl_demorl.collectors import make_labels, make_stored_actions
-
-    options = {"store_steps": arm.store_steps}
-    if arm.labels is not None:
-        options["labels"] = make_labels(arm.labels, penalty=arm.label_penalty)
-    if arm.stored_actions is not None:
-        options["stored_actions"] = make_stored_actions(arm.stored_actions)
-    return options
-
-
 def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
     """The arm's ``D_MPC`` filler on the fixed model (``None`` for ``none``)."""
-    if spec.arm not in ARMS:
-        raise ValueError(f"unknown arm {spec.arm!r}; expected one of {list(ARMS)}")
     arm = ARMS[spec.arm]
     if not arm.imagined:
         return None
@@ -250,67 +226,41 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
         if planned and PLANNERS[arm.planner]["alpha"] > 0
         else None,
         true_gain_states=min(TRUE_GAIN_STATES, spec.start_states),
-        **stored_data_options(arm, actor),
+        # the stored-data options (None: the rollout's own labels, the planned actions, all steps)
+        labels=make_labels(arm.labels, penalty=arm.label_penalty) if arm.labels else None,
+        stored_actions=make_stored_actions(arm.stored_actions) if arm.stored_actions else None,
+        store_steps=arm.store_steps,
     )
     imagination.sample_start_states_from(real_buffer)
     return imagination
 
 
-def data_figures(imagination, arm: Arm, spec: RunSpec, label_replay) -> dict:
-    """Issue 18's figures of a round's data: draws per imagined transition until the next
-    round, and the one-step label bias of :data:`LABEL_STATES` of the newest transitions
-    against the simulator at the same ``(s, a)`` (evenly spaced: no random draw)."""
-    d_mpc, new = imagination.d_mpc, int(imagination.last_stats.get("transitions", 0))
-    figures = {
-        "imagined_draws_per_transition": spec.refresh_every
-        * BATCH_SIZE
-        * (1 - arm.real_ratio)
-        / max(1, len(d_mpc))
-    }
-    if new:
-        newest = newest_transitions(d_mpc, new, count=min(LABEL_STATES, new))
-        errors = label_errors(newest, label_replay)
-        figures |= {f"label_{k}": float(v) for k, v in errors.items() if k != "transitions"}
-    return figures
+def imagine_round(imagination, spec: RunSpec, round_index: int, label_replay) -> dict:
+    """One ``D_MPC`` round from a stream seeded by (seed, round): every arm of a seed plans
+    from the same start states, and SAC's own stream is not shifted by the round's draws.
 
-
-def eval_schedule(updates: int, points: int) -> list[int]:
-    """``points`` evenly spaced update counts from 0 to ``updates``.
-
-    Examples:
-        >>> eval_schedule(4000, 5)
-        [0, 1000, 2000, 3000, 4000]
+    Returns the round's ``last_stats`` and :func:`experiment.round_data_figures`.
     """
-    if points < 2:
-        return [updates]
-    return sorted({round(i * updates / (points - 1)) for i in range(points)})
-
-
-def evaluate(spec: RunSpec, evaluator, actor, update: int) -> list[float]:
-    """Eval returns, outside SAC's random stream; the initial actor's cached per seed."""
-    name = f"{spec.task}_seed{spec.seed}_{spec.eval_episodes}x{spec.max_episode_steps}.json"
-    initial = Path(spec.out) / "runs" / "initial" / name
-    if update == 0 and (cached := experiment.read_json(initial)) is not None:
-        return cached  # the same weights in every arm: scored once
     with torch.random.fork_rng(devices=[]):
-        returns = evaluator(actor)
-    if update == 0:
-        experiment.write_json(initial, returns)
-    return returns
+        torch.manual_seed(1_000_003 * spec.seed + round_index)
+        imagination.imagine(epoch=round_index)
+    stats = {k: float(v) for k, v in imagination.last_stats.items()}
+    return stats | experiment.round_data_figures(
+        imagination.d_mpc,
+        int(imagination.last_stats.get("transitions", 0)),
+        imagined_draws=spec.refresh_every * BATCH_SIZE * (1 - ARMS[spec.arm].real_ratio),
+        label_replay=label_replay,
+        count=LABEL_STATES,
+    )
 
 
 def run_one(spec: RunSpec) -> dict:
     """Train one SAC from the seed's initial weights on one arm's data; write its JSON."""
     experiment.quiet()
-    t_start = time.perf_counter()
+    clock = experiment.Stopwatch("sac", "imagine", "eval")
     task, out = TASKS[spec.task], Path(spec.out)
-    real_buffer, world_model = experiment.load_inputs(
-        *experiment.input_files(out, spec.task), task.env_id, seed=BUFFER_SEED
-    )
-    world_model.generator = torch.Generator().manual_seed(spec.seed)
-    spec_env = TransformedEnv(GymEnv(task.env_id), DoubleToFloat())
-    model_env = EnsembleModelEnv.from_env(
-        spec_env, world_model, generator=torch.Generator().manual_seed(spec.seed)
+    real_buffer, spec_env, model_env = experiment.load_model_env(
+        *experiment.input_files(out, spec.task), task.env_id, fit_seed=BUFFER_SEED, seed=spec.seed
     )
 
     torch.manual_seed(spec.seed)  # identical initial weights in every arm of a seed
@@ -340,37 +290,23 @@ def run_one(spec: RunSpec) -> dict:
 
     # the round's stored labels against the simulator at the same (s, a) (gamma 1: one step)
     label_replay = SimulatorReplay(task.env_id, gamma=1.0, seed=spec.seed)
-    eval_at = eval_schedule(spec.updates, spec.eval_points)
+    eval_at = experiment.eval_schedule(spec.updates, spec.eval_points)
     evals, rounds = [], []
-    timers = {"sac": 0.0, "imagine": 0.0, "eval": 0.0}
     for update in range(spec.updates + 1):
         if update in eval_at:
-            t0 = time.perf_counter()
-            returns = evaluate(spec, evaluator, actor, update)
+            with clock("eval"):
+                cache = spec.initial_eval_path if update == 0 else None
+                returns = experiment.evaluate(evaluator, actor, cache=cache)
             evals.append({"updates": update, "returns": returns, "mean": float(np.mean(returns))})
-            timers["eval"] += time.perf_counter() - t0
         if update == spec.updates:
             break
         if imagination is not None and update % spec.refresh_every == 0:
-            t0 = time.perf_counter()
-            round_index = update // spec.refresh_every
-            # The round's start states (and MBPO's sampled actions) come from a stream seeded
-            # by (seed, round), so every arm of a seed plans from the same states, and SAC's
-            # own sampling stream is not shifted by how much randomness an arm's round used.
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(1_000_003 * spec.seed + round_index)
-                imagination.imagine(epoch=round_index)
-            stats = {k: float(v) for k, v in imagination.last_stats.items()}
-            stats |= data_figures(imagination, arm, spec, label_replay)
-            rounds.append(
-                stats | {"updates": update, "seconds": round(time.perf_counter() - t0, 2)}
-            )
-            timers["imagine"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        sac_update(mixed.sample())
-        timers["sac"] += time.perf_counter() - t0
+            with clock("imagine") as elapsed:
+                stats = imagine_round(imagination, spec, update // spec.refresh_every, label_replay)
+                rounds.append(stats | {"updates": update, "seconds": round(elapsed(), 2)})
+        with clock("sac"):
+            sac_update(mixed.sample())
 
-    seconds = {k: round(v, 1) for k, v in timers.items()}
     result = {
         **spec.settings(),
         "env_id": task.env_id,
@@ -378,32 +314,20 @@ def run_one(spec: RunSpec) -> dict:
         "evals": evals,
         "rounds": rounds,
         "final_alpha": float(loss.log_alpha.detach().exp()),
-        "seconds": seconds | {"total": round(time.perf_counter() - t_start, 1)},
+        "seconds": clock.seconds(),
     }
     experiment.write_json(spec.path, result)
     return result
 
 
 # ---------------------------------------------------------------- report
-def summarise(runs: list[dict]) -> dict:
-    """Per task: mean return per arm and eval point, paired differences, true gains."""
-    return report.summarise_arms(runs, arms=ARMS, comparisons=COMPARISONS, target=PRIMARY)
-
-
-def markdown_table(summary: dict) -> str:
-    return report.arms_table(summary, horizon=PLANNER_HORIZON, target=PRIMARY)
+# per task: mean return per arm and eval point, paired differences, true gains; as markdown
+summarise = partial(report.summarise_arms, arms=ARMS, comparisons=COMPARISONS, target=PRIMARY)
+markdown_table = partial(report.arms_table, horizon=PLANNER_HORIZON, target=PRIMARY)
 
 
 def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str, note) -> str:
-    settings = {k: sorted({r[k] for r in runs}) for k in (*RUN_SETTINGS, "max_episode_steps")}
-    one = {k: v[0] if len(v) == 1 else v for k, v in settings.items()}
-    files = [
-        line
-        for name in summary
-        for line in experiment.describe_inputs(*experiment.input_files(out, name))
-    ]
-    seconds = [r["seconds"]["total"] for r in runs]
-    prov = provenance()
+    one = report.common_settings(runs, (*RUN_SETTINGS, "max_episode_steps"))
     return report.readme(
         "The mechanism experiment",
         "`benchmarks/mechanism.py` (read its docstring for the design). "
@@ -418,10 +342,8 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
         f"{TASKS['hopper'].mbpo_updates_per_round:,} (Hopper) updates; here every imagined arm gets\n"
         f"{one['imagined_per_update']} imagined transitions per update (or MBPO's own), a "
         f"round every {one['refresh_every']} updates. Decision rule: {DECISION_RULE}.",
-        "Data and model:\n" + "\n".join(files),
-        f"{len(runs)} runs, {sum(seconds) / 60:.0f} process-minutes ({min(seconds):.0f}-"
-        f"{max(seconds):.0f} s per run).\nCommit {prov['commit']}, {prov['machine']}, one thread "
-        f"per run, torch {prov['torch']}, {prov['date']}.",
+        "Data and model:\n" + "\n".join(experiment.describe_inputs(out, summary)),
+        report.runs_footer(runs),
         table,
     )
 
@@ -434,25 +356,14 @@ def make_report(
     Every figure is over the seeds that all its arms finished: a group of arms run on fewer
     seeds (a decomposition) gets its own ``report_dir`` so as not to cut the others' seeds.
     """
-    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
-    runs = [r for r in runs if arms is None or r["arm"] in arms]
-    if not runs:
-        raise SystemExit(f"no runs under {out / 'runs'}")
+    runs = report.read_runs(out / "runs", arms)
     dest = report_dir or out
     dest.mkdir(parents=True, exist_ok=True)
     summary = summarise(runs)
-    curves = report.run_curves(runs)
-    for name, s in summary.items():  # the table's seeds, every arm
-        kept = {arm: {k: curves[name][arm][k] for k in a["seeds"]} for arm, a in s["arms"].items()}
-        title = f"{s['env_id']}: fixed real buffer, imagined data by arm"
-        report.plot_curves(dest / f"{name}.png", kept, title=title, xlabel="SAC updates")
-    table = markdown_table(summary)
+    title = "{env_id}: fixed real buffer, imagined data by arm"
+    figures = report.plot_arms(dest, summary, runs, title=title, xlabel="SAC updates")
     verdict = decision(summary)
-    table += "\n\n" + "\n".join(
-        [f"Decision rule: {DECISION_RULE}.", ""]
-        + [f"- {arm}: {v['tasks']} -> wins: **{v['wins']}**" for arm, v in verdict["arms"].items()]
-        + ["", f"Winner: **{verdict['winner']}**"]
-    )
+    table = markdown_table(summary) + "\n\n" + report.verdict_markdown(verdict)
     return report.publish(
         dest,
         "mechanism",
@@ -462,7 +373,7 @@ def make_report(
         target_met_on=[n for n, s in summary.items() if s.get("target_met")],
         decision=verdict,
         runs=len(runs),
-        figures=[f"{name}.png" for name in summary],
+        figures=figures,
         summary=summary,
     )
 
@@ -515,9 +426,8 @@ def main(argv=None) -> dict | None:
         todo = [s for s in specs if not s.done()]
         if todo:
             report.record_command(out, command)
-        print(
-            f"# {len(specs) - len(todo)} of {len(specs)} runs done; {len(todo)} to run", flush=True
-        )
+        done = len(specs) - len(todo)
+        print(f"# {done} of {len(specs)} runs done; {len(todo)} to run", flush=True)
         prepare = partial(
             prepare_task, out=str(out), model_epochs=args.model_epochs, real_steps=args.real_steps
         )

@@ -7,10 +7,11 @@ in what their experiments measure:
   markdown tables (:func:`markdown_table`);
 - learning curves per task, variant and seed (:func:`curves`) and paired-seed differences
   with bootstrap 95% intervals (:func:`paired_differences`, over ``stats.py``);
-- arms compared at fixed eval points (:func:`summarise_arms`, :func:`arms_table`), with the
-  model rounds' planner gains (:func:`round_figures`);
+- arms compared at fixed eval points (:func:`read_runs`, :func:`summarise_arms`,
+  :func:`arms_table`, :func:`plot_arms`), with the model rounds' planner gains
+  (:func:`round_figures`) and a decision rule's verdict (:func:`verdict_markdown`);
 - one picture per task (:func:`plot_curves`), the runs' command history and a README
-  (:func:`record_command`, :func:`readme`);
+  (:func:`record_command`, :func:`readme`, :func:`common_settings`, :func:`runs_footer`);
 - :func:`publish`: ``table.md`` (and ``README.md``), the table printed, and the report as
   one JSON line, last.
 """
@@ -121,6 +122,15 @@ def _row(cells: Sequence[str]) -> str:
 
 
 # -- arms compared at fixed eval points (mechanism.py) ------------------------------------
+def read_runs(runs_dir: Path, arms: Iterable[str] | None = None) -> list[dict]:
+    """The run JSON files under ``runs_dir`` (of ``arms`` only, if given), sorted by name."""
+    runs = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("*.json"))]
+    runs = [r for r in runs if arms is None or r["arm"] in arms]
+    if not runs:
+        raise SystemExit(f"no runs under {runs_dir}")
+    return runs
+
+
 def run_curves(runs: list[dict]) -> dict:
     """:func:`curves` of runs' ``evals``: ``{task: {arm: {seed: [(updates, mean), ...]}}}``."""
     return curves(
@@ -291,6 +301,37 @@ def _gain_row(arm: str, a: dict) -> list[str]:
     ]  # fmt: skip
 
 
+def verdict_markdown(verdict: dict) -> str:
+    """A decision rule's verdict (``{"rule", "arms": {arm: {"tasks", "wins"}}, "winner"}``)."""
+    arms = [f"- {arm}: {v['tasks']} -> wins: **{v['wins']}**" for arm, v in verdict["arms"].items()]
+    return "\n".join(
+        [f"Decision rule: {verdict['rule']}.", "", *arms, "", f"Winner: **{verdict['winner']}**"]
+    )
+
+
+def plot_arms(out: Path, summary: dict, runs: list[dict], *, title: str, xlabel: str) -> list[str]:
+    """:func:`plot_curves` per task of :func:`summarise_arms`, on its table's seeds.
+
+    Args:
+        out: the folder of the pictures (``<task>.png``).
+        summary: :func:`summarise_arms` of ``runs``.
+        runs: the runs (their ``evals``).
+
+    Keyword Args:
+        title: the figures' title, formatted with the task's ``env_id``.
+        xlabel: what the eval points count.
+
+    Returns the pictures' file names.
+    """
+    curves_of = run_curves(runs)
+    for name, s in summary.items():
+        kept = {a: {k: curves_of[name][a][k] for k in arm["seeds"]} for a, arm in s["arms"].items()}
+        plot_curves(
+            out / f"{name}.png", kept, title=title.format(env_id=s["env_id"]), xlabel=xlabel
+        )
+    return [f"{name}.png" for name in summary]
+
+
 def plot_curves(path: Path, curves: dict, *, title: str, xlabel: str) -> None:
     """One task's eval returns per variant: the mean over seeds and the min-max band.
 
@@ -353,6 +394,23 @@ def command_history(out: Path) -> str:
 def readme(title: str, *paragraphs: str) -> str:
     """A README: the title, then the paragraphs separated by blank lines."""
     return f"# {title}\n\n" + "\n\n".join(paragraphs) + "\n"
+
+
+def common_settings(runs: list[dict], keys: Iterable[str]) -> dict:
+    """Each key's value over the runs: the value where they all agree, else the sorted values."""
+    values = {k: sorted({r[k] for r in runs}) for k in keys}
+    return {k: v[0] if len(v) == 1 else v for k, v in values.items()}
+
+
+def runs_footer(runs: list[dict]) -> str:
+    """How many runs, their process time (``seconds.total``) and this report's provenance."""
+    seconds = [r["seconds"]["total"] for r in runs]
+    prov = provenance()
+    return (
+        f"{len(runs)} runs, {sum(seconds) / 60:.0f} process-minutes ({min(seconds):.0f}-"
+        f"{max(seconds):.0f} s per run).\nCommit {prov['commit']}, {prov['machine']}, one thread "
+        f"per run, torch {prov['torch']}, {prov['date']}."
+    )
 
 
 def runs_paragraph(out: Path) -> str:
