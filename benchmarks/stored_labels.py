@@ -83,7 +83,7 @@ def measure(name: str, *, updates: int, start_states: int, cache: Path, seed: in
     mixed = MixedReplayBuffer(real, None, real_ratio=1.0, batch_size=mechanism.BATCH_SIZE)
     for _ in range(updates):
         update(mixed.sample())
-    planner = mechanism.make_planner("demorl", model_env, actor, loss, seed)
+    planner = mechanism.make_planner(mechanism.ARMS["demorl"], model_env, actor, loss, seed)
     torch.manual_seed(seed + 1)
     rollout = planner.plan_rollout(real.sample(start_states).select("observation"))
     batch = rollout.select(*TRANSITION_KEYS, model_env.member_key)[rollout["valid"]]
