@@ -181,7 +181,8 @@ def load_model_env(buffer: Path, model: Path, env_id: str, *, fit_seed: int, see
     """:func:`load_inputs`, and the model env on the world model, its sampling seeded.
 
     Args:
-        buffer: the buffer's file; model: the world model's file.
+        buffer: the buffer's file (:func:`input_files`).
+        model: the world model's file.
         env_id: the gymnasium env (its specs).
 
     Keyword Args:

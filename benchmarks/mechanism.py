@@ -239,6 +239,12 @@ def imagine_round(imagination, spec: RunSpec, round_index: int, label_replay) ->
     """One ``D_MPC`` round from a stream seeded by (seed, round): every arm of a seed plans
     from the same start states, and SAC's own stream is not shifted by the round's draws.
 
+    Args:
+        imagination: the arm's ``ModelBasedImagination`` (:func:`make_imagination`).
+        spec: the run.
+        round_index: the round's index (0, 1, ...).
+        label_replay: the one-step ``SimulatorReplay`` of the stored labels.
+
     Returns the round's ``last_stats`` and :func:`experiment.round_data_figures`.
     """
     with torch.random.fork_rng(devices=[]):
@@ -272,9 +278,8 @@ def run_one(spec: RunSpec) -> dict:
     arm = ARMS[spec.arm]
     constrained = arm.planned_action_weight > 0  # TD3+BC's term on the imagined rows
     constraint = PlannedActionConstraint(weight=arm.planned_action_weight) if constrained else None
-    sac_update = SACUpdate(
-        loss, target_updater, make_sac_optimizers(loss, lr=LR), constraint=constraint
-    )
+    optimizers = make_sac_optimizers(loss, lr=LR)
+    sac_update = SACUpdate(loss, target_updater, optimizers, constraint=constraint)
     imagination = make_imagination(spec, model_env, real_buffer, actor, loss)
     d_mpc = imagination.d_mpc if imagination is not None else None
     mixed = MixedReplayBuffer(

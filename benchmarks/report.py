@@ -123,7 +123,12 @@ def _row(cells: Sequence[str]) -> str:
 
 # -- arms compared at fixed eval points (mechanism.py) ------------------------------------
 def read_runs(runs_dir: Path, arms: Iterable[str] | None = None) -> list[dict]:
-    """The run JSON files under ``runs_dir`` (of ``arms`` only, if given), sorted by name."""
+    """The run JSON files under ``runs_dir`` (of ``arms`` only, if given), sorted by name.
+
+    Args:
+        runs_dir: the folder of the runs' JSON files (one per run).
+        arms: the arms kept (``None``: every run).
+    """
     runs = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("*.json"))]
     runs = [r for r in runs if arms is None or r["arm"] in arms]
     if not runs:
@@ -302,7 +307,11 @@ def _gain_row(arm: str, a: dict) -> list[str]:
 
 
 def verdict_markdown(verdict: dict) -> str:
-    """A decision rule's verdict (``{"rule", "arms": {arm: {"tasks", "wins"}}, "winner"}``)."""
+    """A decision rule's verdict as markdown: the rule, per arm whether it wins, the winner.
+
+    Args:
+        verdict: ``{"rule": str, "arms": {arm: {"tasks": ..., "wins": bool}}, "winner": arm}``.
+    """
     arms = [f"- {arm}: {v['tasks']} -> wins: **{v['wins']}**" for arm, v in verdict["arms"].items()]
     return "\n".join(
         [f"Decision rule: {verdict['rule']}.", "", *arms, "", f"Winner: **{verdict['winner']}**"]
@@ -397,13 +406,22 @@ def readme(title: str, *paragraphs: str) -> str:
 
 
 def common_settings(runs: list[dict], keys: Iterable[str]) -> dict:
-    """Each key's value over the runs: the value where they all agree, else the sorted values."""
+    """Each key's value over the runs: the value where they all agree, else the sorted values.
+
+    Args:
+        runs: one dict per run.
+        keys: the settings read from each run.
+    """
     values = {k: sorted({r[k] for r in runs}) for k in keys}
     return {k: v[0] if len(v) == 1 else v for k, v in values.items()}
 
 
 def runs_footer(runs: list[dict]) -> str:
-    """How many runs, their process time (``seconds.total``) and this report's provenance."""
+    """How many runs, their process time and this report's provenance, as two lines.
+
+    Args:
+        runs: one dict per run, each with its ``seconds["total"]``.
+    """
     seconds = [r["seconds"]["total"] for r in runs]
     prov = provenance()
     return (
