@@ -80,7 +80,8 @@ def main(cfg: DictConfig) -> float:
 
     # --- Initialise SAC and model f_phi, environment, memory buffer D_ENV --------------
     env = make_env(cfg, seed=cfg.seed, device=device)
-    eval_env = make_env(cfg, seed=cfg.seed + 10_000, device=device)
+    eval_seed = cfg.seed + 10_000  # every evaluation of the run: the same initial states
+    eval_env = make_env(cfg, seed=eval_seed, device=device)
     learner = Learner(cfg, env, device)  # SAC, f_phi and its inner loop, D_ENV, D_MPC
     if ckpt is not None:
         learner.load_state_dict(ckpt)
@@ -130,6 +131,7 @@ def main(cfg: DictConfig) -> float:
                 learner.actor,
                 episodes=task.eval_episodes,
                 max_steps=task.max_episode_steps,
+                seed=eval_seed,
             )
         )
         log({"eval/return": progress.eval_returns[-1], **prefixed("time", learner.timers())})

@@ -442,8 +442,16 @@ def clear_run_dir(run_dir: Path, *, also: tuple[Path, ...] = ()) -> None:
 
 
 @torch.no_grad()
-def evaluate(env, policy, *, episodes: int, max_steps: int) -> float:
-    """Mean undiscounted return of the deterministic policy over ``episodes``."""
+def evaluate(env, policy, *, episodes: int, max_steps: int, seed: int | None = None) -> float:
+    """Mean undiscounted return of the deterministic policy over ``episodes``.
+
+    With ``seed``, ``env`` is reseeded first, so that every evaluation of a run plays the
+    same initial states: the learning curve then follows the policy, not the draw of
+    states (on Pendulum one solved policy scores -143 to -226 on different 10-episode
+    draws; benchmarks/results/demo_cpu). Reseeding touches no other random stream.
+    """
+    if seed is not None:
+        env.set_seed(seed)
     returns = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):

@@ -481,3 +481,23 @@ def test_demorl_with_independent_labels_runs_and_logs_the_relabel_shift(tmp_path
     assert share and all(0.0 <= v <= 1.0 for _, v in share)
     ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     assert ckpt["model_based"]["d_mpc"]["length"] > 0
+
+
+def test_every_evaluation_of_a_run_plays_the_same_initial_states():
+    """Reseeded evaluations score a fixed policy identically; unseeded ones draw new states."""
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from omegaconf import OmegaConf
+    from tensordict.nn import TensorDictModule
+    from utils import evaluate, make_env
+
+    cfg = OmegaConf.create({"task": {"env_id": "Pendulum-v1"}})
+    env = make_env(cfg, seed=10_000, device=torch.device("cpu"))
+    damping = TensorDictModule(
+        lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
+    )
+    state = torch.random.get_rng_state()
+    seeded = [evaluate(env, damping, episodes=3, max_steps=20, seed=10_000) for _ in range(2)]
+    unseeded = [evaluate(env, damping, episodes=3, max_steps=20) for _ in range(2)]
+    assert seeded[0] == seeded[1]
+    assert unseeded[0] != unseeded[1]  # the env's stream moves on between evaluations
+    assert torch.equal(state, torch.random.get_rng_state())  # torch's stream is untouched
