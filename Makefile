@@ -22,7 +22,7 @@ $(STAMP): $(PY) pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) recipes/demorl.py task=pendulum preset=demorl task.total_steps=1200 task.eval_episodes=10 run_dir=outputs/demo overwrite=true
+	$(PY) recipes/demorl.py task=pendulum preset=demorl scale=demo run_dir=outputs/demo overwrite=true
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check torchrl_demorl recipes tests benchmarks notebooks
