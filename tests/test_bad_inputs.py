@@ -12,7 +12,14 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded, Unbounded
 
-from torchrl_demorl.collectors import ModelRolloutCollector
+from torchrl_demorl.collectors import (
+    EliteMean,
+    IndependentElite,
+    ModelRolloutCollector,
+    Pessimistic,
+    PolicyNoiseActions,
+    make_labels,
+)
 from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay
@@ -606,3 +613,83 @@ def test_soft_value_names_an_observation_of_the_wrong_size():
     value = SoftStateValue.from_sac_loss(make_sac_loss(*_sac())[0])
     with pytest.raises(ValueError, match=r"expects 'observation' \[..., 3\], got \(4, 5\)"):
         value(TensorDict({"observation": torch.randn(4, 5)}, [4]))
+
+
+# -- 7. the parts added since (issue 21 item 3, second round): stored data, the SAC constraint,
+# the mixed buffer's mark, the soft value, the iteration budget, the collector interface, the
+# data-quality measures. Each was silent (accepted and wrong) or obscure (a deep error). ------
+def _stored_batch(n: int = 6, **values) -> TensorDict:
+    td = _transitions(n)
+    td.set("model_member", torch.arange(n) % 2)
+    for key, value in values.items():
+        td.set(tuple(key.split(".")) if "." in key else key, value)
+    return td
+
+
+def _collector(**kwargs) -> ModelRolloutCollector:
+    kwargs = {"policy": _policy(), "num_start_states": 4, "horizon": 2, **kwargs}
+    return ModelRolloutCollector(_env(), _buffer(_transitions(8)), **kwargs)
+
+
+RECENT_BAD_INPUTS = {
+    # stored_data: labels and actions
+    "pessimistic penalty inf (silent: -inf/NaN labels)": (
+        lambda: Pessimistic(penalty=INF),
+        ValueError,
+        r"penalty must lie in \[0.0, inf\); got inf",
+    ),
+    "make_labels penalty ignored unless pessimistic (silent)": (
+        lambda: make_labels("elite_mean", penalty=-1.0),
+        ValueError,
+        r"penalty must lie in \[0.0, inf\); got -1.0",
+    ),
+    "policy noise of an int (obscure, at the first batch)": (
+        lambda: PolicyNoiseActions(policy=3),
+        TypeError,
+        "PolicyNoiseActions' policy must be a tensordict module",
+    ),
+    "independent elite slot outside the elites (silent: wrapped)": (
+        lambda: IndependentElite().relabel(
+            _env(), _stored_batch(model_member=torch.tensor([0, 1, 5, 0, 1, 0]))
+        ),
+        ValueError,
+        r"'model_member' holds elite slots outside \[0, 2\)",
+    ),
+    "independent elite float slots (silent: truncated)": (
+        lambda: IndependentElite().relabel(_env(), _stored_batch(model_member=torch.zeros(6))),
+        ValueError,
+        "'model_member' must hold integer elite slots",
+    ),
+    "elite mean batch without observation (obscure AttributeError)": (
+        lambda: EliteMean().relabel(_env(), _stored_batch().exclude("observation")),
+        KeyError,
+        r"the batch relabelled by EliteMean\(\) lacks 'observation'",
+    ),
+    "elite mean on no model env (obscure AttributeError)": (
+        lambda: EliteMean().relabel(None, _stored_batch()),
+        ValueError,
+        "needs an EnsembleModelEnv",
+    ),
+    "elite mean of NaN states (silent: NaN labels)": (
+        lambda: EliteMean().relabel(_env(), _stored_batch(observation=torch.full((6, 3), NAN))),
+        NonFiniteError,
+        r"inputs of predict_elites: observation \(18 NaN",
+    ),
+    "predict_elites of inf actions (silent: NaN)": (
+        lambda: _world_model().predict_elites(torch.zeros(2, 3), torch.full((2, 1), INF)),
+        NonFiniteError,
+        r"inputs of predict_elites: action \(0 NaN, 2 inf of 2\)",
+    ),
+    "predict_elites of lists (obscure AttributeError)": (
+        lambda: _world_model().predict_elites([[0.0, 0.0, 0.0]], [[0.0]]),
+        TypeError,
+        "WorldModel expects observation and action tensors, got list and list",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(RECENT_BAD_INPUTS))
+def test_recent_part_bad_input_gets_one_clear_error(name):
+    make, error, match = RECENT_BAD_INPUTS[name]
+    with pytest.raises(error, match=match):
+        make()

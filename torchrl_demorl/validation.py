@@ -22,6 +22,7 @@ __all__ = [
     "check_choice",
     "check_finite",
     "check_int",
+    "check_key",
     "check_keys",
     "check_positive",
     "check_range",
@@ -126,10 +127,14 @@ def check_int(name: str, value, minimum: int | None = None) -> int:
     return int(value)
 
 
-def check_range(name: str, value, lo: float, hi: float, *, open_low: bool = False) -> float:
-    """``value`` as a ``float`` in ``[lo, hi]`` (``(lo, hi]`` with ``open_low``), or one ``ValueError``.
+def check_range(
+    name: str, value, lo: float, hi: float, *, open_low: bool = False, open_high: bool = False
+) -> float:
+    """``value`` as a ``float`` in ``[lo, hi]`` (``(lo`` with ``open_low``, ``hi)`` with
+    ``open_high``), or one ``ValueError``.
 
-    Bools, strings and NaN are refused like any value outside the range.
+    Bools, strings and NaN are refused like any value outside the range; ``hi=inf`` with
+    ``open_high`` asks for a finite number.
 
     Examples:
         >>> check_range("alpha", 0.5, 0.0, 1.0)
@@ -142,16 +147,20 @@ def check_range(name: str, value, lo: float, hi: float, *, open_low: bool = Fals
         Traceback (most recent call last):
         ...
         ValueError: temperature must lie in (0.0, inf]; got 0
+        >>> check_range("penalty", float("inf"), 0.0, float("inf"), open_high=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: penalty must lie in [0.0, inf); got inf
     """
     in_range = (
         not isinstance(value, bool)
         and isinstance(value, numbers.Real)
         and (lo < value if open_low else lo <= value)
-        and value <= hi
+        and (value < hi if open_high else value <= hi)
     )
     if not in_range:
-        low = "(" if open_low else "["
-        raise ValueError(f"{name} must lie in {low}{lo}, {hi}]; got {value!r}")
+        low, high = "(" if open_low else "[", ")" if open_high else "]"
+        raise ValueError(f"{name} must lie in {low}{lo}, {hi}{high}; got {value!r}")
     return float(value)
 
 
@@ -179,6 +188,27 @@ def key_name(key: NestedKey) -> str:
         'next.reward'
     """
     return key if isinstance(key, str) else ".".join(key)
+
+
+def check_key(name: str, key) -> NestedKey:
+    """``key`` if it is a tensordict key (a non-empty string or a non-empty tuple of them),
+    else one ``TypeError`` naming ``name``.
+
+    Examples:
+        >>> check_key("imagined_key", ("next", "imagined"))
+        ('next', 'imagined')
+        >>> check_key("imagined_key", 3)
+        Traceback (most recent call last):
+        ...
+        TypeError: imagined_key must be a tensordict key (a non-empty string or tuple of strings); got 3
+    """
+    parts = key if isinstance(key, tuple) else (key,)
+    if not parts or not all(isinstance(part, str) and part for part in parts):
+        raise TypeError(
+            f"{name} must be a tensordict key (a non-empty string or tuple of strings); "
+            f"got {key!r}"
+        )
+    return key
 
 
 def check_keys(what: str, td: TensorDictBase, keys: Iterable[NestedKey], hint: str = "") -> None:

@@ -26,12 +26,15 @@ build them from the names a recipe's config uses.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType
 
 from torchrl_demorl.planners._tensor_policy import policy_action, tanh_normal_actor_on_tensors
-from torchrl_demorl.validation import check_choice, check_range
+from torchrl_demorl.validation import check_choice, check_keys, check_range
 
 __all__ = [
     "EliteMean",
@@ -116,6 +119,13 @@ class TransitionLabels:
         """The transitions of ``batch`` (``[N]``) with new labels at the same ``(s, a)``."""
         raise NotImplementedError
 
+    def _check_batch(self, model_env, batch: TensorDictBase) -> None:
+        """The model env (:meth:`check`) and the keys :meth:`relabel` reads, before any call."""
+        self.check(model_env)
+        keys = ["observation", model_env.action_key, ("next", "observation")]
+        keys += [("next", model_env.reward_key), ("next", "terminated")]
+        check_keys(f"the batch relabelled by {self!r}", batch, keys)
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 
@@ -183,12 +193,15 @@ class IndependentElite(TransitionLabels):
 
     @torch.no_grad()
     def relabel(self, model_env, batch: TensorDictBase) -> TensorDictBase:
+        self._check_batch(model_env, batch)
         world_model = _world_model(model_env)
         num_elites = world_model.ensemble.num_elites
         key = _member_key(model_env)
         obs, action = batch.get("observation"), batch.get(model_env.action_key)
         n = batch.shape[0]
         member = batch.get(key, None)
+        if member is not None:  # integer slots in [0, E): a wrong one would silently wrap
+            world_model._check_member_slot(member, batch.batch_size)
         if member is None:
             member = model_env.draw_members((n,))
         elif num_elites > 1:
@@ -235,6 +248,7 @@ class EliteMean(TransitionLabels):
     name = "elite_mean"
 
     def _elites(self, model_env, batch):
+        self._check_batch(model_env, batch)
         world_model = _world_model(model_env)
         return world_model.predict_elites(batch.get("observation"), batch.get(model_env.action_key))
 
@@ -265,7 +279,7 @@ class Pessimistic(EliteMean):
     above :class:`EliteMean`'s, and equal to it exactly where the elites agree.
 
     Args:
-        penalty: ``lambda >= 0`` (MOPO: 1.0 on most D4RL tasks), in reward per
+        penalty: ``lambda >= 0``, finite (MOPO: 1.0 on most D4RL tasks), in reward per
             unit of observation distance.
 
     Examples:
@@ -290,7 +304,7 @@ class Pessimistic(EliteMean):
     name = "pessimistic"
 
     def __init__(self, *, penalty: float = 1.0) -> None:
-        self.penalty = check_range("penalty", penalty, 0.0, float("inf"))
+        self.penalty = check_range("penalty", penalty, 0.0, math.inf, open_high=True)
 
     @staticmethod
     def disagreement(elite_next_observation: torch.Tensor) -> torch.Tensor:
@@ -344,6 +358,8 @@ def make_labels(name: str, *, penalty: float = 1.0) -> TransitionLabels:
         ValueError: unknown labels 'mean'; valid choices: 'elite_mean', 'independent', 'pessimistic', 'selecting'
     """
     check_choice("labels", name, LABELS)
+    # checked whatever the labels, so that a bad penalty is not ignored until labels change
+    penalty = check_range("penalty", penalty, 0.0, math.inf, open_high=True)
     if name == "pessimistic":
         return Pessimistic(penalty=penalty)
     return LABELS[name]()
@@ -433,6 +449,11 @@ class PolicyNoiseActions(StoredActions):
     needs_policy = True
 
     def __init__(self, *, policy=None) -> None:
+        if policy is not None and not isinstance(policy, TensorDictModuleBase):
+            raise TypeError(
+                "PolicyNoiseActions' policy must be a tensordict module (e.g. SAC's "
+                f"ProbabilisticActor) or None (the collector's), got {type(policy).__name__}"
+            )
         self.policy = policy
 
     @torch.no_grad()
@@ -443,6 +464,7 @@ class PolicyNoiseActions(StoredActions):
                 "PolicyNoiseActions needs a policy (its sampling noise is added to the plan): "
                 "pass PolicyNoiseActions(policy=...) or a collector/planner with a policy"
             )
+        check_keys(f"the batch given to {self!r}", batch, ["observation", model_env.action_key])
         if batch.shape[0] == 0:
             return batch
         fast = self.__dict__.get("_fast")

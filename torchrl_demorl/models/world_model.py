@@ -196,6 +196,11 @@ class WorldModel(TensorDictModuleBase):
 
     # -- prediction -------------------------------------------------------
     def _check_inputs(self, observation: Tensor, action: Tensor) -> None:
+        if not isinstance(observation, Tensor) or not isinstance(action, Tensor):
+            raise TypeError(
+                "WorldModel expects observation and action tensors, got "
+                f"{type(observation).__name__} and {type(action).__name__}"
+            )
         if observation.shape[-1] != self.observation_dim or action.shape[-1] != self.action_dim:
             raise ValueError(
                 f"WorldModel expects observation [..., {self.observation_dim}] and action "
@@ -368,6 +373,8 @@ class WorldModel(TensorDictModuleBase):
             True
         """
         self._check_inputs(observation, action)
+        # NaN/inf in, NaN labels out (EliteMean, Pessimistic): refused as forward refuses them
+        check_finite("the inputs of predict_elites", {"observation": observation, "action": action})
         batch_shape = observation.shape[:-1]
         dtype = self.input_normalizer.mean.dtype
         observation, action = observation.to(dtype), action.to(dtype)
