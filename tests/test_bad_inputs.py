@@ -26,7 +26,13 @@ from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.models.normalizer import Normalizer
-from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+from torchrl_demorl.objectives import (
+    PlannedActionConstraint,
+    SACUpdate,
+    make_sac_loss,
+    make_sac_modules,
+    make_sac_optimizers,
+)
 from torchrl_demorl.objectives.value import SoftStateValue
 from torchrl_demorl.planners import CEMEliteUtility, MPPIUtility
 from torchrl_demorl.schedules import TruncatedLinearSchedule
@@ -631,6 +637,20 @@ def _collector(**kwargs) -> ModelRolloutCollector:
     return ModelRolloutCollector(_env(), _buffer(_transitions(8)), **kwargs)
 
 
+def _loss_only():
+    return make_sac_loss(*_sac())[0]
+
+
+def _update(constraint) -> SACUpdate:
+    loss, target = make_sac_loss(*_sac())
+    return SACUpdate(loss, target, make_sac_optimizers(loss), constraint=constraint)
+
+
+def _mixed_marked(**kwargs) -> MixedReplayBuffer:
+    real, imagined = _buffer(_transitions(8)), _buffer(_transitions(8))
+    return MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4, **kwargs)
+
+
 RECENT_BAD_INPUTS = {
     # stored_data: labels and actions
     "pessimistic penalty inf (silent: -inf/NaN labels)": (
@@ -684,6 +704,158 @@ RECENT_BAD_INPUTS = {
         lambda: _world_model().predict_elites([[0.0, 0.0, 0.0]], [[0.0]]),
         TypeError,
         "WorldModel expects observation and action tensors, got list and list",
+    ),
+    # ModelRolloutCollector as a TorchRL collector, ModelBasedImagination's state
+    "collector state {} (obscure KeyError 'epoch')": (
+        lambda: _collector().load_state_dict({}),
+        KeyError,
+        r"needs 'epoch' and 'batches' \(what state_dict\(\) returns\); missing",
+    ),
+    "collector state of a trainer (obscure KeyError 'epoch')": (
+        lambda: _collector().load_state_dict(WorldModelTrainer(_world_model()).state_dict()),
+        KeyError,
+        r"it has: \['optimizer', 'total_epochs'\]",
+    ),
+    "collector state epoch 'x' (obscure int() error)": (
+        lambda: _collector().load_state_dict({"epoch": "x", "batches": 0}),
+        ValueError,
+        "the state's epoch must be an integer >= 0; got 'x'",
+    ),
+    "collector state batches -5 (silent)": (
+        lambda: _collector().load_state_dict({"epoch": 0, "batches": -5}),
+        ValueError,
+        "the state's batches must be an integer >= 0; got -5",
+    ),
+    "collector state None (obscure TypeError)": (
+        lambda: _collector().load_state_dict(None),
+        TypeError,
+        "needs the mapping state_dict\\(\\) returned, got NoneType",
+    ),
+    "collector seed 1.5 (obscure numpy SeedSequence error)": (
+        lambda: _collector().set_seed(1.5),
+        ValueError,
+        "seed must be an integer >= 0; got 1.5",
+    ),
+    "collector weights of an int (obscure AttributeError)": (
+        lambda: _collector().update_policy_weights_(3),
+        TypeError,
+        "update_policy_weights_ takes a module, a TensorDict or a dict",
+    ),
+    "collector weights of another module (tensordict KeyError)": (
+        lambda: _collector(policy=_sac()[0]).update_policy_weights_(_sac()[1]),
+        ValueError,
+        r"the weights given do not match the policy's \(ProbabilisticActor\) parameters",
+    ),
+    "collector NaN weights (silent)": (
+        lambda: _collector(policy=_sac()[0]).update_policy_weights_(
+            TensorDict.from_module(_sac()[0]).apply(lambda x: torch.full_like(x, NAN))
+        ),
+        NonFiniteError,
+        "non-finite values in the weights given to update_policy_weights_",
+    ),
+    "imagination state {} (obscure KeyError 'world_model')": (
+        lambda: ModelBasedImagination(
+            WorldModelTrainer(_world_model()), _env(), policy=_policy()
+        ).load_state_dict({"epoch": 0}),
+        KeyError,
+        "needs 'world_model', 'trainer' and 'd_mpc'",
+    ),
+    # PlannedActionConstraint, SACUpdate(constraint=)
+    "constraint weight inf (silent: an infinite loss)": (
+        lambda: PlannedActionConstraint(INF),
+        ValueError,
+        r"planned_action weight must lie in \[0.0, inf\); got inf",
+    ),
+    "constraint normalize='no' (silent: truthy)": (
+        lambda: PlannedActionConstraint(0.5, normalize="no"),
+        ValueError,
+        "normalize must be True or False; got 'no'",
+    ),
+    "constraint imagined_key=3 (obscure, at the first batch)": (
+        lambda: PlannedActionConstraint(0.5, imagined_key=3),
+        TypeError,
+        "imagined_key must be a tensordict key",
+    ),
+    "constraint float imagined mark (silent: used as weights)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(), _stored_batch(imagined=torch.full((6,), 0.5))
+        ),
+        ValueError,
+        r"'imagined' must be bool, one flag per row \(\[6\]",
+    ),
+    "constraint actions of another size (silent: broadcast)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(),
+            _stored_batch(imagined=torch.ones(6, dtype=torch.bool), action=torch.zeros(6, 2)),
+        ),
+        ValueError,
+        r"'action' has shape \[6, 2\], the actor's actions \[6, 1\]",
+    ),
+    "constraint batch without action (obscure AttributeError)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(), _stored_batch(imagined=torch.ones(6, dtype=torch.bool)).exclude("action")
+        ),
+        KeyError,
+        "the batch of PlannedActionConstraint lacks 'action'",
+    ),
+    "constraint batch without the mark names the buffer option": (
+        lambda: PlannedActionConstraint(0.5)(_loss_only(), _stored_batch()),
+        KeyError,
+        r"mark the imagined rows with MixedReplayBuffer\(imagined_key='imagined'\)",
+    ),
+    "constraint empty batch (obscure reshape error)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(), _stored_batch(0, imagined=torch.zeros(0, dtype=torch.bool))
+        ),
+        ValueError,
+        r"empty batch \(0 rows\)",
+    ),
+    "constraint of an int loss (obscure AttributeError)": (
+        lambda: PlannedActionConstraint(0.5)(3, _stored_batch()),
+        TypeError,
+        "PlannedActionConstraint needs a torchrl SACLoss, got int",
+    ),
+    "sac update constraint=0.5 (obscure, at the first step)": (
+        lambda: _update(0.5),
+        TypeError,
+        r"constraint must be callable as constraint\(loss, batch\) -> scalar",
+    ),
+    "sac update constraint of a vector (obscure backward error)": (
+        lambda: _update(lambda loss, batch: torch.ones(3))(_stored_batch()),
+        ValueError,
+        r"must return a scalar tensor \(it is added to the loss\), got torch.Size\(\[3\]\)",
+    ),
+    # MixedReplayBuffer(imagined_key=, keys=)
+    "mixed imagined_key=3 (tensordict KeyError at the first sample)": (
+        lambda: _mixed_marked(imagined_key=3),
+        TypeError,
+        "imagined_key must be a tensordict key",
+    ),
+    "mixed imagined_key='action' (silent: overwrites the actions)": (
+        lambda: _mixed_marked(imagined_key="action"),
+        ValueError,
+        "imagined_key='action' is one of the returned keys",
+    ),
+    "mixed imagined_key='next' (silent: overwrites the labels)": (
+        lambda: _mixed_marked(imagined_key="next"),
+        ValueError,
+        "imagined_key='next' is one of the returned keys",
+    ),
+    "mixed keys=[] (obscure IndexError)": (
+        lambda: _mixed_marked(keys=[], imagined_key="imagined"),
+        ValueError,
+        "keys must name at least one key",
+    ),
+    "mixed keys='observation' (obscure: its letters)": (
+        lambda: _mixed_marked(keys="observation"),
+        TypeError,
+        r"keys must be a list of keys, got the one key 'observation': use \['observation'\]",
+    ),
+    # SoftStateValue.from_sac_loss
+    "soft value use_target='no' (silent: truthy, the target critics)": (
+        lambda: SoftStateValue.from_sac_loss(_loss_only(), use_target="no"),
+        ValueError,
+        "use_target must be True or False; got 'no'",
     ),
 }
 

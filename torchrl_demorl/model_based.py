@@ -233,7 +233,13 @@ class ModelBasedImagination:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` returned."""
+        """Restore what :meth:`state_dict` returned (a foreign dict is refused, naming its keys)."""
+        missing = [k for k in ("world_model", "trainer", "d_mpc") if k not in state]
+        if missing:
+            raise KeyError(
+                "a ModelBasedImagination state needs 'world_model', 'trainer' and 'd_mpc' (what "
+                f"state_dict() returns); missing {missing}; it has: {sorted(map(str, state))}"
+            )
         self.world_model.load_state_dict(state["world_model"])
         self.trainer.load_state_dict(state["trainer"])
         load_filled_buffer_state(self.d_mpc, state["d_mpc"])

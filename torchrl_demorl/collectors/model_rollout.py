@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -221,6 +221,8 @@ class ModelRolloutCollector(BaseCollector):
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         """Seed the model env's generator (its member draws and sampling); returns its next seed."""
+        if seed is not None:
+            seed = check_int("seed", seed, 0)
         return self.model_env.set_seed(seed, static_seed=static_seed)
 
     def state_dict(self) -> OrderedDict:
@@ -228,9 +230,22 @@ class ModelRolloutCollector(BaseCollector):
         return OrderedDict(epoch=self.epoch, batches=self.batches)
 
     def load_state_dict(self, state_dict: OrderedDict) -> None:
-        """Restore what :meth:`state_dict` returned."""
-        self.set_epoch(int(state_dict["epoch"]))
-        self.batches = int(state_dict["batches"])
+        """Restore what :meth:`state_dict` returned (a foreign dict is refused, naming its keys)."""
+        if not isinstance(state_dict, Mapping):
+            raise TypeError(
+                "ModelRolloutCollector.load_state_dict needs the mapping state_dict() returned, "
+                f"got {type(state_dict).__name__}"
+            )
+        missing = [key for key in ("epoch", "batches") if key not in state_dict]
+        if missing:
+            raise KeyError(
+                "a ModelRolloutCollector state needs 'epoch' and 'batches' (what state_dict() "
+                f"returns); missing {missing}; it has: {sorted(map(str, state_dict))}"
+            )
+        epoch = check_int("the state's epoch", state_dict["epoch"], 0)
+        batches = check_int("the state's batches", state_dict["batches"], 0)
+        self.set_epoch(epoch)
+        self.batches = batches
 
     def shutdown(
         self, timeout: float | None = None, close_env: bool = True, raise_on_error: bool = True
@@ -254,8 +269,24 @@ class ModelRolloutCollector(BaseCollector):
             policy_or_weights = TensorDict.from_module(policy_or_weights)
         elif isinstance(policy_or_weights, dict):
             policy_or_weights = TensorDict(policy_or_weights).unflatten_keys(".")
-        with torch.no_grad():
-            TensorDict.from_module(target).update_(policy_or_weights.detach())
+        elif not isinstance(policy_or_weights, TensorDictBase):
+            raise TypeError(
+                "update_policy_weights_ takes a module, a TensorDict or a dict of the policy's "
+                f"weights (or None), got {type(policy_or_weights).__name__}"
+            )
+        weights = policy_or_weights.detach()
+        check_finite(
+            "the weights given to update_policy_weights_",
+            {key_name(k): v for k, v in weights.items(True, True)},
+        )
+        try:
+            with torch.no_grad():
+                TensorDict.from_module(target).update_(weights)
+        except (KeyError, RuntimeError) as error:  # another module's weights, or other shapes
+            raise ValueError(
+                f"update_policy_weights_: the weights given do not match the policy's "
+                f"({type(target).__name__}) parameters: {error}"
+            ) from error
 
     @torch.no_grad()
     def next_batch(self) -> TensorDictBase:

@@ -10,7 +10,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
-from torchrl_demorl.validation import check_int, check_keys, check_range
+from torchrl_demorl.validation import check_int, check_key, check_keys, check_range, key_name
 
 #: The keys SAC's loss reads; both buffers store (at least) these.
 TRANSITION_KEYS: tuple[NestedKey, ...] = (
@@ -128,7 +128,21 @@ class MixedReplayBuffer:
         self.real = real
         self.imagined = imagined
         self.batch_size = check_int("batch_size", batch_size, 1)
-        self.keys = list(keys)
+        if isinstance(keys, str):  # it would iterate over its letters
+            raise TypeError(f"keys must be a list of keys, got the one key {keys!r}: use [{keys!r}]")
+        self.keys = [check_key("each of keys", key) for key in keys]
+        if not self.keys:
+            raise ValueError("keys must name at least one key to return; got none")
+        if imagined_key is not None:
+            check_key("imagined_key", imagined_key)
+            names = {key_name(key) for key in self.keys}
+            if key_name(imagined_key) in names or any(
+                n.startswith(key_name(imagined_key) + ".") for n in names
+            ):
+                raise ValueError(
+                    f"imagined_key={imagined_key!r} is one of the returned keys: the mark would "
+                    "overwrite the transitions' own entry; use a key of its own, e.g. 'imagined'"
+                )
         self.imagined_key = imagined_key
         self._marks: dict[tuple[int, int], torch.Tensor] = {}
         self.real_ratio = real_ratio

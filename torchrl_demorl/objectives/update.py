@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
+import math
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from torchrl_demorl.validation import check_keys, check_range
+from torchrl_demorl.validation import check_bool, check_key, check_keys, check_range, key_name
 
 #: The entries of the loss's output that :class:`SACUpdate` returns (detached).
 SAC_LOGS = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
@@ -71,7 +73,7 @@ class PlannedActionConstraint:
     critics' value is detached). A batch with no imagined row adds zero.
 
     Args:
-        weight: the term's weight ``>= 0`` (``0``: SAC's update unchanged).
+        weight: the term's weight ``>= 0``, finite (``0``: SAC's update unchanged).
 
     Keyword Args:
         normalize: scale by the batch's mean ``|Q|`` (TD3+BC).
@@ -96,22 +98,41 @@ class PlannedActionConstraint:
     def __init__(
         self, weight: float, *, normalize: bool = True, imagined_key: NestedKey = "imagined"
     ) -> None:
-        self.weight = check_range("planned_action weight", weight, 0.0, float("inf"))
-        self.normalize = bool(normalize)
-        self.imagined_key = imagined_key
+        self.weight = check_range("planned_action weight", weight, 0.0, math.inf, open_high=True)
+        self.normalize = check_bool("normalize", normalize)
+        self.imagined_key = check_key("imagined_key", imagined_key)
 
     def __repr__(self) -> str:
         return f"PlannedActionConstraint(weight={self.weight:g}, normalize={self.normalize})"
 
     def __call__(self, loss: SACLoss, batch: TensorDictBase) -> torch.Tensor:
         """The term (a scalar with the actor's graph) for ``batch`` under ``loss``'s networks."""
-        check_keys("the batch of PlannedActionConstraint", batch, [self.imagined_key])
-        mask = batch.get(self.imagined_key).reshape(-1).to(batch.get("action").dtype)
+        if not isinstance(loss, SACLoss):
+            raise TypeError(f"PlannedActionConstraint needs a torchrl SACLoss, got {type(loss).__name__}")
+        key = self.imagined_key
+        what = "the batch of PlannedActionConstraint"
+        check_keys(what, batch, ["observation", "action"])
+        hint = f"mark the imagined rows with MixedReplayBuffer(imagined_key={key!r})"
+        check_keys(what, batch, [key], hint=hint)
+        imagined, rows = batch.get(key), batch.batch_size.numel()
+        if imagined.dtype != torch.bool or imagined.numel() != rows:
+            raise ValueError(
+                f"{key_name(key)!r} must be bool, one flag per row ([{rows}]: True on the "
+                f"imagined rows); got {imagined.dtype} {list(imagined.shape)}"
+            )
+        if rows == 0:
+            raise ValueError("PlannedActionConstraint got an empty batch (0 rows)")
+        mask = imagined.reshape(-1).to(batch.get("action").dtype)
         observation = batch.get("observation")
         td = TensorDict({"observation": observation}, batch.batch_size)
         actor = loss.actor_network
         with loss.actor_network_params.to_module(actor):
             mean = actor.get_dist(td).deterministic_sample
+        if mean.shape != batch.get("action").shape:  # it would broadcast, silently
+            raise ValueError(
+                f"the batch's 'action' has shape {list(batch.get('action').shape)}, the actor's "
+                f"actions {list(mean.shape)}: the stored actions must be the actor's"
+            )
         squared = (mean - batch.get("action")).pow(2).reshape(mask.shape[0], -1).sum(-1)
         # a mean over the imagined rows, without a data-dependent shape (torch.compile)
         term = (squared * mask).sum() / mask.sum().clamp(min=1.0)
@@ -182,6 +203,11 @@ class SACUpdate:
         compile: bool = False,
         constraint=None,
     ) -> None:
+        if constraint is not None and not callable(constraint):
+            raise TypeError(
+                "constraint must be callable as constraint(loss, batch) -> scalar (e.g. "
+                f"PlannedActionConstraint(weight)) or None, got {constraint!r}"
+            )
         if constraint is not None and getattr(constraint, "weight", 1.0) == 0:
             constraint = None  # weight 0: today's step, bit for bit (no extra forward)
         self.constraint = constraint
@@ -198,6 +224,11 @@ class SACUpdate:
             total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
             if constraint is not None:
                 extra = constraint(loss, batch)
+                if not isinstance(extra, torch.Tensor) or extra.dim() != 0:
+                    raise ValueError(
+                        "constraint(loss, batch) must return a scalar tensor (it is added to "
+                        f"the loss), got {getattr(extra, 'shape', type(extra).__name__)}"
+                    )
                 total = total + extra
             for opt in opts:
                 opt.zero_grad(set_to_none=True)

@@ -10,7 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss
 
 from torchrl_demorl.objectives.fused_sac import FusedSACLoss
-from torchrl_demorl.validation import check_int, check_keys
+from torchrl_demorl.validation import check_bool, check_int, check_keys
 
 
 class SoftStateValue(TensorDictModuleBase):
@@ -108,7 +108,8 @@ class SoftStateValue(TensorDictModuleBase):
         """
         if not isinstance(loss, SACLoss):
             raise TypeError(f"from_sac_loss needs a torchrl SACLoss, got {type(loss).__name__}")
-        target = bool(use_target) if use_target is not None else target
+        if use_target is not None:  # "no" would be truthy: the former name is checked too
+            target = check_bool("from_sac_loss's use_target", use_target)
         if not isinstance(target, bool):
             raise TypeError(f"from_sac_loss's target must be True or False, got {target!r}")
         params = loss.target_qvalue_network_params if target else loss.qvalue_network_params
