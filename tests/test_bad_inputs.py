@@ -22,7 +22,9 @@ from torchrl_demorl.collectors import (
 )
 from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.evaluation.data_quality import label_errors, newest_transitions, reuse_statistics
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.models.normalizer import Normalizer
@@ -34,7 +36,10 @@ from torchrl_demorl.objectives import (
     make_sac_optimizers,
 )
 from torchrl_demorl.objectives.value import SoftStateValue
-from torchrl_demorl.planners import CEMEliteUtility, MPPIUtility
+from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlannerConfig, MPPIUtility
+from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop
+from torchrl_demorl.planners.proposals import ColoredNoiseProposal
+from torchrl_demorl.planners.shifts import PolicyShift
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import NonFiniteError
 
@@ -598,6 +603,52 @@ def test_simulator_replay_bad_inputs(pendulum_replay, observations, action_fn, h
         pendulum_replay.returns(observations, action_fn, horizon=horizon)
 
 
+def _labelled(**values) -> TensorDict:
+    obs = torch.tensor([[1.0, 0.0, 0.0]] * 2)
+    td = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.zeros(2, 1),
+            "next": {"reward": torch.zeros(2, 1), "observation": obs},
+        },
+        [2],
+    )
+    for key, value in values.items():
+        td.set(("next", key), value)
+    return td
+
+
+@pytest.mark.parametrize(
+    "transitions, replay, error, match",
+    [
+        (_labelled(), None, TypeError, "needs a SimulatorReplay of the real task"),
+        ({"observation": 1}, "replay", TypeError, "takes a tensordict of transitions, got dict"),
+        # each failed deep in a reshape or a broadcast (or, a float terminated, silently)
+        (
+            _labelled(reward=torch.zeros(2, 2)),
+            "replay",
+            ValueError,
+            r"'next.reward' must be \[2, 1\] or \[2\], got torch.float32 \[2, 2\]",
+        ),
+        (
+            _labelled(observation=torch.zeros(2, 4)),
+            "replay",
+            ValueError,
+            r"'next.observation' must be \[2, 3\] \(the observation's size\)",
+        ),
+        (
+            _labelled(terminated=torch.full((2, 1), 0.3)),
+            "replay",
+            ValueError,
+            r"'next.terminated' must be bool \[2, 1\] or \[2\], got torch.float32",
+        ),
+    ],
+)
+def test_label_errors_bad_inputs(pendulum_replay, transitions, replay, error, match):
+    with pytest.raises(error, match=match):
+        label_errors(transitions, pendulum_replay if replay == "replay" else replay)
+
+
 # -- what the fixes made work ------------------------------------------------------------------
 def test_float64_ensemble_fits_and_predicts():
     wm = WorldModel(_ensemble(dtype=torch.float64), observation_dim=3, action_dim=1)
@@ -857,6 +908,89 @@ RECENT_BAD_INPUTS = {
         ValueError,
         "use_target must be True or False; got 'no'",
     ),
+    # the iteration budget, colored noise, the shift and the planner's flags
+    "elite carry across_rounds='no' (silent: truthy)": (
+        lambda: EliteCarryOver(fraction=0.3, across_rounds="no"),
+        ValueError,
+        "across_rounds must be True or False; got 'no'",
+    ),
+    "early stop tolerance inf (silent: one iteration whatever steps)": (
+        lambda: MeanChangeStop(tolerance=INF),
+        ValueError,
+        r"early stop tolerance must lie in \[0.0, inf\); got inf",
+    ),
+    "policy shift sample='no' (silent: samples)": (
+        lambda: PolicyShift(sample="no"),
+        ValueError,
+        "sample must be True or False; got 'no'",
+    ),
+    # DMDMPCPlannerConfig
+    "planner config from None (obscure: not iterable)": (
+        lambda: DMDMPCPlannerConfig.from_config(None),
+        TypeError,
+        "from_config takes a mapping of planner settings",
+    ),
+    "planner config from a string (obscure dict() error)": (
+        lambda: DMDMPCPlannerConfig.from_config("alpha"),
+        TypeError,
+        "from_config takes a mapping of planner settings .* got str",
+    ),
+    "planner config population_decay=True (silent: no decay)": (
+        lambda: DMDMPCPlannerConfig(population_decay=True).make_iterations(),
+        ValueError,
+        r"population_decay must lie in \[1.0, inf\]; got True",
+    ),
+    "planner config elite_carry_fraction=False (silent: none)": (
+        lambda: DMDMPCPlannerConfig(elite_carry_fraction=False).make_iterations(),
+        ValueError,
+        r"elite_carry_fraction must lie in \[0.0, 1.0\]; got False",
+    ),
+    "planner config terminal_value_samples=0 (named num_samples)": (
+        lambda: DMDMPCPlannerConfig(terminal_value_samples=0).make_value(_loss_only()),
+        ValueError,
+        "terminal_value_samples must be an integer >= 1; got 0",
+    ),
+    "planner config terminal_value='no' (silent: truthy)": (
+        lambda: DMDMPCPlannerConfig(terminal_value="no", shift="zero").make(_env(), horizon=2),
+        ValueError,
+        "terminal_value must be True or False; got 'no'",
+    ),
+    "planner config never_worse='no' (silent: truthy)": (
+        lambda: DMDMPCPlannerConfig(never_worse="no", shift="zero").make(_env(), horizon=2),
+        ValueError,
+        "never_worse must be True or False; got 'no'",
+    ),
+    "planner config unknown scoring on an analytic env (named the env, not the value)": (
+        lambda: DMDMPCPlannerConfig(scoring="best").make_stepper(PendulumDynamicsEnv()),
+        ValueError,
+        "unknown scoring 'best'; valid choices: 'elite_mean', 'mean', 'sample'",
+    ),
+    # the data-quality measures
+    "reuse statistics of a negative size (silent: negative draws)": (
+        lambda: reuse_statistics(-5, _transitions(4), updates=1, split=(1, 3)),
+        ValueError,
+        r"real \(D_ENV's content or its size\) must be an integer >= 0; got -5",
+    ),
+    "reuse statistics of the real buffer (obscure AttributeError)": (
+        lambda: reuse_statistics(_buffer(_transitions(4)), _transitions(4), updates=1, split=(1, 3)),
+        TypeError,
+        r"pass len\(buffer\), not the buffer",
+    ),
+    "reuse statistics split of 3 (obscure unpack error)": (
+        lambda: reuse_statistics(100, _transitions(4), updates=1, split=(1, 3, 4)),
+        ValueError,
+        r"split must be the \(real, imagined\) rows of a batch",
+    ),
+    "reuse statistics of the imagined buffer (obscure AttributeError)": (
+        lambda: reuse_statistics(100, _buffer(_transitions(4)), updates=1, split=(1, 3)),
+        TypeError,
+        "the imagined pool must be a tensordict of transitions",
+    ),
+    "newest transitions of a tensordict (obscure AttributeError)": (
+        lambda: newest_transitions(_transitions(4), 2),
+        TypeError,
+        "newest_transitions reads a TorchRL replay buffer's write cursor; got TensorDict",
+    ),
 }
 
 
@@ -865,3 +999,24 @@ def test_recent_part_bad_input_gets_one_clear_error(name):
     make, error, match = RECENT_BAD_INPUTS[name]
     with pytest.raises(error, match=match):
         make()
+
+
+def test_reuse_statistics_takes_a_numpy_size():  # was an AttributeError ('numel')
+    stats = reuse_statistics(np.int64(100), _transitions(10), updates=1, split=(1, 3))
+    assert stats["real_size"] == 100 and stats["real_draws_per_transition"] == 0.01
+
+
+def test_colored_noise_of_an_empty_horizon_is_empty():  # was a ZeroDivisionError
+    proposal = ColoredNoiseProposal(beta=2.0, action_std=1.0)
+    eps = proposal.noise((2, 3, 0, 1), like=torch.zeros(1), generator=None)
+    assert eps.shape == (2, 3, 0, 1)
+
+
+def test_collector_state_round_trips_and_update_weights_still_copies():
+    collector = _collector(policy=_sac()[0])
+    collector.load_state_dict({"epoch": np.int64(3), "batches": 2})
+    assert collector.state_dict() == {"epoch": 3, "batches": 2}
+    other = _sac()[0]
+    collector.update_policy_weights_(other)
+    mine, theirs = TensorDict.from_module(collector.policy), TensorDict.from_module(other)
+    assert all(torch.equal(a, b) for a, b in zip(mine.values(True, True), theirs.values(True, True)))

@@ -124,7 +124,7 @@ def test_the_config_builds_each_option_from_plain_values():
     assert repr(built.iterations.early_stop) == "MeanChangeStop(tolerance=0.01)"
     with pytest.raises(ValueError, match="unknown planner setting 'elite_fraction_carry'"):
         DMDMPCPlannerConfig.from_config({"elite_fraction_carry": 0.3})
-    with pytest.raises(ValueError, match=r"population decay rate must lie in \[1.0, inf\]"):
+    with pytest.raises(ValueError, match=r"population_decay must lie in \[1.0, inf\]"):
         DMDMPCPlannerConfig(population_decay=0.8).make(PendulumDynamicsEnv(), horizon=H)
     with pytest.raises(ValueError, match="early stop tolerance must be > 0"):
         DMDMPCPlannerConfig(early_stop_tolerance=0.0).make(PendulumDynamicsEnv(), horizon=H)

@@ -27,9 +27,10 @@ import math
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
+from torchrl.data import ReplayBuffer
 
 from torchrl_demorl.evaluation.planner_gain import SimulatorReplay
-from torchrl_demorl.validation import check_finite, check_int, check_keys, check_range
+from torchrl_demorl.validation import check_finite, check_int, check_keys, check_range, key_name
 
 __all__ = [
     "critic_overestimation",
@@ -79,6 +80,15 @@ def label_errors(
         >>> round(errors["reward_bias"], 4), round(errors["next_observation_rmse"], 4)
         (0.5, 0.0)
     """
+    if not isinstance(transitions, TensorDictBase):
+        raise TypeError(
+            f"label_errors takes a tensordict of transitions, got {type(transitions).__name__}"
+        )
+    if not isinstance(replay, SimulatorReplay):
+        raise TypeError(
+            "label_errors needs a SimulatorReplay of the real task (the truth), got "
+            f"{type(replay).__name__}"
+        )
     check_keys("label_errors' transitions", transitions, [_OBS, _ACTION, _REWARD, _NEXT_OBS])
     if transitions.batch_dims != 1:
         transitions = transitions.reshape(-1)
@@ -88,6 +98,7 @@ def label_errors(
     if n == 0:
         raise ValueError("label_errors got no transitions (an empty tensordict)")
     check_finite("label_errors' transitions", dict(transitions.items(True, True)))
+    _check_label_shapes(transitions, n)
     obs, action = transitions[_OBS], transitions[_ACTION]
     one_step = SimulatorReplay(replay.env_id, gamma=1.0) if replay.gamma != 1.0 else replay
     true = one_step.returns(obs, lambda x, h: action, horizon=1)
@@ -214,6 +225,27 @@ def critic_overestimation(
     }
 
 
+def _check_label_shapes(transitions: TensorDictBase, n: int) -> None:
+    """One reward and one next observation (the observation's size) per transition, a bool
+    ``terminated``: a wrong one would fail deep in a reshape, or broadcast silently."""
+    obs_dim = transitions[_OBS].shape[-1]
+    expected = {_REWARD: [n, 1], _NEXT_OBS: [n, obs_dim], _TERMINATED: [n, 1]}
+    for key, shape in expected.items():
+        value = transitions.get(key, None)
+        if value is None:
+            continue
+        ok = list(value.shape) == shape or (key != _NEXT_OBS and list(value.shape) == [n])
+        if key == _TERMINATED and value.dtype != torch.bool:
+            ok = False
+        if not ok:
+            kind = "bool " if key == _TERMINATED else ""
+            also = " (the observation's size)" if key == _NEXT_OBS else f" or [{n}]"
+            raise ValueError(
+                f"label_errors' transitions: {key_name(key)!r} must be {kind}{shape}{also}, "
+                f"got {value.dtype} {list(value.shape)}"
+            )
+
+
 def pool_statistics(
     pool: TensorDictBase, *, draws: int, terminated_key: NestedKey = _TERMINATED
 ) -> dict[str, float]:
@@ -233,6 +265,11 @@ def pool_statistics(
         {'pool_size': 4, 'terminal_share': 0.5, 'draws_per_transition': 10.0}
     """
     draws = check_int("draws", draws, 0)
+    if not isinstance(pool, TensorDictBase):
+        raise TypeError(
+            "the imagined pool must be a tensordict of transitions (D_MPC's content, e.g. "
+            f"buffer[:len(buffer)]), got {type(pool).__name__}"
+        )
     n = pool.numel()
     terminated = pool.get(terminated_key, None)
     share = float(terminated.double().mean()) if terminated is not None and n else math.nan
@@ -277,8 +314,18 @@ def reuse_statistics(
         0.5
     """
     updates = check_int("updates", updates, 0)
+    if not isinstance(split, (tuple, list)) or len(split) != 2:
+        raise ValueError(
+            f"split must be the (real, imagined) rows of a batch (MixedReplayBuffer.split()), "
+            f"got {split!r}"
+        )
     real_rows, imagined_rows = (check_int("split's rows", r, 0) for r in split)
-    real_size = real if isinstance(real, int) else real.numel()
+    if isinstance(real, ReplayBuffer):
+        raise TypeError("real must be D_ENV's content or its size: pass len(buffer), not the buffer")
+    if isinstance(real, TensorDictBase):
+        real_size = real.numel()
+    else:  # an integer size (numpy's too); a buffer, a float or a negative size are refused
+        real_size = check_int("real (D_ENV's content or its size)", real, 0)
     pool = pool_statistics(imagined, draws=updates * imagined_rows, terminated_key=terminated_key)
     real_draws = updates * real_rows
     return {
@@ -319,6 +366,11 @@ def newest_transitions(buffer, newest: int, *, count: int | None = None) -> Tens
         >>> newest_transitions(rb, 5, count=3)["x"].tolist()
         [6.0, 4.0, 2.0]
     """
+    if not isinstance(buffer, ReplayBuffer):
+        raise TypeError(
+            "newest_transitions reads a TorchRL replay buffer's write cursor; got "
+            f"{type(buffer).__name__}"
+        )
     size = len(buffer)
     newest = min(check_int("newest", newest, 1), size)
     if size == 0:

@@ -29,7 +29,7 @@ import math
 import torch
 from tensordict import NestedKey, TensorDictBase
 
-from torchrl_demorl.validation import check_int, check_range
+from torchrl_demorl.validation import check_bool, check_int, check_range
 
 __all__ = ["DMDIterations", "EliteCarryOver", "MeanChangeStop", "PopulationDecay"]
 
@@ -107,7 +107,7 @@ class EliteCarryOver:
 
     def __init__(self, *, fraction: float, across_rounds: bool = True) -> None:
         self.fraction = check_range("elite carry fraction", fraction, 0.0, 1.0)
-        self.across_rounds = bool(across_rounds)
+        self.across_rounds = check_bool("across_rounds", across_rounds)
 
     def count(self, *, num_elites: int) -> int:
         """How many sequences are carried: ``ceil(fraction * num_elites)``."""
@@ -167,7 +167,8 @@ class MeanChangeStop:
     batch of start states, which the planner iterates together.
 
     Args:
-        tolerance: ``> 0``, in the action's units.
+        tolerance: ``> 0``, finite (``inf`` would stop every round after one iteration),
+            in the action's units.
 
     Examples:
         >>> stop = MeanChangeStop(tolerance=0.01)
@@ -178,7 +179,9 @@ class MeanChangeStop:
     """
 
     def __init__(self, *, tolerance: float) -> None:
-        self.tolerance = check_range("early stop tolerance", tolerance, 0.0, math.inf)
+        self.tolerance = check_range(
+            "early stop tolerance", tolerance, 0.0, math.inf, open_high=True
+        )
         if self.tolerance == 0:
             raise ValueError("early stop tolerance must be > 0 (None: no early stop); got 0")
 

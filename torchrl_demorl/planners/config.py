@@ -11,6 +11,7 @@ OmegaConf ``DictConfig`` and refuses unknown keys).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -31,9 +32,9 @@ from torchrl_demorl.planners.shifts import (
     PreviousMeanShift,
     ZeroShift,
 )
-from torchrl_demorl.planners.steppers import EnsembleStepper, EnvStepper, ModelStepper
+from torchrl_demorl.planners.steppers import _SCORINGS, EnsembleStepper, EnvStepper, ModelStepper
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility, MPPIUtility
-from torchrl_demorl.validation import check_choice
+from torchrl_demorl.validation import check_bool, check_choice, check_int, check_range
 
 __all__ = ["DMDMPCPlannerConfig"]
 
@@ -129,6 +130,11 @@ class DMDMPCPlannerConfig:
             from omegaconf import OmegaConf
 
             config = OmegaConf.to_container(config, resolve=True)
+        if not isinstance(config, Mapping):
+            raise TypeError(
+                "from_config takes a mapping of planner settings (a dict or a DictConfig), got "
+                f"{type(config).__name__}"
+            )
         values = {**dict(config), **overrides}
         valid = sorted(f.name for f in dataclasses.fields(cls))
         unknown = sorted(set(values) - set(valid))
@@ -178,11 +184,14 @@ class DMDMPCPlannerConfig:
 
     def make_population(self) -> PopulationDecay | None:
         """:class:`PopulationDecay` of ``population_decay``, ``None`` at ``1``."""
-        return None if self.population_decay == 1 else PopulationDecay(rate=self.population_decay)
+        # checked here, by its name: True == 1 would silently mean no decay
+        rate = check_range("population_decay", self.population_decay, 1.0, math.inf)
+        return None if rate == 1 else PopulationDecay(rate=self.population_decay)
 
     def make_elite_carry(self) -> EliteCarryOver | None:
         """:class:`EliteCarryOver` of ``elite_carry_fraction``, ``None`` at ``0``."""
-        if self.elite_carry_fraction == 0:
+        fraction = check_range("elite_carry_fraction", self.elite_carry_fraction, 0.0, 1.0)
+        if fraction == 0:  # checked first: False == 0 would silently mean none
             return None
         return EliteCarryOver(
             fraction=self.elite_carry_fraction, across_rounds=self.elite_carry_across_rounds
@@ -227,10 +236,9 @@ class DMDMPCPlannerConfig:
         from torchrl_demorl.objectives import SoftStateValue
 
         check_choice("terminal_value_critic", self.terminal_value_critic, ("online", "target"))
+        samples = check_int("terminal_value_samples", self.terminal_value_samples, 1)
         return SoftStateValue.from_sac_loss(
-            loss,
-            target=self.terminal_value_critic == "target",
-            num_samples=self.terminal_value_samples,
+            loss, target=self.terminal_value_critic == "target", num_samples=samples
         )
 
     def make_stepper(self, env) -> ModelStepper:
@@ -239,6 +247,7 @@ class DMDMPCPlannerConfig:
         tensors = callable(getattr(env, "step_tensors", None))
         if self.scoring is None:
             return (EnsembleStepper if tensors else EnvStepper)(env, max_batch_elements=cap)
+        check_choice("scoring", self.scoring, _SCORINGS)  # before the env's kind is judged
         if not tensors and self.scoring == "sample":  # env.step: the model's own sampling
             return EnvStepper(env, max_batch_elements=cap)
         return EnsembleStepper(env, scoring=self.scoring, max_batch_elements=cap)
@@ -259,7 +268,7 @@ class DMDMPCPlannerConfig:
             horizon=horizon,
             alpha=self.alpha,
             policy=policy,
-            value=value if self.terminal_value else None,
+            value=value if check_bool("terminal_value", self.terminal_value) else None,
             num_candidates=self.num_candidates,
             utility=self.make_utility(),
             shift=self.make_shift(),

@@ -33,7 +33,7 @@ from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
-from torchrl_demorl.validation import NonFiniteError, check_int, check_range
+from torchrl_demorl.validation import NonFiniteError, check_bool, check_int, check_range
 
 __all__ = ["DMDMPCPlanner"]
 
@@ -193,7 +193,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
         self.proposal, self.stepper, self.iterations = proposal, stepper, iterations
         self.gamma = float(gamma)
-        self.never_worse = bool(never_worse)
+        self.never_worse = check_bool("never_worse", never_worse)
         self.generator = generator
         self._obs_keys = list(env.observation_spec.keys(True, True))
         spec = self.action_spec

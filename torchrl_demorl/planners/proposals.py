@@ -209,7 +209,7 @@ class ColoredNoiseProposal(GaussianProposal):
 
     def noise(self, shape, *, like, generator):
         n, m, horizon, *rest = shape
-        if horizon == 1 or self.beta == 0:
+        if horizon <= 1 or self.beta == 0:  # no spectrum to colour (0: an empty draw)
             return super().noise(shape, like=like, generator=generator)
         # the colorednoise package's construction (Timmer & Koenig 1995), as iCEM uses it:
         # white noise in the frequency domain scaled by f^(-beta/2), back to time

@@ -27,7 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType
 
-from torchrl_demorl.validation import check_choice, check_int
+from torchrl_demorl.validation import check_bool, check_choice, check_int
 
 __all__ = [
     "DMDShift",
@@ -143,9 +143,11 @@ class PolicyShift(DMDShift):
     uses_policy = True
 
     def __init__(self, *, sample: bool = False, policy_candidates: int = 0) -> None:
-        self.sample = bool(sample)
+        self.sample = check_bool("sample", sample)  # bool("no") would sample
         self.policy_candidates = check_int("policy_candidates", policy_candidates, 0)
-        self.exploration = ExplorationType.RANDOM if sample else ExplorationType.DETERMINISTIC
+        self.exploration = (
+            ExplorationType.RANDOM if self.sample else ExplorationType.DETERMINISTIC
+        )
 
     def prior(self, td, *, policy_actions, zeros):
         if policy_actions is None:
