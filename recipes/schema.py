@@ -32,14 +32,21 @@ def checked(tp, check, allowed: str):
     return Annotated[tp, AfterValidator(validate), Field(description=allowed)]
 
 
-def number(tp=float, *, ge=None, gt=None, le=None, lt=None):
-    """An int or float with bounds, described as ``an integer >= 1``, ``a number in (0, 1]``."""
+def number(tp=float, *, ge=None, gt=None, le=None, lt=None, finite=False):
+    """An int or float with bounds, described as ``an integer >= 1``, ``a number in (0, 1]``;
+    ``finite``: ``inf`` refused too (``a finite number >= 0.0``), where it would silently
+    give infinite losses or labels."""
     low = f"[{ge}" if ge is not None else (f"({gt}" if gt is not None else "")
     high = f"{le}]" if le is not None else (f"{lt})" if lt is not None else "")
-    kind = "an integer" if tp is int else "a number"
+    kind = "an integer" if tp is int else ("a finite number" if finite else "a number")
     text = f"{kind} in {low}, {high}" if high else f"{kind} {'>=' if ge is not None else '>'} "
     text += "" if high else low[1:]
-    return Annotated[tp, Field(ge=ge, gt=gt, le=le, lt=lt), Field(description=text)]
+    limits = (
+        Field(ge=ge, gt=gt, le=le, lt=lt, allow_inf_nan=False)
+        if finite
+        else Field(ge=ge, gt=gt, le=le, lt=lt)
+    )
+    return Annotated[tp, limits, Field(description=text)]
 
 
 def available_devices() -> list[str]:
@@ -177,7 +184,8 @@ class PlannerBlock(Section):
     population_decay: number(ge=1.0)
     elite_carry_fraction: number(ge=0.0, le=1.0)
     elite_carry_across_rounds: bool
-    early_stop_tolerance: Positive | None = None
+    # finite: inf would stop every round after its first iteration, whatever optim_steps says
+    early_stop_tolerance: number(gt=0, finite=True) | None = None
 
 
 # DMDMPCPlannerConfig's fields that a preset's planner block does not set: gamma is SAC's
@@ -222,10 +230,10 @@ class PresetBlock(Section):
     real_ratio: schedule(integer=False, low=0.0, high=1.0)
     utd_ratio: Count
     # TD3+BC's term toward D_MPC's planned actions (PlannedActionConstraint); 0: off
-    planned_action_weight: number(ge=0.0)
+    planned_action_weight: number(ge=0.0, finite=True)
     # what the inner loop stores into D_MPC (torchrl_demorl.collectors.stored_data)
     labels: Literal["selecting", "independent", "elite_mean", "pessimistic"]
-    label_penalty: number(ge=0.0)  # MOPO's lambda, read by labels=pessimistic
+    label_penalty: number(ge=0.0, finite=True)  # MOPO's lambda, read by labels=pessimistic
     stored_actions: Literal["plan", "plan_with_policy_noise"]
     store_steps: Count | None = None  # null: every step of each rollout
 
@@ -516,18 +524,41 @@ def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:
                 f"{override}: has no effect with preset.labels={preset['labels']}; allowed: "
                 "set preset.labels=pessimistic (the only labels that read it)"
             )
-        elif inner == "planner":  # values only the other utility reads
-            utility = preset["planner"]["utility"]
-            unread_by, read = {
-                "mppi": (("elite_fraction", "weighting"), "temperature"),
-                "cem": (("temperature",), "elite_fraction, weighting"),
-            }[utility]
-            if key in [f"preset.planner.{name}" for name in unread_by]:
-                problems.append(
-                    f"{override}: has no effect with preset.planner.utility={utility}; "
-                    f"allowed: {read}"
-                )
+        elif inner == "planner":
+            problems += _unread_planner_override(preset["planner"], key, override)
     return problems
+
+
+def _unread_planner_override(planner: dict, key: str, override: str) -> list[str]:
+    """A planner value that the block's other settings make unread (another utility's knob, the
+    terminal value's options without it, the later iterations' options with one iteration)."""
+    utility = planner["utility"]
+    unread_by, read = {
+        "mppi": (("elite_fraction", "weighting"), "temperature"),
+        "cem": (("temperature",), "elite_fraction, weighting"),
+    }[utility]
+    rules = [(unread_by, f"preset.planner.utility={utility}; allowed: {read}")]
+    if planner.get("terminal_value") is False:
+        rules.append(
+            (
+                ("terminal_value_critic", "terminal_value_samples"),
+                "preset.planner.terminal_value=false; allowed: set "
+                "preset.planner.terminal_value=true (the soft value they configure)",
+            )
+        )
+    if planner.get("optim_steps") == 1:  # both act from the second iteration of a round on
+        rules.append(
+            (
+                ("population_decay", "early_stop_tolerance"),
+                "preset.planner.optim_steps=1 (one iteration per round); allowed: set "
+                "preset.planner.optim_steps >= 2",
+            )
+        )
+    return [
+        f"{override}: has no effect with {reason}"
+        for names, reason in rules
+        if key in [f"preset.planner.{name}" for name in names]
+    ]
 
 
 def config_differences(stored: dict, current: dict) -> tuple[list[str], list[str]]:

@@ -24,7 +24,11 @@ from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay
-from torchrl_demorl.evaluation.data_quality import label_errors, newest_transitions, reuse_statistics
+from torchrl_demorl.evaluation.data_quality import (
+    label_errors,
+    newest_transitions,
+    reuse_statistics,
+)
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.models.normalizer import Normalizer
@@ -972,7 +976,9 @@ RECENT_BAD_INPUTS = {
         r"real \(D_ENV's content or its size\) must be an integer >= 0; got -5",
     ),
     "reuse statistics of the real buffer (obscure AttributeError)": (
-        lambda: reuse_statistics(_buffer(_transitions(4)), _transitions(4), updates=1, split=(1, 3)),
+        lambda: reuse_statistics(
+            _buffer(_transitions(4)), _transitions(4), updates=1, split=(1, 3)
+        ),
         TypeError,
         r"pass len\(buffer\), not the buffer",
     ),
@@ -1019,4 +1025,6 @@ def test_collector_state_round_trips_and_update_weights_still_copies():
     other = _sac()[0]
     collector.update_policy_weights_(other)
     mine, theirs = TensorDict.from_module(collector.policy), TensorDict.from_module(other)
-    assert all(torch.equal(a, b) for a, b in zip(mine.values(True, True), theirs.values(True, True)))
+    assert all(
+        torch.equal(a, b) for a, b in zip(mine.values(True, True), theirs.values(True, True))
+    )

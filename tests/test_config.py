@@ -323,11 +323,11 @@ def test_a_failed_checkpoint_write_is_one_clear_error_and_keeps_the_previous(tmp
         ),
         (
             "preset.planned_action_weight=-0.1",
-            "preset.planned_action_weight=-0.1: allowed: a number >= 0.0",
+            "preset.planned_action_weight=-0.1: allowed: a finite number >= 0.0",
         ),
         (
             "preset.planned_action_weight=abc",
-            "preset.planned_action_weight='abc': allowed: a number >= 0.0",
+            "preset.planned_action_weight='abc': allowed: a finite number >= 0.0",
         ),
     ],
 )
@@ -370,7 +370,10 @@ def test_issue18_defaults_keep_todays_run_and_measurement_keys_are_budget_keys()
             ("preset.stored_actions=noisy",),
             "preset.stored_actions='noisy': allowed: one of plan, plan_with_policy_noise",
         ),
-        (("preset.label_penalty=-1.0",), "preset.label_penalty=-1.0: allowed: a number >= 0.0"),
+        (
+            ("preset.label_penalty=-1.0",),
+            "preset.label_penalty=-1.0: allowed: a finite number >= 0.0",
+        ),
         (("preset.store_steps=0",), "preset.store_steps=0: allowed: null or an integer >= 1"),
         (
             ("preset=mbpo", "preset.stored_actions=plan_with_policy_noise"),
@@ -427,3 +430,83 @@ def test_a_stop_during_the_model_fit_ends_the_round_and_leaves_it_owed():
     assert len(learner.model_based.d_mpc) == 0  # no inner loop on a half-fitted model
     assert learner.model_due()  # still owed: a resumed run fits again
     assert learner.model_round(0)["model/epochs"] >= 1 and len(learner.model_based.d_mpc) > 0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        # issue 21 item 3, second round: each was accepted and meaningless
+        (
+            ("preset=demorl", "preset.labels=pessimistic", "preset.label_penalty=inf"),
+            "preset.label_penalty=inf: allowed: a finite number >= 0.0",  # -inf / NaN labels
+        ),
+        (
+            ("preset=demorl", "preset.planned_action_weight=inf"),
+            "preset.planned_action_weight=inf: allowed: a finite number >= 0.0",  # inf loss
+        ),
+        (
+            ("preset=demorl", "preset.planner.early_stop_tolerance=inf"),
+            "preset.planner.early_stop_tolerance=inf: allowed: null or a finite number > 0",
+        ),
+        (
+            (
+                "preset=demorl",
+                "preset.planner.terminal_value=false",
+                "preset.planner.terminal_value_samples=4",
+            ),
+            "preset.planner.terminal_value_samples=4: has no effect with "
+            "preset.planner.terminal_value=false; allowed: set preset.planner.terminal_value=true",
+        ),
+        (
+            (
+                "preset=demorl",
+                "preset.planner.terminal_value=false",
+                "preset.planner.terminal_value_critic=target",
+            ),
+            "preset.planner.terminal_value_critic=target: has no effect with "
+            "preset.planner.terminal_value=false",
+        ),
+        (
+            ("preset=mopac", "preset.planner.early_stop_tolerance=0.01"),  # mopac: optim_steps 1
+            "preset.planner.early_stop_tolerance=0.01: has no effect with "
+            "preset.planner.optim_steps=1 (one iteration per round); allowed: set "
+            "preset.planner.optim_steps >= 2",
+        ),
+        (
+            (
+                "preset=demorl",
+                "preset.planner.optim_steps=1",
+                "preset.planner.population_decay=2.0",
+            ),
+            "preset.planner.population_decay=2.0: has no effect with preset.planner.optim_steps=1",
+        ),
+    ],
+)
+def test_meaningless_values_and_unread_overrides_of_the_recent_keys_are_refused(
+    overrides, expected
+):
+    message = refusal(*overrides)
+    assert expected in message
+    assert message.count("allowed") == 1  # one error per bad value
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        (
+            "preset=demorl",
+            "preset.planner.early_stop_tolerance=0.01",
+            "preset.planner.population_decay=1.25",
+        ),
+        ("preset=demorl", "preset.planner.terminal_value_samples=4"),
+        (
+            "preset=mopac",
+            "preset.planner.optim_steps=3",
+            "preset.planner.early_stop_tolerance=0.01",
+        ),
+        ("scale=demo",),
+        ("scale=demo", "preset=mbpo"),
+    ],
+)
+def test_the_recent_keys_still_accept_their_valid_values(overrides):
+    check_config(composed(*overrides), overrides=list(overrides))

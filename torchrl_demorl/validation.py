@@ -205,8 +205,7 @@ def check_key(name: str, key) -> NestedKey:
     parts = key if isinstance(key, tuple) else (key,)
     if not parts or not all(isinstance(part, str) and part for part in parts):
         raise TypeError(
-            f"{name} must be a tensordict key (a non-empty string or tuple of strings); "
-            f"got {key!r}"
+            f"{name} must be a tensordict key (a non-empty string or tuple of strings); got {key!r}"
         )
     return key
 

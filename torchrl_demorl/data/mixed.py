@@ -129,7 +129,9 @@ class MixedReplayBuffer:
         self.imagined = imagined
         self.batch_size = check_int("batch_size", batch_size, 1)
         if isinstance(keys, str):  # it would iterate over its letters
-            raise TypeError(f"keys must be a list of keys, got the one key {keys!r}: use [{keys!r}]")
+            raise TypeError(
+                f"keys must be a list of keys, got the one key {keys!r}: use [{keys!r}]"
+            )
         self.keys = [check_key("each of keys", key) for key in keys]
         if not self.keys:
             raise ValueError("keys must name at least one key to return; got none")

@@ -321,7 +321,9 @@ def reuse_statistics(
         )
     real_rows, imagined_rows = (check_int("split's rows", r, 0) for r in split)
     if isinstance(real, ReplayBuffer):
-        raise TypeError("real must be D_ENV's content or its size: pass len(buffer), not the buffer")
+        raise TypeError(
+            "real must be D_ENV's content or its size: pass len(buffer), not the buffer"
+        )
     if isinstance(real, TensorDictBase):
         real_size = real.numel()
     else:  # an integer size (numpy's too); a buffer, a float or a negative size are refused

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-
 import math
+from collections.abc import Iterable, Mapping
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -108,7 +107,9 @@ class PlannedActionConstraint:
     def __call__(self, loss: SACLoss, batch: TensorDictBase) -> torch.Tensor:
         """The term (a scalar with the actor's graph) for ``batch`` under ``loss``'s networks."""
         if not isinstance(loss, SACLoss):
-            raise TypeError(f"PlannedActionConstraint needs a torchrl SACLoss, got {type(loss).__name__}")
+            raise TypeError(
+                f"PlannedActionConstraint needs a torchrl SACLoss, got {type(loss).__name__}"
+            )
         key = self.imagined_key
         what = "the batch of PlannedActionConstraint"
         check_keys(what, batch, ["observation", "action"])

@@ -145,9 +145,7 @@ class PolicyShift(DMDShift):
     def __init__(self, *, sample: bool = False, policy_candidates: int = 0) -> None:
         self.sample = check_bool("sample", sample)  # bool("no") would sample
         self.policy_candidates = check_int("policy_candidates", policy_candidates, 0)
-        self.exploration = (
-            ExplorationType.RANDOM if self.sample else ExplorationType.DETERMINISTIC
-        )
+        self.exploration = ExplorationType.RANDOM if self.sample else ExplorationType.DETERMINISTIC
 
     def prior(self, td, *, policy_actions, zeros):
         if policy_actions is None:
