@@ -19,6 +19,7 @@ from torchrl_demorl.collectors import (
     Pessimistic,
     PolicyNoiseActions,
     make_labels,
+    make_stored_actions,
 )
 from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
@@ -701,6 +702,10 @@ def _update(constraint) -> SACUpdate:
     return SACUpdate(loss, target, make_sac_optimizers(loss), constraint=constraint)
 
 
+def _imagination() -> ModelBasedImagination:
+    return ModelBasedImagination(WorldModelTrainer(_world_model()), _env(), policy=_policy())
+
+
 def _mixed_marked(**kwargs) -> MixedReplayBuffer:
     real, imagined = _buffer(_transitions(8)), _buffer(_transitions(8))
     return MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4, **kwargs)
@@ -814,6 +819,21 @@ RECENT_BAD_INPUTS = {
         ).load_state_dict({"epoch": 0}),
         KeyError,
         "needs 'world_model', 'trainer' and 'd_mpc'",
+    ),
+    "stored actions 'plan' ignored a bad policy (silent)": (
+        lambda: make_stored_actions("plan", policy=3),
+        TypeError,
+        "PolicyNoiseActions' policy must be a tensordict module",
+    ),
+    "collector without a real buffer (obscure len(None))": (
+        lambda: ModelRolloutCollector(_env(), None, policy=_policy()).next_batch(),
+        RuntimeError,
+        r"has no real buffer \(real_buffer=None\) to draw start states from",
+    ),
+    "imagination start states from a tensordict (obscure, at imagine)": (
+        lambda: _imagination().sample_start_states_from(_transitions(8)),
+        TypeError,
+        "start states come from a torchrl ReplayBuffer",
     ),
     # PlannedActionConstraint, SACUpdate(constraint=)
     "constraint weight inf (silent: an infinite loss)": (

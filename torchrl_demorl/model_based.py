@@ -194,6 +194,11 @@ class ModelBasedImagination:
         :meth:`fit` does this first; call it alone for a world model fitted elsewhere
         (a fixed model shared by several runs, as in ``benchmarks/mechanism.py``).
         """
+        if not isinstance(d_env, ReplayBuffer):
+            raise TypeError(
+                "start states come from a torchrl ReplayBuffer (D_ENV, e.g. "
+                f"make_transition_buffer), got {type(d_env).__name__}"
+            )
         self.collector.real_buffer = d_env
 
     @torch.no_grad()

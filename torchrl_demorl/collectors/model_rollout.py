@@ -291,6 +291,12 @@ class ModelRolloutCollector(BaseCollector):
     @torch.no_grad()
     def next_batch(self) -> TensorDictBase:
         """One batch of imagined transitions, ``[N]`` (N <= start states x horizon)."""
+        if self.real_buffer is None:
+            raise RuntimeError(
+                "this ModelRolloutCollector has no real buffer (real_buffer=None) to draw start "
+                "states from: set collector.real_buffer to D_ENV (ModelBasedImagination: call "
+                "fit(d_env) or sample_start_states_from(d_env) before imagine)"
+            )
         if len(self.real_buffer) == 0:
             raise RuntimeError("the real buffer is empty: no start states to imagine from")
         start = self.real_buffer.sample(self.num_start_states)

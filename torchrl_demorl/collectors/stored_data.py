@@ -449,12 +449,7 @@ class PolicyNoiseActions(StoredActions):
     needs_policy = True
 
     def __init__(self, *, policy=None) -> None:
-        if policy is not None and not isinstance(policy, TensorDictModuleBase):
-            raise TypeError(
-                "PolicyNoiseActions' policy must be a tensordict module (e.g. SAC's "
-                f"ProbabilisticActor) or None (the collector's), got {type(policy).__name__}"
-            )
-        self.policy = policy
+        self.policy = _check_policy(policy)
 
     @torch.no_grad()
     def resample(self, model_env, batch, *, policy=None):
@@ -487,6 +482,16 @@ class PolicyNoiseActions(StoredActions):
         return (
             f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
         )
+
+
+def _check_policy(policy):
+    """``policy`` if it is ``None`` or a tensordict module, else one ``TypeError``."""
+    if policy is not None and not isinstance(policy, TensorDictModuleBase):
+        raise TypeError(
+            "PolicyNoiseActions' policy must be a tensordict module (e.g. SAC's "
+            f"ProbabilisticActor) or None (the collector's), got {type(policy).__name__}"
+        )
+    return policy
 
 
 def _step_selecting(model_env, batch: TensorDictBase, action: torch.Tensor) -> TensorDictBase:
@@ -523,6 +528,7 @@ def make_stored_actions(name: str, *, policy=None) -> StoredActions:
         ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_with_policy_noise'
     """
     check_choice("stored_actions", name, STORED_ACTIONS)
+    _check_policy(policy)  # whatever the name, so that a bad policy is not ignored
     if name == "plan_with_policy_noise":
         return PolicyNoiseActions(policy=policy)
     return PlannedActions()
