@@ -88,7 +88,8 @@ class MixedReplayBuffer:
         real_ratio: fraction in ``[0, 1]`` of each batch drawn from ``D_ENV``.
         batch_size: total batch size.
         keys: keys to return.
-        imagined_key: where to mark the imagined rows (``None``: no mark, as before).
+        imagined_key: where to mark the imagined rows (``None``: no mark, as before); a key
+            of its own, not one of ``keys`` (the mark would overwrite it).
 
     Examples:
         >>> import torch
