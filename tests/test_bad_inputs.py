@@ -12,16 +12,39 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded, Unbounded
 
-from torchrl_demorl.collectors import ModelRolloutCollector
+from torchrl_demorl.collectors import (
+    EliteMean,
+    IndependentElite,
+    ModelRolloutCollector,
+    Pessimistic,
+    PolicyNoiseActions,
+    make_labels,
+    make_stored_actions,
+)
 from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
+from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.evaluation.data_quality import (
+    label_errors,
+    newest_transitions,
+    reuse_statistics,
+)
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.models.normalizer import Normalizer
-from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
+from torchrl_demorl.objectives import (
+    PlannedActionConstraint,
+    SACUpdate,
+    make_sac_loss,
+    make_sac_modules,
+    make_sac_optimizers,
+)
 from torchrl_demorl.objectives.value import SoftStateValue
-from torchrl_demorl.planners import CEMEliteUtility, MPPIUtility
+from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlannerConfig, MPPIUtility
+from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop
+from torchrl_demorl.planners.proposals import ColoredNoiseProposal
+from torchrl_demorl.planners.shifts import PolicyShift
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import NonFiniteError
 
@@ -585,6 +608,52 @@ def test_simulator_replay_bad_inputs(pendulum_replay, observations, action_fn, h
         pendulum_replay.returns(observations, action_fn, horizon=horizon)
 
 
+def _labelled(**values) -> TensorDict:
+    obs = torch.tensor([[1.0, 0.0, 0.0]] * 2)
+    td = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.zeros(2, 1),
+            "next": {"reward": torch.zeros(2, 1), "observation": obs},
+        },
+        [2],
+    )
+    for key, value in values.items():
+        td.set(("next", key), value)
+    return td
+
+
+@pytest.mark.parametrize(
+    "transitions, replay, error, match",
+    [
+        (_labelled(), None, TypeError, "needs a SimulatorReplay of the real task"),
+        ({"observation": 1}, "replay", TypeError, "takes a tensordict of transitions, got dict"),
+        # each failed deep in a reshape or a broadcast (or, a float terminated, silently)
+        (
+            _labelled(reward=torch.zeros(2, 2)),
+            "replay",
+            ValueError,
+            r"'next.reward' must be \[2, 1\] or \[2\], got torch.float32 \[2, 2\]",
+        ),
+        (
+            _labelled(observation=torch.zeros(2, 4)),
+            "replay",
+            ValueError,
+            r"'next.observation' must be \[2, 3\] \(the observation's size\)",
+        ),
+        (
+            _labelled(terminated=torch.full((2, 1), 0.3)),
+            "replay",
+            ValueError,
+            r"'next.terminated' must be bool \[2, 1\] or \[2\], got torch.float32",
+        ),
+    ],
+)
+def test_label_errors_bad_inputs(pendulum_replay, transitions, replay, error, match):
+    with pytest.raises(error, match=match):
+        label_errors(transitions, pendulum_replay if replay == "replay" else replay)
+
+
 # -- what the fixes made work ------------------------------------------------------------------
 def test_float64_ensemble_fits_and_predicts():
     wm = WorldModel(_ensemble(dtype=torch.float64), observation_dim=3, action_dim=1)
@@ -606,3 +675,376 @@ def test_soft_value_names_an_observation_of_the_wrong_size():
     value = SoftStateValue.from_sac_loss(make_sac_loss(*_sac())[0])
     with pytest.raises(ValueError, match=r"expects 'observation' \[..., 3\], got \(4, 5\)"):
         value(TensorDict({"observation": torch.randn(4, 5)}, [4]))
+
+
+# -- 7. the parts added since (issue 21 item 3, second round): stored data, the SAC constraint,
+# the mixed buffer's mark, the soft value, the iteration budget, the collector interface, the
+# data-quality measures. Each was silent (accepted and wrong) or obscure (a deep error). ------
+def _stored_batch(n: int = 6, **values) -> TensorDict:
+    td = _transitions(n)
+    td.set("model_member", torch.arange(n) % 2)
+    for key, value in values.items():
+        td.set(tuple(key.split(".")) if "." in key else key, value)
+    return td
+
+
+def _collector(**kwargs) -> ModelRolloutCollector:
+    kwargs = {"policy": _policy(), "num_start_states": 4, "horizon": 2, **kwargs}
+    return ModelRolloutCollector(_env(), _buffer(_transitions(8)), **kwargs)
+
+
+def _loss_only():
+    return make_sac_loss(*_sac())[0]
+
+
+def _update(constraint) -> SACUpdate:
+    loss, target = make_sac_loss(*_sac())
+    return SACUpdate(loss, target, make_sac_optimizers(loss), constraint=constraint)
+
+
+def _imagination() -> ModelBasedImagination:
+    return ModelBasedImagination(WorldModelTrainer(_world_model()), _env(), policy=_policy())
+
+
+def _mixed_marked(**kwargs) -> MixedReplayBuffer:
+    real, imagined = _buffer(_transitions(8)), _buffer(_transitions(8))
+    return MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4, **kwargs)
+
+
+RECENT_BAD_INPUTS = {
+    # stored_data: labels and actions
+    "pessimistic penalty inf (silent: -inf/NaN labels)": (
+        lambda: Pessimistic(penalty=INF),
+        ValueError,
+        r"penalty must lie in \[0.0, inf\); got inf",
+    ),
+    "make_labels penalty ignored unless pessimistic (silent)": (
+        lambda: make_labels("elite_mean", penalty=-1.0),
+        ValueError,
+        r"penalty must lie in \[0.0, inf\); got -1.0",
+    ),
+    "policy noise of an int (obscure, at the first batch)": (
+        lambda: PolicyNoiseActions(policy=3),
+        TypeError,
+        "PolicyNoiseActions' policy must be a tensordict module",
+    ),
+    "independent elite slot outside the elites (silent: wrapped)": (
+        lambda: IndependentElite().relabel(
+            _env(), _stored_batch(model_member=torch.tensor([0, 1, 5, 0, 1, 0]))
+        ),
+        ValueError,
+        r"'model_member' holds elite slots outside \[0, 2\)",
+    ),
+    "independent elite float slots (silent: truncated)": (
+        lambda: IndependentElite().relabel(_env(), _stored_batch(model_member=torch.zeros(6))),
+        ValueError,
+        "'model_member' must hold integer elite slots",
+    ),
+    "elite mean batch without observation (obscure AttributeError)": (
+        lambda: EliteMean().relabel(_env(), _stored_batch().exclude("observation")),
+        KeyError,
+        r"the batch relabelled by EliteMean\(\) lacks 'observation'",
+    ),
+    "elite mean on no model env (obscure AttributeError)": (
+        lambda: EliteMean().relabel(None, _stored_batch()),
+        ValueError,
+        "needs an EnsembleModelEnv",
+    ),
+    "elite mean of NaN states (silent: NaN labels)": (
+        lambda: EliteMean().relabel(_env(), _stored_batch(observation=torch.full((6, 3), NAN))),
+        NonFiniteError,
+        r"inputs of predict_elites: observation \(18 NaN",
+    ),
+    "predict_elites of inf actions (silent: NaN)": (
+        lambda: _world_model().predict_elites(torch.zeros(2, 3), torch.full((2, 1), INF)),
+        NonFiniteError,
+        r"inputs of predict_elites: action \(0 NaN, 2 inf of 2\)",
+    ),
+    "predict_elites of lists (obscure AttributeError)": (
+        lambda: _world_model().predict_elites([[0.0, 0.0, 0.0]], [[0.0]]),
+        TypeError,
+        "WorldModel expects observation and action tensors, got list and list",
+    ),
+    # ModelRolloutCollector as a TorchRL collector, ModelBasedImagination's state
+    "collector state {} (obscure KeyError 'epoch')": (
+        lambda: _collector().load_state_dict({}),
+        KeyError,
+        r"needs 'epoch' and 'batches' \(what state_dict\(\) returns\); missing",
+    ),
+    "collector state of a trainer (obscure KeyError 'epoch')": (
+        lambda: _collector().load_state_dict(WorldModelTrainer(_world_model()).state_dict()),
+        KeyError,
+        r"it has: \['optimizer', 'total_epochs'\]",
+    ),
+    "collector state epoch 'x' (obscure int() error)": (
+        lambda: _collector().load_state_dict({"epoch": "x", "batches": 0}),
+        ValueError,
+        "the state's epoch must be an integer >= 0; got 'x'",
+    ),
+    "collector state batches -5 (silent)": (
+        lambda: _collector().load_state_dict({"epoch": 0, "batches": -5}),
+        ValueError,
+        "the state's batches must be an integer >= 0; got -5",
+    ),
+    "collector state None (obscure TypeError)": (
+        lambda: _collector().load_state_dict(None),
+        TypeError,
+        "needs the mapping state_dict\\(\\) returned, got NoneType",
+    ),
+    "collector seed 1.5 (obscure numpy SeedSequence error)": (
+        lambda: _collector().set_seed(1.5),
+        ValueError,
+        "seed must be an integer >= 0; got 1.5",
+    ),
+    "collector weights of an int (obscure AttributeError)": (
+        lambda: _collector().update_policy_weights_(3),
+        TypeError,
+        "update_policy_weights_ takes a module, a TensorDict or a dict",
+    ),
+    "collector weights of another module (tensordict KeyError)": (
+        lambda: _collector(policy=_sac()[0]).update_policy_weights_(_sac()[1]),
+        ValueError,
+        r"the weights given do not match the policy's \(ProbabilisticActor\) parameters",
+    ),
+    "collector NaN weights (silent)": (
+        lambda: _collector(policy=_sac()[0]).update_policy_weights_(
+            TensorDict.from_module(_sac()[0]).apply(lambda x: torch.full_like(x, NAN))
+        ),
+        NonFiniteError,
+        "non-finite values in the weights given to update_policy_weights_",
+    ),
+    "imagination state {} (obscure KeyError 'world_model')": (
+        lambda: ModelBasedImagination(
+            WorldModelTrainer(_world_model()), _env(), policy=_policy()
+        ).load_state_dict({"epoch": 0}),
+        KeyError,
+        "needs 'world_model', 'trainer' and 'd_mpc'",
+    ),
+    "stored actions 'plan' ignored a bad policy (silent)": (
+        lambda: make_stored_actions("plan", policy=3),
+        TypeError,
+        "PolicyNoiseActions' policy must be a tensordict module",
+    ),
+    "collector without a real buffer (obscure len(None))": (
+        lambda: ModelRolloutCollector(_env(), None, policy=_policy()).next_batch(),
+        RuntimeError,
+        r"has no real buffer \(real_buffer=None\) to draw start states from",
+    ),
+    "imagination start states from a tensordict (obscure, at imagine)": (
+        lambda: _imagination().sample_start_states_from(_transitions(8)),
+        TypeError,
+        "start states come from a torchrl ReplayBuffer",
+    ),
+    # PlannedActionConstraint, SACUpdate(constraint=)
+    "constraint weight inf (silent: an infinite loss)": (
+        lambda: PlannedActionConstraint(INF),
+        ValueError,
+        r"planned_action weight must lie in \[0.0, inf\); got inf",
+    ),
+    "constraint normalize='no' (silent: truthy)": (
+        lambda: PlannedActionConstraint(0.5, normalize="no"),
+        ValueError,
+        "normalize must be True or False; got 'no'",
+    ),
+    "constraint imagined_key=3 (obscure, at the first batch)": (
+        lambda: PlannedActionConstraint(0.5, imagined_key=3),
+        TypeError,
+        "imagined_key must be a tensordict key",
+    ),
+    "constraint float imagined mark (silent: used as weights)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(), _stored_batch(imagined=torch.full((6,), 0.5))
+        ),
+        ValueError,
+        r"'imagined' must be bool, one flag per row \(\[6\]",
+    ),
+    "constraint actions of another size (silent: broadcast)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(),
+            _stored_batch(imagined=torch.ones(6, dtype=torch.bool), action=torch.zeros(6, 2)),
+        ),
+        ValueError,
+        r"'action' has shape \[6, 2\], the actor's actions \[6, 1\]",
+    ),
+    "constraint batch without action (obscure AttributeError)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(), _stored_batch(imagined=torch.ones(6, dtype=torch.bool)).exclude("action")
+        ),
+        KeyError,
+        "the batch of PlannedActionConstraint lacks 'action'",
+    ),
+    "constraint batch without the mark names the buffer option": (
+        lambda: PlannedActionConstraint(0.5)(_loss_only(), _stored_batch()),
+        KeyError,
+        r"mark the imagined rows with MixedReplayBuffer\(imagined_key='imagined'\)",
+    ),
+    "constraint empty batch (obscure reshape error)": (
+        lambda: PlannedActionConstraint(0.5)(
+            _loss_only(), _stored_batch(0, imagined=torch.zeros(0, dtype=torch.bool))
+        ),
+        ValueError,
+        r"empty batch \(0 rows\)",
+    ),
+    "constraint of an int loss (obscure AttributeError)": (
+        lambda: PlannedActionConstraint(0.5)(3, _stored_batch()),
+        TypeError,
+        "PlannedActionConstraint needs a torchrl SACLoss, got int",
+    ),
+    "sac update constraint=0.5 (obscure, at the first step)": (
+        lambda: _update(0.5),
+        TypeError,
+        r"constraint must be callable as constraint\(loss, batch\) -> scalar",
+    ),
+    "sac update constraint of a vector (obscure backward error)": (
+        lambda: _update(lambda loss, batch: torch.ones(3))(_stored_batch()),
+        ValueError,
+        r"must return a scalar tensor \(it is added to the loss\), got torch.Size\(\[3\]\)",
+    ),
+    # MixedReplayBuffer(imagined_key=, keys=)
+    "mixed imagined_key=3 (tensordict KeyError at the first sample)": (
+        lambda: _mixed_marked(imagined_key=3),
+        TypeError,
+        "imagined_key must be a tensordict key",
+    ),
+    "mixed imagined_key='action' (silent: overwrites the actions)": (
+        lambda: _mixed_marked(imagined_key="action"),
+        ValueError,
+        "imagined_key='action' is one of the returned keys",
+    ),
+    "mixed imagined_key='next' (silent: overwrites the labels)": (
+        lambda: _mixed_marked(imagined_key="next"),
+        ValueError,
+        "imagined_key='next' is one of the returned keys",
+    ),
+    "mixed keys=[] (obscure IndexError)": (
+        lambda: _mixed_marked(keys=[], imagined_key="imagined"),
+        ValueError,
+        "keys must name at least one key",
+    ),
+    "mixed keys='observation' (obscure: its letters)": (
+        lambda: _mixed_marked(keys="observation"),
+        TypeError,
+        r"keys must be a list of keys, got the one key 'observation': use \['observation'\]",
+    ),
+    # SoftStateValue.from_sac_loss
+    "soft value use_target='no' (silent: truthy, the target critics)": (
+        lambda: SoftStateValue.from_sac_loss(_loss_only(), use_target="no"),
+        ValueError,
+        "use_target must be True or False; got 'no'",
+    ),
+    # the iteration budget, colored noise, the shift and the planner's flags
+    "elite carry across_rounds='no' (silent: truthy)": (
+        lambda: EliteCarryOver(fraction=0.3, across_rounds="no"),
+        ValueError,
+        "across_rounds must be True or False; got 'no'",
+    ),
+    "early stop tolerance inf (silent: one iteration whatever steps)": (
+        lambda: MeanChangeStop(tolerance=INF),
+        ValueError,
+        r"early stop tolerance must lie in \[0.0, inf\); got inf",
+    ),
+    "policy shift sample='no' (silent: samples)": (
+        lambda: PolicyShift(sample="no"),
+        ValueError,
+        "sample must be True or False; got 'no'",
+    ),
+    # DMDMPCPlannerConfig
+    "planner config from None (obscure: not iterable)": (
+        lambda: DMDMPCPlannerConfig.from_config(None),
+        TypeError,
+        "from_config takes a mapping of planner settings",
+    ),
+    "planner config from a string (obscure dict() error)": (
+        lambda: DMDMPCPlannerConfig.from_config("alpha"),
+        TypeError,
+        "from_config takes a mapping of planner settings .* got str",
+    ),
+    "planner config population_decay=True (silent: no decay)": (
+        lambda: DMDMPCPlannerConfig(population_decay=True).make_iterations(),
+        ValueError,
+        r"population_decay must lie in \[1.0, inf\]; got True",
+    ),
+    "planner config elite_carry_fraction=False (silent: none)": (
+        lambda: DMDMPCPlannerConfig(elite_carry_fraction=False).make_iterations(),
+        ValueError,
+        r"elite_carry_fraction must lie in \[0.0, 1.0\]; got False",
+    ),
+    "planner config terminal_value_samples=0 (named num_samples)": (
+        lambda: DMDMPCPlannerConfig(terminal_value_samples=0).make_value(_loss_only()),
+        ValueError,
+        "terminal_value_samples must be an integer >= 1; got 0",
+    ),
+    "planner config terminal_value='no' (silent: truthy)": (
+        lambda: DMDMPCPlannerConfig(terminal_value="no", shift="zero").make(_env(), horizon=2),
+        ValueError,
+        "terminal_value must be True or False; got 'no'",
+    ),
+    "planner config never_worse='no' (silent: truthy)": (
+        lambda: DMDMPCPlannerConfig(never_worse="no", shift="zero").make(_env(), horizon=2),
+        ValueError,
+        "never_worse must be True or False; got 'no'",
+    ),
+    "planner config unknown scoring on an analytic env (named the env, not the value)": (
+        lambda: DMDMPCPlannerConfig(scoring="best").make_stepper(PendulumDynamicsEnv()),
+        ValueError,
+        "unknown scoring 'best'; valid choices: 'elite_mean', 'mean', 'sample'",
+    ),
+    # the data-quality measures
+    "reuse statistics of a negative size (silent: negative draws)": (
+        lambda: reuse_statistics(-5, _transitions(4), updates=1, split=(1, 3)),
+        ValueError,
+        r"real \(D_ENV's content or its size\) must be an integer >= 0; got -5",
+    ),
+    "reuse statistics of the real buffer (obscure AttributeError)": (
+        lambda: reuse_statistics(
+            _buffer(_transitions(4)), _transitions(4), updates=1, split=(1, 3)
+        ),
+        TypeError,
+        r"pass len\(buffer\), not the buffer",
+    ),
+    "reuse statistics split of 3 (obscure unpack error)": (
+        lambda: reuse_statistics(100, _transitions(4), updates=1, split=(1, 3, 4)),
+        ValueError,
+        r"split must be the \(real, imagined\) rows of a batch",
+    ),
+    "reuse statistics of the imagined buffer (obscure AttributeError)": (
+        lambda: reuse_statistics(100, _buffer(_transitions(4)), updates=1, split=(1, 3)),
+        TypeError,
+        "the imagined pool must be a tensordict of transitions",
+    ),
+    "newest transitions of a tensordict (obscure AttributeError)": (
+        lambda: newest_transitions(_transitions(4), 2),
+        TypeError,
+        "newest_transitions reads a TorchRL replay buffer's write cursor; got TensorDict",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(RECENT_BAD_INPUTS))
+def test_recent_part_bad_input_gets_one_clear_error(name):
+    make, error, match = RECENT_BAD_INPUTS[name]
+    with pytest.raises(error, match=match):
+        make()
+
+
+def test_reuse_statistics_takes_a_numpy_size():  # was an AttributeError ('numel')
+    stats = reuse_statistics(np.int64(100), _transitions(10), updates=1, split=(1, 3))
+    assert stats["real_size"] == 100 and stats["real_draws_per_transition"] == 0.01
+
+
+def test_colored_noise_of_an_empty_horizon_is_empty():  # was a ZeroDivisionError
+    proposal = ColoredNoiseProposal(beta=2.0, action_std=1.0)
+    eps = proposal.noise((2, 3, 0, 1), like=torch.zeros(1), generator=None)
+    assert eps.shape == (2, 3, 0, 1)
+
+
+def test_collector_state_round_trips_and_update_weights_still_copies():
+    collector = _collector(policy=_sac()[0])
+    collector.load_state_dict({"epoch": np.int64(3), "batches": 2})
+    assert collector.state_dict() == {"epoch": 3, "batches": 2}
+    other = _sac()[0]
+    collector.update_policy_weights_(other)
+    mine, theirs = TensorDict.from_module(collector.policy), TensorDict.from_module(other)
+    assert all(
+        torch.equal(a, b) for a, b in zip(mine.values(True, True), theirs.values(True, True))
+    )
