@@ -204,7 +204,8 @@ def test_collector_improvement_is_never_negative():
     assert all(0.0 <= f <= 1.0 for f in fractions)
 
 
-def test_collector_logs_true_gain_on_a_subsample():
+def _true_gain_collector(**kwargs):
+    """A Pendulum planner's collector replaying 8 of its 40 start states in the simulator."""
     planner = DMDMPCPlanner(
         env=PendulumDynamicsEnv(),
         policy=damping_policy(),
@@ -223,7 +224,13 @@ def test_collector_logs_true_gain_on_a_subsample():
         horizon=5,
         true_gain=SimulatorReplay("Pendulum-v1"),
         true_gain_states=8,
+        **kwargs,
     )
+    return collector, planner, real
+
+
+def test_collector_logs_true_gain_on_a_subsample():
+    collector, planner, real = _true_gain_collector()
     collector.next_batch()
     stats = collector.last_stats
     assert stats["true_gain"] == pytest.approx(stats["predicted_gain"], abs=1e-2)
@@ -236,28 +243,9 @@ def test_collector_logs_true_gain_on_a_subsample():
 
 def test_collector_tail_gain_is_measurement_only():
     """``true_gain_tail_steps`` adds the plan-then-policy gain and leaves the data alone."""
-    real = make_transition_buffer(500)
-    real.extend(random_transitions("Pendulum-v1", 200))
     batches, stats = [], []
     for tail in (0, 20):
-        planner = DMDMPCPlanner(
-            env=PendulumDynamicsEnv(),
-            policy=damping_policy(),
-            horizon=5,
-            alpha=1.0,
-            num_candidates=32,
-            generator=gen(),
-        )
-        collector = ModelRolloutCollector(
-            planner.env,
-            real,
-            planner=planner,
-            num_start_states=40,
-            horizon=5,
-            true_gain=SimulatorReplay("Pendulum-v1"),
-            true_gain_states=8,
-            true_gain_tail_steps=tail,
-        )
+        collector, planner, real = _true_gain_collector(true_gain_tail_steps=tail)
         torch.manual_seed(0)
         batches.append(collector.next_batch())
         stats.append(collector.last_stats)
