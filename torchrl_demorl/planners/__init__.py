@@ -1,5 +1,6 @@
 """Planners: DMD-MPC over a model env, composed of a shift, a proposal, a utility, a stepper and
-an iteration budget (:class:`DMDIterations`, with the cost-aware options of :mod:`.budget`)."""
+an iteration budget (:class:`DMDIterations`, with the cost-aware options of :mod:`.budget`), and
+optionally a :class:`PolicyTail` that lets every score look past the horizon."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from torchrl_demorl.planners.steppers import (
     ModelStepper,
     make_stepper,
 )
+from torchrl_demorl.planners.tail import PolicyTail
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility, MPPIUtility
 
 __all__ = [
@@ -45,6 +47,7 @@ __all__ = [
     "MeanChangeStop",
     "ModelStepper",
     "PolicyShift",
+    "PolicyTail",
     "PopulationDecay",
     "PreviousMeanShift",
     "ZeroShift",

@@ -2,8 +2,9 @@
 
 One loop of ``H`` :meth:`~.steppers.ModelStepper.step` calls (:func:`rollout`,
 and the policy's closed loop :func:`rollout_policy`), the score ``C = sum_h
-gamma^h r_h + gamma^H V(x_H)`` up to the first ``done`` (:func:`score`), and
-the transitions a round keeps with its statistics (:func:`rollout_data`).
+gamma^h r_h + gamma^H V(x_H)`` up to the first ``done``, optionally after a
+:class:`~.tail.PolicyTail` of policy steps (:func:`score`), and the transitions a
+round keeps with its statistics (:func:`rollout_data`).
 """
 
 from __future__ import annotations
@@ -43,8 +44,13 @@ def start_states(td: TensorDictBase, keys: list, device) -> TensorDictBase:
     return start_td
 
 
-def rollout(stepper: ModelStepper, horizon: int, state, act: Callable) -> Trajectory:
+def rollout(
+    stepper: ModelStepper, horizon: int, state, act: Callable, *, first_step: int = 0
+) -> Trajectory:
     """``horizon`` model steps from ``state`` (batch ``[*b]``) with ``act(state, h)``: the one loop.
+
+    ``h`` counts from ``first_step`` (a tail continuing a rollout reads the step noise
+    drawn for its later steps).
 
     Examples:
         >>> import torch
@@ -58,7 +64,7 @@ def rollout(stepper: ModelStepper, horizon: int, state, act: Callable) -> Trajec
         (torch.Size([2, 4, 1]), torch.Size([2, 4]))
     """
     actions, rewards, dones, records = [], [], [], []
-    for h in range(horizon):
+    for h in range(first_step, first_step + horizon):
         action = act(state, h)
         state, reward, done, record = stepper.step(state, action, h)
         actions.append(action)
@@ -102,20 +108,26 @@ def score(
     value: TensorDictModuleBase | None,
     stepper: ModelStepper,
     value_key: NestedKey,
+    tail: Callable | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``.
 
-    The terminal value (``value``'s ``value_key`` at the last state) is dropped
-    for trajectories that are done.
+    With ``tail`` (``last state -> Trajectory`` of ``K`` more steps, a
+    :class:`~.tail.PolicyTail`'s rollout) ``C`` adds the tail's discounted rewards and
+    reads the value at its end, ``gamma^{H+K} V(x_{H+K})``; ``R`` stays the planned
+    steps' own. The terminal value (``value``'s ``value_key`` at the last state) is
+    dropped for trajectories that are done.
     """
-    horizon = traj.reward.shape[-1]
-    valid = valid_until_done(traj.done)
-    disc = gamma ** torch.arange(horizon, device=traj.reward.device, dtype=torch.float64)
-    ret = (traj.reward * valid * disc.to(traj.reward.dtype)).sum(-1)
+    ret = _discounted(traj.reward, traj.done, gamma)
+    reward_return, reward, done, last = ret, traj.reward, traj.done, traj.last
+    if tail is not None:
+        more = tail(traj.last)
+        reward, done = torch.cat([reward, more.reward], -1), torch.cat([done, more.done], -1)
+        ret, last = _discounted(reward, done, gamma), more.last
     if value is None:
-        return ret, ret
-    lead = traj.done.shape[:-1]
-    out = value(stepper.value_input(traj.last))
+        return ret, reward_return
+    lead = done.shape[:-1]
+    out = value(stepper.value_input(last))
     check_keys(
         "the value module's output",
         out,
@@ -123,8 +135,14 @@ def score(
         hint=f"the planner reads {value_key!r}: rename with planner.set_keys(state_value=...)",
     )
     v = out.get(value_key).reshape(*lead, -1).sum(-1)
-    done = traj.done.any(-1)
-    return ret + torch.where(done, torch.zeros_like(v), gamma**horizon * v), ret
+    steps = reward.shape[-1]
+    return ret + torch.where(done.any(-1), torch.zeros_like(v), gamma**steps * v), reward_return
+
+
+def _discounted(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``sum_h gamma^h r_h`` over ``[..., H]`` up to (and including) the first done."""
+    disc = gamma ** torch.arange(reward.shape[-1], device=reward.device, dtype=torch.float64)
+    return (reward * valid_until_done(done) * disc.to(reward.dtype)).sum(-1)
 
 
 def rollout_data(

@@ -33,6 +33,7 @@ from torchrl_demorl.planners.shifts import (
     ZeroShift,
 )
 from torchrl_demorl.planners.steppers import _SCORINGS, EnsembleStepper, EnvStepper, ModelStepper
+from torchrl_demorl.planners.tail import PolicyTail
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility, MPPIUtility
 from torchrl_demorl.validation import check_bool, check_choice, check_int, check_range
 
@@ -71,6 +72,8 @@ class DMDMPCPlannerConfig:
             ``"sample"``, ``"elite_mean"``; ``None``: the env's default stepper).
         max_batch_elements: the stepper's cap on start states x candidates per pass.
         never_worse: keep the policy's rollout where the plan scores lower.
+        policy_tail_steps: :class:`PolicyTail`'s ``K``, policy steps on the model after
+            the planned ones before the value is read (``0``: none, the paper's score).
         terminal_value: :meth:`make` passes the value module (``False``: none).
         terminal_value_critic: which critics :meth:`make_value` reads, ``"online"``
             (SAC's current critics, the paper's) or ``"target"`` (the polyak-averaged ones:
@@ -115,6 +118,7 @@ class DMDMPCPlannerConfig:
     scoring: str | None = None
     max_batch_elements: int | None = None
     never_worse: bool = True
+    policy_tail_steps: int = 0
     terminal_value: bool = True
     terminal_value_critic: str = "online"
     terminal_value_samples: int = 1
@@ -216,6 +220,20 @@ class DMDMPCPlannerConfig:
             early_stop=self.make_early_stop(),
         )
 
+    def make_tail(self) -> PolicyTail | None:
+        """:class:`PolicyTail` of ``policy_tail_steps``, ``None`` at ``0``.
+
+        Examples:
+            >>> DMDMPCPlannerConfig(policy_tail_steps=10).make_tail()
+            PolicyTail(steps=10, sample=False)
+            >>> DMDMPCPlannerConfig(policy_tail_steps=-1).make_tail()
+            Traceback (most recent call last):
+            ...
+            ValueError: policy_tail_steps must be an integer >= 0; got -1
+        """
+        steps = check_int("policy_tail_steps", self.policy_tail_steps, 0)
+        return None if steps == 0 else PolicyTail(steps=steps)
+
     def make_value(self, loss):
         """The terminal value ``V(x_H)`` of a TorchRL ``SACLoss``: :class:`SoftStateValue` on
         ``terminal_value_critic``'s critics with ``terminal_value_samples`` actions per state.
@@ -275,6 +293,7 @@ class DMDMPCPlannerConfig:
             proposal=self.make_proposal(),
             stepper=self.make_stepper(env),
             iterations=self.make_iterations(),
+            tail=self.make_tail(),
             gamma=self.gamma,
             never_worse=self.never_worse,
             generator=generator,

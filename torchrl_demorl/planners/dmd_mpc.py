@@ -32,6 +32,7 @@ from torchrl_demorl.planners.budget import DMDIterations
 from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
+from torchrl_demorl.planners.tail import PolicyTail
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
 from torchrl_demorl.validation import NonFiniteError, check_bool, check_int, check_range
 
@@ -58,7 +59,9 @@ class DMDMPCPlanner(MPCPlannerBase):
        as the shift says (open loop: projected on the action bounds).
     3. **Score** ``C_i = sum_h gamma^h r_h + gamma^H V(x_H)`` on the model, as the
        ``stepper`` steps it; rewards after the first predicted ``done`` masked
-       and the terminal value dropped for trajectories that are done.
+       and the terminal value dropped for trajectories that are done. A ``tail``
+       (:class:`~.tail.PolicyTail`) lets the policy act ``K`` more model steps
+       before the value is read.
     4. **DMD step** ``g = sum_i w_i U_i`` with ``w = utility(C)``, then
        ``mu = (1 - alpha) mu~ + alpha g``, and the proposal's update (e.g. its
        covariance step). Steps 2-4 repeat as the ``iterations`` budget says
@@ -96,6 +99,8 @@ class DMDMPCPlanner(MPCPlannerBase):
             :class:`~.steppers.EnvStepper`).
         iterations: the iteration budget, a :class:`~.budget.DMDIterations`
             (``None``: one iteration of ``num_candidates``, nothing carried, no early stop).
+        tail: a :class:`~.tail.PolicyTail`: every score continues with ``K`` model
+            steps of the policy before the value (``None``: the value at ``x_H``).
         gamma: discount in ``(0, 1]``.
         never_worse: keep, per start state, the policy's rollout where it scores
             higher than the plan's (:meth:`plan_rollout`).
@@ -165,6 +170,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         proposal: GaussianProposal | None = None,
         stepper: ModelStepper | None = None,
         iterations: DMDIterations | None = None,
+        tail: PolicyTail | None = None,
         gamma: float = 0.99,
         never_worse: bool = True,
         generator: torch.Generator | None = None,
@@ -184,7 +190,9 @@ class DMDMPCPlanner(MPCPlannerBase):
             raise ValueError(f"utility must be a callable DMDUtility; got {utility!r}")
         if not isinstance(iterations, DMDIterations):
             raise ValueError(f"iterations must be a DMDIterations or None; got {iterations!r}")
-        self._validate(self.num_candidates, shift, shift_arg, proposal, policy)
+        if tail is not None and not isinstance(tail, PolicyTail):
+            raise ValueError(f"tail must be a PolicyTail or None; got {tail!r}")
+        self._validate(self.num_candidates, shift, shift_arg, proposal, policy, tail)
         super().__init__(env=env)
         self.tensor_keys = self._AcceptedKeys(action=env.action_key, reward=env.reward_key)
         for key, attr in _SHIFT_KEYS.items():  # a shift built with its own keys keeps them
@@ -192,6 +200,7 @@ class DMDMPCPlanner(MPCPlannerBase):
                 setattr(self.tensor_keys, key, getattr(shift, attr))
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
         self.proposal, self.stepper, self.iterations = proposal, stepper, iterations
+        self.tail = tail
         self.gamma = float(gamma)
         self.never_worse = check_bool("never_worse", never_worse)
         self.generator = generator
@@ -211,12 +220,13 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.to(env.device if device is None else device)
 
     @staticmethod
-    def _validate(num_candidates: int, shift: DMDShift, shift_arg, proposal, policy) -> None:
+    def _validate(num_candidates: int, shift: DMDShift, shift_arg, proposal, policy, tail) -> None:
         """The checks across arguments: candidates to score, and a policy where one is read."""
         if num_candidates + shift.policy_candidates == 0:
             raise ValueError("num_candidates must be >= 1 (or the shift must add policy ones)")
         needs = [f"shift={shift_arg!r}"] if shift.uses_policy else []
         needs += ["std_source='policy'"] if proposal.uses_policy else []
+        needs += [f"tail={tail!r}"] if tail is not None else []
         if policy is None and needs:
             raise ValueError(
                 f"{' and '.join(needs)} needs a policy; pass policy= or use shift='previous' "
@@ -350,9 +360,9 @@ class DMDMPCPlanner(MPCPlannerBase):
             NaN without a policy), ``"improvement"`` (of the kept data), and
             the round's cost: ``"iterations"`` (DMD iterations run),
             ``"model_steps"`` (model steps per start state spent scoring
-            candidates, ``sum_i M_i H`` over the iterations run, carried and
-            policy candidates included; the policy's and the plan's own
-            rollouts add ``H`` each) and ``"best_candidate_score"`` (the best
+            candidates, ``sum_i M_i (H + K)`` over the iterations run, carried and
+            policy candidates included, ``K`` a tail's steps; the policy's and the
+            plan's own rollouts add ``H + K`` each) and ``"best_candidate_score"`` (the best
             candidate score of the last iteration; NaN when none ran).
 
         Examples:
@@ -443,7 +453,10 @@ class DMDMPCPlanner(MPCPlannerBase):
         )
         # one start (reset / member draw / noise) per start state, shared by the policy's
         # nominal rollout and the final rollout of the plan: both meet the same model
-        start = self.stepper.start(start_td, horizon) if (need_nominal or rollout) else None
+        if need_nominal or rollout:  # step noise for the tail's steps too
+            start = self.stepper.start(start_td, horizon + self._tail_steps)
+        else:
+            start = None
         nominal = self._rollout_policy(start) if need_nominal else None
         prior = self.shift.prior(
             td, policy_actions=None if nominal is None else nominal.action, zeros=zeros
@@ -537,7 +550,7 @@ class DMDMPCPlanner(MPCPlannerBase):
                 scores.append(self._score(traj)[0])  # [n_chunk, M]
                 params.append(self.shift.parameters(samples[sl], traj.action))
             params, scores = torch.cat(params), torch.cat(scores)
-            model_steps += m_all * self.horizon
+            model_steps += m_all * (self.horizon + self._tail_steps)
             # weights broadcast over [H, *action_shape]:
             weights = self.utility(scores).reshape(n, m_all, *([1] * (prior.ndim - 1)))
             g = (weights * params).sum(1)
@@ -572,14 +585,31 @@ class DMDMPCPlanner(MPCPlannerBase):
             self.action_spec.ndim,
         )
 
+    @property
+    def _tail_steps(self) -> int:
+        return 0 if self.tail is None else self.tail.steps
+
     def _score(self, traj: Trajectory) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``."""
+        """``(C, R)``: ``R = sum_h gamma^h r_h`` up to the first done, ``C = R + gamma^H V(x_H)``
+        (after the tail's policy steps, with one)."""
         return _rollouts.score(
             traj,
             gamma=self.gamma,
             value=self.value,
             stepper=self.stepper,
             value_key=self.tensor_keys.state_value,
+            tail=None if self.tail is None else self._tail_rollout,
+        )
+
+    def _tail_rollout(self, state) -> Trajectory:
+        """The tail's ``K`` policy steps from a rollout's last state (steps ``H .. H+K-1``)."""
+        exploration = self.tail.exploration
+        return _rollouts.rollout(
+            self.stepper,
+            self.tail.steps,
+            state,
+            lambda s, h: self._policy(s, exploration),
+            first_step=self.horizon,
         )
 
     def _policy(self, state, exploration: ExplorationType) -> torch.Tensor:
