@@ -108,6 +108,19 @@ ARMS = {
     ),
     # TD3+BC's alpha = 2.5 is PlannedActionConstraint's weight 0.4 (its docstring)
     "demorl_bc": Arm(planner="demorl", horizon=H, planned_action_weight=0.4),
+    # the score past the horizon (PolicyTail), written 2026-12-17 ~12:30 UTC before any run of
+    # these arms: the plans are myopic (true 5-step gain > 0 but plan-then-policy gain < 0 in
+    # all 12 demorl rounds on Hopper, results/mechanism_critic), so the candidates are scored
+    # with K = 10 policy steps on the model after the 5 planned ones before V is read
+    # (H + K = 15, MBPO's own longest Hopper rollout); alone, and with the first planned step
+    # stored (the best decomposition arm so far)
+    "demorl_tail": Arm(planner="demorl", horizon=H, planner_overrides=(("policy_tail_steps", 10),)),
+    "demorl_first_step_tail": Arm(
+        planner="demorl",
+        horizon=H,
+        store_steps=1,
+        planner_overrides=(("policy_tail_steps", 10),),
+    ),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),
@@ -144,6 +157,14 @@ DECISION_RULE = (
 # Made stricter on 2026-12-17 06:58 UTC, after the first Hopper seeds, before any arm had 7:
 # "every task run" -> every task of the design, so that one task alone cannot decide.
 DESIGN_TASKS = ("halfcheetah", "hopper")
+# What the tail arms must show on the diagnostic, fixed with them before their runs: the
+# plan-then-policy gain in MuJoCo (``true_tail_gain``, plan then 50 policy steps against 55
+# policy steps) averaged over a run's rounds is >= 0 on most seeds, where demorl's is < 0 on
+# every seed; this is the mechanism, the decision rule above decides the default.
+TAIL_DIAGNOSTIC = (
+    "demorl_tail's mean plan-then-policy gain over its rounds is >= 0 on a majority of seeds "
+    "(demorl's: < 0 on every seed)"
+)
 MIN_SEEDS = 7
 DEFAULT_IMAGINED_PER_UPDATE = 2.0  # 1,250 imagined transitions per 625-update round
 
