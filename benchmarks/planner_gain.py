@@ -109,6 +109,7 @@ PLANNER_KEYS = (
     "elite_carry_fraction",
     "elite_carry_across_rounds",
     "early_stop_tolerance",
+    "policy_tail_steps",
 )
 
 

@@ -179,6 +179,7 @@ class PlannerBlock(Section):
     scoring: Literal["sample", "mean", "elite_mean"] | None = None  # null: the model env's
     execution: Literal["open_loop", "feedback"]
     never_worse: bool  # keep a plan only where it beats the policy's
+    policy_tail_steps: number(int, ge=0)  # PolicyTail's K: policy steps scored after H (0: none)
     max_start_states: Count | None = None  # a compute budget: start states per round
     noise_beta: number(ge=0.0, le=10.0)  # the cost-aware options (DMDMPCPlannerConfig)
     population_decay: number(ge=1.0)

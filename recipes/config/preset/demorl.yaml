@@ -35,6 +35,9 @@ planner:
   scoring: mean
   execution: open_loop    # play mu_t open loop into D_MPC, Algorithm 1 (feedback: never better)
   never_worse: true       # keep a start state's plan only where it scores >= the policy's rollout
+  # score K more model steps of the policy after the H planned ones before V is read (PolicyTail,
+  # issue 18: the paper's score, 0, is myopic on Hopper); the H planned steps are what is stored
+  policy_tail_steps: 0
   max_start_states: null  # compute cap on start states per round (scale=cpu sets one)
   # Cost-aware options (issue 20; iCEM, Pinneri et al. CoRL 2020), off: today's planner.
   noise_beta: 0.0                  # colored-noise exponent of the proposal (0: white)
