@@ -121,6 +121,13 @@ ARMS = {
         store_steps=1,
         planner_overrides=(("policy_tail_steps", 10),),
     ),
+    # the plan's states with the policy's own sampled actions there (labels: one model step at
+    # them), written 2026-12-17 ~12:05 UTC before any run: with demorl it splits the harm of
+    # the states the plans reach from that of the planned actions (policy_h5_sampled: both the
+    # policy's)
+    "demorl_policy_actions": Arm(
+        planner="demorl", horizon=H, stored_actions="policy_at_planned_states"
+    ),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),

@@ -235,7 +235,7 @@ class PresetBlock(Section):
     # what the inner loop stores into D_MPC (torchrl_demorl.collectors.stored_data)
     labels: Literal["selecting", "independent", "elite_mean", "pessimistic"]
     label_penalty: number(ge=0.0, finite=True)  # MOPO's lambda, read by labels=pessimistic
-    stored_actions: Literal["plan", "plan_with_policy_noise"]
+    stored_actions: Literal["plan", "plan_with_policy_noise", "policy_at_planned_states"]
     store_steps: Count | None = None  # null: every step of each rollout
 
     @model_validator(mode="before")
@@ -474,7 +474,7 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             p["inner_loop"] == "policy" and p["stored_actions"] != "plan",
             f"preset.stored_actions={p['stored_actions']}: allowed: plan with "
             "preset.inner_loop=policy (the policy's rollout already stores its sampled actions; "
-            "plan_with_policy_noise adds that noise to planned actions: inner_loop=planner)",
+            "the other choices change planned actions: inner_loop=planner)",
         ),
         (
             p["inner_loop"] == "planner"

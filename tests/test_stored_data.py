@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_demorl.collectors import (
     EliteMean,
@@ -14,6 +15,7 @@ from torchrl_demorl.collectors import (
     ModelRolloutCollector,
     Pessimistic,
     PlannedActions,
+    PolicyActionsAtPlannedStates,
     PolicyNoiseActions,
     SelectingElite,
     make_labels,
@@ -191,6 +193,9 @@ def test_factories_name_the_valid_choices():
         Pessimistic(penalty=-1.0)
     assert isinstance(make_stored_actions("plan"), PlannedActions)
     assert isinstance(make_stored_actions("plan_with_policy_noise"), PolicyNoiseActions)
+    actor = _damping()
+    made = make_stored_actions("policy_at_planned_states", policy=actor)
+    assert isinstance(made, PolicyActionsAtPlannedStates) and made.policy is actor
     with pytest.raises(ValueError, match="'plan', 'plan_with_policy_noise'"):
         make_stored_actions("noise")
 
@@ -301,6 +306,33 @@ def test_policy_noise_actions_vary_around_the_plan_in_bounds_and_are_relabelled(
     # the noise is the policy's own: a deterministic policy adds none
     same = PolicyNoiseActions(policy=_damping()).resample(env, batch)
     assert torch.equal(same["action"], batch["action"])
+
+
+def test_policy_actions_at_planned_states_keep_the_states_and_take_the_policys_samples():
+    """The plan's states, the policy's sampled actions there, one model step as the label."""
+    env = _env()
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
+    with torch.no_grad():  # a nearly deterministic policy: its samples are its mean
+        last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.bias[1:] -= 20.0  # the scale's half of [loc, scale]
+    plan = _planned_batch(env, n=40, policy=actor)
+    out = PolicyActionsAtPlannedStates(policy=actor).resample(env, plan)
+    assert torch.equal(out["observation"], plan["observation"])  # the plan's states
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        mean = actor(TensorDict({"observation": out["observation"]}, out.shape))["action"]
+    assert (out["action"] - mean).abs().mean() < 0.03  # the policy's (scale 0.01) samples
+    assert (plan["action"] - mean).abs().mean() > 0.3  # not the plan's actions
+    assert torch.equal(out[env.member_key], plan[env.member_key])  # the rollout's elite
+    nxt, rew, term = env.step_tensors(
+        out["observation"], out["action"], member=out[env.member_key], scoring="sample"
+    )
+    torch.testing.assert_close(out["next", "observation"], nxt)
+    torch.testing.assert_close(out["next", "reward"], rew)
+    # in the collector: the planned states, relabelled at the policy's actions
+    stored, _ = _collect(_env(), actor=actor, stored_actions=PolicyActionsAtPlannedStates())
+    planned, _ = _collect(_env(), actor=actor)
+    assert torch.equal(stored["observation"], planned["observation"])
+    assert not torch.equal(stored["next", "reward"], planned["next", "reward"])
 
 
 def test_policy_noise_actions_in_the_collector_then_relabelled():

@@ -89,9 +89,10 @@ class ModelRolloutCollector(BaseCollector):
             rollout's own labels).
         stored_actions: a :class:`~torchrl_demorl.collectors.StoredActions`
             (``None``: :class:`~torchrl_demorl.collectors.PlannedActions`).
-            :class:`~torchrl_demorl.collectors.PolicyNoiseActions` needs a planner
-            (the policy path already stores the policy's sampled actions) and a
-            policy (its own, the collector's or the planner's).
+            :class:`~torchrl_demorl.collectors.PolicyNoiseActions` and
+            :class:`~torchrl_demorl.collectors.PolicyActionsAtPlannedStates` need a
+            planner (the policy path already stores the policy's sampled actions) and
+            a policy (their own, the collector's or the planner's).
         store_steps: store only the first ``k`` steps of each rollout (``None``: all).
 
     Examples:
@@ -178,13 +179,13 @@ class ModelRolloutCollector(BaseCollector):
             )
         if not isinstance(stored_actions, StoredActions):
             raise TypeError(
-                "stored_actions must be a StoredActions (PlannedActions() or "
-                f"PolicyNoiseActions()) or None, got {stored_actions!r}"
+                "stored_actions must be a StoredActions (PlannedActions(), PolicyNoiseActions() "
+                f"or PolicyActionsAtPlannedStates()) or None, got {stored_actions!r}"
             )
         labels.check(self.model_env)
         if not stored_actions.identity and self.planner is None:
             raise ValueError(
-                f"stored_actions={stored_actions!r} adds the policy's noise to planned actions, "
+                f"stored_actions={stored_actions!r} changes planned actions, "
                 "but this collector has no planner: the policy's rollout (MBPO) already stores "
                 "the policy's sampled actions; valid choices without a planner: PlannedActions()"
             )
@@ -194,7 +195,7 @@ class ModelRolloutCollector(BaseCollector):
             policy = next((p for p in candidates if p is not None), None)
             if policy is None:
                 raise ValueError(
-                    f"stored_actions={stored_actions!r} needs a policy (its sampling noise): "
+                    f"stored_actions={stored_actions!r} needs a policy (it samples it): "
                     "pass one to it, to the collector (policy=) or to the planner; valid "
                     "choices without a policy: PlannedActions()"
                 )

@@ -8,8 +8,9 @@ each owning its knobs, decide it; the
 flat ``[N]`` batch of stored transitions, actions first, then labels:
 
 - :class:`StoredActions`: :class:`PlannedActions` (the rollout's own actions,
-  today) or :class:`PolicyNoiseActions` (the plan's action plus the policy's own
-  sampling noise at that state, labels recomputed at the new action).
+  today), :class:`PolicyNoiseActions` (the plan's action plus the policy's own
+  sampling noise at that state) or :class:`PolicyActionsAtPlannedStates` (the
+  policy's own sample at the plan's states), labels recomputed at the new action.
 - :class:`TransitionLabels`: :class:`SelectingElite` (the elite that scored the
   candidates, today), :class:`IndependentElite` (MoPAC: another random elite),
   :class:`EliteMean` (PETS' expectation) or :class:`Pessimistic` (MOPO: elite
@@ -42,6 +43,7 @@ __all__ = [
     "LABELS",
     "Pessimistic",
     "PlannedActions",
+    "PolicyActionsAtPlannedStates",
     "PolicyNoiseActions",
     "STORED_ACTIONS",
     "SelectingElite",
@@ -412,7 +414,53 @@ class PlannedActions(StoredActions):
         return batch
 
 
-class PolicyNoiseActions(StoredActions):
+class _PolicyResampledActions(StoredActions):
+    """Stored actions made from the policy at the stored states, labelled again (shared part)."""
+
+    needs_policy = True
+
+    def __init__(self, *, policy=None) -> None:
+        self.policy = _check_policy(policy)
+
+    def _actions(self, planned, mean, sample) -> torch.Tensor:
+        """The new actions from the planned ones and the policy's mean and sample."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def resample(self, model_env, batch, *, policy=None):
+        policy = self.policy if self.policy is not None else policy
+        if policy is None:
+            raise ValueError(
+                f"{type(self).__name__} needs a policy (it samples the policy at the stored "
+                f"states): pass {type(self).__name__}(policy=...) or a collector/planner with a "
+                "policy"
+            )
+        check_keys(f"the batch given to {self!r}", batch, ["observation", model_env.action_key])
+        if batch.shape[0] == 0:
+            return batch
+        fast = self.__dict__.get("_fast")
+        if fast is None or fast[0] is not policy:
+            fast = (policy, tanh_normal_actor_on_tensors(policy))
+            self.__dict__["_fast"] = fast
+        action_key = model_env.action_key
+        obs, planned = batch.get("observation"), batch.get(action_key)
+        kwargs = {"action_key": action_key, "scale_key": "scale"}
+        mean = policy_action(policy, fast[1], obs, ExplorationType.DETERMINISTIC, **kwargs)[0]
+        sample = policy_action(policy, fast[1], obs, ExplorationType.RANDOM, **kwargs)[0]
+        action = self._actions(planned, mean.to(planned), sample.to(planned))
+        spec = model_env.action_spec
+        low, high = getattr(spec, "low", None), getattr(spec, "high", None)
+        if low is not None and high is not None:
+            action = torch.maximum(torch.minimum(action, high.to(action)), low.to(action))
+        return _step_selecting(model_env, batch, action)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
+        )
+
+
+class PolicyNoiseActions(_PolicyResampledActions):
     """The plan's action plus the policy's own sampling noise at that state.
 
     ``a = clip(a_plan + (pi_sample(s) - pi_mean(s)))`` on the action bounds: the
@@ -446,42 +494,44 @@ class PolicyNoiseActions(StoredActions):
     """
 
     name = "plan_with_policy_noise"
-    needs_policy = True
 
-    def __init__(self, *, policy=None) -> None:
-        self.policy = _check_policy(policy)
+    def _actions(self, planned, mean, sample):
+        return planned + (sample - mean)
 
-    @torch.no_grad()
-    def resample(self, model_env, batch, *, policy=None):
-        policy = self.policy if self.policy is not None else policy
-        if policy is None:
-            raise ValueError(
-                "PolicyNoiseActions needs a policy (its sampling noise is added to the plan): "
-                "pass PolicyNoiseActions(policy=...) or a collector/planner with a policy"
-            )
-        check_keys(f"the batch given to {self!r}", batch, ["observation", model_env.action_key])
-        if batch.shape[0] == 0:
-            return batch
-        fast = self.__dict__.get("_fast")
-        if fast is None or fast[0] is not policy:
-            fast = (policy, tanh_normal_actor_on_tensors(policy))
-            self.__dict__["_fast"] = fast
-        action_key = model_env.action_key
-        obs, planned = batch.get("observation"), batch.get(action_key)
-        kwargs = {"action_key": action_key, "scale_key": "scale"}
-        mean = policy_action(policy, fast[1], obs, ExplorationType.DETERMINISTIC, **kwargs)[0]
-        sample = policy_action(policy, fast[1], obs, ExplorationType.RANDOM, **kwargs)[0]
-        action = planned + (sample.to(planned) - mean.to(planned))
-        spec = model_env.action_spec
-        low, high = getattr(spec, "low", None), getattr(spec, "high", None)
-        if low is not None and high is not None:
-            action = torch.maximum(torch.minimum(action, high.to(action)), low.to(action))
-        return _step_selecting(model_env, batch, action)
 
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
-        )
+class PolicyActionsAtPlannedStates(_PolicyResampledActions):
+    """The policy's own sampled action at each state the plan visited, labelled by the model.
+
+    A decomposition of the planned data (issue 18): the *states* are the plan's
+    (those its rollout reaches), the *actions* are what SAC's policy samples there,
+    as MBPO stores at the states its own rollouts reach, and the labels are one
+    model step at the new ``(s, a)`` on the rollout's elite. Paired with
+    :class:`PlannedActions` it separates the harm of the states the plans reach from
+    that of the planned actions themselves.
+
+    Args:
+        policy: the stochastic policy; ``None``: the collector's (or its planner's).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> from torchrl_demorl.objectives import make_sac_modules
+        >>> env = PendulumDynamicsEnv()
+        >>> actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(8,))
+        >>> obs = torch.tensor([[1.0, 0.0, 0.0]] * 4)
+        >>> batch = TensorDict({"observation": obs, "action": torch.full((4, 1), 1.9), "next": {
+        ...     "observation": obs, "reward": torch.zeros(4, 1),
+        ...     "terminated": torch.zeros(4, 1, dtype=torch.bool),
+        ...     "done": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
+        >>> out = PolicyActionsAtPlannedStates(policy=actor).resample(env, batch)
+        >>> bool((out["action"] - 1.9).abs().min() > 0.1)  # the plan's 1.9 is gone
+        True
+    """
+
+    name = "policy_at_planned_states"
+
+    def _actions(self, planned, mean, sample):
+        return sample
 
 
 def _check_policy(policy):
@@ -513,11 +563,15 @@ def _step_selecting(model_env, batch: TensorDictBase, action: torch.Tensor) -> T
 
 
 #: name in a recipe's config -> stored-actions class
-STORED_ACTIONS = {"plan": PlannedActions, "plan_with_policy_noise": PolicyNoiseActions}
+STORED_ACTIONS = {
+    "plan": PlannedActions,
+    "plan_with_policy_noise": PolicyNoiseActions,
+    "policy_at_planned_states": PolicyActionsAtPlannedStates,
+}
 
 
 def make_stored_actions(name: str, *, policy=None) -> StoredActions:
-    """The stored actions named ``name`` (``plan`` or ``plan_with_policy_noise``).
+    """The stored actions named ``name`` (a key of :data:`STORED_ACTIONS`).
 
     Examples:
         >>> make_stored_actions("plan")
@@ -525,10 +579,9 @@ def make_stored_actions(name: str, *, policy=None) -> StoredActions:
         >>> make_stored_actions("noise")
         Traceback (most recent call last):
         ...
-        ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_with_policy_noise'
+        ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_with_policy_noise', 'policy_at_planned_states'
     """
     check_choice("stored_actions", name, STORED_ACTIONS)
     _check_policy(policy)  # whatever the name, so that a bad policy is not ignored
-    if name == "plan_with_policy_noise":
-        return PolicyNoiseActions(policy=policy)
-    return PlannedActions()
+    cls = STORED_ACTIONS[name]
+    return cls(policy=policy) if cls.needs_policy else cls()
