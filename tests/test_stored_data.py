@@ -442,3 +442,24 @@ def test_every_option_runs_on_the_model_device(device):
         )
         assert batch["action"].device.type == device.type and batch.shape[0] == 32 * 2
         assert 0.0 <= stats["terminal_share"] <= 1.0
+
+
+def test_state_shift_is_zero_at_h1_and_measures_how_far_the_rollouts_go():
+    """An H = 1 policy rollout stores exactly its real start states; longer rollouts drift."""
+
+    def shift(horizon, **kwargs):
+        collector = ModelRolloutCollector(
+            PendulumDynamicsEnv(), _real(), num_start_states=64, horizon=horizon, **kwargs
+        )
+        collector.next_batch()
+        return collector.last_stats["state_shift"]
+
+    torch.manual_seed(0)
+    assert shift(1, policy=_damping()) == pytest.approx(0.0, abs=1e-6)
+    torch.manual_seed(0)
+    pushing = TensorDictModule(  # full torque: the rollouts run off the start states
+        lambda obs: torch.full_like(obs[..., :1], 2.0), ["observation"], ["action"]
+    )
+    damped = shift(4, policy=_damping())
+    torch.manual_seed(0)
+    assert 0.0 < damped < shift(4, policy=pushing) - 0.02

@@ -51,7 +51,9 @@ class ModelRolloutCollector(BaseCollector):
     generator), ``state_dict``/``load_state_dict`` (epoch and batches made) and
     ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
     :attr:`last_stats` holds the statistics of the last batch (planner
-    improvement, sizes).
+    improvement, sizes, terminal share, and ``state_shift``: the standardised mean
+    difference of the stored states from the round's real start states,
+    :func:`~torchrl_demorl.evaluation.state_shift`).
 
     With a planner, each start state contributes the optimised sequence's
     rollout only where it scores at least as well on the model as the
@@ -358,6 +360,12 @@ class ModelRolloutCollector(BaseCollector):
             float(batch["next", "terminated"].float().mean())
             if batch.batch_size.numel()
             else math.nan
+        )
+        from torchrl_demorl.evaluation import state_shift  # lazy: evaluation imports collectors
+
+        obs_dim = start["observation"].shape[-1]
+        stats["state_shift"] = state_shift(  # of the stored states from the real starts
+            batch.get("observation").reshape(-1, obs_dim), start["observation"].reshape(-1, obs_dim)
         )
         self.last_stats = stats
         return batch

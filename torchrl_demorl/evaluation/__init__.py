@@ -8,6 +8,7 @@ from torchrl_demorl.evaluation.data_quality import (
     newest_transitions,
     pool_statistics,
     reuse_statistics,
+    state_shift,
 )
 from torchrl_demorl.evaluation.planner_gain import (
     SIMULATOR_STATE_FROM_OBSERVATION,
@@ -27,5 +28,6 @@ __all__ = [
     "newest_transitions",
     "pool_statistics",
     "reuse_statistics",
+    "state_shift",
     "true_gain_of_round",
 ]

@@ -16,6 +16,9 @@ an observation (:class:`~torchrl_demorl.evaluation.SimulatorReplay`):
   imagined transition (MBPO: 3-6 times a round; far more means SAC fits a few
   transitions many times over); :func:`reuse_statistics` adds the same for the
   real buffer, from a mixed batch's split.
+- :func:`state_shift`: how far the stored states lie from the real states the
+  round started from (standardised mean difference): a planner that steers its
+  rollouts elsewhere feeds SAC states its policy does not visit.
 - :func:`newest_transitions`: the last-written rows of a replay buffer (the round's
   new imagined data), an evenly spaced subsample of them drawing no random number.
 """
@@ -38,6 +41,7 @@ __all__ = [
     "newest_transitions",
     "pool_statistics",
     "reuse_statistics",
+    "state_shift",
 ]
 
 _OBS: NestedKey = "observation"
@@ -382,3 +386,44 @@ def newest_transitions(buffer, newest: int, *, count: int | None = None) -> Tens
         positions = torch.linspace(0, newest - 1, count).round().long()
     cursor = int(buffer.writer.state_dict()["_cursor"])
     return buffer[(cursor - 1 - positions) % size]
+
+
+def state_shift(states: torch.Tensor, reference: torch.Tensor, *, eps: float = 1e-6) -> float:
+    r"""Standardised mean difference of ``states`` from ``reference``, averaged over dimensions.
+
+    ``mean_d |mean(states_d) - mean(reference_d)| / std(reference_d)``: ``0`` when the
+    stored states are distributed (in mean) as the reference, ``1`` when they lie a
+    reference standard deviation away on average. For an imagined round the reference is
+    the real start states it was drawn from: an H = 1 policy rollout (MBPO's) stores
+    exactly those states (``0``); a planner that steers its rollouts elsewhere feeds SAC
+    states the policy does not visit (issue 18). Dimensions that do not vary in the
+    reference (``std < eps``) are left out.
+
+    Args:
+        states: ``[N, O]`` stored observations.
+        reference: ``[M, O]`` real observations.
+        eps: the smallest reference std counted.
+
+    Examples:
+        >>> ref = torch.randn(1000, 3, generator=torch.Generator().manual_seed(0))
+        >>> round(state_shift(ref, ref), 6)
+        0.0
+        >>> round(state_shift(ref + torch.tensor([1.0, 0.0, 0.0]), ref), 2)  # one dim moved 1 std
+        0.33
+        >>> state_shift(torch.zeros(0, 3), ref)
+        nan
+    """
+    if states.ndim != 2 or reference.ndim != 2 or states.shape[-1] != reference.shape[-1]:
+        raise ValueError(
+            "state_shift takes states [N, O] and reference [M, O] with the same O; got "
+            f"{tuple(states.shape)} and {tuple(reference.shape)}"
+        )
+    if states.shape[0] == 0 or reference.shape[0] < 2:
+        return math.nan
+    states, reference = states.double(), reference.double()
+    std = reference.std(0)
+    varies = std >= eps
+    if not bool(varies.any()):
+        return math.nan
+    diff = (states.mean(0) - reference.mean(0)).abs()[varies] / std[varies]
+    return float(diff.mean())
