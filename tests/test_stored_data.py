@@ -444,22 +444,24 @@ def test_every_option_runs_on_the_model_device(device):
         assert 0.0 <= stats["terminal_share"] <= 1.0
 
 
-def test_state_shift_is_zero_at_h1_and_measures_how_far_the_rollouts_go():
-    """An H = 1 policy rollout stores exactly its real start states; longer rollouts drift."""
+def test_state_shift_is_zero_where_rollouts_stay_and_grows_as_they_move_away():
+    """x' = x + u: a zero policy stores its start states' distribution (0 at any horizon), a
+    constant push moves every state by one unit a step."""
+    from torchrl_demorl.envs.analytic import LinearQuadraticEnv
 
-    def shift(horizon, **kwargs):
+    def shift(horizon, action):
+        env = LinearQuadraticEnv(torch.eye(3), torch.ones(3, 1), torch.eye(3), torch.eye(1))
+        policy = TensorDictModule(
+            lambda obs: torch.full_like(obs[..., :1], action), ["observation"], ["action"]
+        )
         collector = ModelRolloutCollector(
-            PendulumDynamicsEnv(), _real(), num_start_states=64, horizon=horizon, **kwargs
+            env, _real(), num_start_states=64, horizon=horizon, policy=policy
         )
         collector.next_batch()
-        return collector.last_stats["state_shift"]
+        return collector.last_stats["state_shift"], collector.last_stats["start_states"]
 
     torch.manual_seed(0)
-    assert shift(1, policy=_damping()) == pytest.approx(0.0, abs=1e-6)
-    torch.manual_seed(0)
-    pushing = TensorDictModule(  # full torque: the rollouts run off the start states
-        lambda obs: torch.full_like(obs[..., :1], 2.0), ["observation"], ["action"]
-    )
-    damped = shift(4, policy=_damping())
-    torch.manual_seed(0)
-    assert 0.0 < damped < shift(4, policy=pushing) - 0.02
+    assert shift(1, 1.0)[0] == pytest.approx(0.0, abs=1e-6)  # H = 1 stores the start states
+    assert shift(4, 0.0)[0] == pytest.approx(0.0, abs=1e-6)
+    one, four = shift(2, 1.0)[0], shift(4, 1.0)[0]  # mean offsets 0.5 and 1.5 units
+    assert four == pytest.approx(3 * one, rel=0.25) and one > 0.2
