@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 from stats import excludes_zero_above
 
+from torchrl_demorl.collectors import STORED_ACTIONS
+
 REAL_RATIO = 0.05  # MBPO's share of real transitions in each SAC batch
 PLANNER_HORIZON = 5  # the paper's horizon schedule starts at 5
 
@@ -70,7 +72,9 @@ class Arm:
 
     @property
     def stored_per_start(self) -> int:
-        return self.store_steps or self.horizon
+        """Stored transitions per start state (a stored-actions option may store two a state)."""
+        per_state = STORED_ACTIONS[self.stored_actions or "plan"].transitions_per_state
+        return (self.store_steps or self.horizon) * per_state
 
 
 H = PLANNER_HORIZON
@@ -127,6 +131,13 @@ ARMS = {
     # policy's)
     "demorl_policy_actions": Arm(
         planner="demorl", horizon=H, stored_actions="policy_at_planned_states"
+    ),
+    # at each real start state both the planned first action and the policy's own sample
+    # (two transitions a state, half the start states), written 2026-12-17 ~12:15 UTC before
+    # any run: the first planned step from real states learns (demorl_first_step), but
+    # falls short of mbpo's policy actions at the same states
+    "demorl_first_step_mixed": Arm(
+        planner="demorl", horizon=H, store_steps=1, stored_actions="plan_and_policy"
     ),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),

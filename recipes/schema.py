@@ -235,7 +235,9 @@ class PresetBlock(Section):
     # what the inner loop stores into D_MPC (torchrl_demorl.collectors.stored_data)
     labels: Literal["selecting", "independent", "elite_mean", "pessimistic"]
     label_penalty: number(ge=0.0, finite=True)  # MOPO's lambda, read by labels=pessimistic
-    stored_actions: Literal["plan", "plan_with_policy_noise", "policy_at_planned_states"]
+    stored_actions: Literal[
+        "plan", "plan_with_policy_noise", "policy_at_planned_states", "plan_and_policy"
+    ]
     store_steps: Count | None = None  # null: every step of each rollout
 
     @model_validator(mode="before")

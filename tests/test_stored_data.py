@@ -14,6 +14,7 @@ from torchrl_demorl.collectors import (
     IndependentElite,
     ModelRolloutCollector,
     Pessimistic,
+    PlanAndPolicyActions,
     PlannedActions,
     PolicyActionsAtPlannedStates,
     PolicyNoiseActions,
@@ -196,7 +197,7 @@ def test_factories_name_the_valid_choices():
     actor = _damping()
     made = make_stored_actions("policy_at_planned_states", policy=actor)
     assert isinstance(made, PolicyActionsAtPlannedStates) and made.policy is actor
-    with pytest.raises(ValueError, match="'plan', 'plan_with_policy_noise'"):
+    with pytest.raises(ValueError, match="'plan', 'plan_and_policy', 'plan_with_policy_noise'"):
         make_stored_actions("noise")
 
 
@@ -333,6 +334,15 @@ def test_policy_actions_at_planned_states_keep_the_states_and_take_the_policys_s
     planned, _ = _collect(_env(), actor=actor)
     assert torch.equal(stored["observation"], planned["observation"])
     assert not torch.equal(stored["next", "reward"], planned["next", "reward"])
+    # both: the planned transitions as they were, then the policy's at the same states
+    both, _ = _collect(_env(), actor=actor, stored_actions=PlanAndPolicyActions())
+    n = planned.shape[0]
+    assert both.shape == (2 * n,)
+    assert (both[:n] == planned).all()
+    assert torch.equal(both[n:]["observation"], planned["observation"])
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        policy_mean = actor(TensorDict({"observation": planned["observation"]}, [n]))["action"]
+    assert (both[n:]["action"] - policy_mean).abs().mean() < 0.03
 
 
 def test_policy_noise_actions_in_the_collector_then_relabelled():

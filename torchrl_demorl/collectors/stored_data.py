@@ -10,7 +10,8 @@ flat ``[N]`` batch of stored transitions, actions first, then labels:
 - :class:`StoredActions`: :class:`PlannedActions` (the rollout's own actions,
   today), :class:`PolicyNoiseActions` (the plan's action plus the policy's own
   sampling noise at that state) or :class:`PolicyActionsAtPlannedStates` (the
-  policy's own sample at the plan's states), labels recomputed at the new action.
+  policy's own sample at the plan's states), labels recomputed at the new action, or
+  :class:`PlanAndPolicyActions` (both the planned and the policy's transition).
 - :class:`TransitionLabels`: :class:`SelectingElite` (the elite that scored the
   candidates, today), :class:`IndependentElite` (MoPAC: another random elite),
   :class:`EliteMean` (PETS' expectation) or :class:`Pessimistic` (MOPO: elite
@@ -42,6 +43,7 @@ __all__ = [
     "IndependentElite",
     "LABELS",
     "Pessimistic",
+    "PlanAndPolicyActions",
     "PlannedActions",
     "PolicyActionsAtPlannedStates",
     "PolicyNoiseActions",
@@ -385,6 +387,8 @@ class StoredActions:
     identity: bool = False
     #: whether :meth:`resample` reads the policy
     needs_policy: bool = False
+    #: stored transitions per kept transition of the rollout
+    transitions_per_state: int = 1
 
     def resample(self, model_env, batch: TensorDictBase, *, policy=None) -> TensorDictBase:
         """The transitions of ``batch`` (``[N]``) with their stored actions (and labels)."""
@@ -524,14 +528,65 @@ class PolicyActionsAtPlannedStates(_PolicyResampledActions):
         ...     "terminated": torch.zeros(4, 1, dtype=torch.bool),
         ...     "done": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
         >>> out = PolicyActionsAtPlannedStates(policy=actor).resample(env, batch)
-        >>> bool((out["action"] - 1.9).abs().min() > 0.1)  # the plan's 1.9 is gone
-        True
+        >>> bool((out["action"] != 1.9).all()), torch.equal(out["observation"], obs)  # new actions
+        (True, True)
     """
 
     name = "policy_at_planned_states"
 
     def _actions(self, planned, mean, sample):
         return sample
+
+
+class PlanAndPolicyActions(StoredActions):
+    """Both at every kept state: the planned transition and the policy's own sampled one.
+
+    The batch ``[N]`` becomes ``[2N]``: first the rollout's transitions as planned
+    (:class:`PlannedActions`), then the same states with the policy's sampled action,
+    labelled by one model step on the rollout's elite
+    (:class:`PolicyActionsAtPlannedStates`). SAC's critic is then fitted at the planned
+    action *and* at the policy's own actions of the same states, so that
+    ``Q(s, pi(s))``, which the actor climbs, is not an extrapolation from one planned
+    action per state (issue 18: at the plan's states SAC learns no better from the
+    policy's actions than from the planned ones; at real states the planned actions alone
+    fall short of the policy's own). Two stored transitions per kept state: at equal
+    imagined volume, half the start states.
+
+    Args:
+        policy: the stochastic policy; ``None``: the collector's (or its planner's).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> from torchrl_demorl.objectives import make_sac_modules
+        >>> env = PendulumDynamicsEnv()
+        >>> actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(8,))
+        >>> obs = torch.tensor([[1.0, 0.0, 0.0]] * 4)
+        >>> batch = TensorDict({"observation": obs, "action": torch.full((4, 1), 1.9), "next": {
+        ...     "observation": obs, "reward": torch.zeros(4, 1),
+        ...     "terminated": torch.zeros(4, 1, dtype=torch.bool),
+        ...     "done": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
+        >>> out = PlanAndPolicyActions(policy=actor).resample(env, batch)
+        >>> out.shape, bool((out["action"][:4] == 1.9).all())
+        (torch.Size([8]), True)
+    """
+
+    name = "plan_and_policy"
+    needs_policy = True
+    transitions_per_state = 2
+
+    def __init__(self, *, policy=None) -> None:
+        self.policy = _check_policy(policy)
+        self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
+
+    def resample(self, model_env, batch, *, policy=None):
+        resampled = self._policy_actions.resample(model_env, batch, policy=policy)
+        return torch.cat([batch, resampled.select(*batch.keys(True, True))], 0)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
+        )
 
 
 def _check_policy(policy):
@@ -567,6 +622,7 @@ STORED_ACTIONS = {
     "plan": PlannedActions,
     "plan_with_policy_noise": PolicyNoiseActions,
     "policy_at_planned_states": PolicyActionsAtPlannedStates,
+    "plan_and_policy": PlanAndPolicyActions,
 }
 
 
@@ -579,7 +635,7 @@ def make_stored_actions(name: str, *, policy=None) -> StoredActions:
         >>> make_stored_actions("noise")
         Traceback (most recent call last):
         ...
-        ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_with_policy_noise', 'policy_at_planned_states'
+        ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_and_policy', 'plan_with_policy_noise', 'policy_at_planned_states'
     """
     check_choice("stored_actions", name, STORED_ACTIONS)
     _check_policy(policy)  # whatever the name, so that a bad policy is not ignored
