@@ -271,6 +271,20 @@ def test_store_steps_sizes_d_mpc_and_is_passed_through():
     mb.sample_start_states_from(_real())
     assert len(mb.imagine(epoch=0)) == 8
     assert "relabel_reward_shift" in mb.last_stats and "terminal_share" in mb.last_stats
+    # two stored transitions per kept step (plan and policy): the pool holds both
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
+    both = ModelBasedImagination(
+        WorldModelTrainer(env.world_model, max_epochs=1),
+        env,
+        planner=_planner(env, policy=actor),
+        horizon=4,
+        start_states=8,
+        store_steps=1,
+        stored_actions=PlanAndPolicyActions(),
+    )
+    assert both.capacity == 16
+    both.sample_start_states_from(_real())
+    assert len(both.imagine(epoch=0)) == 16
 
 
 @pytest.mark.parametrize("planner", [True, False])

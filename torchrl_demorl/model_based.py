@@ -163,7 +163,9 @@ class ModelBasedImagination:
         steps = _max(horizon_sched, last_epoch)
         if self.collector.store_steps is not None:  # the first k steps of each rollout only
             steps = min(steps, self.collector.store_steps)
-        per_round = _max(start_sched, last_epoch) * steps
+        # a stored-actions option may store more than one transition per kept step
+        per_state = self.collector.stored_actions.transitions_per_state
+        per_round = _max(start_sched, last_epoch) * steps * per_state
         self.capacity = max(
             1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs)
         )
