@@ -126,6 +126,11 @@ SIZING = (
 RUN_SETTINGS = ("updates", "refresh_every", "imagined_per_update", "eval_points", "eval_episodes")
 
 
+# Arm fields added after runs were saved: left out of a run's settings at their default, so
+# that the runs made before them still count as done (and match what they ran).
+ARM_FIELDS_ADDED_LATER = {"branch_steps": 0}
+
+
 @dataclass(frozen=True)
 class RunSpec:
     task: str
@@ -159,8 +164,12 @@ class RunSpec:
         return max(1, round(per_update * self.refresh_every / arm.stored_per_start))
 
     def settings(self) -> dict:
+        arm = asdict(ARMS[self.arm])
+        for name, default in ARM_FIELDS_ADDED_LATER.items():  # runs made before they existed
+            if arm[name] == default:
+                del arm[name]
         return {k: v for k, v in asdict(self).items() if k != "out"} | {
-            "arm_settings": asdict(ARMS[self.arm])
+            "arm_settings": arm
             | {"planner_overrides": [list(o) for o in ARMS[self.arm].planner_overrides]},
             "start_states": self.start_states,
         }
@@ -231,6 +240,7 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
         labels=make_labels(arm.labels, penalty=arm.label_penalty) if arm.labels else None,
         stored_actions=make_stored_actions(arm.stored_actions) if arm.stored_actions else None,
         store_steps=arm.store_steps,
+        branch_steps=arm.branch_steps,
     )
     imagination.sample_start_states_from(real_buffer)
     return imagination

@@ -53,6 +53,8 @@ class Arm:
         labels, label_penalty, stored_actions, store_steps: the inner loop's stored-data
             options (:mod:`torchrl_demorl.collectors.stored_data`; ``None``: today's).
         planned_action_weight: the TD3+BC term toward the planned actions (0: off).
+        branch_steps: the planner also starts from the policy's own sampled model rollout of
+            this many steps from each real start state (``ModelRolloutCollector``'s).
         real_ratio: share of real rows in each SAC batch.
         volume: ``"equal"`` (``--imagined-per-update``) or ``"mbpo"`` (MBPO's own).
         imagined: ``False`` for the real-data-only arm.
@@ -66,6 +68,7 @@ class Arm:
     stored_actions: str | None = None
     store_steps: int | None = None
     planned_action_weight: float = 0.0
+    branch_steps: int = 0
     real_ratio: float = REAL_RATIO
     volume: str = "equal"
     imagined: bool = True
@@ -74,7 +77,7 @@ class Arm:
     def stored_per_start(self) -> int:
         """Stored transitions per start state (a stored-actions option may store two a state)."""
         per_state = STORED_ACTIONS[self.stored_actions or "plan"].transitions_per_state
-        return (self.store_steps or self.horizon) * per_state
+        return (self.store_steps or self.horizon) * per_state * (1 + self.branch_steps)
 
 
 H = PLANNER_HORIZON
@@ -139,6 +142,19 @@ ARMS = {
     "demorl_first_step_mixed": Arm(
         planner="demorl", horizon=H, store_steps=1, stored_actions="plan_and_policy"
     ),
+    # planned data at the policy's own states, written 2026-12-17 ~13:50 UTC before any run:
+    # the plans' own states lie far from the policy's (state shift 0.34 vs 0.08) and SAC fails
+    # on them (results/mechanism_states), so the planner starts from the real states and the
+    # states of the policy's sampled 4-step model rollout from them (policy_h5_sampled's
+    # states), and stores its first step beside the policy's own there (the mixed arm's data)
+    "demorl_branch_mixed": Arm(
+        planner="demorl",
+        horizon=H,
+        store_steps=1,
+        stored_actions="plan_and_policy",
+        branch_steps=4,
+    ),
+    "demorl_branch_first_step": Arm(planner="demorl", horizon=H, store_steps=1, branch_steps=4),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),

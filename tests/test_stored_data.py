@@ -489,3 +489,36 @@ def test_state_shift_is_zero_where_rollouts_stay_and_grows_as_they_move_away():
     assert shift(4, 0.0)[0] == pytest.approx(0.0, abs=1e-6)
     one, four = shift(2, 1.0)[0], shift(4, 1.0)[0]  # mean offsets 0.5 and 1.5 units
     assert four == pytest.approx(3 * one, rel=0.25) and one > 0.2
+
+
+def test_branch_steps_plan_from_the_policys_own_model_states():
+    """The planner starts from the real states and the policy's k-step model rollout from
+    them; with one stored step the stored states are those, not the plans' own."""
+    actor, _ = make_sac_modules(3, _env().action_spec, hidden_sizes=(16,))
+    torch.manual_seed(0)
+    env = _env()
+    plain = ModelRolloutCollector(
+        env, _real(), planner=_planner(env, policy=actor), num_start_states=16,
+        horizon=4, store_steps=1,
+    )  # fmt: skip
+    base = plain.next_batch()
+    torch.manual_seed(0)
+    env = _env()
+    branched = ModelRolloutCollector(
+        env, _real(), planner=_planner(env, policy=actor), num_start_states=16,
+        horizon=4, store_steps=1, branch_steps=3,
+    )  # fmt: skip
+    batch = branched.next_batch()
+    assert branched.last_stats["planner_start_states"] == 16 * 4  # no termination here
+    assert batch.shape == (64,)
+    assert torch.equal(batch["observation"][:16], base["observation"])  # the real ones first
+    assert not torch.equal(batch["observation"][16:32], batch["observation"][:16])
+    with pytest.raises(ValueError, match="branch_steps=2 .* needs a planner with a policy"):
+        ModelRolloutCollector(_env(), _real(), policy=_damping(), branch_steps=2)
+    env = _env()
+    mb = ModelBasedImagination(
+        WorldModelTrainer(env.world_model, max_epochs=1), env,
+        planner=_planner(env, policy=actor), horizon=4, start_states=8, store_steps=1,
+        branch_steps=3,
+    )  # fmt: skip
+    assert mb.capacity == 8 * 4

@@ -61,6 +61,8 @@ class ModelBasedImagination:
             :class:`~torchrl_demorl.collectors.StoredActions`; ``None``: the rollout's
             own, :class:`~torchrl_demorl.collectors.PlannedActions`).
         store_steps: store only the first ``k`` steps of each rollout (``None``: all).
+        branch_steps: also plan from the states of the policy's own ``branch_steps``-step
+            model rollout from each start state (:class:`ModelRolloutCollector`'s).
         device: where ``D_MPC`` is stored.
 
     Examples:
@@ -116,6 +118,7 @@ class ModelBasedImagination:
         labels=None,
         stored_actions=None,
         store_steps: int | None = None,
+        branch_steps: int = 0,
         device: torch.device | str | None = None,
     ) -> None:
         if not isinstance(trainer, WorldModelTrainer):
@@ -152,6 +155,7 @@ class ModelBasedImagination:
             labels=labels,
             stored_actions=stored_actions,
             store_steps=store_steps,
+            branch_steps=branch_steps,
         )
         # The collector's schedules, capped where asked (a compute budget).
         self.collector.horizon_schedule = horizon_sched
@@ -165,6 +169,7 @@ class ModelBasedImagination:
             steps = min(steps, self.collector.store_steps)
         # a stored-actions option may store more than one transition per kept step
         per_state = self.collector.stored_actions.transitions_per_state
+        per_state *= 1 + self.collector.branch_steps  # the branch's states are planned from too
         per_round = _max(start_sched, last_epoch) * steps * per_state
         self.capacity = max(
             1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs)

@@ -96,6 +96,11 @@ class ModelRolloutCollector(BaseCollector):
             planner (the policy path already stores the policy's sampled actions) and
             a policy (their own, the collector's or the planner's).
         store_steps: store only the first ``k`` steps of each rollout (``None``: all).
+        branch_steps: with a planner, plan from the real start states *and* from the
+            states of the policy's own sampled ``branch_steps``-step model rollout from
+            them (MBPO's branched rollout, up to the first predicted ``done``), so that
+            the plans start where the policy goes (issue 18: the plans' own states lie
+            far from the policy's); ``0``: from the real start states only.
 
     Examples:
         >>> import torch
@@ -131,6 +136,7 @@ class ModelRolloutCollector(BaseCollector):
         labels: TransitionLabels | None = None,
         stored_actions: StoredActions | None = None,
         store_steps: int | None = None,
+        branch_steps: int = 0,
     ) -> None:
         if planner is None and policy is None:
             raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
@@ -167,6 +173,12 @@ class ModelRolloutCollector(BaseCollector):
         self.total_batches = total_batches
         self.batches = 0
         self._set_stored_data(labels, stored_actions, store_steps)
+        self.branch_steps = check_int("branch_steps", branch_steps, 0)
+        if self.branch_steps and (planner is None or planner.policy is None):
+            raise ValueError(
+                f"branch_steps={self.branch_steps} plans from the states of the policy's own "
+                "model rollout: it needs a planner with a policy; valid without one: 0"
+            )
         self.last_stats: dict[str, float] = {}
         self.set_epoch(0)
 
@@ -316,6 +328,10 @@ class ModelRolloutCollector(BaseCollector):
         start = start.to(self.model_env.device)
         check_finite("the start states sampled from the real buffer", dict(start.items()))
         stats: dict[str, float] = {"horizon": self.horizon, "start_states": self.num_start_states}
+        real_start = start
+        if self.branch_steps:
+            start = self._branched_starts(start)
+            stats["planner_start_states"] = start.shape[0]
         if self.planner is not None:
             rollout, plan_stats = self.planner.plan_rollout(start, return_stats=True)
             valid = rollout.get("valid")
@@ -363,12 +379,30 @@ class ModelRolloutCollector(BaseCollector):
         )
         from torchrl_demorl.evaluation import state_shift  # lazy: evaluation imports collectors
 
-        obs_dim = start["observation"].shape[-1]
+        obs_dim = real_start["observation"].shape[-1]
         stats["state_shift"] = state_shift(  # of the stored states from the real starts
-            batch.get("observation").reshape(-1, obs_dim), start["observation"].reshape(-1, obs_dim)
+            batch.get("observation").reshape(-1, obs_dim),
+            real_start["observation"].reshape(-1, obs_dim),
         )
         self.last_stats = stats
         return batch
+
+    def _branched_starts(self, start: TensorDictBase) -> TensorDictBase:
+        """The real start states and the states the policy's sampled model rollout reaches
+        from them in ``branch_steps`` steps (those before any predicted ``done``)."""
+        with set_exploration_type(ExplorationType.RANDOM):
+            rollout = self.model_env.rollout(
+                self.branch_steps,
+                self.planner.policy,
+                tensordict=self.model_env.reset(start),
+                auto_reset=False,
+                break_when_any_done=False,
+            )
+        done = rollout.get(("next", "done")).reshape(rollout.batch_size)
+        alive = valid_until_done(done) & ~done  # reached, and not a terminal state
+        reached = rollout.get(("next", "observation"))[alive]
+        states = torch.cat([start["observation"], reached.to(start["observation"])], 0)
+        return TensorDict({"observation": states}, [states.shape[0]], device=start.device)
 
     def _stored(self, rollout: TensorDictBase, valid: torch.Tensor) -> tuple:
         """The kept transitions with the stored actions and labels, and their statistics."""
