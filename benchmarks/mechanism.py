@@ -271,8 +271,19 @@ def imagine_round(imagination, spec: RunSpec, round_index: int, label_replay) ->
     )
 
 
-def run_one(spec: RunSpec) -> dict:
-    """Train one SAC from the seed's initial weights on one arm's data; write its JSON."""
+def run_one(spec: RunSpec, *, observe=None, stop_after_round: int | None = None) -> dict:
+    """Train one SAC from the seed's initial weights on one arm's data; write its JSON.
+
+    Args:
+        spec: the run.
+
+    Keyword Args:
+        observe: ``observe(round_index, imagination, loss, stats)`` after each ``D_MPC``
+            round, for a diagnostic of the round's data with the critic that will learn from
+            it (it must draw no random number from the global stream, or fork it).
+        stop_after_round: stop right after this round's ``observe`` (a diagnostic's partial
+            run; no JSON is written).
+    """
     experiment.quiet()
     clock = experiment.Stopwatch("sac", "imagine", "eval")
     task, out = TASKS[spec.task], Path(spec.out)
@@ -321,8 +332,13 @@ def run_one(spec: RunSpec) -> dict:
             break
         if imagination is not None and update % spec.refresh_every == 0:
             with clock("imagine") as elapsed:
-                stats = imagine_round(imagination, spec, update // spec.refresh_every, label_replay)
+                index = update // spec.refresh_every
+                stats = imagine_round(imagination, spec, index, label_replay)
                 rounds.append(stats | {"updates": update, "seconds": round(elapsed(), 2)})
+            if observe is not None:
+                observe(index, imagination, loss, rounds[-1])
+            if index == stop_after_round:
+                return {"evals": evals, "rounds": rounds}
         with clock("sac"):
             sac_update(mixed.sample())
 
@@ -334,6 +350,10 @@ def run_one(spec: RunSpec) -> dict:
         "rounds": rounds,
         "final_alpha": float(loss.log_alpha.detach().exp()),
         "seconds": clock.seconds(),
+        # which fit: a refit on another CPU kind is another model (a run pairs only with its own)
+        "world_model_fit": torch.load(
+            experiment.input_files(out, spec.task)[1], weights_only=False
+        )["fit"],
     }
     experiment.write_json(spec.path, result)
     return result

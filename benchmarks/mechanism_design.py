@@ -155,6 +155,18 @@ ARMS = {
         branch_steps=4,
     ),
     "demorl_branch_first_step": Arm(planner="demorl", horizon=H, store_steps=1, branch_steps=4),
+    # the control of demorl_branch_mixed, written 2026-12-17 23:09 UTC before any run: the same
+    # planner starts (real + the policy's 4-step model rollout states) and layout, with the
+    # planned first step replaced by a second policy sample (TwoPolicyActions): it separates
+    # the planned actions at imagined states from the branched start design (a fifth of the
+    # real start states of demorl_first_step_mixed, each state stored twice). See BRANCH_CONTROL
+    "policy_branch_twice": Arm(
+        planner="demorl",
+        horizon=H,
+        store_steps=1,
+        stored_actions="policy_twice",
+        branch_steps=4,
+    ),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),
@@ -169,6 +181,9 @@ COMPARISONS = (
     *((name, "demorl") for name in ARMS if name.startswith(("demorl_", "policy_h5"))),
     ("mbpo_real08", "mbpo"),
     ("mbpo_own", "mbpo"),
+    ("policy_branch_twice", "demorl_branch_mixed"),
+    ("policy_branch_twice", "mbpo"),
+    ("demorl_branch_mixed", "demorl_first_step_mixed"),
 )
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
@@ -198,6 +213,18 @@ DESIGN_TASKS = ("halfcheetah", "hopper")
 TAIL_DIAGNOSTIC = (
     "demorl_tail's mean plan-then-policy gain over its rounds is >= 0 on a majority of seeds "
     "(demorl's: < 0 on every seed)"
+)
+# The branch control's reading, fixed with policy_branch_twice before its runs (2026-12-17
+# 23:25 UTC). It runs in a leg of its own (results/mechanism_epyc: the same buffer, the model
+# refitted on that machine, with mbpo, demorl_first_step_mixed and demorl_branch_mixed again).
+BRANCH_CONTROL = (
+    "over the mean of the eval points after 0, 7 paired seeds of the leg: if "
+    "policy_branch_twice - demorl_branch_mixed has its 95% interval above 0, the planned "
+    "actions at the imagined states are what costs SAC; if it includes 0 or lies below, the "
+    "branched start design (fewer real start states, each state stored twice) is, and the "
+    "finding that planning at imagined states is the harm is withdrawn. The finding itself "
+    "replicates on the refitted model if demorl_branch_mixed - demorl_first_step_mixed has "
+    "its 95% interval below 0"
 )
 MIN_SEEDS = 7
 DEFAULT_IMAGINED_PER_UPDATE = 2.0  # 1,250 imagined transitions per 625-update round

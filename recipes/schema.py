@@ -236,8 +236,9 @@ class PresetBlock(Section):
     labels: Literal["selecting", "independent", "elite_mean", "pessimistic"]
     label_penalty: number(ge=0.0, finite=True)  # MOPO's lambda, read by labels=pessimistic
     stored_actions: Literal[
-        "plan", "plan_with_policy_noise", "policy_at_planned_states", "plan_and_policy"
-    ]
+        "plan", "plan_with_policy_noise", "policy_at_planned_states", "plan_and_policy",
+        "policy_twice",
+    ]  # fmt: skip
     store_steps: Count | None = None  # null: every step of each rollout
 
     @model_validator(mode="before")

@@ -369,7 +369,7 @@ def test_issue18_defaults_keep_todays_run_and_measurement_keys_are_budget_keys()
         (
             ("preset.stored_actions=noisy",),
             "preset.stored_actions='noisy': allowed: one of plan, plan_with_policy_noise, "
-            "policy_at_planned_states, plan_and_policy",
+            "policy_at_planned_states, plan_and_policy, policy_twice",
         ),
         (
             ("preset.label_penalty=-1.0",),

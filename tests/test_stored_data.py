@@ -19,6 +19,7 @@ from torchrl_demorl.collectors import (
     PolicyActionsAtPlannedStates,
     PolicyNoiseActions,
     SelectingElite,
+    TwoPolicyActions,
     make_labels,
     make_stored_actions,
 )
@@ -357,6 +358,35 @@ def test_policy_actions_at_planned_states_keep_the_states_and_take_the_policys_s
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         policy_mean = actor(TensorDict({"observation": planned["observation"]}, [n]))["action"]
     assert (both[n:]["action"] - policy_mean).abs().mean() < 0.03
+
+
+def test_two_policy_actions_replace_the_planned_one_by_a_second_policy_sample():
+    """The control of PlanAndPolicyActions: same states and layout, no planned action."""
+    env = _env()
+    actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
+    planned, _ = _collect(_env(), actor=actor)
+    twice, _ = _collect(_env(), actor=actor, stored_actions=TwoPolicyActions())
+    n = planned.shape[0]
+    assert twice.shape == (2 * n,)
+    assert torch.equal(twice[:n]["observation"], planned["observation"])
+    assert torch.equal(twice[n:]["observation"], planned["observation"])
+    # neither half keeps the plan's actions, and the two halves are independent samples
+    assert (twice[:n]["action"] != planned["action"]).float().mean() > 0.9
+    assert (twice[:n]["action"] != twice[n:]["action"]).float().mean() > 0.9
+    # each is labelled by one model step at its own action on the rollout's elite
+    batch = _planned_batch(env, n=40, policy=actor)
+    out = TwoPolicyActions(policy=actor).resample(env, batch)
+    rows = batch.shape[0]
+    assert out.shape == (2 * rows,)
+    assert torch.equal(out[env.member_key][rows:], batch[env.member_key])
+    nxt, rew, _ = env.step_tensors(
+        out["observation"], out["action"], member=out[env.member_key], scoring="sample"
+    )
+    torch.testing.assert_close(out["next", "observation"], nxt)
+    torch.testing.assert_close(out["next", "reward"], rew)
+    assert isinstance(make_stored_actions("policy_twice", policy=actor), TwoPolicyActions)
+    with pytest.raises(ValueError, match="TwoPolicyActions needs a policy"):
+        TwoPolicyActions().resample(env, planned)
 
 
 def test_policy_noise_actions_in_the_collector_then_relabelled():

@@ -16,6 +16,7 @@ from torchrl_demorl.collectors.stored_data import (
     SelectingElite,
     StoredActions,
     TransitionLabels,
+    TwoPolicyActions,
     make_labels,
     make_stored_actions,
 )
@@ -29,6 +30,7 @@ __all__ = [
     "Pessimistic",
     "PlannedActions",
     "PlanAndPolicyActions",
+    "TwoPolicyActions",
     "PolicyActionsAtPlannedStates",
     "PolicyNoiseActions",
     "SelectingElite",

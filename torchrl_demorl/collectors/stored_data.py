@@ -11,7 +11,8 @@ flat ``[N]`` batch of stored transitions, actions first, then labels:
   today), :class:`PolicyNoiseActions` (the plan's action plus the policy's own
   sampling noise at that state) or :class:`PolicyActionsAtPlannedStates` (the
   policy's own sample at the plan's states), labels recomputed at the new action, or
-  :class:`PlanAndPolicyActions` (both the planned and the policy's transition).
+  :class:`PlanAndPolicyActions` (both the planned and the policy's transition) and its
+  control :class:`TwoPolicyActions` (two of the policy's own, no planned action).
 - :class:`TransitionLabels`: :class:`SelectingElite` (the elite that scored the
   candidates, today), :class:`IndependentElite` (MoPAC: another random elite),
   :class:`EliteMean` (PETS' expectation) or :class:`Pessimistic` (MOPO: elite
@@ -48,6 +49,7 @@ __all__ = [
     "PolicyActionsAtPlannedStates",
     "PolicyNoiseActions",
     "STORED_ACTIONS",
+    "TwoPolicyActions",
     "SelectingElite",
     "StoredActions",
     "TransitionLabels",
@@ -432,13 +434,7 @@ class _PolicyResampledActions(StoredActions):
 
     @torch.no_grad()
     def resample(self, model_env, batch, *, policy=None):
-        policy = self.policy if self.policy is not None else policy
-        if policy is None:
-            raise ValueError(
-                f"{type(self).__name__} needs a policy (it samples the policy at the stored "
-                f"states): pass {type(self).__name__}(policy=...) or a collector/planner with a "
-                "policy"
-            )
+        policy = _require_policy(self, policy)
         check_keys(f"the batch given to {self!r}", batch, ["observation", model_env.action_key])
         if batch.shape[0] == 0:
             return batch
@@ -580,6 +576,7 @@ class PlanAndPolicyActions(StoredActions):
         self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
 
     def resample(self, model_env, batch, *, policy=None):
+        policy = _require_policy(self, policy)
         resampled = self._policy_actions.resample(model_env, batch, policy=policy)
         return torch.cat([batch, resampled.select(*batch.keys(True, True))], 0)
 
@@ -587,6 +584,71 @@ class PlanAndPolicyActions(StoredActions):
         return (
             f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
         )
+
+
+class TwoPolicyActions(StoredActions):
+    """Two of the policy's own sampled transitions at every kept state, no planned one.
+
+    The control of :class:`PlanAndPolicyActions`: the same ``[2N]`` layout, the same
+    states and the same labels (one model step on the rollout's elite), with the planned
+    transition replaced by a second, independent policy sample
+    (:class:`PolicyActionsAtPlannedStates` twice). Two runs that differ only in this
+    choice separate what the planned *actions* do to SAC from what the planner's *states*
+    (its start states, the branch states of ``ModelRolloutCollector(branch_steps=k)``) do
+    (issue 18).
+
+    Args:
+        policy: the stochastic policy; ``None``: the collector's (or its planner's).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+        >>> from torchrl_demorl.objectives import make_sac_modules
+        >>> env = PendulumDynamicsEnv()
+        >>> actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(8,))
+        >>> obs = torch.tensor([[1.0, 0.0, 0.0]] * 4)
+        >>> batch = TensorDict({"observation": obs, "action": torch.full((4, 1), 1.9), "next": {
+        ...     "observation": obs, "reward": torch.zeros(4, 1),
+        ...     "terminated": torch.zeros(4, 1, dtype=torch.bool),
+        ...     "done": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
+        >>> out = TwoPolicyActions(policy=actor).resample(env, batch)
+        >>> out.shape, bool((out["action"] != 1.9).all())  # no planned action is kept
+        (torch.Size([8]), True)
+        >>> bool((out["action"][:4] != out["action"][4:]).all())  # two independent samples
+        True
+    """
+
+    name = "policy_twice"
+    needs_policy = True
+    transitions_per_state = 2
+
+    def __init__(self, *, policy=None) -> None:
+        self.policy = _check_policy(policy)
+        self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
+
+    def resample(self, model_env, batch, *, policy=None):
+        policy = _require_policy(self, policy)
+        first = self._policy_actions.resample(model_env, batch, policy=policy)
+        second = self._policy_actions.resample(model_env, batch, policy=policy)
+        keys = batch.keys(True, True)
+        return torch.cat([first.select(*keys), second.select(*keys)], 0)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
+        )
+
+
+def _require_policy(owner: StoredActions, given):
+    """``owner``'s own policy, else ``given`` (the collector's), else one ``ValueError``."""
+    policy = owner.policy if owner.policy is not None else given
+    if policy is None:
+        name = type(owner).__name__
+        raise ValueError(
+            f"{name} needs a policy (it samples the policy at the stored states): pass "
+            f"{name}(policy=...) or a collector/planner with a policy"
+        )
+    return policy
 
 
 def _check_policy(policy):
@@ -623,6 +685,7 @@ STORED_ACTIONS = {
     "plan_with_policy_noise": PolicyNoiseActions,
     "policy_at_planned_states": PolicyActionsAtPlannedStates,
     "plan_and_policy": PlanAndPolicyActions,
+    "policy_twice": TwoPolicyActions,
 }
 
 
@@ -635,7 +698,7 @@ def make_stored_actions(name: str, *, policy=None) -> StoredActions:
         >>> make_stored_actions("noise")
         Traceback (most recent call last):
         ...
-        ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_and_policy', 'plan_with_policy_noise', 'policy_at_planned_states'
+        ValueError: unknown stored_actions 'noise'; valid choices: 'plan', 'plan_and_policy', 'plan_with_policy_noise', 'policy_at_planned_states', 'policy_twice'
     """
     check_choice("stored_actions", name, STORED_ACTIONS)
     _check_policy(policy)  # whatever the name, so that a bad policy is not ignored
