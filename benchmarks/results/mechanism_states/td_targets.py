@@ -40,6 +40,19 @@ mean over the measured rounds), bootstrap 95 %:
   ``disagreement``.
 
 A hypothesis that fails is reported with its figures.
+
+Added after H1-H3's results (2026-12-17 23:55 UTC, before its runs), with ``--true-returns``:
+
+- ``true_return``: the row's action then 50 steps of the deterministic actor, in MuJoCo from
+  the row's state (discounted by gamma, stopping at the simulator's termination). Rows of the
+  planned and the policy's groups of one kind are the same states in the same order, so
+  ``plan_X - policy_X`` is the mean true gain of the planned action over the policy's sample
+  at those states.
+- **H4 (the critic is taught that worse actions are better at imagined states)**: in
+  ``demorl_branch_mixed``, ``true_return`` of ``plan_imagined - policy_imagined`` < 0 with
+  the interval below 0 while the critic's ``advantage`` of the same difference is > 0, and
+  ``plan_real - policy_real`` of ``true_return`` is not below 0 (its interval includes or lies
+  above 0).
 """
 
 from __future__ import annotations
@@ -71,8 +84,10 @@ FIGURES = (
     "saturation",
     "policy_distance",
     "next_observation_error",
+    "true_return",  # --true-returns only
 )
 VALUE_SAMPLES = 16
+TRUE_RETURN_STEPS = 50  # policy steps after the row's action in ``true_return``
 
 
 def _critic(loss, params, obs, action):
@@ -104,6 +119,17 @@ def soft_value(loss, obs, *, target: bool) -> torch.Tensor:
     params = loss.target_qvalue_network_params if target else loss.qvalue_network_params
     q = _critic(loss, params, many, action)
     return (q - alpha * log_prob).reshape(VALUE_SAMPLES, n).mean(0)
+
+
+@torch.no_grad()
+def true_return(batch, loss, replay) -> torch.Tensor:
+    """``[N]``: the row's action, then :data:`TRUE_RETURN_STEPS` deterministic actor steps."""
+    obs, action = batch["observation"], batch["action"]
+
+    def act(x, h):
+        return action if h == 0 else _dist(loss, x).deterministic_sample
+
+    return replay.returns(obs, act, horizon=1 + TRUE_RETURN_STEPS).returns.float()
 
 
 @torch.no_grad()
@@ -151,7 +177,9 @@ def groups_of(stats: dict, real_starts: int, transitions: int) -> dict[str, slic
     }
 
 
-def diagnose(arm: str, seed: int, rounds: list[int], out: Path) -> list[dict]:
+def diagnose(
+    arm: str, seed: int, rounds: list[int], out: Path, *, with_true_returns: bool = False
+) -> list[dict]:
     if ARMS[arm].stored_actions != "plan_and_policy" or ARMS[arm].store_steps != 1:
         raise ValueError(f"{arm} does not store the plan's first step and the policy's step")
     spec = RunSpec(
@@ -159,6 +187,7 @@ def diagnose(arm: str, seed: int, rounds: list[int], out: Path) -> list[dict]:
     )
     saved = experiment.read_json(spec.path) or {}
     replay = SimulatorReplay("Hopper-v5", gamma=1.0, seed=seed)
+    returns_replay = SimulatorReplay("Hopper-v5", gamma=GAMMA, seed=seed)
     rows = []
 
     def observe(index, imagination, loss, stats):
@@ -169,6 +198,8 @@ def diagnose(arm: str, seed: int, rounds: list[int], out: Path) -> list[dict]:
         cursor = int(d_mpc.writer.state_dict()["_cursor"])
         batch = d_mpc[(cursor - new + torch.arange(new)) % len(d_mpc)]  # insertion order
         per_row = measure(batch, loss, imagination.collector.model_env, replay)
+        if with_true_returns:
+            per_row["true_return"] = true_return(batch, loss, returns_replay)
         row = {"arm": arm, "seed": seed, "round": index}
         if saved:  # the rerun is the saved run: its round's planner figures match
             row["matches_saved_run"] = bool(
@@ -204,7 +235,10 @@ def summarise(rows: list[dict]) -> str:
         for group in GROUPS:
             if all(math.isnan(per_seed[arm, s][f"{group}/reward_error"]) for s in seeds):
                 continue
-            cells = [np.mean([per_seed[arm, s][f"{group}/{f}"] for s in seeds]) for f in FIGURES]
+            cells = [
+                np.mean([per_seed[arm, s].get(f"{group}/{f}", math.nan) for s in seeds])
+                for f in FIGURES
+            ]
             count = np.mean([per_seed[arm, s][f"{group}/rows"] for s in seeds])
             lines.append(
                 f"| {arm} | {group} | {count:.0f} | "
@@ -224,7 +258,11 @@ def summarise(rows: list[dict]) -> str:
                 continue
             cells = []
             for f in FIGURES:
-                diff = [per_seed[arm, s][f"{a}/{f}"] - per_seed[arm, s][f"{b}/{f}"] for s in seeds]
+                diff = [
+                    per_seed[arm, s].get(f"{a}/{f}", math.nan)
+                    - per_seed[arm, s].get(f"{b}/{f}", math.nan)
+                    for s in seeds
+                ]
                 boot = paired_bootstrap(diff)
                 cells.append(f"{boot['mean']:+.3f} [{boot['low']:+.3f}, {boot['high']:+.3f}]")
             lines.append(f"| {arm} | {a} - {b} | " + " | ".join(cells) + " |")
@@ -241,6 +279,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="the mechanism runs' directory")
     parser.add_argument("--jsonl", type=Path, default=HERE / "td_targets.jsonl")
     parser.add_argument("--summary-only", action="store_true")
+    parser.add_argument("--true-returns", action="store_true", help="also true_return (H4)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     experiment.quiet()
@@ -252,7 +291,9 @@ def main() -> None:
             for arm in args.arms:
                 if any(r["arm"] == arm and r["seed"] == seed for r in done):
                     continue  # resumable: a finished (arm, seed) is kept
-                rows = diagnose(arm, seed, args.rounds, args.out)
+                rows = diagnose(
+                    arm, seed, args.rounds, args.out, with_true_returns=args.true_returns
+                )
                 with args.jsonl.open("a") as f:
                     f.writelines(json.dumps(r) + "\n" for r in rows)
                 done += rows
