@@ -41,7 +41,7 @@ mean over the measured rounds), bootstrap 95 %:
 
 A hypothesis that fails is reported with its figures.
 
-Added after H1-H3's results (2026-12-17 23:55 UTC, before its runs), with ``--true-returns``:
+Added after H1-H3's results (2026-12-17 23:50 UTC, before its runs), with ``--true-returns``:
 
 - ``true_return``: the row's action then 50 steps of the deterministic actor, in MuJoCo from
   the row's state (discounted by gamma, stopping at the simulator's termination). Rows of the
