@@ -17,7 +17,10 @@ from torchrl_demorl.collectors import (
     IndependentElite,
     ModelRolloutCollector,
     Pessimistic,
+    PlanAndPolicyActions,
+    PolicyActionsAtPlannedStates,
     PolicyNoiseActions,
+    TwoPolicyActions,
     make_labels,
     make_stored_actions,
 )
@@ -29,6 +32,7 @@ from torchrl_demorl.evaluation.data_quality import (
     label_errors,
     newest_transitions,
     reuse_statistics,
+    state_shift,
 )
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
@@ -726,7 +730,7 @@ RECENT_BAD_INPUTS = {
     "policy noise of an int (obscure, at the first batch)": (
         lambda: PolicyNoiseActions(policy=3),
         TypeError,
-        "PolicyNoiseActions' policy must be a tensordict module",
+        "the policy of PolicyNoiseActions must be a tensordict module",
     ),
     "independent elite slot outside the elites (silent: wrapped)": (
         lambda: IndependentElite().relabel(
@@ -823,7 +827,7 @@ RECENT_BAD_INPUTS = {
     "stored actions 'plan' ignored a bad policy (silent)": (
         lambda: make_stored_actions("plan", policy=3),
         TypeError,
-        "PolicyNoiseActions' policy must be a tensordict module",
+        "the policy of make_stored_actions must be a tensordict module",
     ),
     "collector without a real buffer (obscure len(None))": (
         lambda: ModelRolloutCollector(_env(), None, policy=_policy()).next_batch(),
@@ -1016,6 +1020,62 @@ RECENT_BAD_INPUTS = {
         lambda: newest_transitions(_transitions(4), 2),
         TypeError,
         "newest_transitions reads a TorchRL replay buffer's write cursor; got TensorDict",
+    ),
+    # 2026-12-17 round on the parts added since (state_shift, the stored-action controls)
+    "state shift of a numpy array (obscure AttributeError 'double')": (
+        lambda: state_shift(np.zeros((4, 3)), torch.randn(10, 3)),
+        TypeError,
+        "state_shift's states must be a numeric torch.Tensor",
+    ),
+    "state shift of a list (obscure AttributeError 'ndim')": (
+        lambda: state_shift(torch.randn(4, 3), [[0.0, 0.0, 0.0]]),
+        TypeError,
+        "state_shift's reference must be a numeric torch.Tensor",
+    ),
+    "state shift of bool states (silent)": (
+        lambda: state_shift(torch.zeros(4, 3, dtype=torch.bool), torch.randn(10, 3)),
+        TypeError,
+        "got a torch.bool tensor",
+    ),
+    "state shift of NaN states (silent NaN)": (
+        lambda: state_shift(torch.full((4, 3), NAN), torch.randn(10, 3)),
+        ValueError,
+        r"states \(12 NaN",
+    ),
+    "state shift of an inf reference (silent NaN)": (
+        lambda: state_shift(torch.randn(4, 3), torch.full((10, 3), INF)),
+        ValueError,
+        r"reference \(0 NaN, 30 inf",
+    ),
+    "state shift eps < 0 (silent)": (
+        lambda: state_shift(torch.randn(4, 3), torch.randn(10, 3), eps=-1.0),
+        ValueError,
+        r"eps must lie in \[0.0, inf\)",
+    ),
+    "state shift eps NaN (silent NaN)": (
+        lambda: state_shift(torch.randn(4, 3), torch.randn(10, 3), eps=NAN),
+        ValueError,
+        "eps must lie in",
+    ),
+    "two policy actions of a function (named another class)": (
+        lambda: TwoPolicyActions(policy=lambda x: x),
+        TypeError,
+        "the policy of TwoPolicyActions must be a tensordict module",
+    ),
+    "plan and policy actions of an int (named another class)": (
+        lambda: PlanAndPolicyActions(policy=3),
+        TypeError,
+        "the policy of PlanAndPolicyActions must be a tensordict module",
+    ),
+    "policy actions at planned states of a str (named another class)": (
+        lambda: PolicyActionsAtPlannedStates(policy="a"),
+        TypeError,
+        "the policy of PolicyActionsAtPlannedStates must be a tensordict module",
+    ),
+    "plan and policy actions without any policy (named the inner class)": (
+        lambda: PlanAndPolicyActions().resample(_env(), _stored_batch()),
+        ValueError,
+        "PlanAndPolicyActions needs a policy",
     ),
 }
 

@@ -426,7 +426,7 @@ class _PolicyResampledActions(StoredActions):
     needs_policy = True
 
     def __init__(self, *, policy=None) -> None:
-        self.policy = _check_policy(policy)
+        self.policy = _check_policy(policy, owner=type(self).__name__)
 
     def _actions(self, planned, mean, sample) -> torch.Tensor:
         """The new actions from the planned ones and the policy's mean and sample."""
@@ -572,7 +572,7 @@ class PlanAndPolicyActions(StoredActions):
     transitions_per_state = 2
 
     def __init__(self, *, policy=None) -> None:
-        self.policy = _check_policy(policy)
+        self.policy = _check_policy(policy, owner=type(self).__name__)
         self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
 
     def resample(self, model_env, batch, *, policy=None):
@@ -623,7 +623,7 @@ class TwoPolicyActions(StoredActions):
     transitions_per_state = 2
 
     def __init__(self, *, policy=None) -> None:
-        self.policy = _check_policy(policy)
+        self.policy = _check_policy(policy, owner=type(self).__name__)
         self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
 
     def resample(self, model_env, batch, *, policy=None):
@@ -651,11 +651,11 @@ def _require_policy(owner: StoredActions, given):
     return policy
 
 
-def _check_policy(policy):
+def _check_policy(policy, *, owner: str = "make_stored_actions"):
     """``policy`` if it is ``None`` or a tensordict module, else one ``TypeError``."""
     if policy is not None and not isinstance(policy, TensorDictModuleBase):
         raise TypeError(
-            "PolicyNoiseActions' policy must be a tensordict module (e.g. SAC's "
+            f"the policy of {owner} must be a tensordict module (e.g. SAC's "
             f"ProbabilisticActor) or None (the collector's), got {type(policy).__name__}"
         )
     return policy

@@ -413,6 +413,18 @@ def state_shift(states: torch.Tensor, reference: torch.Tensor, *, eps: float = 1
         >>> state_shift(torch.zeros(0, 3), ref)
         nan
     """
+    for name, value in (("states", states), ("reference", reference)):
+        if not isinstance(value, torch.Tensor) or value.dtype == torch.bool:
+            what = (
+                f"a {value.dtype} tensor"
+                if isinstance(value, torch.Tensor)
+                else type(value).__name__
+            )
+            raise TypeError(
+                f"state_shift's {name} must be a numeric torch.Tensor [N, O], got {what}"
+            )
+    check_range("eps", eps, 0.0, math.inf, open_high=True)
+    check_finite("state_shift's states and reference", {"states": states, "reference": reference})
     if states.ndim != 2 or reference.ndim != 2 or states.shape[-1] != reference.shape[-1]:
         raise ValueError(
             "state_shift takes states [N, O] and reference [M, O] with the same O; got "
