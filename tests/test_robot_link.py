@@ -273,6 +273,17 @@ def _check_log_is_a_real_trajectory(rows):
     torch.testing.assert_close(nxt[:-1][cont], obs[1:][cont])
 
 
+def test_a_reader_polling_a_log_being_created_sees_zero_not_an_error(tmp_path):
+    """The race that killed the killer thread below on an idle machine: the writer had
+    created its counter file but not yet written it, and the reader's mmap of the empty
+    file raised (``ValueError: mmap length is greater than file size``)."""
+    (tmp_path / "committed.int64").touch()  # a counter created, not yet written
+    assert DiskTransitionReader(tmp_path).committed == 0
+    log = DiskTransitionLog(tmp_path / "fresh", capacity=10)  # the writer's counter is whole
+    assert DiskTransitionReader(tmp_path / "fresh").committed == log.committed == 0
+    assert not list((tmp_path / "fresh").glob("*.tmp"))
+
+
 def test_server_killed_mid_episode_gives_the_clear_error_and_every_transition_is_on_disk(
     tmp_path, server
 ):

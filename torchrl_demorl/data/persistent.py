@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +26,11 @@ _COMMITTED = "committed.int64"
 
 def _open_counter(path: Path, mode: str) -> np.memmap:
     if mode == "r+" and not path.exists():
-        np.zeros(1, dtype=np.int64).tofile(path)
+        # written whole under another name, then renamed: a reader polling the log never
+        # sees the counter empty (an mmap of a 0-byte file fails)
+        partial = path.with_name(path.name + ".tmp")
+        np.zeros(1, dtype=np.int64).tofile(partial)
+        os.replace(partial, path)
     return np.memmap(path, dtype=np.int64, mode=mode, shape=(1,))
 
 
@@ -149,7 +154,10 @@ class DiskTransitionReader:
     @property
     def committed(self) -> int:
         counter = self.path / _COMMITTED
-        if not counter.exists():
+        try:  # absent, or (a log written before the atomic counter) not written yet
+            if counter.stat().st_size < np.dtype(np.int64).itemsize:
+                return 0
+        except FileNotFoundError:
             return 0
         return int(_open_counter(counter, "r")[0])
 
