@@ -534,7 +534,34 @@ class PolicyActionsAtPlannedStates(_PolicyResampledActions):
         return sample
 
 
-class PlanAndPolicyActions(StoredActions):
+class _WithPolicySampleAtEachState(StoredActions):
+    """``[2N]``: a first transition per state (:meth:`_first`), then the policy's sample
+    there labelled by one model step (shared part of the two-per-state strategies)."""
+
+    needs_policy = True
+    transitions_per_state = 2
+
+    def __init__(self, *, policy=None) -> None:
+        self.policy = _check_policy(policy, owner=type(self).__name__)
+        self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
+
+    def _first(self, model_env, batch, policy) -> TensorDictBase:
+        raise NotImplementedError
+
+    def resample(self, model_env, batch, *, policy=None):
+        policy = _require_policy(self, policy)
+        first = self._first(model_env, batch, policy)
+        second = self._policy_actions.resample(model_env, batch, policy=policy)
+        keys = batch.keys(True, True)
+        return torch.cat([first.select(*keys), second.select(*keys)], 0)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
+        )
+
+
+class PlanAndPolicyActions(_WithPolicySampleAtEachState):
     """Both at every kept state: the planned transition and the policy's own sampled one.
 
     The batch ``[N]`` becomes ``[2N]``: first the rollout's transitions as planned
@@ -568,25 +595,12 @@ class PlanAndPolicyActions(StoredActions):
     """
 
     name = "plan_and_policy"
-    needs_policy = True
-    transitions_per_state = 2
 
-    def __init__(self, *, policy=None) -> None:
-        self.policy = _check_policy(policy, owner=type(self).__name__)
-        self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
-
-    def resample(self, model_env, batch, *, policy=None):
-        policy = _require_policy(self, policy)
-        resampled = self._policy_actions.resample(model_env, batch, policy=policy)
-        return torch.cat([batch, resampled.select(*batch.keys(True, True))], 0)
-
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
-        )
+    def _first(self, model_env, batch, policy):
+        return batch  # the planned transitions as they are
 
 
-class TwoPolicyActions(StoredActions):
+class TwoPolicyActions(_WithPolicySampleAtEachState):
     """Two of the policy's own sampled transitions at every kept state, no planned one.
 
     The control of :class:`PlanAndPolicyActions`: the same ``[2N]`` layout, the same
@@ -619,24 +633,9 @@ class TwoPolicyActions(StoredActions):
     """
 
     name = "policy_twice"
-    needs_policy = True
-    transitions_per_state = 2
 
-    def __init__(self, *, policy=None) -> None:
-        self.policy = _check_policy(policy, owner=type(self).__name__)
-        self._policy_actions = PolicyActionsAtPlannedStates(policy=policy)
-
-    def resample(self, model_env, batch, *, policy=None):
-        policy = _require_policy(self, policy)
-        first = self._policy_actions.resample(model_env, batch, policy=policy)
-        second = self._policy_actions.resample(model_env, batch, policy=policy)
-        keys = batch.keys(True, True)
-        return torch.cat([first.select(*keys), second.select(*keys)], 0)
-
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(policy={type(self.policy).__name__ if self.policy else None})"
-        )
+    def _first(self, model_env, batch, policy):
+        return self._policy_actions.resample(model_env, batch, policy=policy)
 
 
 def _require_policy(owner: StoredActions, given):
