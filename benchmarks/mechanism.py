@@ -181,10 +181,49 @@ class RunSpec:
 
 
 # ---------------------------------------------------------------- data and model
-def prepare_task(name: str, out: str, model_epochs: int, real_steps: int) -> str:
-    """The task's real buffer (one short SAC recipe run, UTD 1) and the model fitted on it."""
+def subset_buffer(name: str, out: Path, count: int, *, source_dir: Path = RESULTS) -> None:
+    """Save under ``out`` a uniform random ``count`` of the task's full buffer in ``source_dir``.
+
+    The scarce-data leg (:data:`mechanism_design.SCARCE`): the same state distribution as the
+    full buffer, fewer transitions; the subset is drawn once with :data:`BUFFER_SEED` and its
+    indices saved beside it. Nothing is done if ``out``'s buffer exists.
+    """
+    buffer = experiment.input_files(out, name)[0]
+    if buffer.exists():
+        return
+    full_path = experiment.input_files(source_dir, name)[0]
+    if not full_path.exists():
+        raise FileNotFoundError(
+            f"--real-subset draws from the full buffer {full_path}; make it first "
+            f"(python benchmarks/mechanism.py --tasks {name} --arms none --seeds 0 --out {source_dir})"
+        )
+    full = experiment.load_buffer(full_path)
+    data = full["transitions"]
+    if not 0 < count < len(data):
+        raise ValueError(f"--real-subset must lie in [1, {len(data) - 1}]; got {count}")
+    picked = torch.randperm(len(data), generator=torch.Generator().manual_seed(BUFFER_SEED))
+    picked = picked[:count].sort().values
+    source = {
+        "command": f"{count} of {len(data)} transitions (uniform, seed {BUFFER_SEED}) of "
+        f"{full_path.relative_to(ROOT) if full_path.is_relative_to(ROOT) else full_path}: "
+        f"{full['command']}",
+        "subset_indices": picked.tolist(),
+    }
+    experiment.save_buffer(buffer, data[picked], source)
+
+
+def prepare_task(
+    name: str, out: str, model_epochs: int, real_steps: int, real_subset: int | None = None
+) -> str:
+    """The task's real buffer (one short SAC recipe run, UTD 1) and the model fitted on it.
+
+    With ``real_subset``, the buffer is :func:`subset_buffer`'s of the full one in
+    :data:`RESULTS`, and the model is fitted on the subset.
+    """
     experiment.quiet()
     task = TASKS[name]
+    if real_subset is not None:
+        subset_buffer(name, Path(out), real_subset)
     recipe = (
         f"task={task.recipe_task} preset=sac scale=cpu task.total_steps={REAL_STEPS} "
         f"task.utd_ratio=1 task.epoch_steps=1000 seed={BUFFER_SEED} threads=1 logger.backend=none"
@@ -436,6 +475,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     # for the tests only: a smaller model fit and random buffer
     parser.add_argument("--model-epochs", type=int, default=MODEL_EPOCHS, help=argparse.SUPPRESS)
     parser.add_argument("--real-steps", type=int, default=REAL_STEPS, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--real-subset",
+        type=int,
+        help="the scarce-data leg: a uniform random subset of this many transitions of the "
+        "full buffer (in the default --out), the model fitted on it (mechanism_design.SCARCE)",
+    )
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument(
         "--report-dir", type=Path, help="write the report of --arms' runs here (default: --out)"
@@ -465,7 +510,11 @@ def main(argv=None) -> dict | None:
         done = len(specs) - len(todo)
         print(f"# {done} of {len(specs)} runs done; {len(todo)} to run", flush=True)
         prepare = partial(
-            prepare_task, out=str(out), model_epochs=args.model_epochs, real_steps=args.real_steps
+            prepare_task,
+            out=str(out),
+            model_epochs=args.model_epochs,
+            real_steps=args.real_steps,
+            real_subset=args.real_subset,
         )
         list(experiment.side_by_side(prepare, args.tasks, args.workers))
         for spec, r in zip(todo, experiment.side_by_side(run_one, todo, args.workers), strict=True):

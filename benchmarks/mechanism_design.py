@@ -184,6 +184,9 @@ COMPARISONS = (
     ("policy_branch_twice", "demorl_branch_mixed"),
     ("policy_branch_twice", "mbpo"),
     ("demorl_branch_mixed", "demorl_first_step_mixed"),
+    # the scarce-data leg (SCARCE)
+    ("demorl_first_step_mixed", "mbpo"),
+    ("demorl_first_step_mixed", "none"),
 )
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
@@ -256,3 +259,33 @@ def decision(summary: dict, *, tasks=DESIGN_TASKS) -> dict:
         (a for a, v in verdicts.items() if v["wins"]), key=lambda a: -verdicts[a]["mean"]
     )
     return {"arms": verdicts, "winner": winners[0] if winners else None, "rule": DECISION_RULE}
+
+
+# The scarce-real-data leg, written 2026-12-18 02:20 UTC before any of its runs. In the
+# fixed 10k design mbpo - none = +0.1 (results/mechanism_states): imagined data adds nothing
+# over 10,000 real transitions in 2,500 updates, so no arm can show a gain there. Here the real
+# buffer is a uniform random 2,000 of the same 10,000 Hopper transitions (the same states, a
+# fifth of them: each real row is drawn ~320 times by `none` in 2,500 updates, the regime in
+# which MBPO's model data pays) and the model is fitted on those 2,000 only, for 125 epochs
+# (the 10k fit's number of gradient steps; the trainer keeps each member's best holdout
+# snapshot). Everything else is the fair-volume design's (2 imagined transitions per update,
+# 2,500 updates, real ratio 0.05). Arms, run in this order: none, mbpo,
+# demorl_first_step_mixed (the planned data that matched MBPO at 10k), demorl (the default).
+SCARCE = dict(
+    task="hopper",
+    real_subset=2_000,
+    model_epochs=125,
+    arms=("none", "mbpo", "demorl_first_step_mixed", "demorl"),
+    seeds=tuple(range(7)),
+    out="benchmarks/results/mechanism_scarce",
+)
+# Its reading, fixed with it (mean of the eval points after 0, 7 paired seeds, bootstrap 95%):
+SCARCE_RULE = (
+    "(a) the leg can show a gain from imagined data only if mbpo - none has its interval above "
+    "0; if it does not, the leg says that imagined data does not help at 2,000 real "
+    "transitions either, and (b)-(c) are reported but claim nothing. (b) the issue's "
+    "mechanism target is met on this leg if demorl_first_step_mixed - mbpo >= 0 (paired mean) "
+    "and demorl_first_step_mixed - none has its interval above 0; it beats MBPO here only if "
+    "demorl_first_step_mixed - mbpo has its interval above 0. (c) the same two readings for "
+    "demorl, the default"
+)

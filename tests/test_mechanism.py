@@ -134,3 +134,27 @@ def test_decision_rule_needs_seven_seeds_and_an_interval_above_zero():
     )  # fewer than 7 paired seeds
     assert mechanism.decision(summary(7, -3.0), tasks=["t"])["winner"] is None  # it loses
     assert mechanism.decision(summary(7, 3.0))["winner"] is None  # not on both design tasks
+
+
+def test_the_scarce_leg_draws_a_fixed_uniform_subset_of_the_full_buffer(tmp_path):
+    full_dir, leg = tmp_path / "full", tmp_path / "leg"
+    mechanism.experiment.prepare_inputs(
+        *mechanism.experiment.input_files(full_dir, "pendulum"), "Pendulum-v1",
+        recipe=None, random_steps=300, epochs=1, lr=1e-3, seed=0,
+    )  # fmt: skip
+    mechanism.subset_buffer("pendulum", leg, 50, source_dir=full_dir)
+    full = mechanism.experiment.load_buffer(full_dir / "pendulum_real_buffer.pt")
+    part = mechanism.experiment.load_buffer(leg / "pendulum_real_buffer.pt")
+    picked = part["subset_indices"]
+    assert len(picked) == 50 == len(set(picked)) and picked == sorted(picked)
+    assert picked[-1] > 150  # drawn from the whole buffer, not its first rows
+    assert (part["transitions"]["observation"] == full["transitions"]["observation"][picked]).all()
+    assert "50 of 300 transitions" in part["command"]
+    # the same draw again (a resumed leg on another machine picks the same rows)
+    mechanism.subset_buffer("pendulum", tmp_path / "again", 50, source_dir=full_dir)
+    again = mechanism.experiment.load_buffer(tmp_path / "again" / "pendulum_real_buffer.pt")
+    assert again["subset_indices"] == picked
+    with pytest.raises(ValueError, match=r"--real-subset must lie in \[1, 299\]; got 300"):
+        mechanism.subset_buffer("pendulum", tmp_path / "big", 300, source_dir=full_dir)
+    with pytest.raises(FileNotFoundError, match="make it first"):
+        mechanism.subset_buffer("pendulum", tmp_path / "x", 50, source_dir=tmp_path / "none")
