@@ -4,6 +4,7 @@ right behaviour. Tiny models on CPU; each test takes well under a second."""
 from __future__ import annotations
 
 import math
+import tempfile
 
 import numpy as np
 import pytest
@@ -24,7 +25,8 @@ from torchrl_demorl.collectors import (
     make_labels,
     make_stored_actions,
 )
-from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
+from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer, random_transitions
+from torchrl_demorl.data.persistent import DiskTransitionLog, DiskTransitionReader
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay
@@ -710,6 +712,10 @@ def _imagination() -> ModelBasedImagination:
     return ModelBasedImagination(WorldModelTrainer(_world_model()), _env(), policy=_policy())
 
 
+def _tmp_dir() -> str:
+    return tempfile.mkdtemp(prefix="bad_inputs_")
+
+
 def _mixed_marked(**kwargs) -> MixedReplayBuffer:
     real, imagined = _buffer(_transitions(8)), _buffer(_transitions(8))
     return MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4, **kwargs)
@@ -1076,6 +1082,59 @@ RECENT_BAD_INPUTS = {
         lambda: PlanAndPolicyActions().resample(_env(), _stored_batch()),
         ValueError,
         "PlanAndPolicyActions needs a policy",
+    ),
+    # data: random transitions and the robot link's disk log (this stop's round)
+    "random transitions of 2.5 steps (obscure TypeError)": (
+        lambda: random_transitions("Pendulum-v1", 2.5),
+        ValueError,
+        r"num_steps must be an integer >= 1; got 2.5",
+    ),
+    "random transitions of True steps (silent: 1 step)": (
+        lambda: random_transitions("Pendulum-v1", True),
+        ValueError,
+        r"num_steps must be an integer >= 1; got True",
+    ),
+    "random transitions of an int env (obscure AttributeError)": (
+        lambda: random_transitions(3, 5),
+        TypeError,
+        "env must be a gymnasium id",
+    ),
+    "disk log capacity 2.5 (silent: truncated to 2)": (
+        lambda: DiskTransitionLog(_tmp_dir(), capacity=2.5),
+        ValueError,
+        r"capacity must be an integer >= 1; got 2.5",
+    ),
+    "disk log capacity '10' (obscure TypeError)": (
+        lambda: DiskTransitionLog(_tmp_dir(), capacity="10"),
+        ValueError,
+        r"capacity must be an integer >= 1; got '10'",
+    ),
+    "disk log of no keys (silent: empty rows)": (
+        lambda: DiskTransitionLog(_tmp_dir(), capacity=4, keys=[]),
+        ValueError,
+        "keys must name at least one entry",
+    ),
+    "disk log append of a batch (silent: a [capacity, 2] log)": (
+        lambda: DiskTransitionLog(_tmp_dir(), capacity=4).append(_transitions(2)),
+        ValueError,
+        r"append takes one transition \(batch size \[\]\); got batch size \[2\]",
+    ),
+    "disk log append without action (tensordict's KeyError)": (
+        lambda: DiskTransitionLog(_tmp_dir(), capacity=4, keys=["observation", "action"]).append(
+            _transitions(1)[0].exclude("action")
+        ),
+        KeyError,
+        "the appended transition lacks 'action'",
+    ),
+    "disk reader start -1 (silent)": (
+        lambda: DiskTransitionReader(_tmp_dir(), start=-1),
+        ValueError,
+        r"start must be an integer >= 0; got -1",
+    ),
+    "disk reader start 1.5 (silent)": (
+        lambda: DiskTransitionReader(_tmp_dir(), start=1.5),
+        ValueError,
+        r"start must be an integer >= 0; got 1.5",
     ),
 }
 

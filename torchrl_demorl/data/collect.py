@@ -7,6 +7,8 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, GymEnv
 from torchrl.envs.utils import RandomPolicy
 
+from torchrl_demorl.validation import check_int
+
 
 def random_transitions(
     env: str | EnvBase,
@@ -35,10 +37,14 @@ def random_transitions(
         >>> data.batch_size, data["next", "reward"].shape
         (torch.Size([50]), torch.Size([50, 1]))
     """
-    if num_steps < 1:
-        raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+    num_steps = check_int("num_steps", num_steps, 1)
+    seed = check_int("seed", seed)
     if isinstance(env, str):
         env = GymEnv(env, device=device)
+    elif not isinstance(env, EnvBase):
+        raise TypeError(
+            f"env must be a gymnasium id (str) or a TorchRL EnvBase; got {type(env).__name__}"
+        )
     env.set_seed(seed)
     torch.manual_seed(seed)
     # break_when_any_done=False: TorchRL resets finished episodes in place.

@@ -14,6 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
+from torchrl_demorl.validation import check_int, check_key, check_keys
 
 __all__ = ["LOG_KEYS", "DiskTransitionLog", "DiskTransitionReader"]
 
@@ -87,12 +88,13 @@ class DiskTransitionLog:
         capacity: int,
         keys: Sequence[NestedKey] = LOG_KEYS,
     ) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        capacity = check_int("capacity", capacity, 1)
+        self.keys = tuple(check_key("a logged key", key) for key in keys)
+        if not self.keys:
+            raise ValueError(f"keys must name at least one entry to log (e.g. {LOG_KEYS})")
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
-        self.capacity = int(capacity)
-        self.keys = tuple(keys)
+        self.capacity = capacity
         # existsok=True: reopening maps the files already there instead of failing.
         self.buffer = TensorDictReplayBuffer(
             storage=LazyMemmapStorage(
@@ -124,6 +126,12 @@ class DiskTransitionLog:
 
     def append(self, transition: TensorDictBase) -> int:
         """Write one transition (batch size ``[]``) and commit it; returns the new count."""
+        if transition.batch_size != ():
+            raise ValueError(
+                f"append takes one transition (batch size []); got batch size "
+                f"{list(transition.batch_size)}: append its rows one at a time"
+            )
+        check_keys("the appended transition", transition, self.keys)
         self.buffer.add(transition.select(*self.keys).to("cpu"))
         count = self.committed + 1
         self._counter[0] = count  # after the row: a counted transition is complete
@@ -147,7 +155,7 @@ class DiskTransitionReader:
 
     def __init__(self, path: str | Path, *, start: int = 0) -> None:
         self.path = Path(path)
-        self.position = int(start)
+        self.position = check_int("start", start, 0)
         self._stored: TensorDictBase | None = None
         self.lost = 0  # transitions overwritten before this reader got to them
 
