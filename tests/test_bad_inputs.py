@@ -49,7 +49,7 @@ from torchrl_demorl.objectives import (
 from torchrl_demorl.objectives.value import SoftStateValue
 from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlannerConfig, MPPIUtility
 from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop
-from torchrl_demorl.planners.proposals import ColoredNoiseProposal
+from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import PolicyShift
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import NonFiniteError
@@ -1130,6 +1130,52 @@ RECENT_BAD_INPUTS = {
         lambda: DiskTransitionReader(_tmp_dir(), start=-1),
         ValueError,
         r"start must be an integer >= 0; got -1",
+    ),
+    # the planner config: one validation block, unused settings included
+    "config sample_shift 'no' beside shift='zero' (silent: ignored)": (
+        lambda: DMDMPCPlannerConfig(shift="zero", sample_shift="no"),
+        ValueError,
+        "sample_shift must be True or False; got 'no'",
+    ),
+    "config policy_candidates -1 beside shift='zero' (silent: ignored)": (
+        lambda: DMDMPCPlannerConfig(shift="zero", policy_candidates=-1),
+        ValueError,
+        r"policy_candidates must be an integer >= 0; got -1",
+    ),
+    "config max_start_states 0 (silent until the inner loop)": (
+        lambda: DMDMPCPlannerConfig(max_start_states=0),
+        ValueError,
+        r"max_start_states must be an integer >= 1; got 0",
+    ),
+    "config terminal_value_critic 'both' (silent until make_value)": (
+        lambda: DMDMPCPlannerConfig(terminal_value_critic="both"),
+        ValueError,
+        "unknown terminal_value_critic 'both'; valid choices: 'online', 'target'",
+    ),
+    "config mppi temperature -1 beside utility='cem' (silent: ignored)": (
+        lambda: DMDMPCPlannerConfig(temperature=-1.0),
+        ValueError,
+        r"temperature must lie in \(0.0, inf\); got -1.0",
+    ),
+    "config early_stop_tolerance inf (silent at the config)": (
+        lambda: DMDMPCPlannerConfig(early_stop_tolerance=INF),
+        ValueError,
+        r"early_stop_tolerance must lie in \(0.0, inf\); got inf",
+    ),
+    "proposal action_std NaN (silent: NaN candidates)": (
+        lambda: GaussianProposal(action_std=NAN),
+        ValueError,
+        r"action_std must be finite and > 0 everywhere; got nan",
+    ),
+    "proposal action_std inf (silent)": (
+        lambda: GaussianProposal(action_std=[0.5, INF]),
+        ValueError,
+        r"action_std must be finite and > 0 everywhere; got \[0.5, inf\]",
+    ),
+    "proposal action_std of a string (obscure)": (
+        lambda: GaussianProposal(action_std="0.5"),
+        TypeError,
+        "action_std must be a number or a tensor",
     ),
     "disk reader start 1.5 (silent)": (
         lambda: DiskTransitionReader(_tmp_dir(), start=1.5),

@@ -732,7 +732,7 @@ def test_set_keys():
         (dict(max_batch_elements=0), "max_batch_elements must be"),
         (dict(action_std=torch.ones(3, 1)), "action_std must broadcast"),
         (dict(action_std=torch.ones(2)), "action_std must broadcast"),
-        (dict(action_std=-1.0), "action_std must be > 0"),
+        (dict(action_std=-1.0), "action_std must be finite and > 0"),
     ],
 )
 def test_bad_planner_inputs_raise(kwargs, match):

@@ -126,7 +126,7 @@ def test_the_config_builds_each_option_from_plain_values():
         DMDMPCPlannerConfig.from_config({"elite_fraction_carry": 0.3})
     with pytest.raises(ValueError, match=r"population_decay must lie in \[1.0, inf\]"):
         DMDMPCPlannerConfig(population_decay=0.8).make(PendulumDynamicsEnv(), horizon=H)
-    with pytest.raises(ValueError, match="early stop tolerance must be > 0"):
+    with pytest.raises(ValueError, match=r"early_stop_tolerance must lie in \(0.0, inf\); got 0.0"):
         DMDMPCPlannerConfig(early_stop_tolerance=0.0).make(PendulumDynamicsEnv(), horizon=H)
     with pytest.raises(ValueError, match="elite_carry must be a EliteCarryOver or None"):
         DMDIterations(elite_carry=0.3)

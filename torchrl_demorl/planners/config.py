@@ -124,6 +124,54 @@ class DMDMPCPlannerConfig:
     terminal_value_samples: int = 1
     max_start_states: int | None = None
 
+    def __post_init__(self) -> None:
+        """One validation block: every setting, even one the other settings leave unused
+        (``temperature`` with ``utility="cem"``, ``previous_fill`` with the policy shift),
+        so that a wrong value is never silently ignored. The objects :meth:`make` builds
+        check their own arguments again (ranges, shapes against the env)."""
+        for name in ("sample_shift", "elite_carry_across_rounds", "never_worse", "terminal_value"):
+            check_bool(name, getattr(self, name))
+        for name, minimum in (
+            ("num_candidates", 0),
+            ("optim_steps", 1),
+            ("policy_candidates", 0),
+            ("policy_tail_steps", 0),
+            ("terminal_value_samples", 1),
+        ):
+            check_int(name, getattr(self, name), minimum)
+        for name in ("max_batch_elements", "max_start_states"):
+            if getattr(self, name) is not None:
+                check_int(name, getattr(self, name), 1)
+        check_range("alpha", self.alpha, 0.0, 1.0)
+        check_range("gamma", self.gamma, 0.0, 1.0, open_low=True)
+        check_range("elite_fraction", self.elite_fraction, 0.0, 1.0, open_low=True)
+        check_range("temperature", self.temperature, 0.0, math.inf, open_low=True, open_high=True)
+        check_range("covariance_step", self.covariance_step, 0.0, 1.0)
+        check_range("noise_beta", self.noise_beta, 0.0, ColoredNoiseProposal.MAX_BETA)
+        check_range("population_decay", self.population_decay, 1.0, math.inf)
+        check_range("elite_carry_fraction", self.elite_carry_fraction, 0.0, 1.0)
+        if self.early_stop_tolerance is not None:
+            check_range(
+                "early_stop_tolerance",
+                self.early_stop_tolerance,
+                0.0,
+                math.inf,
+                open_low=True,
+                open_high=True,
+            )
+        for name, choices in (
+            ("utility", ("cem", "mppi")),
+            ("weighting", ("return", "uniform")),
+            ("shift", ("policy", "previous", "zero")),
+            ("previous_fill", ("repeat", "zero")),
+            ("execution", ("open_loop", "feedback")),
+            ("std_source", ("fixed", "policy")),
+            ("terminal_value_critic", ("online", "target")),
+        ):
+            check_choice(name, getattr(self, name), choices)
+        if self.scoring is not None:
+            check_choice("scoring", self.scoring, _SCORINGS)
+
     @classmethod
     def from_config(cls, config: Mapping, **overrides) -> DMDMPCPlannerConfig:
         """From a dict or ``DictConfig`` (a preset's planner block), plus ``overrides``.

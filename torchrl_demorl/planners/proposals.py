@@ -26,6 +26,7 @@ early stop) are objects of :mod:`.budget` that the planner's iteration budget
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import torch
@@ -104,9 +105,18 @@ class GaussianProposal:
         check_choice("std_source", std_source, _STD_SOURCES)
         self.covariance_step = check_range("covariance_step", covariance_step, 0.0, 1.0)
         if action_std is not None:
+            if isinstance(action_std, bool) or (
+                not isinstance(action_std, torch.Tensor | numbers.Real | list | tuple)
+            ):
+                raise TypeError(
+                    f"action_std must be a number or a tensor (None: a quarter of the action "
+                    f"range); got {type(action_std).__name__}"
+                )
             action_std = torch.as_tensor(action_std, dtype=torch.get_default_dtype()).clone()
-            if (action_std <= 0).any():
-                raise ValueError("action_std must be > 0")
+            if not bool(torch.isfinite(action_std).all()) or (action_std <= 0).any():
+                raise ValueError(
+                    f"action_std must be finite and > 0 everywhere; got {action_std.tolist()}"
+                )
         self.action_std = action_std
         self.std_source = std_source
 
@@ -203,9 +213,11 @@ class ColoredNoiseProposal(GaussianProposal):
         True
     """
 
+    MAX_BETA = 10.0  # beyond iCEM's range; the spectrum is then all DC-adjacent
+
     def __init__(self, *, beta: float, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.beta = check_range("beta", beta, 0.0, 10.0)
+        self.beta = check_range("beta", beta, 0.0, self.MAX_BETA)
 
     def noise(self, shape, *, like, generator):
         n, m, horizon, *rest = shape
