@@ -51,6 +51,8 @@ from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlannerConfig, MPPIUt
 from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import PolicyShift
+from torchrl_demorl.robots.leg2r import Leg2REnv
+from torchrl_demorl.robots.quadruped import QuadrupedTGEnv
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import NonFiniteError
 
@@ -712,6 +714,12 @@ def _imagination() -> ModelBasedImagination:
     return ModelBasedImagination(WorldModelTrainer(_world_model()), _env(), policy=_policy())
 
 
+def _leg2r():
+    env = Leg2REnv()
+    env.reset(seed=0)
+    return env
+
+
 def _tmp_dir() -> str:
     return tempfile.mkdtemp(prefix="bad_inputs_")
 
@@ -1130,6 +1138,52 @@ RECENT_BAD_INPUTS = {
         lambda: DiskTransitionReader(_tmp_dir(), start=-1),
         ValueError,
         r"start must be an integer >= 0; got -1",
+    ),
+    # the robot tasks' constructors and actions
+    "leg2r period '0.5' (obscure numpy TypeError)": (
+        lambda: Leg2REnv(period="0.5"),
+        ValueError,
+        r"period \(seconds\) must lie in \(0.0, inf\); got '0.5'",
+    ),
+    "leg2r one semi-axis (obscure unpacking error)": (
+        lambda: Leg2REnv(semi_axes=(0.1,)),
+        ValueError,
+        r"semi_axes must be a pair of numbers \(metres\), got \(0.1,\)",
+    ),
+    "leg2r init_noise NaN (silent: NaN initial states)": (
+        lambda: Leg2REnv(init_noise=NAN),
+        ValueError,
+        r"init_noise must lie in \[0.0, inf\); got nan",
+    ),
+    "leg2r randomize 'yes' (silent: bool('no') is True too)": (
+        lambda: Leg2REnv(randomize="yes"),
+        ValueError,
+        "randomize must be True or False; got 'yes'",
+    ),
+    "leg2r width 2.5 (silent: truncated)": (
+        lambda: Leg2REnv(width=2.5),
+        ValueError,
+        r"width must be an integer >= 1; got 2.5",
+    ),
+    "leg2r action of a string (numpy's float error)": (
+        lambda: _leg2r().step("a"),
+        ValueError,
+        "Leg2REnv.step expects an action of 2 numbers, got str 'a'",
+    ),
+    "quadruped control_frequency 2.5 (silent)": (
+        lambda: QuadrupedTGEnv(control_frequency=2.5),
+        ValueError,
+        r"control_frequency \(Hz\) must be an integer >= 1; got 2.5",
+    ),
+    "quadruped max_tilt 0 (silent: every episode ends at its first step)": (
+        lambda: QuadrupedTGEnv(max_tilt=0.0),
+        ValueError,
+        r"max_tilt \(rad\) must lie in \(0.0, 3.14",
+    ),
+    "quadruped forward_weight NaN (silent: NaN rewards)": (
+        lambda: QuadrupedTGEnv(forward_weight=NAN),
+        ValueError,
+        r"forward_weight must lie in \(-inf, inf\); got nan",
     ),
     # the planner config: one validation block, unused settings included
     "config sample_shift 'no' beside shift='zero' (silent: ignored)": (

@@ -340,7 +340,7 @@ def test_quadruped_render_rgb_array():
 @pytest.mark.parametrize(
     ("factory", "kwargs", "match"),
     [
-        (Leg2REnv, {"period": -1.0}, "period must be a positive"),
+        (Leg2REnv, {"period": -1.0}, r"period \(seconds\) must lie in \(0.0, inf\); got -1.0"),
         (Leg2REnv, {"semi_axes": (0.06, 0.0)}, "semi_axes"),
         (Leg2REnv, {"centre": (0.0, -0.4)}, "reachable workspace"),
         (Leg2REnv, {"mass_scale_range": (1.2, 0.8)}, "mass_scale_range"),

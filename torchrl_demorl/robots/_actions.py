@@ -25,7 +25,7 @@ def checked_action(action, *, size: int, owner: str) -> np.ndarray:
         The action, flattened, as ``float64``.
 
     Raises:
-        ValueError: wrong size, or a NaN / infinite entry.
+        ValueError: not numbers, wrong size, or a NaN / infinite entry.
 
     Examples:
         >>> checked_action([0.5, -1.0], size=2, owner="demo").tolist()
@@ -35,7 +35,12 @@ def checked_action(action, *, size: int, owner: str) -> np.ndarray:
         ...
         ValueError: demo got a non-finite action [nan, 0.0]: every entry must be a finite number (normalised actions lie in [-1, 1])
     """
-    array = np.asarray(action, dtype=np.float64).reshape(-1)
+    try:
+        array = np.asarray(action, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{owner} expects an action of {size} numbers, got {type(action).__name__} {action!r}"
+        ) from None
     if array.size != size:
         raise ValueError(
             f"{owner} expects an action of {size} entries, got shape {np.shape(action)}"

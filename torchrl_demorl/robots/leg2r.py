@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from torchrl_demorl.robots._actions import checked_action
+from torchrl_demorl.validation import check_bool, check_int, check_range
 
 __all__ = ["Leg2REnv", "leg2r_reward", "leg2r_termination", "LEG2R_OBS_LAYOUT"]
 
@@ -38,6 +39,17 @@ LEG2R_OBS_LAYOUT = (
     "desired_vx",
     "desired_vz",
 )
+
+
+def _pair(name: str, value) -> tuple[float, float]:
+    """Two finite numbers (a point or semi-axes in the leg's plane, metres)."""
+    try:
+        x, z = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair of numbers (metres), got {value!r}") from None
+    if not (np.isfinite(x) and np.isfinite(z)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return x, z
 
 
 def _check_range(name: str, value, *, low_bound: float = 0.0) -> tuple[float, float]:
@@ -286,20 +298,25 @@ class Leg2REnv(gym.Env):
             raise ValueError(
                 f"unknown render_mode {render_mode!r}; valid choices: None, 'rgb_array'"
             )
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
-        a, b = (float(v) for v in semi_axes)
+        period = check_range("period (seconds)", period, 0.0, np.inf, open_low=True, open_high=True)
+        a, b = _pair("semi_axes", semi_axes)
         if not (a > 0 and b > 0):
             raise ValueError(f"semi_axes must both be > 0 (metres), got {semi_axes!r}")
-        cx, cz = (float(v) for v in centre)
+        cx, cz = _pair("centre", centre)
         for name, value in (
             ("position_scale", position_scale),
             ("velocity_scale", velocity_scale),
         ):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
-        if init_noise < 0 or angle_noise_std < 0 or velocity_noise_std < 0:
-            raise ValueError("init_noise, angle_noise_std and velocity_noise_std must be >= 0")
+        for name, value in (
+            ("init_noise", init_noise),
+            ("angle_noise_std", angle_noise_std),
+            ("velocity_noise_std", velocity_noise_std),
+        ):
+            check_range(name, value, 0.0, np.inf, open_high=True)
+        randomize = check_bool("randomize", randomize)
+        width, height = check_int("width", width, 1), check_int("height", height, 1)
         self._mass_range = _check_range("mass_scale_range", mass_scale_range, low_bound=1e-3)
         self._damping_range = _check_range("damping_scale_range", damping_scale_range)
         self._friction_range = _check_range("frictionloss_range", frictionloss_range)

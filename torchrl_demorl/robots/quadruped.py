@@ -21,6 +21,7 @@ import torch
 
 from torchrl_demorl._utils import check_choice
 from torchrl_demorl.robots._actions import checked_action
+from torchrl_demorl.validation import check_int, check_range
 
 __all__ = [
     "QuadrupedTGEnv",
@@ -240,6 +241,20 @@ class QuadrupedTGEnv(gym.Env):
                 f"(valid choices: {', '.join(map(repr, TERRAINS))})"
             )
         self._check_slope(slope_roll, slope_pitch)
+        control_frequency = check_int("control_frequency (Hz)", control_frequency, 1)
+        sim_frequency = check_int("sim_frequency (Hz)", sim_frequency, 1)
+        width, height = check_int("width", width, 1), check_int("height", height, 1)
+        weights = {
+            "forward_weight": forward_weight,
+            "drift_weight": drift_weight,
+            "energy_weight": energy_weight,
+            "tilt_weight": tilt_weight,
+            "alive_bonus": alive_bonus,
+        }
+        for name, value in weights.items():
+            check_range(name, value, -np.inf, np.inf, open_low=True, open_high=True)
+        # 0 would end every episode at its first step (any tilt is > 0)
+        check_range("max_tilt (rad)", max_tilt, 0.0, np.pi, open_low=True)
         positive = {
             "gait_period": gait_period,
             "step_height": step_height,
