@@ -289,3 +289,25 @@ SCARCE_RULE = (
     "demorl_first_step_mixed - mbpo has its interval above 0. (c) the same two readings for "
     "demorl, the default"
 )
+
+
+# A sizing diagnostic, written 2026-12-18 02:45 UTC, after the none and mbpo runs of SCARCE
+# (their paired mean over the eval points after 0: mbpo - none about -10) and before any run of
+# it: is the fixed-model design limited by SAC's 2,500 updates rather than by real data? The
+# same scarce buffer and model, none and mbpo only, 10,000 updates (a D_MPC round every 625,
+# 16 rounds), eval at 0, 2,500, 5,000, 7,500 and 10,000 updates, seeds 0-2 (a diagnostic: it
+# sizes the next comparison, it decides no default).
+SCARCE_LONG = dict(
+    task="hopper",
+    arms=("none", "mbpo"),
+    seeds=(0, 1, 2),
+    updates=10_000,
+    out="benchmarks/results/mechanism_scarce/long_10k",
+)
+SCARCE_LONG_RULE = (
+    "if mbpo - none over the last two eval points (7,500 and 10,000 updates) is > 0 on all 3 "
+    "seeds and its mean is >= +30, the next comparison of planned data runs at 10,000 updates "
+    "on this buffer; otherwise the fixed-model design is reported as unable to show a gain "
+    "from imagined data at a length this machine affords, and the planned-data question moves "
+    "to the online comparison (recipes, real data collected by each arm's policy)"
+)
