@@ -414,7 +414,8 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
         f"This report: `{command}`",
         f"Sizing: {note or SIZING}",
         f"Settings of the runs: {one}; real ratio {REAL_RATIO} (unless the arm says), batch {BATCH_SIZE}, planner horizon\n"
-        f"{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, model {MODEL_EPOCHS} epochs. MBPO makes\n"
+        f"{PLANNER_HORIZON}, D_MPC keeps {RETAIN_ROUNDS} rounds, the model's epochs as its fit says "
+        "(below). MBPO makes\n"
         f"{MBPO_ROLLOUTS_PER_ROUND:,} rollouts per model round for\n"
         f"{TASKS['halfcheetah'].mbpo_updates_per_round:,} (HalfCheetah) /\n"
         f"{TASKS['hopper'].mbpo_updates_per_round:,} (Hopper) updates; here every imagined arm gets\n"
