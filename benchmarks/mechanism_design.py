@@ -311,3 +311,25 @@ SCARCE_LONG_RULE = (
     "from imagined data at a length this machine affords, and the planned-data question moves "
     "to the online comparison (recipes, real data collected by each arm's policy)"
 )
+
+
+# The comparison at 10,000 updates, written 2026-12-18 03:11 UTC, before any of its planner
+# runs, while SCARCE_LONG ran (its seed 0: mbpo 287.0 and none 131.5 at 10,000 updates, the
+# critic of `none` overestimating by +65.6; seeds 1-2 not finished). It runs only if
+# SCARCE_LONG_RULE says so. Its out dir is SCARCE_LONG's: the none and mbpo runs of seeds 0-2
+# ARE those runs (same settings, so the same runs); seeds 3-6 and the planner arms are new.
+# Run order: demorl_first_step_mixed (the target's arm), then mbpo and none for seeds 3-6,
+# then demorl; resumable, partial seeds are committed as they finish.
+SCARCE_10K = dict(
+    task="hopper",
+    arms=("none", "mbpo", "demorl_first_step_mixed", "demorl"),
+    seeds=tuple(range(7)),
+    updates=10_000,
+    out="benchmarks/results/mechanism_scarce/long_10k",
+)
+SCARCE_10K_RULE = (
+    "SCARCE_RULE's readings (a)-(c), over the mean of the eval points after 0 (2,500, 5,000, "
+    "7,500, 10,000 updates), 7 paired seeds, bootstrap 95%. The decision rule's verdict on "
+    "demorl_first_step_mixed is reported for this task; the default changes only by the "
+    "decision rule (both tasks of the design), so not by this leg alone"
+)
