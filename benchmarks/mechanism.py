@@ -188,6 +188,10 @@ def subset_buffer(name: str, out: Path, count: int, *, source_dir: Path = RESULT
     full buffer, fewer transitions; the subset is drawn once with :data:`BUFFER_SEED` and its
     indices saved beside it. Nothing is done if ``out``'s buffer exists.
     """
+    if Path(out).resolve() == Path(source_dir).resolve():
+        raise ValueError(
+            f"--real-subset needs an --out of its own: {source_dir} holds the full buffer"
+        )
     buffer = experiment.input_files(out, name)[0]
     if buffer.exists():
         return

@@ -156,5 +156,7 @@ def test_the_scarce_leg_draws_a_fixed_uniform_subset_of_the_full_buffer(tmp_path
     assert again["subset_indices"] == picked
     with pytest.raises(ValueError, match=r"--real-subset must lie in \[1, 299\]; got 300"):
         mechanism.subset_buffer("pendulum", tmp_path / "big", 300, source_dir=full_dir)
+    with pytest.raises(ValueError, match="needs an --out of its own"):  # not the full buffer
+        mechanism.subset_buffer("pendulum", full_dir, 50, source_dir=full_dir)
     with pytest.raises(FileNotFoundError, match="make it first"):
         mechanism.subset_buffer("pendulum", tmp_path / "x", 50, source_dir=tmp_path / "none")
