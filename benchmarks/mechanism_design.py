@@ -333,3 +333,18 @@ SCARCE_10K_RULE = (
     "demorl_first_step_mixed is reported for this task; the default changes only by the "
     "decision rule (both tasks of the design), so not by this leg alone"
 )
+
+
+# HalfCheetah, the design's second task, written 2026-12-18 03:25 UTC before any of its runs:
+# the same scarce leg (a uniform 2,000 of ../mechanism_fair's 10,000 HalfCheetah transitions,
+# the model fitted on them for 125 epochs, both saved beside Hopper's in mechanism_scarce/),
+# first its own sizing diagnostic, then, if that holds, the comparison, exactly as on Hopper.
+# HalfCheetah's returns are on another scale, so the diagnostic's margin is relative.
+SCARCE_LONG_HALFCHEETAH = {**SCARCE_LONG, "task": "halfcheetah"}
+SCARCE_LONG_HALFCHEETAH_RULE = (
+    "mbpo - none over the last two eval points (7,500 and 10,000 updates) > 0 on all 3 seeds "
+    "and its mean >= 10% of none's mean return there; if so, SCARCE_10K runs on HalfCheetah "
+    "too (same arms, seeds and rule), and the decision rule is applied on both tasks at "
+    "10,000 updates"
+)
+SCARCE_10K_HALFCHEETAH = {**SCARCE_10K, "task": "halfcheetah"}
