@@ -1231,6 +1231,21 @@ RECENT_BAD_INPUTS = {
         TypeError,
         "action_std must be a number or a tensor",
     ),
+    "config utility set to 'icem' after construction (silent until make)": (
+        lambda: setattr(DMDMPCPlannerConfig(), "utility", "icem"),
+        ValueError,
+        "unknown utility 'icem'; valid choices: 'cem', 'mppi'",
+    ),
+    "config population_decay set to True after construction (silent: True == 1)": (
+        lambda: setattr(DMDMPCPlannerConfig(), "population_decay", True),
+        ValueError,
+        r"population_decay must lie in \[1.0, inf\]; got True",
+    ),
+    "config action_std NaN (silent until the proposal is made)": (
+        lambda: DMDMPCPlannerConfig(action_std=NAN),
+        ValueError,
+        r"action_std must be finite and > 0 everywhere; got nan",
+    ),
     "disk reader start 1.5 (silent)": (
         lambda: DiskTransitionReader(_tmp_dir(), start=1.5),
         ValueError,

@@ -127,50 +127,17 @@ class DMDMPCPlannerConfig:
     def __post_init__(self) -> None:
         """One validation block: every setting, even one the other settings leave unused
         (``temperature`` with ``utility="cem"``, ``previous_fill`` with the policy shift),
-        so that a wrong value is never silently ignored. The objects :meth:`make` builds
-        check their own arguments again (ranges, shapes against the env)."""
-        for name in ("sample_shift", "elite_carry_across_rounds", "never_worse", "terminal_value"):
-            check_bool(name, getattr(self, name))
-        for name, minimum in (
-            ("num_candidates", 0),
-            ("optim_steps", 1),
-            ("policy_candidates", 0),
-            ("policy_tail_steps", 0),
-            ("terminal_value_samples", 1),
-        ):
-            check_int(name, getattr(self, name), minimum)
-        for name in ("max_batch_elements", "max_start_states"):
-            if getattr(self, name) is not None:
-                check_int(name, getattr(self, name), 1)
-        check_range("alpha", self.alpha, 0.0, 1.0)
-        check_range("gamma", self.gamma, 0.0, 1.0, open_low=True)
-        check_range("elite_fraction", self.elite_fraction, 0.0, 1.0, open_low=True)
-        check_range("temperature", self.temperature, 0.0, math.inf, open_low=True, open_high=True)
-        check_range("covariance_step", self.covariance_step, 0.0, 1.0)
-        check_range("noise_beta", self.noise_beta, 0.0, ColoredNoiseProposal.MAX_BETA)
-        check_range("population_decay", self.population_decay, 1.0, math.inf)
-        check_range("elite_carry_fraction", self.elite_carry_fraction, 0.0, 1.0)
-        if self.early_stop_tolerance is not None:
-            check_range(
-                "early_stop_tolerance",
-                self.early_stop_tolerance,
-                0.0,
-                math.inf,
-                open_low=True,
-                open_high=True,
-            )
-        for name, choices in (
-            ("utility", ("cem", "mppi")),
-            ("weighting", ("return", "uniform")),
-            ("shift", ("policy", "previous", "zero")),
-            ("previous_fill", ("repeat", "zero")),
-            ("execution", ("open_loop", "feedback")),
-            ("std_source", ("fixed", "policy")),
-            ("terminal_value_critic", ("online", "target")),
-        ):
-            check_choice(name, getattr(self, name), choices)
-        if self.scoring is not None:
-            check_choice("scoring", self.scoring, _SCORINGS)
+        so that a wrong value is never silently ignored."""
+        for field in dataclasses.fields(self):
+            _check_setting(field.name, getattr(self, field.name))
+        self._checked = True
+
+    def __setattr__(self, name: str, value) -> None:
+        # a setting changed after construction goes through the same check, so the
+        # ``make_*`` methods below can trust every value (one check, in one place)
+        if getattr(self, "_checked", False) and name in _SETTING_CHECKS:
+            _check_setting(name, value)
+        object.__setattr__(self, name, value)
 
     @classmethod
     def from_config(cls, config: Mapping, **overrides) -> DMDMPCPlannerConfig:
@@ -201,15 +168,12 @@ class DMDMPCPlannerConfig:
     # ------------------------------------------------------------------ the objects
     def make_utility(self) -> DMDUtility:
         """:class:`CEMEliteUtility` or :class:`MPPIUtility` from ``utility`` and its knobs."""
-        check_choice("utility", self.utility, ("cem", "mppi"))
         if self.utility == "cem":
             return CEMEliteUtility(elite_fraction=self.elite_fraction, weighting=self.weighting)
         return MPPIUtility(temperature=self.temperature)
 
     def make_shift(self) -> DMDShift:
         """The shift object from ``shift``, ``execution`` and the shift knobs."""
-        check_choice("shift", self.shift, ("policy", "previous", "zero"))
-        check_choice("execution", self.execution, ("open_loop", "feedback"))
         if self.execution == "feedback":
             if self.shift != "policy" or self.sample_shift or self.policy_candidates:
                 raise ValueError(
@@ -236,14 +200,12 @@ class DMDMPCPlannerConfig:
 
     def make_population(self) -> PopulationDecay | None:
         """:class:`PopulationDecay` of ``population_decay``, ``None`` at ``1``."""
-        # checked here, by its name: True == 1 would silently mean no decay
-        rate = check_range("population_decay", self.population_decay, 1.0, math.inf)
-        return None if rate == 1 else PopulationDecay(rate=self.population_decay)
+        rate = self.population_decay
+        return None if rate == 1 else PopulationDecay(rate=rate)
 
     def make_elite_carry(self) -> EliteCarryOver | None:
         """:class:`EliteCarryOver` of ``elite_carry_fraction``, ``None`` at ``0``."""
-        fraction = check_range("elite_carry_fraction", self.elite_carry_fraction, 0.0, 1.0)
-        if fraction == 0:  # checked first: False == 0 would silently mean none
+        if self.elite_carry_fraction == 0:
             return None
         return EliteCarryOver(
             fraction=self.elite_carry_fraction, across_rounds=self.elite_carry_across_rounds
@@ -279,7 +241,7 @@ class DMDMPCPlannerConfig:
             ...
             ValueError: policy_tail_steps must be an integer >= 0; got -1
         """
-        steps = check_int("policy_tail_steps", self.policy_tail_steps, 0)
+        steps = self.policy_tail_steps
         return None if steps == 0 else PolicyTail(steps=steps)
 
     def make_value(self, loss):
@@ -301,10 +263,10 @@ class DMDMPCPlannerConfig:
         """
         from torchrl_demorl.objectives import SoftStateValue
 
-        check_choice("terminal_value_critic", self.terminal_value_critic, ("online", "target"))
-        samples = check_int("terminal_value_samples", self.terminal_value_samples, 1)
         return SoftStateValue.from_sac_loss(
-            loss, target=self.terminal_value_critic == "target", num_samples=samples
+            loss,
+            target=self.terminal_value_critic == "target",
+            num_samples=self.terminal_value_samples,
         )
 
     def make_stepper(self, env) -> ModelStepper:
@@ -313,7 +275,6 @@ class DMDMPCPlannerConfig:
         tensors = callable(getattr(env, "step_tensors", None))
         if self.scoring is None:
             return (EnsembleStepper if tensors else EnvStepper)(env, max_batch_elements=cap)
-        check_choice("scoring", self.scoring, _SCORINGS)  # before the env's kind is judged
         if not tensors and self.scoring == "sample":  # env.step: the model's own sampling
             return EnvStepper(env, max_batch_elements=cap)
         return EnsembleStepper(env, scoring=self.scoring, max_batch_elements=cap)
@@ -334,7 +295,7 @@ class DMDMPCPlannerConfig:
             horizon=horizon,
             alpha=self.alpha,
             policy=policy,
-            value=value if check_bool("terminal_value", self.terminal_value) else None,
+            value=value if self.terminal_value else None,
             num_candidates=self.num_candidates,
             utility=self.make_utility(),
             shift=self.make_shift(),
@@ -347,3 +308,66 @@ class DMDMPCPlannerConfig:
             generator=generator,
             device=device,
         )
+
+
+def _positive_or_none(name: str, value) -> None:
+    if value is not None:
+        check_range(name, value, 0.0, math.inf, open_low=True, open_high=True)
+
+
+def _int_or_none(name: str, value) -> None:
+    if value is not None:
+        check_int(name, value, 1)
+
+
+def _choice(*choices):
+    return lambda name, value: check_choice(name, value, choices)
+
+
+def _int_from(minimum: int):
+    return lambda name, value: check_int(name, value, minimum)
+
+
+def _range(low: float, high: float, **open_ends):
+    return lambda name, value: check_range(name, value, low, high, **open_ends)
+
+
+# Each setting's check, the one place its valid values are written: bools are refused where
+# a number is meant (``True == 1`` would silently mean "no decay"), and every setting is
+# checked, even one the others leave unused.
+_SETTING_CHECKS = {
+    "alpha": _range(0.0, 1.0),
+    "num_candidates": _int_from(0),
+    "optim_steps": _int_from(1),
+    "gamma": _range(0.0, 1.0, open_low=True),
+    "utility": _choice("cem", "mppi"),
+    "elite_fraction": _range(0.0, 1.0, open_low=True),
+    "weighting": _choice("return", "uniform"),
+    "temperature": _range(0.0, math.inf, open_low=True, open_high=True),
+    "shift": _choice("policy", "previous", "zero"),
+    "sample_shift": check_bool,
+    "policy_candidates": _int_from(0),
+    "previous_fill": _choice("repeat", "zero"),
+    "execution": _choice("open_loop", "feedback"),
+    # a number, a list or a tensor: the proposal's own check, so it is written once
+    "action_std": lambda name, value: value is None or GaussianProposal(action_std=value),
+    "std_source": _choice("fixed", "policy"),
+    "covariance_step": _range(0.0, 1.0),
+    "noise_beta": _range(0.0, ColoredNoiseProposal.MAX_BETA),
+    "population_decay": _range(1.0, math.inf),
+    "elite_carry_fraction": _range(0.0, 1.0),
+    "elite_carry_across_rounds": check_bool,
+    "early_stop_tolerance": _positive_or_none,
+    "scoring": lambda name, value: None if value is None else check_choice(name, value, _SCORINGS),
+    "max_batch_elements": _int_or_none,
+    "never_worse": check_bool,
+    "policy_tail_steps": _int_from(0),
+    "terminal_value": check_bool,
+    "terminal_value_critic": _choice("online", "target"),
+    "terminal_value_samples": _int_from(1),
+    "max_start_states": _int_or_none,
+}
+
+
+def _check_setting(name: str, value) -> None:
+    _SETTING_CHECKS[name](name, value)
