@@ -167,6 +167,19 @@ ARMS = {
         stored_actions="policy_twice",
         branch_steps=4,
     ),
+    # the control of demorl_first_step_mixed's start states, written 2026-12-18 05:45 UTC
+    # before any run: mbpo's data (the policy's sampled action, one model step, at real start
+    # states) with two samples at each of half as many states, the mixed arm's layout (625
+    # start states a round, not mbpo's 1,250). The planner is the policy itself at H = 1 with
+    # one candidate (alpha 0: the candidates move nothing), so it costs about what mbpo
+    # costs. See SCARCE_10K_STATES
+    "policy_twice_real": Arm(
+        planner="policy_sampled",
+        horizon=1,
+        store_steps=1,
+        stored_actions="policy_twice",
+        planner_overrides=(("num_candidates", 1), ("optim_steps", 1)),
+    ),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),
@@ -348,3 +361,28 @@ SCARCE_LONG_HALFCHEETAH_RULE = (
     "10,000 updates"
 )
 SCARCE_10K_HALFCHEETAH = {**SCARCE_10K, "task": "halfcheetah"}
+
+
+# A control, written 2026-12-18 05:45 UTC, before any of its runs, with SCARCE_10K's demorl
+# runs under way (SCARCE_10K partial, 4 paired seeds: mbpo - none +49.7 [+6.8, +99.2],
+# demorl_first_step_mixed - mbpo -20.0 [-64.9, +45.2]). Hypothesis: the mixed arm stores two
+# transitions at each of 625 real start states a round, mbpo one at each of 1,250, and MBPO's
+# data holds the critic back from overfitting the 2,000 real rows through its many distinct
+# states. policy_twice_real is mbpo's data in the mixed arm's layout. Same leg, seeds, updates
+# and out dir as SCARCE_10K.
+SCARCE_10K_STATES = dict(
+    task="hopper",
+    arms=("policy_twice_real",),
+    seeds=tuple(range(7)),
+    updates=10_000,
+    out="benchmarks/results/mechanism_scarce/long_10k",
+)
+SCARCE_10K_STATES_RULE = (
+    "mean of the eval points after 0, paired seeds (all 7 if they finish, else the seeds every "
+    "arm has, at least 5), bootstrap 95%. (i) policy_twice_real - mbpo: its interval below 0 "
+    "says halving the distinct start states at equal volume costs SAC return here; (ii) "
+    "demorl_first_step_mixed - policy_twice_real: interval above 0, the planned first actions "
+    "help at equal states; below 0, they harm beyond the state count; including 0, the mixed "
+    "arm's gap to mbpo is not attributed to its planned actions. Reported either way; it "
+    "decides no default"
+)
