@@ -25,14 +25,21 @@ from torchrl_demorl.collectors import (
     make_labels,
     make_stored_actions,
 )
-from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer, random_transitions
+from torchrl_demorl.data import (
+    MixedReplayBuffer,
+    imagined_capacity,
+    make_transition_buffer,
+    random_transitions,
+)
 from torchrl_demorl.data.persistent import DiskTransitionLog, DiskTransitionReader
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.evaluation import SimulatorReplay, gain_summary
 from torchrl_demorl.evaluation.data_quality import (
+    critic_overestimation,
     label_errors,
     newest_transitions,
+    pool_statistics,
     reuse_statistics,
     state_shift,
 )
@@ -47,7 +54,12 @@ from torchrl_demorl.objectives import (
     make_sac_optimizers,
 )
 from torchrl_demorl.objectives.value import SoftStateValue
-from torchrl_demorl.planners import CEMEliteUtility, DMDMPCPlannerConfig, MPPIUtility
+from torchrl_demorl.planners import (
+    CEMEliteUtility,
+    DMDMPCPlanner,
+    DMDMPCPlannerConfig,
+    MPPIUtility,
+)
 from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import PolicyShift
@@ -724,6 +736,21 @@ def _tmp_dir() -> str:
     return tempfile.mkdtemp(prefix="bad_inputs_")
 
 
+def _planner(**kwargs) -> DMDMPCPlanner:
+    kwargs = {"env": PendulumDynamicsEnv(), "horizon": 3, "alpha": 1.0, "shift": "zero", **kwargs}
+    return DMDMPCPlanner(num_candidates=8, **kwargs)
+
+
+def _plan(observation: torch.Tensor):
+    return _planner().planning(TensorDict({"observation": observation}, observation.shape[:-1]))
+
+
+def _sac_update(**kwargs) -> SACUpdate:
+    loss, target = make_sac_loss(*_sac())
+    kwargs = {"target_updater": target, "optimizers": make_sac_optimizers(loss), **kwargs}
+    return SACUpdate(loss, **kwargs)
+
+
 def _mixed_marked(**kwargs) -> MixedReplayBuffer:
     real, imagined = _buffer(_transitions(8)), _buffer(_transitions(8))
     return MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4, **kwargs)
@@ -1246,6 +1273,149 @@ RECENT_BAD_INPUTS = {
         ValueError,
         r"action_std must be finite and > 0 everywhere; got nan",
     ),
+    # this stop's round (issue 21, item 3): the planner, SAC's parts, the diagnostics
+    "planner proposal of a float (obscure AttributeError 'uses_policy')": (
+        lambda: _planner(proposal=0.5),
+        TypeError,
+        "proposal must be a GaussianProposal",
+    ),
+    "planner env None (obscure AttributeError 'done_keys')": (
+        lambda: _planner(env=None),
+        TypeError,
+        "env must be a TorchRL model env",
+    ),
+    "planner policy of an int (silent until a round)": (
+        lambda: _planner(policy=3),
+        TypeError,
+        "policy must be a TensorDict module",
+    ),
+    "planner value of an int (silent until a round)": (
+        lambda: _planner(value=3),
+        TypeError,
+        "value must be a TensorDict module",
+    ),
+    "planner generator 3 (silent until a round)": (
+        lambda: _planner(generator=3),
+        TypeError,
+        "generator must be a torch.Generator or None; got 3",
+    ),
+    "planner device 3.5 (obscure spec casting error)": (
+        lambda: _planner(device=3.5),
+        ValueError,
+        "device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got 3.5",
+    ),
+    "planner start states of the wrong size (obscure unpacking error)": (
+        lambda: _plan(torch.zeros(4, 5)),
+        ValueError,
+        r"start state 'observation' must have shape \[\*batch, 3\].*got \[4, 5\]",
+    ),
+    "planner no start states (obscure range() error)": (
+        lambda: _plan(torch.zeros(0, 3)),
+        ValueError,
+        r"DMDMPCPlanner got no start states \(batch size \[0\]\)",
+    ),
+    "planner start states without observation (tensordict's KeyError)": (
+        lambda: _planner().planning(TensorDict({"obs": torch.zeros(2, 3)}, [2])),
+        KeyError,
+        "DMDMPCPlanner's start states lacks 'observation'; it has: 'obs'",
+    ),
+    "simulator replay seed 1.5 (gymnasium's message names no argument)": (
+        lambda: SimulatorReplay("Pendulum-v1", seed=1.5),
+        ValueError,
+        r"seed must be an integer >= 0; got 1.5",
+    ),
+    "sac update optimizers of an int (obscure: not iterable)": (
+        lambda: _sac_update(optimizers=3),
+        TypeError,
+        "optimizers must be a mapping or an iterable of torch optimisers",
+    ),
+    "sac update target_updater None (silent until the first update)": (
+        lambda: _sac_update(target_updater=None),
+        TypeError,
+        "target_updater must be the loss's SoftUpdate",
+    ),
+    "sac update compile 'no' (silent: truthy, compiles)": (
+        lambda: _sac_update(compile="no"),
+        ValueError,
+        "compile must be True or False; got 'no'",
+    ),
+    "sac optimisers lr 0 (silent: a run that never learns)": (
+        lambda: make_sac_optimizers(_loss_only(), lr=0.0),
+        ValueError,
+        r"lr must lie in \(0.0, inf\); got 0.0",
+    ),
+    "sac optimisers fused 'no' (silent: truthy)": (
+        lambda: make_sac_optimizers(_loss_only(), fused="no"),
+        ValueError,
+        "fused must be True or False; got 'no'",
+    ),
+    "sac loss target_entropy NaN (silent: NaN alpha loss)": (
+        lambda: make_sac_loss(*_sac(), target_entropy=NAN),
+        ValueError,
+        "target_entropy must be finite or 'auto', got nan",
+    ),
+    "sac loss actor of an int (obscure AttributeError '_parameters')": (
+        lambda: make_sac_loss(3, _sac()[1]),
+        TypeError,
+        "actor must be a TensorDict module",
+    ),
+    "sac modules hidden_sizes 8 (obscure: not iterable)": (
+        lambda: make_sac_modules(3, ACTION_SPEC, hidden_sizes=8),
+        TypeError,
+        r"hidden_sizes must be a sequence of layer widths, e.g. \(256, 256\); got 8",
+    ),
+    "critic overestimation of observations of the wrong size (obscure matmul error)": (
+        lambda: critic_overestimation(
+            _loss_only(), torch.zeros(4, 5), SimulatorReplay("Pendulum-v1", gamma=0.99)
+        ),
+        ValueError,
+        r"observations must be \[N, 3\] \(Pendulum-v1's observations\); got shape \(4, 5\)",
+    ),
+    "gain summary of a dict (obscure KeyError 'true_gain')": (
+        lambda: gain_summary({"true_gain": torch.zeros(3)}),
+        TypeError,
+        "gain_summary takes the per-state tensordict",
+    ),
+    "gain summary without predicted_gain (bare KeyError)": (
+        lambda: gain_summary(TensorDict({"true_gain": torch.zeros(3)}, [3])),
+        KeyError,
+        "gain_summary's per-state gains lacks 'predicted_gain'",
+    ),
+    "imagined capacity of 0 start states (silent: 1)": (
+        lambda: imagined_capacity(start_states=0, horizon=1, rounds_per_epoch=1, retain_epochs=1),
+        ValueError,
+        r"start_states must be an integer >= 1; got 0",
+    ),
+    "imagined capacity of 1.5 start states (silent: 1.5)": (
+        lambda: imagined_capacity(start_states=1.5, horizon=1, rounds_per_epoch=1, retain_epochs=1),
+        ValueError,
+        r"start_states must be an integer >= 1; got 1.5",
+    ),
+    "collector policy of an int (silent until the first rollout)": (
+        lambda: _collector(policy=3),
+        TypeError,
+        "policy must be a TensorDict module",
+    ),
+    "collector model_env None (silent until the first rollout)": (
+        lambda: ModelRolloutCollector(None, _buffer(_transitions(8)), policy=_policy()),
+        TypeError,
+        "model_env must be a TorchRL model env",
+    ),
+    "collector store_steps beyond every horizon (silent: stores them all)": (
+        lambda: _collector(store_steps=3, horizon=2),
+        ValueError,
+        r"store_steps=3 exceeds the longest horizon \(2\)",
+    ),
+    "model env device 'gpu' (torch's message)": (
+        lambda: EnsembleModelEnv(_world_model(), action_spec=ACTION_SPEC, device="gpu"),
+        ValueError,
+        "device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got 'gpu'",
+    ),
+    "transition buffer device 'gpu' (torch's message, at the first extend)": (
+        lambda: make_transition_buffer(10, device="gpu"),
+        ValueError,
+        "device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got 'gpu'",
+    ),
     "disk reader start 1.5 (silent)": (
         lambda: DiskTransitionReader(_tmp_dir(), start=1.5),
         ValueError,
@@ -1259,6 +1429,15 @@ def test_recent_part_bad_input_gets_one_clear_error(name):
     make, error, match = RECENT_BAD_INPUTS[name]
     with pytest.raises(error, match=match):
         make()
+
+
+def test_pool_statistics_of_an_empty_pool_has_size_zero():  # was 1 (TensorDict.numel())
+    stats = pool_statistics(_transitions(0), draws=10)
+    assert stats["pool_size"] == 0 and math.isnan(stats["terminal_share"])
+    assert (
+        reuse_statistics(_transitions(0), _transitions(4), updates=1, split=(1, 3))["real_size"]
+        == 0
+    )
 
 
 def test_reuse_statistics_takes_a_numpy_size():  # was an AttributeError ('numel')

@@ -254,4 +254,4 @@ def test_sac_update_is_one_step_of_every_optimiser_then_the_target_update():
     assert torch.equal(same_logs[-1]["loss_qvalue"], logs[-1]["loss_qvalue"])
     assert torch.equal(same_loss.log_alpha, loss.log_alpha)
     with pytest.raises(ValueError, match="at least one optimiser"):
-        SACUpdate(loss, None, [])
+        SACUpdate(loss, make_sac_loss(*make_sac_modules(5, Bounded(-1.0, 1.0, shape=(3,))))[1], [])

@@ -180,6 +180,27 @@ def check_positive(name: str, value) -> float:
     return float(value)
 
 
+def check_device(device) -> torch.device:
+    """``device`` as a ``torch.device``, or one ``ValueError`` naming it and the usual kinds.
+
+    Examples:
+        >>> check_device("cpu")
+        device(type='cpu')
+        >>> check_device("tpu")
+        Traceback (most recent call last):
+        ...
+        ValueError: device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got 'tpu'
+    """
+    try:
+        if isinstance(device, bool) or not isinstance(device, str | int | torch.device):
+            raise TypeError
+        return torch.device(device)
+    except (TypeError, RuntimeError):
+        raise ValueError(
+            f"device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got {device!r}"
+        ) from None
+
+
 def key_name(key: NestedKey) -> str:
     """A key as messages name it: ``"observation"``, ``"next.reward"``.
 

@@ -138,6 +138,16 @@ class ModelRolloutCollector(BaseCollector):
         store_steps: int | None = None,
         branch_steps: int = 0,
     ) -> None:
+        if not isinstance(model_env, EnvBase):
+            raise TypeError(
+                "model_env must be a TorchRL model env (e.g. EnsembleModelEnv); got "
+                f"{type(model_env).__name__}"
+            )
+        for name, module in (("planner", planner), ("policy", policy)):
+            if module is not None and not callable(module):
+                raise TypeError(
+                    f"{name} must be a TensorDict module (or None); got {type(module).__name__}"
+                )
         if planner is None and policy is None:
             raise ValueError("ModelRolloutCollector needs a planner or a policy to roll out")
         if real_buffer is not None and not isinstance(real_buffer, ReplayBuffer):
@@ -218,6 +228,13 @@ class ModelRolloutCollector(BaseCollector):
             self._actions_policy = None
         if store_steps is not None:
             store_steps = check_int("store_steps", store_steps, 1)
+            longest = int(self.horizon_schedule.bounds[1])
+            if store_steps > longest:  # it would silently store every step
+                raise ValueError(
+                    f"store_steps={store_steps} exceeds the longest horizon ({longest}): it "
+                    "keeps the first store_steps steps of each rollout; pass store_steps=None "
+                    "to keep them all"
+                )
         self.labels, self.stored_actions, self.store_steps = labels, stored_actions, store_steps
 
     def set_epoch(self, epoch: int) -> None:

@@ -10,7 +10,14 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
-from torchrl_demorl.validation import check_int, check_key, check_keys, check_range, key_name
+from torchrl_demorl.validation import (
+    check_device,
+    check_int,
+    check_key,
+    check_keys,
+    check_range,
+    key_name,
+)
 
 #: The keys SAC's loss reads; both buffers store (at least) these.
 TRANSITION_KEYS: tuple[NestedKey, ...] = (
@@ -44,7 +51,7 @@ def make_transition_buffer(
     if batch_size is not None:
         batch_size = check_int("batch_size", batch_size, 1)
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(capacity, device=device), batch_size=batch_size
+        storage=LazyTensorStorage(capacity, device=check_device(device)), batch_size=batch_size
     )
 
 
@@ -57,7 +64,12 @@ def imagined_capacity(
         >>> imagined_capacity(start_states=400, horizon=15, rounds_per_epoch=4, retain_epochs=5)
         120000
     """
-    return max(1, start_states * horizon * rounds_per_epoch * retain_epochs)
+    counts = (start_states, horizon, rounds_per_epoch, retain_epochs)
+    names = ("start_states", "horizon", "rounds_per_epoch", "retain_epochs")
+    start_states, horizon, rounds_per_epoch, retain_epochs = (
+        check_int(name, count, 1) for name, count in zip(names, counts, strict=True)
+    )
+    return start_states * horizon * rounds_per_epoch * retain_epochs
 
 
 class MixedReplayBuffer:

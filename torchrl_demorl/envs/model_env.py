@@ -9,7 +9,7 @@ from torchrl.envs import EnvBase, ModelBasedEnvBase
 
 from torchrl_demorl._utils import check_choice
 from torchrl_demorl.models.world_model import WorldModel
-from torchrl_demorl.validation import check_finite, check_keys
+from torchrl_demorl.validation import check_device, check_finite, check_keys
 
 
 class EnsembleModelEnv(ModelBasedEnvBase):
@@ -78,7 +78,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             )
         if generator is not None and not isinstance(generator, torch.Generator):
             raise TypeError(f"generator must be a torch.Generator or None, got {generator!r}")
-        device = torch.device(device) if device is not None else world_model.device
+        device = check_device(device) if device is not None else world_model.device
         super().__init__(world_model, device=device)
         obs_dim, act_dim = world_model.observation_dim, world_model.action_dim
         if observation_spec is None:

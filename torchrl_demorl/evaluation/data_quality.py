@@ -180,6 +180,12 @@ def critic_overestimation(
         raise ValueError(
             f"observations must be [N > 0, obs_dim]; got shape {tuple(observations.shape)}"
         )
+    want = replay.env.observation_space.shape[-1]
+    if observations.shape[-1] != want:
+        raise ValueError(
+            f"observations must be [N, {want}] ({replay.env_id}'s observations); got shape "
+            f"{tuple(observations.shape)}"
+        )
     check_finite("critic_overestimation's observations", {"observation": observations})
     actor, params = loss.actor_network, loss.actor_network_params
     device = next(iter(params.values(True, True))).device
@@ -274,7 +280,7 @@ def pool_statistics(
             "the imagined pool must be a tensordict of transitions (D_MPC's content, e.g. "
             f"buffer[:len(buffer)]), got {type(pool).__name__}"
         )
-    n = pool.numel()
+    n = pool.batch_size.numel()  # TensorDict.numel() is 1 when empty
     terminated = pool.get(terminated_key, None)
     share = float(terminated.double().mean()) if terminated is not None and n else math.nan
     return {
@@ -329,7 +335,7 @@ def reuse_statistics(
             "real must be D_ENV's content or its size: pass len(buffer), not the buffer"
         )
     if isinstance(real, TensorDictBase):
-        real_size = real.numel()
+        real_size = real.batch_size.numel()  # TensorDict.numel() is 1 when empty
     else:  # an integer size (numpy's too); a buffer, a float or a negative size are refused
         real_size = check_int("real (D_ENV's content or its size)", real, 0)
     pool = pool_statistics(imagined, draws=updates * imagined_rows, terminated_key=terminated_key)

@@ -30,7 +30,17 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_demorl._utils import check_choice
-from torchrl_demorl.validation import check_finite, check_int, check_range
+from torchrl_demorl.validation import check_finite, check_int, check_keys, check_range
+
+# the per-state gains every summary reads (the tail and score gains are optional)
+_PER_STATE_KEYS = (
+    "true_gain",
+    "predicted_gain",
+    "true_data_gain",
+    "true_policy_return",
+    "true_plan_return",
+    "used_plan",
+)
 
 __all__ = [
     "SIMULATOR_STATE_FROM_OBSERVATION",
@@ -122,6 +132,7 @@ class SimulatorReplay:
     ) -> None:
         check_choice("simulator id", env_id, SIMULATOR_STATE_FROM_OBSERVATION)
         check_range("gamma", gamma, 0, 1, open_low=True)
+        check_int("seed", seed, 0)  # gymnasium's own message names no argument
         import gymnasium as gym  # the simulators are optional at import time
 
         self.env_id = env_id
@@ -410,6 +421,12 @@ def gain_summary(
         >>> s["fraction_improved"], s["states_changed"], round(s["win_rate"], 3)
         (0.6666666666666666, 3, 0.667)
     """
+    if not isinstance(per_state, TensorDictBase):
+        raise TypeError(
+            "gain_summary takes the per-state tensordict of measure_planner_gain or "
+            f"true_gain_of_round; got {type(per_state).__name__}"
+        )
+    check_keys("gain_summary's per-state gains", per_state, _PER_STATE_KEYS)
     gain = per_state["true_gain"].double()
     n = gain.numel()
     stderr = float(gain.std() / math.sqrt(n)) if n > 1 else float("nan")

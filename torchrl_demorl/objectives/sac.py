@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -49,6 +50,10 @@ def make_sac_modules(
         (True, torch.Size([4, 1]))
     """
     observation_dim = check_int("observation_dim", observation_dim, 1)
+    if isinstance(hidden_sizes, str) or not isinstance(hidden_sizes, Sequence):
+        raise TypeError(
+            f"hidden_sizes must be a sequence of layer widths, e.g. (256, 256); got {hidden_sizes!r}"
+        )
     hidden_sizes = [check_int("hidden_sizes entry", h, 1) for h in hidden_sizes]
     if not isinstance(action_spec, Bounded) or not bool(
         torch.isfinite(action_spec.space.low).all() & torch.isfinite(action_spec.space.high).all()
@@ -131,12 +136,20 @@ def make_sac_loss(
         >>> float(loss.target_entropy)
         -1.0
     """
+    for name, module in (("actor", actor), ("qvalue", qvalue)):
+        if not isinstance(module, TensorDictModuleBase):
+            raise TypeError(
+                f"{name} must be a TensorDict module (make_sac_modules gives both); got "
+                f"{type(module).__name__}"
+            )
     check_range("gamma", gamma, 0, 1, open_low=True)
     check_range("polyak", polyak, 0, 1)
     check_positive("alpha_init", alpha_init)
     if target_entropy != "auto":
         if isinstance(target_entropy, bool) or not isinstance(target_entropy, numbers.Real):
             raise ValueError(f"target_entropy must be a number or 'auto', got {target_entropy!r}")
+        if not math.isfinite(target_entropy):  # a NaN / inf target makes alpha's loss NaN
+            raise ValueError(f"target_entropy must be finite or 'auto', got {target_entropy!r}")
     fused = check_bool("fused", fused)
     deactivate_vmap = check_bool("deactivate_vmap", deactivate_vmap)
     loss = (FusedSACLoss if fused else SACLoss)(

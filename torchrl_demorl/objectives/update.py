@@ -38,8 +38,13 @@ def make_sac_optimizers(
         >>> {name: opt.defaults["lr"] for name, opt in make_sac_optimizers(loss, alpha_lr=1e-3).items()}
         {'actor': 0.0003, 'qvalue': 0.0003, 'alpha': 0.001}
     """
+    # lr 0 is refused too: a run that never learns is a typo, not a setting
+    check_range("lr", lr, 0.0, math.inf, open_low=True, open_high=True)
+    if alpha_lr is not None:
+        check_range("alpha_lr", alpha_lr, 0.0, math.inf, open_low=True, open_high=True)
     if fused is None:
         fused = loss.log_alpha.device.type in ("cpu", "cuda")
+    fused = check_bool("fused", fused)
     adam = lambda params, rate: torch.optim.Adam(params, lr=rate, fused=fused)  # noqa: E731
     return {
         "actor": adam(loss.actor_network_params.values(True, True), lr),
@@ -211,13 +216,29 @@ class SACUpdate:
             )
         if constraint is not None and getattr(constraint, "weight", 1.0) == 0:
             constraint = None  # weight 0: today's step, bit for bit (no extra forward)
+        if not isinstance(loss, SACLoss):
+            raise TypeError(f"loss must be a TorchRL SACLoss (make_sac_loss); got {loss!r}")
+        if not isinstance(target_updater, SoftUpdate):
+            raise TypeError(
+                "target_updater must be the loss's SoftUpdate (make_sac_loss returns both); "
+                f"got {target_updater!r}"
+            )
+        compile = check_bool("compile", compile)
         self.constraint = constraint
         self.loss = loss
         self.target_updater = target_updater
         values = optimizers.values() if isinstance(optimizers, Mapping) else optimizers
+        if not isinstance(values, Iterable):
+            raise TypeError(
+                "optimizers must be a mapping or an iterable of torch optimisers "
+                f"(make_sac_optimizers); got {optimizers!r}"
+            )
         self.optimizers = opts = tuple(values)
         if not opts:
             raise ValueError("SACUpdate needs at least one optimiser; got none")
+        bad = [opt for opt in opts if not isinstance(opt, torch.optim.Optimizer)]
+        if bad:
+            raise TypeError(f"optimizers must be torch optimisers; got {bad[0]!r}")
 
         # A closure, not a method: what torch.compile traces is the step alone.
         def step(batch: TensorDictBase) -> TensorDictBase:

@@ -18,13 +18,15 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_demorl._utils import valid_until_done
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory
-from torchrl_demorl.validation import NonFiniteError, check_finite, check_keys
+from torchrl_demorl.validation import NonFiniteError, check_finite, check_keys, key_name
 
 __all__ = ["rollout", "rollout_data", "rollout_policy", "score", "start_states"]
 
 
-def start_states(td: TensorDictBase, keys: list, device) -> TensorDictBase:
-    """The ``keys`` of ``td`` flattened to ``[n]`` on ``device`` (a copy), checked finite.
+def start_states(td: TensorDictBase, keys: list, device, shapes=None) -> TensorDictBase:
+    """The ``keys`` of ``td`` flattened to ``[n]`` on ``device`` (a copy), checked present,
+    non-empty, each of ``shapes[key]`` after the batch (the env's observation spec; ``None``: not checked) and
+    finite: one named error each, not an unpacking error deep in a rollout.
 
     Examples:
         >>> import torch
@@ -36,6 +38,21 @@ def start_states(td: TensorDictBase, keys: list, device) -> TensorDictBase:
         ...
         torchrl_demorl.validation.NonFiniteError: DMDMPCPlanner got non-finite start states: non-finite values in the start states: observation (18 NaN, 0 inf of 18)
     """
+    if not isinstance(td, TensorDictBase):
+        raise TypeError(
+            f"DMDMPCPlanner plans from a TensorDict of start states; got {type(td).__name__}"
+        )
+    check_keys("DMDMPCPlanner's start states", td, keys)
+    if math.prod(td.batch_size) == 0:  # (TensorDict.numel() is 1 for an empty batch)
+        raise ValueError(f"DMDMPCPlanner got no start states (batch size {list(td.batch_size)})")
+    for key in keys if shapes is not None else ():
+        want, got = shapes[key], td.get(key).shape[td.batch_dims :]
+        if got != want:
+            raise ValueError(
+                f"DMDMPCPlanner's start state {key_name(key)!r} must have shape "
+                f"[*batch, {', '.join(map(str, want))}] (the env's observation spec); "
+                f"got {list(td.get(key).shape)} with batch size {list(td.batch_size)}"
+            )
     start_td = td.select(*keys).reshape(-1).to(device).clone()
     try:
         check_finite("the start states", dict(start_td.items(True, True)))

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.envs.utils import ExplorationType
@@ -34,7 +35,13 @@ from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
 from torchrl_demorl.planners.tail import PolicyTail
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
-from torchrl_demorl.validation import NonFiniteError, check_bool, check_int, check_range
+from torchrl_demorl.validation import (
+    NonFiniteError,
+    check_bool,
+    check_device,
+    check_int,
+    check_range,
+)
 
 __all__ = ["DMDMPCPlanner"]
 
@@ -176,6 +183,24 @@ class DMDMPCPlanner(MPCPlannerBase):
         generator: torch.Generator | None = None,
         device: torch.device | str | None = None,
     ) -> None:
+        if not isinstance(env, EnvBase):
+            raise TypeError(
+                f"env must be a TorchRL model env (EnvBase, e.g. EnsembleModelEnv); got "
+                f"{type(env).__name__}"
+            )
+        for name, module in (("policy", policy), ("value", value)):
+            if module is not None and not callable(module):
+                raise TypeError(
+                    f"{name} must be a TensorDict module (or None); got {type(module).__name__}"
+                )
+        if proposal is not None and not isinstance(proposal, GaussianProposal):
+            raise TypeError(
+                "proposal must be a GaussianProposal (or a subclass such as "
+                f"ColoredNoiseProposal) or None; got {proposal!r}"
+            )
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None; got {generator!r}")
+        device = None if device is None else check_device(device)
         shift_arg, shift = shift, make_shift(shift)
         proposal = GaussianProposal() if proposal is None else proposal
         stepper = make_stepper(env, stepper=stepper)  # a given one must step env itself
@@ -205,6 +230,10 @@ class DMDMPCPlanner(MPCPlannerBase):
         self.never_worse = check_bool("never_worse", never_worse)
         self.generator = generator
         self._obs_keys = list(env.observation_spec.keys(True, True))
+        batch_dims = len(env.batch_size)
+        self._obs_shapes = {
+            key: env.observation_spec[key].shape[batch_dims:] for key in self._obs_keys
+        }
         spec = self.action_spec
         low, high = getattr(spec, "low", None), getattr(spec, "high", None)
         if low is None:  # unbounded spec: nothing to project on
@@ -443,7 +472,7 @@ class DMDMPCPlanner(MPCPlannerBase):
     @torch.no_grad()
     def _plan(self, td: TensorDictBase, *, rollout: bool) -> dict:
         batch_size, horizon, act_shape = td.batch_size, self.horizon, self.action_spec.shape
-        start_td = _rollouts.start_states(td, self._obs_keys, self.env.device)
+        start_td = _rollouts.start_states(td, self._obs_keys, self.env.device, self._obs_shapes)
         n, low = start_td.shape[0], self._low
         zeros = self._project(
             torch.zeros(n, horizon, *act_shape, device=low.device, dtype=low.dtype)
