@@ -200,6 +200,9 @@ COMPARISONS = (
     # the scarce-data leg (SCARCE)
     ("demorl_first_step_mixed", "mbpo"),
     ("demorl_first_step_mixed", "none"),
+    # its start-state control (SCARCE_10K_STATES_RULE's (i) and (ii))
+    ("policy_twice_real", "mbpo"),
+    ("demorl_first_step_mixed", "policy_twice_real"),
 )
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
