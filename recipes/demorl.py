@@ -20,6 +20,7 @@ exit; ``resume=true`` continues, refusing a run-shaping config change.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -49,6 +50,11 @@ from utils import (
 
 from torchrl_demorl.data import TRANSITION_KEYS
 from torchrl_demorl.models import NonFiniteError
+
+# torchrl logs each buffer's allocation at INFO, between the progress bar's updates; a run
+# shows them again with RL_LOGGING_LEVEL=INFO
+if "RL_LOGGING_LEVEL" not in os.environ:
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 # Launchers that pickle ``main`` for other processes (joblib, submitit, Ray) refer to
 # recipes/utils.py, schema.py and learner.py by module name: their workers import them from
@@ -119,6 +125,9 @@ def main(cfg: DictConfig) -> float:
         total_frames=task.total_steps - progress.env_steps,
         init_random_frames=max(0, task.init_random_steps - progress.env_steps),
         device=device,
+        # the actor and the recipe's planner (policy shift) read only the observation: no env
+        # transform to add (and no FutureWarning for a newcomer's first run)
+        auto_register_policy_transforms=False,
     )
     bar = tqdm(total=task.total_steps, initial=progress.env_steps, desc=title)
 

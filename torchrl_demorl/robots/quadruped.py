@@ -11,17 +11,31 @@ model is not public, so this environment uses the Unitree A1 that ships with
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pybullet as p
-import pybullet_data
 import torch
 
 from torchrl_demorl._utils import check_choice
 from torchrl_demorl.robots._actions import checked_action
 from torchrl_demorl.validation import check_int, check_range
+
+
+class _OnFirstUse:
+    """A module imported when first used: PyBullet prints its build time on import, and
+    every recipe imports this file (the task registry), whether or not it walks a robot."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+
+    def __getattr__(self, attr: str):
+        return getattr(importlib.import_module(self._name), attr)
+
+
+p = _OnFirstUse("pybullet")
+pybullet_data = _OnFirstUse("pybullet_data")
 
 __all__ = [
     "QuadrupedTGEnv",
