@@ -44,7 +44,12 @@ from torchrl_demorl.evaluation.data_quality import (
     state_shift,
 )
 from torchrl_demorl.model_based import ModelBasedImagination
-from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
+from torchrl_demorl.models import (
+    ProbabilisticEnsemble,
+    WorldModel,
+    WorldModelTrainer,
+    get_termination_fn,
+)
 from torchrl_demorl.models.normalizer import Normalizer
 from torchrl_demorl.objectives import (
     PlannedActionConstraint,
@@ -365,9 +370,9 @@ BAD_INPUTS = {
     "normalizer fit on a list": (lambda: Normalizer(2).fit([[0.0, 1.0]]), "expects a tensor"),
     # termination rules
     "termination rule on numpy arrays": (
-        lambda: WorldModel(
-            _ensemble(), observation_dim=3, action_dim=1, termination_fn="Hopper-v5"
-        ).termination_fn(np.zeros((2, 11)), np.zeros((2, 3)), np.zeros((2, 11))),
+        lambda: get_termination_fn("Hopper-v5")(
+            np.zeros((2, 11)), np.zeros((2, 3)), np.zeros((2, 11))
+        ),
         "expects torch tensors",
     ),
     "termination fn of the wrong shape": (
@@ -1415,6 +1420,16 @@ RECENT_BAD_INPUTS = {
         lambda: make_transition_buffer(10, device="gpu"),
         ValueError,
         "device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got 'gpu'",
+    ),
+    "world model of another task's termination rule (at its first prediction)": (
+        lambda: _world_model(termination_fn="Hopper-v5"),
+        ValueError,
+        r"termination_fn='Hopper-v5' does not fit this world model \(observation_dim=3\)",
+    ),
+    "trainer generator 3 (silent until the first fit)": (
+        lambda: WorldModelTrainer(_world_model(), generator=3),
+        TypeError,
+        "generator must be a torch.Generator or None, got 3",
     ),
     "disk reader start 1.5 (silent)": (
         lambda: DiskTransitionReader(_tmp_dir(), start=1.5),

@@ -148,6 +148,8 @@ class WorldModelTrainer:
         self.min_steps_per_epoch = min_steps_per_epoch
         self.max_epochs = max_epochs
         self.max_seconds = max_seconds
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {generator!r}")
         self.generator = generator
         # The fused kernel is ~20% faster per step on CPU than the foreach one.
         fused = self.ensemble.elites.device.type in ("cpu", "cuda")

@@ -139,11 +139,27 @@ class WorldModel(TensorDictModuleBase):
         self.input_normalizer = Normalizer(observation_dim + action_dim, device=device, dtype=dtype)
         self.target_normalizer = Normalizer(observation_dim + 1, device=device, dtype=dtype)
         self.termination_fn = get_termination_fn(termination_fn)
+        self._check_termination_fits(termination_fn, device, dtype)
         self.sample = check_bool("sample", sample)
         self.generator = generator
         self.set_propagation(propagation, member=member)
         self._tensor_keys = self._AcceptedKeys()
         self._refresh_keys()
+
+    def _check_termination_fits(self, given, device, dtype) -> None:
+        """One call on a zero transition: a rule of another task (``"Hopper-v5"`` on a
+        3-feature model) is refused here, naming both, not at the first prediction."""
+        if self.termination_fn is None or not isinstance(given, str):
+            return  # a user's callable may need real states; it is checked at its first call
+        obs = torch.zeros(1, self.observation_dim, device=device, dtype=dtype)
+        act = torch.zeros(1, self.action_dim, device=device, dtype=dtype)
+        try:
+            self.termination_fn(obs, act, obs)
+        except ValueError as err:
+            raise ValueError(
+                f"termination_fn={given!r} does not fit this world model (observation_dim="
+                f"{self.observation_dim}): {err}"
+            ) from None
 
     # -- keys -------------------------------------------------------------
     @property
