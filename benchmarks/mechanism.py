@@ -432,14 +432,23 @@ def readme(out: Path, runs: list[dict], summary: dict, table: str, command: str,
 
 
 def make_report(
-    out: Path, command: str, note: str | None = None, *, arms=None, report_dir: Path | None = None
+    out: Path,
+    command: str,
+    note: str | None = None,
+    *,
+    arms=None,
+    tasks=None,
+    report_dir: Path | None = None,
 ) -> dict:
-    """The report of ``out``'s runs (of ``arms`` only, if given) into ``report_dir`` (or ``out``).
+    """The report of ``out``'s runs (of ``arms`` and ``tasks`` only, if given) into
+    ``report_dir`` (or ``out``).
 
     Every figure is over the seeds that all its arms finished: a group of arms run on fewer
     seeds (a decomposition) gets its own ``report_dir`` so as not to cut the others' seeds.
     """
     runs = report.read_runs(out / "runs", arms)
+    if tasks is not None:  # a task's own diagnostic leaves the other task's runs out
+        runs = [r for r in runs if r["task"] in tasks]
     dest = report_dir or out
     dest.mkdir(parents=True, exist_ok=True)
     summary = summarise(runs)
@@ -527,7 +536,9 @@ def main(argv=None) -> dict | None:
             print(f"# {spec.task}/{spec.arm}/seed{spec.seed}: final {final:.1f}, {r['seconds']}")
     if args.no_report:
         return None
-    return make_report(out, command, args.note, arms=args.arms, report_dir=args.report_dir)
+    return make_report(
+        out, command, args.note, arms=args.arms, tasks=args.tasks, report_dir=args.report_dir
+    )
 
 
 if __name__ == "__main__":
