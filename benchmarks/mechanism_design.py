@@ -180,6 +180,18 @@ ARMS = {
         stored_actions="policy_twice",
         planner_overrides=(("num_candidates", 1), ("optim_steps", 1)),
     ),
+    # the direct route, written 2026-12-18 06:54 UTC before any run: SCARCE_10K_STATES found
+    # the planned first actions add nothing through the critic (mixed - policy_twice_real
+    # -7.4 [-93.9, +79.9]), so the actor is pulled toward the stored actions of D_MPC by
+    # TD3+BC's term (PlannedActionConstraint, weight 0.4 = TD3+BC's alpha 2.5), one change on
+    # the mixed arm (half its imagined rows are the policy's own samples). See SCARCE_10K_BC
+    "demorl_first_step_mixed_bc": Arm(
+        planner="demorl",
+        horizon=H,
+        store_steps=1,
+        stored_actions="plan_and_policy",
+        planned_action_weight=0.4,
+    ),
     # real ratio 0.8 (MoPAC's)
     "mbpo_real08": Arm(real_ratio=0.8),
     "demorl_real08": Arm(planner="demorl", horizon=H, real_ratio=0.8),
@@ -203,6 +215,10 @@ COMPARISONS = (
     # its start-state control (SCARCE_10K_STATES_RULE's (i) and (ii))
     ("policy_twice_real", "mbpo"),
     ("demorl_first_step_mixed", "policy_twice_real"),
+    # the direct route (SCARCE_10K_BC_RULE)
+    ("demorl_first_step_mixed_bc", "demorl_first_step_mixed"),
+    ("demorl_first_step_mixed_bc", "mbpo"),
+    ("demorl_first_step_mixed_bc", "policy_twice_real"),
 )
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
@@ -388,4 +404,25 @@ SCARCE_10K_STATES_RULE = (
     "help at equal states; below 0, they harm beyond the state count; including 0, the mixed "
     "arm's gap to mbpo is not attributed to its planned actions. Reported either way; it "
     "decides no default"
+)
+
+
+# The direct route, written 2026-12-18 06:54 UTC, before any of its runs, after
+# SCARCE_10K_STATES's reading: the plans beat the policy in the simulator (+1.46 true 5-step
+# gain in round 0) but SAC does not learn from them through its critic. Same leg, seeds,
+# updates and out dir as SCARCE_10K; seeds run in pairs (0 1, 2 3, 4 5, 6).
+SCARCE_10K_BC = dict(
+    task="hopper",
+    arms=("demorl_first_step_mixed_bc",),
+    seeds=tuple(range(7)),
+    updates=10_000,
+    out="benchmarks/results/mechanism_scarce/long_10k",
+)
+SCARCE_10K_BC_RULE = (
+    "mean of the eval points after 0, paired seeds, bootstrap 95%: all 7 seeds, or (if the "
+    "session ends first) the seeds finished, at least 5, reported as partial. (i) "
+    "demorl_first_step_mixed_bc - demorl_first_step_mixed: interval above 0, the BC term turns "
+    "the planned actions into SAC return; below 0, it harms; including 0, no effect shown. "
+    "(ii) - mbpo and - policy_twice_real are reported beside it. It decides no default (one "
+    "task)"
 )
