@@ -1406,11 +1406,6 @@ RECENT_BAD_INPUTS = {
         TypeError,
         "model_env must be a TorchRL model env",
     ),
-    "collector store_steps beyond every horizon (silent: stores them all)": (
-        lambda: _collector(store_steps=3, horizon=2),
-        ValueError,
-        r"store_steps=3 exceeds the longest horizon \(2\)",
-    ),
     "model env device 'gpu' (torch's message)": (
         lambda: EnsembleModelEnv(_world_model(), action_spec=ACTION_SPEC, device="gpu"),
         ValueError,

@@ -228,13 +228,6 @@ class ModelRolloutCollector(BaseCollector):
             self._actions_policy = None
         if store_steps is not None:
             store_steps = check_int("store_steps", store_steps, 1)
-            longest = int(self.horizon_schedule.bounds[1])
-            if store_steps > longest:  # it would silently store every step
-                raise ValueError(
-                    f"store_steps={store_steps} exceeds the longest horizon ({longest}): it "
-                    "keeps the first store_steps steps of each rollout; pass store_steps=None "
-                    "to keep them all"
-                )
         self.labels, self.stored_actions, self.store_steps = labels, stored_actions, store_steps
 
     def set_epoch(self, epoch: int) -> None:
