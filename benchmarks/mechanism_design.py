@@ -389,13 +389,7 @@ SCARCE_10K_HALFCHEETAH = {**SCARCE_10K, "task": "halfcheetah"}
 # data holds the critic back from overfitting the 2,000 real rows through its many distinct
 # states. policy_twice_real is mbpo's data in the mixed arm's layout. Same leg, seeds, updates
 # and out dir as SCARCE_10K.
-SCARCE_10K_STATES = dict(
-    task="hopper",
-    arms=("policy_twice_real",),
-    seeds=tuple(range(7)),
-    updates=10_000,
-    out="benchmarks/results/mechanism_scarce/long_10k",
-)
+SCARCE_10K_STATES = {**SCARCE_10K, "arms": ("policy_twice_real",)}
 SCARCE_10K_STATES_RULE = (
     "mean of the eval points after 0, paired seeds (all 7 if they finish, else the seeds every "
     "arm has, at least 5), bootstrap 95%. (i) policy_twice_real - mbpo: its interval below 0 "
@@ -411,13 +405,7 @@ SCARCE_10K_STATES_RULE = (
 # SCARCE_10K_STATES's reading: the plans beat the policy in the simulator (+1.46 true 5-step
 # gain in round 0) but SAC does not learn from them through its critic. Same leg, seeds,
 # updates and out dir as SCARCE_10K; seeds run in pairs (0 1, 2 3, 4 5, 6).
-SCARCE_10K_BC = dict(
-    task="hopper",
-    arms=("demorl_first_step_mixed_bc",),
-    seeds=tuple(range(7)),
-    updates=10_000,
-    out="benchmarks/results/mechanism_scarce/long_10k",
-)
+SCARCE_10K_BC = {**SCARCE_10K, "arms": ("demorl_first_step_mixed_bc",)}
 SCARCE_10K_BC_RULE = (
     "mean of the eval points after 0, paired seeds, bootstrap 95%: all 7 seeds, or (if the "
     "session ends first) the seeds finished, at least 5, reported as partial. (i) "
