@@ -20,6 +20,8 @@ from typing import Annotated, Literal, Union, get_args, get_origin
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from torchrl_demorl.schedules import TruncatedLinearSchedule
+
 
 def checked(tp, check, allowed: str):
     """``tp`` refused unless ``check(value)``, described as ``allowed``."""
@@ -463,6 +465,14 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             f"{t['max_episode_steps']} (a model rollout longer than an episode)",
         ),
         (
+            p["inner_loop"] != "none"
+            and p["store_steps"] is not None
+            and p["store_steps"] > _largest_horizon(p["horizon"], t),
+            f"preset.store_steps={p['store_steps']}: allowed: at most the run's largest "
+            f"horizon, {_largest_horizon(p['horizon'], t)} (preset.horizon={p['horizon']}), or "
+            "null to store every step",
+        ),
+        (
             c["act_with_planner"] and p["inner_loop"] != "planner",
             "act_with_planner=true: allowed only with preset.inner_loop=planner "
             f"(preset {p['name']} has inner_loop={p['inner_loop']})",
@@ -492,6 +502,12 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
     if t.get("link") is not None:  # a link task: env_kwargs are RobotLinkEnv's
         problems += schema_problems(LinkEnvKwargs, t.get("env_kwargs") or {}, "task.env_kwargs.")
     return problems + _unread_overrides(p, overrides)
+
+
+def _largest_horizon(horizon, task: dict) -> int:
+    """The largest horizon the run reaches (ModelBasedImagination sizes D_MPC by it)."""
+    schedule = TruncatedLinearSchedule.from_spec(horizon, integer=True)
+    return int(max(schedule(0), schedule(task["total_steps"] // task["epoch_steps"])))
 
 
 def _values(spec) -> list:

@@ -762,6 +762,18 @@ def _mixed_marked(**kwargs) -> MixedReplayBuffer:
 
 
 RECENT_BAD_INPUTS = {
+    # ModelBasedImagination: store_steps beyond the run's horizons (silent: stored every step)
+    "imagination store_steps above every horizon (silent: all stored)": (
+        lambda: ModelBasedImagination(
+            WorldModelTrainer(_world_model()),
+            _env(),
+            policy=_policy(),
+            horizon=[0, 4, 1, 3],
+            store_steps=5,
+        ),
+        ValueError,
+        r"store_steps=5 is more than every horizon of the run \(at most 3",
+    ),
     # stored_data: labels and actions
     "pessimistic penalty inf (silent: -inf/NaN labels)": (
         lambda: Pessimistic(penalty=INF),
@@ -1471,3 +1483,16 @@ def test_collector_state_round_trips_and_update_weights_still_copies():
     assert all(
         torch.equal(a, b) for a, b in zip(mine.values(True, True), theirs.values(True, True))
     )
+
+
+def test_store_steps_up_to_the_largest_horizon_is_accepted():  # the recipe's schedules
+    for store_steps in (1, 3):
+        mb = ModelBasedImagination(
+            WorldModelTrainer(_world_model()),
+            _env(),
+            policy=_policy(),
+            horizon=[0, 4, 1, 3],
+            start_states=4,
+            store_steps=store_steps,
+        )
+        assert mb.capacity == 4 * store_steps

@@ -240,6 +240,16 @@ def test_another_envs_termination_rule_is_refused_naming_both():
     assert "allowed: Hopper-v5" in message and "none" in message
 
 
+def test_store_steps_beyond_the_runs_largest_horizon_is_refused():
+    # task=pendulum preset=demorl: horizon [1, 5, 3, 10] reaches 10 by epoch 5 of 10
+    message = refusal("preset=demorl", "preset.store_steps=11")
+    assert "preset.store_steps=11: allowed: at most the run's largest horizon, 10" in message
+    # a short run stops before the schedule's end: its largest horizon is smaller
+    message = refusal("preset=demorl", "task.total_steps=400", "preset.store_steps=6")
+    assert "largest horizon, 5" in message  # epoch 2: 3 + 7 / 4, rounded
+    check_config(composed("preset=demorl", "preset.store_steps=10"), overrides=[])
+
+
 @pytest.mark.parametrize("resume", ["true", "auto"])
 def test_resume_with_overwrite_is_refused_as_contradictory(resume):
     message = refusal(f"resume={resume}", "overwrite=true")
@@ -399,7 +409,7 @@ def test_stored_data_keys_are_refused_naming_the_valid_choices(overrides, expect
     [
         ("preset=demorl", "preset.labels=pessimistic", "preset.label_penalty=0.5"),
         ("preset=mopac", "preset.stored_actions=plan_with_policy_noise", "preset.store_steps=1"),
-        ("preset=mbpo", "preset.labels=elite_mean", "preset.store_steps=3"),
+        ("preset=mbpo", "preset.labels=elite_mean", "preset.store_steps=1"),
         ("preset=sac",),
     ],
 )

@@ -60,7 +60,8 @@ class ModelBasedImagination:
         stored_actions: the stored actions (a
             :class:`~torchrl_demorl.collectors.StoredActions`; ``None``: the rollout's
             own, :class:`~torchrl_demorl.collectors.PlannedActions`).
-        store_steps: store only the first ``k`` steps of each rollout (``None``: all).
+        store_steps: store only the first ``k`` steps of each rollout (``None``: all); at
+            most the largest horizon of the run.
         branch_steps: also plan from the states of the policy's own ``branch_steps``-step
             model rollout from each start state (:class:`ModelRolloutCollector`'s).
         device: where ``D_MPC`` is stored.
@@ -165,8 +166,15 @@ class ModelBasedImagination:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
         self.collector.set_epoch(0)
         steps = _max(horizon_sched, last_epoch)
-        if self.collector.store_steps is not None:  # the first k steps of each rollout only
-            steps = min(steps, self.collector.store_steps)
+        store_steps = self.collector.store_steps
+        if store_steps is not None and store_steps > steps:  # would store every step, silently
+            raise ValueError(
+                f"store_steps={store_steps} is more than every horizon of the run (at most "
+                f"{steps}: {horizon_sched!r}), so it would store every step; allowed: 1 to "
+                f"{steps}, or None to store every step"
+            )
+        if store_steps is not None:  # the first k steps of each rollout only
+            steps = store_steps
         # a stored-actions option may store more than one transition per kept step
         per_state = self.collector.stored_actions.transitions_per_state
         per_state *= 1 + self.collector.branch_steps  # the branch's states are planned from too
