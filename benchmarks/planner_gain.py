@@ -322,6 +322,39 @@ BUDGET_POSTHOC: dict[str, dict] = {
 BUDGET_CONFIRM = ("beta2_n50", 1)
 
 
+# Online MPC (issue 20 item 4, `act_with_planner`): the same options at the online horizon,
+# H = 15 (the demorl preset's last horizon), written 2026-12-18 09:05 UTC before any run. Every
+# variant but `iter1` keeps the 5 DMD iterations the issue's latency target names; `iter1` is
+# the 1-iteration figure the target is reported beside (never chosen). The reference plans
+# 100 x 5 x 15 = 7,500 model steps per state.
+BUDGET_ONLINE_GRID: dict[str, dict] = {
+    "reference": {},
+    "iter1": dict(optim_steps=1),
+    "n50": dict(num_candidates=50),
+    "n25": dict(num_candidates=25),
+    "decay2": dict(population_decay=2.0),
+    "beta2_n50": dict(num_candidates=50, noise_beta=2.0),
+    "beta2_n25": dict(num_candidates=25, noise_beta=2.0),
+    "beta2_decay2": dict(noise_beta=2.0, population_decay=2.0),
+    "beta2_n50_decay2": dict(num_candidates=50, noise_beta=2.0, population_decay=2.0),
+    "beta2_n25_decay2": dict(num_candidates=25, noise_beta=2.0, population_decay=2.0),
+    "icem_n50": dict(
+        num_candidates=50, noise_beta=2.0, population_decay=1.25, elite_carry_fraction=0.3
+    ),
+    "icem_n25": dict(
+        num_candidates=25, noise_beta=2.0, population_decay=1.25, elite_carry_fraction=0.3
+    ),
+}
+BUDGET_ONLINE_HORIZON = 15
+BUDGET_ONLINE_RULE = (
+    "at H = 15 on every task x actor cell, BUDGET_RULE's per-cell test against the reference "
+    "(5 iterations x 100 candidates); of the 5-iteration variants that pass on every cell, "
+    "the one with the fewest model steps per start state is chosen; the issue's latency "
+    "target is met if its online plan (one state, H 15, one thread, median of 30 after 5 "
+    "warm-ups, on the idle machine) takes <= 15 ms"
+)
+
+
 def paired_comparison(gain: torch.Tensor, reference: torch.Tensor) -> dict:
     """Mean gains, the paired difference and its s.e., the ratio, and whether the rule holds.
 
@@ -370,15 +403,19 @@ def pareto_front(points: dict[str, tuple[float, float]]) -> list[str]:
     return sorted((n for n in points if not dominated(n)), key=lambda n: points[n])
 
 
-def choose_budget_variant(cells: dict[str, dict[str, dict]]) -> str | None:
+def choose_budget_variant(
+    cells: dict[str, dict[str, dict]], *, ineligible: tuple[str, ...] = tuple(BUDGET_POSTHOC)
+) -> str | None:
     """The variant :data:`BUDGET_RULE` freezes (``None``: none qualifies on every cell).
 
     Args:
         cells: ``{cell: {variant: row}}``, each row with ``"model_steps"`` and the
             :func:`paired_comparison` fields, the reference under ``"reference"``.
+        ineligible: names never chosen (default: :data:`BUDGET_POSTHOC`, exploratory,
+            added after the sweep).
     """
     names = set.intersection(*(set(rows) for rows in cells.values())) - {"reference"}
-    names -= set(BUDGET_POSTHOC)  # exploratory, added after the sweep: never frozen
+    names -= set(ineligible)
     candidates = []
     for name in names:
         rows = [cells[c][name] for c in cells]
@@ -410,7 +447,8 @@ def run_budget_cell(
     base = preset_planner_settings("demorl")
     for name, delta in grid.items():
         settings = {**base, **delta}
-        if name in cell and cell[name]["settings"] == settings:
+        cached = cell.get(name, {})
+        if cached.get("settings") == settings and cached.get("horizon", 5) == horizon:
             continue
         planner = make_planner(model_env, loss, settings, horizon=horizon, seed=seed)
         torch.manual_seed(seed)
@@ -427,6 +465,7 @@ def run_budget_cell(
             "policy": kind,
             "variant": name,
             "settings": settings,
+            "horizon": horizon,
             "model_steps": float(stats["model_steps"].double().mean()),
             "iterations": float(stats["iterations"].double().mean()),
             "plan_seconds": round(plan_s, 3),
@@ -454,8 +493,15 @@ def compare_cell(rows: dict[str, dict]) -> dict[str, dict]:
     }
 
 
-def budget_table(cells: dict[str, dict[str, dict]], chosen: str | None) -> str:
-    """Markdown: one row per variant, its model steps and each cell's gain (Pareto marked)."""
+def budget_table(
+    cells: dict[str, dict[str, dict]], chosen: str | None, *, marked: dict[str, str] | None = None
+) -> str:
+    """Markdown: one row per variant, its model steps and each cell's gain (Pareto marked).
+
+    ``marked``: a note after some names (default: ``(post hoc)`` after :data:`BUDGET_POSTHOC`'s).
+    """
+    if marked is None:
+        marked = {name: "post hoc" for name in BUDGET_POSTHOC}
     names = list(next(iter(cells.values())))
     fronts = {
         c: set(pareto_front({n: (r["model_steps"], r["gain"]) for n, r in rows.items()}))
@@ -479,7 +525,7 @@ def budget_table(cells: dict[str, dict[str, dict]], chosen: str | None) -> str:
         every = all(cells[c][name]["meets_rule"] for c in cells)
         rule = "reference" if name == "reference" else ("every cell" if every else "no")
         label = f"**{name}** (frozen)" if name == chosen else name
-        label += " (post hoc)" if name in BUDGET_POSTHOC else ""
+        label += f" ({marked[name]})" if name in marked else ""
         lines.append(
             f"| {label} | {steps:,.0f} | {steps / ref_steps:.0%} | "
             + " | ".join(parts)
@@ -488,7 +534,9 @@ def budget_table(cells: dict[str, dict[str, dict]], chosen: str | None) -> str:
     return "\n".join(lines)
 
 
-def budget_figure(cells: dict[str, dict[str, dict]], chosen: str | None, path: Path) -> None:
+def budget_figure(
+    cells: dict[str, dict[str, dict]], chosen: str | None, path: Path, *, horizon: int = 5
+) -> None:
     """True gain vs model steps per start state (log x), one panel per cell."""
     import matplotlib
 
@@ -530,7 +578,7 @@ def budget_figure(cells: dict[str, dict[str, dict]], chosen: str | None, path: P
         ax.set_title(cell, fontsize=9)
         ax.set_xlabel("model steps per start state")
     for ax in axes[:, 0]:
-        ax.set_ylabel("true 5-step gain")
+        ax.set_ylabel(f"true {horizon}-step gain")
     fig.suptitle(
         "true gain vs model steps per start state (star: the frozen demorl planner; dotted: "
         "90 % of it; error bars: s.e. of the paired difference; dashed: Pareto front)",
@@ -624,13 +672,84 @@ def budget_timing(
     return out
 
 
+def online_latencies(
+    model_env, loss, observation, variants: dict[str, dict], *, horizon, seed, repeats=30
+) -> list[dict]:
+    """Each variant's online plan latency (one state, one thread) beside its FLOP limit.
+
+    The limit is :func:`bare.make_bare_forward` (the elites' MLP as plain ``torch.baddbmm``)
+    on as many inputs as the plan's model steps plus the policy's and the plan's rollouts
+    (``model_steps + 2 H``), one forward of all of them, timed in the same process (the
+    median of ``repeats``). ``ratio_to_bare`` near 1: the plan is compute-bound.
+    """
+    import statistics
+
+    from bare import make_bare_forward
+
+    ensemble = model_env.world_model.ensemble
+    weights = [w[ensemble.elites] for w in ensemble.weights]
+    flops_per_input = sum(2 * w.shape[-2] * w.shape[-1] for w in weights)
+    e, fan_in = len(ensemble.elites), weights[0].shape[-2]
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = []
+    for name, settings in variants.items():
+        planner = make_planner(model_env, loss, settings, horizon=horizon, seed=seed)
+        start = TensorDict({"observation": observation[None]}, [1])
+        _, stats = planner.plan_rollout(start, return_stats=True)
+        steps = float(stats["model_steps"].double().mean()) + 2 * horizon
+        ms = online_latency_ms(
+            model_env, loss, settings, observation, horizon=horizon, seed=seed, repeats=repeats
+        )
+        inputs = max(e, int(steps) - int(steps) % e)
+        bare = make_bare_forward(ensemble, torch.randn(e, inputs // e, fan_in), sample=False)
+        for _ in range(5):
+            bare()
+        bare_times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            bare()
+            bare_times.append(time.perf_counter() - t0)
+        bare_ms = 1000 * statistics.median(bare_times)
+        row = {
+            "variant": name,
+            "threads": 1,
+            "horizon": horizon,
+            "model_steps_per_plan": steps,
+            "online_latency_ms": ms,
+            "bare_ms": bare_ms,
+            "ratio_to_bare": bare_ms / ms,
+            "planner_gflops": flops_per_input * steps / ms / 1e6,
+            "load_average_1min": os.getloadavg()[0],
+        }
+        out.append(row)
+        print(json.dumps(row), flush=True)
+    torch.set_num_threads(threads_before)
+    return out
+
+
 def run_budget(args) -> None:
-    """``--budget``: the grid on every task x actor cell, the table, the figure, the choice."""
+    """``--budget``: the grid on every task x actor cell, the table, the figure, the choice.
+
+    With ``--budget-online``: :data:`BUDGET_ONLINE_GRID` at H = 15, chosen by
+    :data:`BUDGET_ONLINE_RULE`, and the online latency of every variant (no round timing).
+    """
+    online = args.budget_online
     out_dir = args.budget_dir
     out_dir.mkdir(parents=True, exist_ok=True)
-    known = {**BUDGET_GRID, **BUDGET_POSTHOC}
-    grid = {k: known[k] for k in (args.budget_variants or BUDGET_GRID)}
-    if getattr(args, "budget_posthoc", False):
+    if online:
+        known, default, rule = BUDGET_ONLINE_GRID, BUDGET_ONLINE_GRID, BUDGET_ONLINE_RULE
+        ineligible, marked = ("iter1",), {"iter1": "1 iteration: not eligible"}
+        horizon = BUDGET_ONLINE_HORIZON
+    else:
+        known, default, rule = {**BUDGET_GRID, **BUDGET_POSTHOC}, BUDGET_GRID, BUDGET_RULE
+        ineligible, marked = tuple(BUDGET_POSTHOC), {n: "post hoc" for n in BUDGET_POSTHOC}
+        horizon = args.horizon
+    unknown = sorted(set(args.budget_variants or ()) - set(known))
+    if unknown:
+        raise SystemExit(f"unknown --budget-variants {unknown}; allowed: {sorted(known)}")
+    grid = {k: known[k] for k in (args.budget_variants or default)}
+    if getattr(args, "budget_posthoc", False) and not online:
         grid.update(BUDGET_POSTHOC)
     if "reference" not in grid:
         grid = {"reference": {}, **grid}
@@ -663,13 +782,13 @@ def run_budget(args) -> None:
                 observations=observations,
                 replay=replay,
                 grid=grid,
-                horizon=args.horizon,
+                horizon=horizon,
                 seed=args.seed,
                 path=path,
             )
             cells[f"{env_id} {kind}"] = compare_cell(rows)
             print(f"# {env_id} {kind}: {time.perf_counter() - t1:.1f} s", flush=True)
-    chosen = choose_budget_variant(cells)
+    chosen = choose_budget_variant(cells, ineligible=ineligible)
     ref_steps = max(cells[c]["reference"]["model_steps"] for c in cells)
     target = [
         n
@@ -677,39 +796,49 @@ def run_budget(args) -> None:
         if n != "reference"
         and all(cells[c][n]["ratio"] >= 0.9 for c in cells)
         and max(cells[c][n]["model_steps"] for c in cells) <= 0.25 * ref_steps
-        and n not in BUDGET_POSTHOC
+        and n not in ineligible
     ]
-    table = budget_table(cells, chosen)
+    table = budget_table(cells, chosen, marked=marked)
     print(table, flush=True)
-    print(f"# rule: {BUDGET_RULE}\n# chosen: {chosen}; issue target met by: {target}", flush=True)
+    print(f"# rule: {rule}\n# chosen: {chosen}; gain target met by: {target}", flush=True)
     (out_dir / "pareto.md").write_text(
-        f"Rule (fixed before the sweep): {BUDGET_RULE}.\n\nFrozen by the rule: "
+        f"Rule (fixed before the sweep): {rule}.\n\nChosen by the rule: "
         f"{chosen or 'none'}. Issue target (>= 90 % of the gain at <= 25 % of the model "
         f"steps, every cell) met by: {', '.join(target) or 'none'}.\n\n{table}\n"
     )
-    budget_figure(cells, chosen, out_dir / "gain_vs_model_steps.png")
-    timing = []
-    if args.budget_timing and args.tasks:
+    budget_figure(cells, chosen, out_dir / "gain_vs_model_steps.png", horizon=horizon)
+    timing, latency = [], []
+    base = preset_planner_settings("demorl")
+    if online and args.budget_timing and args.tasks:
         env_id = args.tasks[0]
         model_env, observations = envs[env_id]
         loss = make_loss(
             env_id, observations.shape[-1], model_env.action_spec, "untrained", args.seed
         )
-        base = preset_planner_settings("demorl")
+        variants = {name: {**base, **delta} for name, delta in grid.items()}
+        latency = online_latencies(
+            model_env, loss, observations[0], variants, horizon=horizon, seed=args.seed
+        )
+    elif args.budget_timing and args.tasks:
+        env_id = args.tasks[0]
+        model_env, observations = envs[env_id]
+        loss = make_loss(
+            env_id, observations.shape[-1], model_env.action_spec, "untrained", args.seed
+        )
         timed = {"reference": base}
         for name in [chosen, *(args.budget_time_variants or [])]:
             if name is not None:
-                timed[name] = {**base, **{**BUDGET_GRID, **BUDGET_POSTHOC}[name]}
+                timed[name] = {**base, **known[name]}
         timing = budget_timing(
-            model_env, loss, observations, timed, horizon=args.horizon, seed=args.seed
+            model_env, loss, observations, timed, horizon=horizon, seed=args.seed
         )
     summary = {
-        "benchmark": "planner_budget",
-        "rule": BUDGET_RULE,
+        "benchmark": "planner_budget_online" if online else "planner_budget",
+        "rule": rule,
         "chosen": chosen,
         "target_met_by": target,
         "states": args.states,
-        "horizon": args.horizon,
+        "horizon": horizon,
         "transitions": args.transitions,
         "model_epochs": MODEL_EPOCHS,
         "grid": grid,
@@ -718,7 +847,8 @@ def run_budget(args) -> None:
             for c, rows in cells.items()
         },
         "timing": timing,
-        "timing_task": args.tasks[0] if timing else None,
+        "online_latency": latency,
+        "timing_task": args.tasks[0] if timing or latency else None,
         **provenance(),
     }
     _write_json(out_dir / "planner_budget.json", summary)
@@ -774,6 +904,11 @@ def main() -> None:
     )
     parser.add_argument(
         "--budget-time-variants", nargs="+", help="also time these (beside reference, chosen)"
+    )
+    parser.add_argument(
+        "--budget-online",
+        action="store_true",
+        help="BUDGET_ONLINE_GRID at H = 15 (online MPC, issue 20 item 4) and its latencies",
     )
     args = parser.parse_args()
     if args.train_policies:
