@@ -734,7 +734,7 @@ def run_budget(args) -> None:
     With ``--budget-online``: :data:`BUDGET_ONLINE_GRID` at H = 15, chosen by
     :data:`BUDGET_ONLINE_RULE`, and the online latency of every variant (no round timing).
     """
-    online = args.budget_online
+    online = getattr(args, "budget_online", False)
     out_dir = args.budget_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     if online:

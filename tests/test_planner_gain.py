@@ -498,3 +498,59 @@ def test_budget_sweep_counts_model_steps_and_resumes(tmp_path, monkeypatch):
 
     monkeypatch.setattr(bm, "make_planner", refuse)
     bm.run_budget(args)  # every variant cached: nothing planned
+
+
+def test_online_budget_plans_at_the_online_horizon_and_never_chooses_one_iteration(
+    tmp_path, monkeypatch
+):
+    """--budget --budget-online: H = 15, iter1 reported but never chosen, latency rows."""
+    import argparse
+
+    bm = _budget_module()
+    monkeypatch.setattr(bm, "MODEL_EPOCHS", 2)
+    args = argparse.Namespace(
+        tasks=["InvertedPendulum-v5"],
+        policies=["untrained"],
+        budget_variants=["iter1", "n25"],
+        states=4,
+        horizon=5,  # ignored: the online horizon is BUDGET_ONLINE_HORIZON
+        transitions=300,
+        seed=0,
+        cache=tmp_path / "cache",
+        budget_dir=tmp_path / "online",
+        budget_timing=False,
+        budget_online=True,
+    )
+    bm.run_budget(args)
+    summary = json.loads((tmp_path / "online" / "planner_budget.json").read_text())
+    assert summary["horizon"] == bm.BUDGET_ONLINE_HORIZON == 15
+    rows = summary["cells"]["InvertedPendulum-v5 untrained"]
+    assert rows["reference"]["model_steps"] == 100 * 5 * 15
+    assert rows["iter1"]["model_steps"] == 100 * 15 and rows["n25"]["model_steps"] == 25 * 5 * 15
+    assert summary["chosen"] != "iter1"
+    assert "iter1 (1 iteration: not eligible)" in (tmp_path / "online" / "pareto.md").read_text()
+    cells = {"a": {n: {**r, "meets_rule": True} for n, r in rows.items() if n != "n25"}}
+    assert bm.choose_budget_variant(cells, ineligible=("iter1",)) is None
+    with pytest.raises(SystemExit, match="unknown --budget-variants"):
+        bm.run_budget(argparse.Namespace(**{**vars(args), "budget_variants": ["icem_n25_iter3"]}))
+
+
+def test_online_latencies_report_the_bare_forward_limit(tmp_path):
+    bm = _budget_module()
+    ens = ProbabilisticEnsemble(5, 5, num_members=3, num_elites=2, hidden_features=8)
+    world_model = WorldModel(ens, observation_dim=4, action_dim=1)
+    model_env = EnsembleModelEnv(world_model, action_spec=Bounded(-3.0, 3.0, shape=(1,)))
+    loss = bm.make_loss("InvertedPendulum-v5", 4, model_env.action_spec, "untrained", 0)
+    settings = bm.preset_planner_settings("demorl")
+    rows = bm.online_latencies(
+        model_env,
+        loss,
+        torch.zeros(4),
+        {"reference": settings, "n25": {**settings, "num_candidates": 25}},
+        horizon=3,
+        seed=0,
+        repeats=2,
+    )
+    assert [r["variant"] for r in rows] == ["reference", "n25"]
+    assert rows[0]["model_steps_per_plan"] == 100 * 5 * 3 + 2 * 3
+    assert all(r["online_latency_ms"] > 0 and r["bare_ms"] > 0 for r in rows)
