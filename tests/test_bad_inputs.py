@@ -65,7 +65,7 @@ from torchrl_demorl.planners import (
     DMDMPCPlannerConfig,
     MPPIUtility,
 )
-from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop
+from torchrl_demorl.planners.budget import EliteCarryOver, MeanChangeStop, PopulationDecay
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import PolicyShift
 from torchrl_demorl.robots.leg2r import Leg2REnv
@@ -762,6 +762,24 @@ def _mixed_marked(**kwargs) -> MixedReplayBuffer:
 
 
 RECENT_BAD_INPUTS = {
+    # the iteration budget and colored noise, called directly
+    "population decay at iteration -1 (silent: N)": (
+        lambda: PopulationDecay(rate=2.0).size(100, -1, num_elites=10),
+        ValueError,
+        r"iteration must be >= 0 \(0: the first\); got -1",
+    ),
+    "mean-change stop of two shapes (obscure broadcast error)": (
+        lambda: MeanChangeStop(tolerance=0.1)(torch.zeros(2, 3, 1), torch.zeros(3, 3, 1)),
+        ValueError,
+        r"two means of one shape \[N, H, \*A\]; got \(2, 3, 1\) and \(3, 3, 1\)",
+    ),
+    "colored noise without a horizon axis (obscure unpacking error)": (
+        lambda: ColoredNoiseProposal(beta=2.0, action_std=1.0).noise(
+            (2, 3), like=torch.zeros(1), generator=None
+        ),
+        ValueError,
+        r"needs shape \(N, M, H, \*A\) with a horizon axis; got \(2, 3\)",
+    ),
     # ModelBasedImagination: store_steps beyond the run's horizons (silent: stored every step)
     "imagination store_steps above every horizon (silent: all stored)": (
         lambda: ModelBasedImagination(

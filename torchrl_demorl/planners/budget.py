@@ -61,6 +61,8 @@ class PopulationDecay:
 
     def size(self, num_candidates: int, iteration: int, *, num_elites: int) -> int:
         """``N_i``, the sampled candidates at ``iteration`` (``0``: ``num_candidates``)."""
+        if iteration < 0:
+            raise ValueError(f"iteration must be >= 0 (0: the first); got {iteration}")
         decayed = int(num_candidates * self.rate**-iteration)
         return min(num_candidates, max(decayed, 2 * num_elites))
 
@@ -187,6 +189,11 @@ class MeanChangeStop:
 
     def __call__(self, old_mean: torch.Tensor, new_mean: torch.Tensor) -> bool:
         """Whether the mean moved less than ``tolerance`` everywhere."""
+        if old_mean.shape != new_mean.shape:
+            raise ValueError(
+                "MeanChangeStop compares two means of one shape [N, H, *A]; got "
+                f"{tuple(old_mean.shape)} and {tuple(new_mean.shape)}"
+            )
         return bool((new_mean - old_mean).abs().amax() < self.tolerance)
 
     def __repr__(self) -> str:

@@ -220,6 +220,10 @@ class ColoredNoiseProposal(GaussianProposal):
         self.beta = check_range("beta", beta, 0.0, self.MAX_BETA)
 
     def noise(self, shape, *, like, generator):
+        if len(shape) < 3:  # the horizon is the axis coloured: it must be there
+            raise ValueError(
+                f"colored noise needs shape (N, M, H, *A) with a horizon axis; got {tuple(shape)}"
+            )
         n, m, horizon, *rest = shape
         if horizon <= 1 or self.beta == 0:  # no spectrum to colour (0: an empty draw)
             return super().noise(shape, like=like, generator=generator)
