@@ -230,15 +230,18 @@ def test_limits_clamp_out_of_range_commands_and_stop_joints_at_their_range(serve
         assert state.flags & StateFlags.TORQUE_CLAMPED
         # Full hip torque forward for 0.4 s: the hip must stop at its limit (1.5708 rad;
         # the soft limit is 0.05 rad inside it). MuJoCo's own stop alone lets it reach 1.78.
-        hip, at_limit = [], 0
+        hip, at_limit, hip_cut = [], 0, 0
         for _ in range(200):
             seq = client.command([1.0, 0.0])
             state = client.wait_state(min_ack=seq, timeout=0.5)
             hip.append(state.payload[0])
             if state.flags & StateFlags.JOINT_LIMIT:
                 at_limit += 1
-                assert state.payload[OBS] <= 0.0  # no outward hip torque: zeroed or braking
+                # the flag is for any joint (the knee may hit its own limit while the hip
+                # still pushes): count the flagged states whose hip torque was cut
+                hip_cut += int(state.payload[OBS] <= 0.0)  # zeroed or braking
         assert at_limit > 0, f"the hip never reached its limit (max {max(hip):.3f} rad)"
+        assert hip_cut > 0, "the hip's outward torque was never cut at its limit"
         assert max(hip) < np.pi / 2 + 0.02
         with pytest.raises(ValueError, match="non-finite action"):
             client.command([np.nan, 0.0])
