@@ -4,7 +4,7 @@
   recipe run (:func:`recipe_buffer`) or random ones (``random_transitions``);
 - a world model fitted on it once, for a fixed number of epochs (:func:`fit_world_model`,
   seeded, no early stop: the fit repeats), loaded by every run (:func:`load_model_env`);
-- evaluation episodes with fixed reset seeds (:class:`SeededEvaluator`), so that every run
+- evaluation episodes with fixed reset seeds (the library's ``SeededEvaluator``), so that every run
   is scored on the same initial states, at evenly spaced points (:func:`eval_schedule`),
   outside the run's random stream (:func:`evaluate`);
 - the figures of a round's imagined data (:func:`round_data_figures`);
@@ -24,12 +24,10 @@ from contextlib import contextmanager
 from multiprocessing import get_context
 from pathlib import Path
 
-import numpy as np
 import torch
 from provenance import ROOT
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer, random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
@@ -200,51 +198,6 @@ def load_model_env(buffer: Path, model: Path, env_id: str, *, fit_seed: int, see
     return real_buffer, spec_env, model_env
 
 
-class SeededEvaluator:
-    """Deterministic-actor returns in the real env, all episodes stepped in lockstep.
-
-    Episode ``i`` resets with seed ``seed + i`` in every evaluation, so every run and
-    arm is scored on the same initial states; one batched actor call per step.
-
-    Args:
-        env_id: the gymnasium env.
-
-    Keyword Args:
-        episodes: episodes per evaluation.
-        max_steps: steps at most per episode.
-        seed: reset seed of the first episode.
-    """
-
-    def __init__(self, env_id: str, *, episodes: int, max_steps: int, seed: int) -> None:
-        import gymnasium as gym
-
-        self.envs = [gym.make(env_id) for _ in range(episodes)]
-        self.max_steps = max_steps
-        self.seed = seed
-
-    @torch.no_grad()
-    def __call__(self, actor) -> list[float]:
-        n = len(self.envs)
-        obs = np.stack([env.reset(seed=self.seed + i)[0] for i, env in enumerate(self.envs)])
-        returns = np.zeros(n)
-        alive = np.ones(n, dtype=bool)
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            for _ in range(self.max_steps):
-                idx = np.flatnonzero(alive)
-                td = TensorDict({"observation": torch.as_tensor(obs[idx], dtype=torch.float32)})
-                td.batch_size = [len(idx)]
-                actions = actor(td)["action"].numpy()
-                for j, i in enumerate(idx):
-                    o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
-                    obs[i] = o
-                    returns[i] += r
-                    if terminated or truncated:
-                        alive[i] = False
-                if not alive.any():
-                    break
-        return [round(float(r), 3) for r in returns]
-
-
 def eval_schedule(updates: int, points: int) -> list[int]:
     """``points`` evenly spaced update counts from 0 to ``updates``.
 
@@ -261,7 +214,7 @@ def evaluate(evaluator, actor, *, cache: Path | None = None) -> list[float]:
     """``evaluator(actor)``'s returns, outside the caller's random stream.
 
     Args:
-        evaluator: a :class:`SeededEvaluator` (or any ``actor -> returns``).
+        evaluator: a ``torchrl_demorl.evaluation.SeededEvaluator`` (or any ``actor -> returns``).
         actor: the policy scored.
 
     Keyword Args:
@@ -271,7 +224,7 @@ def evaluate(evaluator, actor, *, cache: Path | None = None) -> list[float]:
     if cache is not None and (cached := read_json(cache)) is not None:
         return cached
     with torch.random.fork_rng(devices=[]):
-        returns = evaluator(actor)
+        returns = [round(float(r), 3) for r in evaluator(actor)]
     if cache is not None:
         write_json(cache, returns)
     return returns

@@ -69,7 +69,7 @@ from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-expor
 
 from torchrl_demorl.collectors import make_labels, make_stored_actions
 from torchrl_demorl.data import MixedReplayBuffer
-from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.evaluation import SeededEvaluator, SimulatorReplay
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import WorldModelTrainer
 from torchrl_demorl.objectives import (
@@ -354,7 +354,7 @@ def run_one(spec: RunSpec, *, observe=None, stop_after_round: int | None = None)
         batch_size=BATCH_SIZE,
         imagined_key="imagined" if constrained else None,
     )
-    evaluator = experiment.SeededEvaluator(
+    evaluator = SeededEvaluator(
         task.env_id, episodes=spec.eval_episodes, max_steps=spec.max_episode_steps, seed=EVAL_SEED
     )
 

@@ -35,10 +35,10 @@ from torchrl.checkpoint import StopOnSignal
 from torchrl.collectors import Collector
 from tqdm import tqdm
 from utils import (
-    evaluate,
     hydra_record_on_acceptance,
     logger_state,
     make_env,
+    make_evaluator,
     make_logger,
     plot_learning_curve,
     purge_tensorboard_after,
@@ -86,8 +86,8 @@ def main(cfg: DictConfig) -> float:
 
     # --- Initialise SAC and model f_phi, environment, memory buffer D_ENV --------------
     env = make_env(cfg, seed=cfg.seed, device=device)
-    eval_seed = cfg.seed + 10_000  # every evaluation of the run: the same initial states
-    eval_env = make_env(cfg, seed=eval_seed, device=device)
+    # every evaluation of the run: the same initial states (seeds disjoint between run seeds)
+    evaluator = make_evaluator(cfg, seed=10_000 + 1_000 * cfg.seed, device=device)
     learner = Learner(cfg, env, device)  # SAC, f_phi and its inner loop, D_ENV, D_MPC
     if ckpt is not None:
         learner.load_state_dict(ckpt)
@@ -134,15 +134,7 @@ def main(cfg: DictConfig) -> float:
     def end_of_epoch(epoch: int) -> None:  # evaluate, log, checkpoint
         progress.epoch = epoch
         progress.eval_steps.append(progress.env_steps)
-        progress.eval_returns.append(
-            evaluate(
-                eval_env,
-                learner.actor,
-                episodes=task.eval_episodes,
-                max_steps=task.max_episode_steps,
-                seed=eval_seed,
-            )
-        )
+        progress.eval_returns.append(evaluator.mean(learner.actor))
         log({"eval/return": progress.eval_returns[-1], **prefixed("time", learner.timers())})
         write_eval_csv(run_dir / "eval.csv", progress.eval_steps, progress.eval_returns)
         save()

@@ -21,14 +21,13 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from torchrl.checkpoint import GlobalRNGState
 from torchrl.envs import DoubleToFloat, GymEnv, RewardSum, StepCounter, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
 import torchrl_demorl.robots  # noqa: F401  (registers the robot tasks with gymnasium)
 from torchrl_demorl.collectors import make_labels, make_stored_actions
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
-from torchrl_demorl.evaluation import SimulatorReplay
+from torchrl_demorl.evaluation import SeededEvaluator, SimulatorReplay
 from torchrl_demorl.model_based import (
     ModelBasedImagination,
     filled_buffer_state,
@@ -442,22 +441,21 @@ def clear_run_dir(run_dir: Path, *, also: tuple[Path, ...] = ()) -> None:
 
 
 @torch.no_grad()
-def evaluate(env, policy, *, episodes: int, max_steps: int, seed: int | None = None) -> float:
-    """Mean undiscounted return of the deterministic policy over ``episodes``.
-
-    With ``seed``, ``env`` is reseeded first, so that every evaluation of a run plays the
-    same initial states: the learning curve then follows the policy, not the draw of
-    states (on Pendulum one solved policy scores -143 to -226 on different 10-episode
-    draws; benchmarks/results/demo_cpu). Reseeding touches no other random stream.
+def make_evaluator(cfg: DictConfig, *, seed: int, device: torch.device) -> SeededEvaluator:
+    """The run's evaluation: ``task.eval_episodes`` episodes of the deterministic policy,
+    episode ``i`` reset with seed ``seed + i`` in every evaluation (the same initial states
+    each time: the learning curve follows the policy, not the draw of states), all stepped
+    in lockstep (:class:`~torchrl_demorl.evaluation.SeededEvaluator`; 50 Pendulum episodes:
+    under a second, against 33 s one episode after another through TorchRL's ``GymEnv``).
     """
-    if seed is not None:
-        env.set_seed(seed)
-    returns = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
-            returns.append(float(rollout["next", "reward"].sum()))
-    return float(np.mean(returns))
+    return SeededEvaluator(
+        cfg.task.env_id,
+        episodes=cfg.task.eval_episodes,
+        max_steps=cfg.task.max_episode_steps,
+        seed=seed,
+        env_kwargs=dict(cfg.task.get("env_kwargs", {}) or {}),
+        device=device,
+    )
 
 
 @dataclass

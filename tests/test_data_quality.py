@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -125,3 +126,50 @@ def test_newest_transitions_are_the_last_written_rows_evenly_subsampled():
     state = torch.get_rng_state()
     picked = newest_transitions(rb, 9, count=3)["x"].tolist()
     assert picked == [12.0, 8.0, 4.0] and torch.equal(state, torch.get_rng_state())
+
+
+def test_seeded_evaluator_matches_one_episode_at_a_time_and_stops_terminated_episodes():
+    """Lockstep returns equal a plain gymnasium loop per episode (reset seed ``seed + i``);
+    InvertedPendulum's episodes under a destabilising feedback end at different steps, each at its own
+    ``terminated``."""
+    import gymnasium as gym
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_demorl.evaluation import SeededEvaluator
+
+    push = TensorDictModule(
+        lambda o: (-3.0 * o[..., 1:2]).clamp(-3, 3),
+        in_keys=["observation"],
+        out_keys=["action"],
+    )
+    evaluator = SeededEvaluator("InvertedPendulum-v5", episodes=4, max_steps=200, seed=7)
+    returns = evaluator(push)
+    env, expected = gym.make("InvertedPendulum-v5"), []
+    for i in range(4):
+        obs, _ = env.reset(seed=7 + i)
+        total, done, steps = 0.0, False, 0
+        while not done and steps < 200:
+            action = np.clip(-3.0 * np.float32(obs[1]), -3, 3)
+            obs, r, terminated, truncated, _ = env.step(np.array([action], dtype=np.float32))
+            total, done, steps = total + float(r), terminated or truncated, steps + 1
+        expected.append(total)
+    assert returns == pytest.approx(expected)
+    assert max(returns) < 200  # every episode terminated early
+    assert len(set(returns)) > 1  # at different steps
+
+
+def test_seeded_evaluator_refuses_bad_settings_and_a_policy_without_action():
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_demorl.evaluation import SeededEvaluator
+
+    with pytest.raises(ValueError, match="episodes must be a positive integer"):
+        SeededEvaluator("Pendulum-v1", episodes=0, max_steps=5, seed=0)
+    with pytest.raises(ValueError, match="not a registered gymnasium env"):
+        SeededEvaluator("Pendulum-v9", episodes=1, max_steps=5, seed=0)
+    with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+        SeededEvaluator("Pendulum-v1", episodes=1, max_steps=5, seed=-1)
+    evaluator = SeededEvaluator("Pendulum-v1", episodes=1, max_steps=5, seed=0)
+    writes_act = TensorDictModule(lambda o: o[..., :1], in_keys=["observation"], out_keys=["act"])
+    with pytest.raises(KeyError, match="wrote no 'action'"):
+        evaluator(writes_act)

@@ -484,20 +484,22 @@ def test_demorl_with_independent_labels_runs_and_logs_the_relabel_shift(tmp_path
 
 
 def test_every_evaluation_of_a_run_plays_the_same_initial_states():
-    """Reseeded evaluations score a fixed policy identically; unseeded ones draw new states."""
+    """The recipe's evaluator scores a fixed policy identically each time, its episodes start
+    from different states, and torch's random stream is untouched."""
     sys.path.insert(0, str(ROOT / "recipes"))
     from omegaconf import OmegaConf
     from tensordict.nn import TensorDictModule
-    from utils import evaluate, make_env
+    from utils import make_evaluator
 
-    cfg = OmegaConf.create({"task": {"env_id": "Pendulum-v1"}})
-    env = make_env(cfg, seed=10_000, device=torch.device("cpu"))
+    cfg = OmegaConf.create(
+        {"task": {"env_id": "Pendulum-v1", "eval_episodes": 3, "max_episode_steps": 20}}
+    )
+    evaluator = make_evaluator(cfg, seed=10_000, device=torch.device("cpu"))
     damping = TensorDictModule(
         lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
     )
     state = torch.random.get_rng_state()
-    seeded = [evaluate(env, damping, episodes=3, max_steps=20, seed=10_000) for _ in range(2)]
-    unseeded = [evaluate(env, damping, episodes=3, max_steps=20) for _ in range(2)]
-    assert seeded[0] == seeded[1]
-    assert unseeded[0] != unseeded[1]  # the env's stream moves on between evaluations
+    first, second = evaluator(damping), evaluator(damping)
+    assert first == second
+    assert len(set(first)) == 3  # three different initial states
     assert torch.equal(state, torch.random.get_rng_state())  # torch's stream is untouched

@@ -17,9 +17,11 @@ from torchrl_demorl.evaluation.planner_gain import (
     measure_planner_gain,
     true_gain_of_round,
 )
+from torchrl_demorl.evaluation.seeded import SeededEvaluator
 
 __all__ = [
     "SIMULATOR_STATE_FROM_OBSERVATION",
+    "SeededEvaluator",
     "SimulatorReplay",
     "critic_overestimation",
     "gain_summary",

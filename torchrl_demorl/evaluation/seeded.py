@@ -1,0 +1,129 @@
+"""A policy's returns in the real env on fixed initial states, all episodes in lockstep."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+
+def _positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+class SeededEvaluator:
+    """Returns of a policy in the real env: episode ``i`` resets with seed ``seed + i``.
+
+    Every call plays the same initial states, so an evaluation curve follows the policy,
+    not the draw of states (on Pendulum one solved policy scores -143 to -226 on
+    different 10-episode draws; ``benchmarks/results/demo_cpu``). All episodes are stepped
+    in lockstep: one batched policy call per step for the episodes still running; an
+    episode ends at its first ``terminated`` or ``truncated`` (gymnasium's time limit) or
+    after ``max_steps``. The policy's random draws (if any) run inside
+    ``torch.random.fork_rng``: an evaluation leaves the caller's random stream as it was.
+
+    Why not a TorchRL env: on a 2-core CPU a ``GymEnv`` step with its transforms costs
+    about 2 ms of Python for a 20-microsecond Pendulum step (50 episodes: 33 s per
+    evaluation, measured), and TorchRL's batched ``GymEnv(num_envs=n)`` runs gymnasium's
+    ``AsyncVectorEnv`` (a process per episode) with auto-reset. Here the gymnasium envs are
+    stepped directly; observations are cast to float32 (the recipe's ``DoubleToFloat``).
+
+    Args:
+        env_id: a registered gymnasium env id.
+
+    Keyword Args:
+        episodes: episodes per evaluation.
+        max_steps: steps at most per episode.
+        seed: reset seed of the first episode.
+        env_kwargs: keyword arguments of ``gymnasium.make`` (e.g. the task's ``env_kwargs``).
+        device: where the policy's inputs go (its actions come back to the CPU).
+        observation_key: the policy's input key.
+        action_key: the policy's output key.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> damping = TensorDictModule(
+        ...     lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2), in_keys=["observation"],
+        ...     out_keys=["action"])
+        >>> evaluator = SeededEvaluator("Pendulum-v1", episodes=3, max_steps=20, seed=0)
+        >>> returns = evaluator(damping)
+        >>> len(returns), returns == evaluator(damping)  # the same states every call
+        (3, True)
+        >>> round(evaluator.mean(damping), 3) == round(sum(returns) / 3, 3)
+        True
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        *,
+        episodes: int,
+        max_steps: int,
+        seed: int,
+        env_kwargs: dict | None = None,
+        device: torch.device | str | None = None,
+        observation_key="observation",
+        action_key="action",
+    ) -> None:
+        import gymnasium as gym
+
+        episodes = _positive_int("episodes", episodes)
+        self.max_steps = _positive_int("max_steps", max_steps)
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        if not isinstance(env_id, str) or env_id not in gym.registry:
+            raise ValueError(
+                f"env_id {env_id!r} is not a registered gymnasium env; registered ids include "
+                f"{sorted(k for k in gym.registry if '/' not in k)[:12]} ..."
+            )
+        self.envs = [gym.make(env_id, **dict(env_kwargs or {})) for _ in range(episodes)]
+        self.seed = int(seed)
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.observation_key, self.action_key = observation_key, action_key
+
+    @torch.no_grad()
+    def __call__(self, policy) -> list[float]:
+        """Each episode's undiscounted return under ``policy`` (deterministic exploration)."""
+        n = len(self.envs)
+        obs = np.stack([env.reset(seed=self.seed + i)[0] for i, env in enumerate(self.envs)])
+        returns = np.zeros(n)
+        alive = np.ones(n, dtype=bool)
+        fork = [self.device] if self.device.type == "cuda" else []
+        with (
+            torch.random.fork_rng(devices=fork),
+            set_exploration_type(ExplorationType.DETERMINISTIC),
+        ):
+            for _ in range(self.max_steps):
+                idx = np.flatnonzero(alive)
+                observation = torch.as_tensor(obs[idx], dtype=torch.float32, device=self.device)
+                td = TensorDict({self.observation_key: observation}, [len(idx)], device=self.device)
+                out = policy(td)
+                if self.action_key not in out.keys(True):
+                    raise KeyError(
+                        f"the policy wrote no {self.action_key!r}; it wrote "
+                        f"{sorted(map(str, out.keys(True, True)))} (set action_key=...)"
+                    )
+                actions = out.get(self.action_key).detach().cpu().numpy()
+                for j, i in enumerate(idx):
+                    o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
+                    obs[i] = o
+                    returns[i] += float(r)
+                    if terminated or truncated:
+                        alive[i] = False
+                if not alive.any():
+                    break
+        return [float(r) for r in returns]
+
+    def mean(self, policy) -> float:
+        """The mean return of :meth:`__call__`."""
+        return float(np.mean(self(policy)))
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
