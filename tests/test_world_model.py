@@ -270,3 +270,28 @@ def test_compiled_layers_match_eager():
         eager2 = ens(x2, ens.elites)
     for a, b in zip(eager2, compiled2):
         torch.testing.assert_close(a, b)
+
+
+def test_one_member_forward_follows_in_place_updates_loads_and_replaced_storage():
+    """The kept per-member weight views (no autograd) never serve stale weights."""
+    ens = ProbabilisticEnsemble(4, 3, num_members=3, num_elites=2, hidden_features=8)
+    other = ProbabilisticEnsemble(4, 3, num_members=3, num_elites=2, hidden_features=8)
+    x, one = torch.randn(1, 5, 4), torch.tensor([1])
+
+    def fresh(model):  # the member's forward from its slice, computed anew
+        h = x
+        for i, (w, b) in enumerate(zip(model.weights, model.biases)):
+            h = torch.baddbmm(b[1:2], h, w[1:2])
+            h = torch.nn.functional.silu(h) if i < len(model.weights) - 1 else h
+        return h.chunk(2, -1)[0]
+
+    with torch.no_grad():
+        before = ens(x, members=one)[0]
+        assert torch.allclose(before, fresh(ens), atol=1e-6)
+        ens.weights[0].add_(0.5)  # an optimiser step: in place
+        assert not torch.allclose(ens(x, members=one)[0], before)
+        assert torch.allclose(ens(x, members=one)[0], fresh(ens), atol=1e-6)
+        ens.load_state_dict(other.state_dict())
+        assert torch.allclose(ens(x, members=one)[0], fresh(other), atol=1e-6)
+        ens.weights[2].data = 2 * ens.weights[2].data  # a new storage behind the parameter
+        assert torch.allclose(ens(x, members=one)[0], fresh(ens), atol=1e-6)

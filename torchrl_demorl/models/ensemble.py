@@ -184,23 +184,36 @@ class ProbabilisticEnsemble(nn.Module):
         by the tensors' version counters). Gradients never flow through the
         cache: it is only used without autograd.
         """
+        # The ParameterLists' own dicts: iterating a ParameterList indexes it by position,
+        # ~20 us per layer pair, a fifth of a small planner step's overhead (issue 20).
+        weights = self.weights._parameters.values()
+        biases = self.biases._parameters.values()
         if members is None:
-            return list(zip(self.weights, self.biases))
+            return list(zip(weights, biases))
         if members.numel() == 1:
             # One member (online planning from a single state): a slice is a view, no copy.
             m = int(members)
-            return [(w[m : m + 1], b[m : m + 1]) for w, b in zip(self.weights, self.biases)]
+            if torch.is_grad_enabled():
+                return [(w[m : m + 1], b[m : m + 1]) for w, b in zip(weights, biases)]
+            # Without autograd the views are kept: they follow in-place updates (optimiser
+            # steps, load_state_dict); the storages' addresses catch a move (.to(), .data=).
+            key = tuple(t.data_ptr() for t in (*weights, *biases))
+            cached = self.__dict__.setdefault("_member_views", {}).get(m)
+            if cached is None or cached[0] != key:
+                views = [(w[m : m + 1], b[m : m + 1]) for w, b in zip(weights, biases)]
+                cached = self.__dict__["_member_views"][m] = (key, views)
+            return cached[1]
         cacheable = members is self.elites and not torch.is_grad_enabled()
         if cacheable:
             key = (
                 self.elites._version,
-                *(w._version for w in self.weights),
-                *(b._version for b in self.biases),
+                *(w._version for w in weights),
+                *(b._version for b in biases),
             )
             cache = self.__dict__.get("_elite_cache")
             if cache is not None and cache[0] == key:
                 return cache[1]
-        params = [(w[members], b[members]) for w, b in zip(self.weights, self.biases)]
+        params = [(w[members], b[members]) for w, b in zip(weights, biases)]
         if cacheable:
             self.__dict__["_elite_cache"] = (key, params)
         return params

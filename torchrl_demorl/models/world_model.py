@@ -255,14 +255,14 @@ class WorldModel(TensorDictModuleBase):
             # rather than a mostly empty [E, 1] layout that reads every elite's weights.
             mean, logvar = self.ensemble(x.unsqueeze(1), members=self.ensemble.elites[slot])
             return mean.squeeze(1), logvar.squeeze(1)
-        counts = torch.bincount(slot, minlength=num_elites)
         members = self.ensemble.elites
-        used = counts.nonzero().squeeze(-1)
-        if used.numel() == 1:
+        if bool((slot == slot[0]).all()) and int(slot[0]) >= 0:
             # one elite serves every input (a planner's candidates of one start state scored
-            # on that state's elite): a plain forward through it, no layout
-            mean, logvar = self.ensemble(x.unsqueeze(0), members=members[used])
+            # on that state's elite): a plain forward through it, no layout (and no bincount)
+            mean, logvar = self.ensemble(x.unsqueeze(0), members=members[slot[:1]])
             return mean[0], logvar[0]
+        counts = torch.bincount(slot, minlength=num_elites)
+        used = counts.nonzero().squeeze(-1)
         if used.numel() < num_elites:
             # Some elites serve no input (e.g. a planner scoring all candidates of a start
             # state on that state's elite): lay out the used ones only, not empty slices.
