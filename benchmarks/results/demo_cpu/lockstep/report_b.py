@@ -36,7 +36,9 @@ def b_final(seed: int, root: Path) -> float:
 def main() -> None:
     root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("/work/diag")
     with open(HERE / "reeval.csv") as f:
-        a = {int(r["seed"]): float(r["lockstep_final"]) for r in csv.DictReader(f) if r["arm"] == "A"}
+        a = {
+            int(r["seed"]): float(r["lockstep_final"]) for r in csv.DictReader(f) if r["arm"] == "A"
+        }
     b = {s: b_final(s, root) for s in SEEDS}
     print("| seed | " + " | ".join(map(str, SEEDS)) + " |")
     print("|---|" + "---|" * len(SEEDS))
@@ -46,7 +48,9 @@ def main() -> None:
     print(f"B >= -200 on {passed} of {len(CONFIRM)} of seeds 1-5")
     for name, seeds in (("seeds 1-5", CONFIRM), ("seeds 1-6", SEEDS)):
         st = paired_bootstrap([b[s] - a[s] for s in seeds])
-        print(f"B - A, {name}: {st['mean']:+.1f} [{st['low']:+.1f}, {st['high']:+.1f}] (n={st['n']})")
+        print(
+            f"B - A, {name}: {st['mean']:+.1f} [{st['low']:+.1f}, {st['high']:+.1f}] (n={st['n']})"
+        )
 
 
 if __name__ == "__main__":
