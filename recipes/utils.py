@@ -440,7 +440,6 @@ def clear_run_dir(run_dir: Path, *, also: tuple[Path, ...] = ()) -> None:
         shutil.rmtree(wandb_dir, ignore_errors=True)
 
 
-@torch.no_grad()
 def make_evaluator(cfg: DictConfig, *, seed: int, device: torch.device) -> SeededEvaluator:
     """The run's evaluation: ``task.eval_episodes`` episodes of the deterministic policy,
     episode ``i`` reset with seed ``seed + i`` in every evaluation (the same initial states
