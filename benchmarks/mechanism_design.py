@@ -219,6 +219,11 @@ COMPARISONS = (
     ("demorl_first_step_mixed_bc", "demorl_first_step_mixed"),
     ("demorl_first_step_mixed_bc", "mbpo"),
     ("demorl_first_step_mixed_bc", "policy_twice_real"),
+    # real ratio and volume (SCARCE_10K_RATIO_RULE)
+    ("demorl_real08", "mbpo_real08"),
+    ("demorl_real08", "none"),
+    ("mbpo_real08", "none"),
+    ("mbpo_own", "none"),
 )
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
@@ -413,4 +418,27 @@ SCARCE_10K_BC_RULE = (
     "the planned actions into SAC return; below 0, it harms; including 0, no effect shown. "
     "(ii) - mbpo and - policy_twice_real are reported beside it. It decides no default (one "
     "task)"
+)
+
+
+# Real ratio and volume, written 2026-12-18 15:50 UTC, before any run of these arms (issue 18
+# item 3 asks for real ratio 0.05 and 0.8 and an arm at MBPO's own volume; the arms
+# mbpo_real08, demorl_real08 and mbpo_own were written with the design and never run). Same
+# leg, seeds, updates and out dir as SCARCE_10K (the one leg where imagined data pays:
+# mbpo - none +53.5 [+24.3, +84.2]). Run order: demorl_real08 and mbpo_real08 in pairs of
+# seeds, then mbpo_own. demorl at MBPO's own volume (demorl_own) is not run: 20 planned start
+# states per update is 200,000 plans per run, about 20x the mixed arm's 10,000 plans, whose
+# planning alone took 720-800 s a run on this CPU (about 4 h a run).
+SCARCE_10K_RATIO = {**SCARCE_10K, "arms": ("demorl_real08", "mbpo_real08", "mbpo_own")}
+SCARCE_10K_RATIO_RULE = (
+    "mean of the eval points after 0, paired seeds, bootstrap 95%: all 7 seeds, or (if the "
+    "session ends first) the seeds every arm has, at least 5, reported as partial. (i) real "
+    "ratio: demorl_real08 - demorl with its interval above 0 says the default's planned data "
+    "harms less at a fifth of the batch; demorl_real08 - none with its interval below 0 says "
+    "it harms even there, above 0 that at MoPAC's ratio it helps; mbpo_real08 - mbpo and "
+    "mbpo_real08 - none are reported beside it; the issue's target on this leg at 0.8 is "
+    "demorl_real08 - mbpo_real08 >= 0 (paired mean). (ii) volume: mbpo_own - mbpo with its "
+    "interval above 0 says the equal-volume design understates MBPO's data (MBPO learns more "
+    "from 10x its fresh rollouts); including 0, equal volume does not handicap MBPO here. It "
+    "decides no default (one task)"
 )
