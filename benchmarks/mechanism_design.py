@@ -421,7 +421,7 @@ SCARCE_10K_BC_RULE = (
 )
 
 
-# Real ratio and volume, written 2026-12-18 15:50 UTC, before any run of these arms (issue 18
+# Real ratio and volume, written 2026-12-18 15:37 UTC, before any run of these arms (issue 18
 # item 3 asks for real ratio 0.05 and 0.8 and an arm at MBPO's own volume; the arms
 # mbpo_real08, demorl_real08 and mbpo_own were written with the design and never run). Same
 # leg, seeds, updates and out dir as SCARCE_10K (the one leg where imagined data pays:
