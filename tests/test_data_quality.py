@@ -163,11 +163,11 @@ def test_seeded_evaluator_refuses_bad_settings_and_a_policy_without_action():
 
     from torchrl_demorl.evaluation import SeededEvaluator
 
-    with pytest.raises(ValueError, match="episodes must be a positive integer"):
+    with pytest.raises(ValueError, match="episodes must be an integer >= 1"):
         SeededEvaluator("Pendulum-v1", episodes=0, max_steps=5, seed=0)
     with pytest.raises(ValueError, match="not a registered gymnasium env"):
         SeededEvaluator("Pendulum-v9", episodes=1, max_steps=5, seed=0)
-    with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
         SeededEvaluator("Pendulum-v1", episodes=1, max_steps=5, seed=-1)
     evaluator = SeededEvaluator("Pendulum-v1", episodes=1, max_steps=5, seed=0)
     writes_act = TensorDictModule(lambda o: o[..., :1], in_keys=["observation"], out_keys=["act"])

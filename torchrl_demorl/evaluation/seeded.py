@@ -2,18 +2,12 @@
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+from torchrl_demorl.validation import check_int
 
 
 class SeededEvaluator:
@@ -73,10 +67,9 @@ class SeededEvaluator:
     ) -> None:
         import gymnasium as gym
 
-        episodes = _positive_int("episodes", episodes)
-        self.max_steps = _positive_int("max_steps", max_steps)
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        episodes = check_int("episodes", episodes, 1)
+        self.max_steps = check_int("max_steps", max_steps, 1)
+        seed = check_int("seed", seed, 0)
         if not isinstance(env_id, str) or env_id not in gym.registry:
             raise ValueError(
                 f"env_id {env_id!r} is not a registered gymnasium env; registered ids include "
