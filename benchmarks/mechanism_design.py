@@ -442,3 +442,24 @@ SCARCE_10K_RATIO_RULE = (
     "from 10x its fresh rollouts); including 0, equal volume does not handicap MBPO here. It "
     "decides no default (one task)"
 )
+
+
+# The label and terminal-value options of issue 18 item 2 that never ran in a learning arm,
+# written 2026-12-18 15:50 UTC, before any of their runs, while SCARCE_10K_RATIO runs. On the
+# scarce leg at 2,500 updates (SCARCE: the same 2,000-row buffer and EPYC model; demorl there
+# learns -58.2 [-82.4, -28.8] below mbpo, so an option that removes the default's harm has
+# room to show it). Each is one change on demorl: labels from an independent elite (MoPAC),
+# the elite mean minus 0.01 x disagreement (MOPO; the penalty as in its arm's comment), the
+# terminal value from the target critic with 4 action samples. They run only after
+# SCARCE_10K_RATIO, in pairs of seeds, as far as the session allows.
+SCARCE_OPTIONS = {
+    **SCARCE,
+    "arms": ("demorl_independent", "demorl_target_value", "demorl_pessimistic"),
+}
+SCARCE_OPTIONS_RULE = (
+    "mean of the eval points after 0, paired seeds, bootstrap 95%: all 7 seeds, or the seeds "
+    "every arm has (at least 5, reported as partial); an arm with fewer is reported as not "
+    "run. For each option X: demorl_X - demorl with its interval above 0 says the option "
+    "lessens the default's harm here; X - mbpo is reported beside it. The decision rule's "
+    "verdict is printed, but the default changes only on both tasks of the design"
+)
