@@ -445,7 +445,7 @@ SCARCE_10K_RATIO_RULE = (
 
 
 # The label and terminal-value options of issue 18 item 2 that never ran in a learning arm,
-# written 2026-12-18 15:50 UTC, before any of their runs, while SCARCE_10K_RATIO runs. On the
+# written 2026-12-18 15:43 UTC, before any of their runs, while SCARCE_10K_RATIO runs. On the
 # scarce leg at 2,500 updates (SCARCE: the same 2,000-row buffer and EPYC model; demorl there
 # learns -58.2 [-82.4, -28.8] below mbpo, so an option that removes the default's harm has
 # room to show it). Each is one change on demorl: labels from an independent elite (MoPAC),
