@@ -224,6 +224,10 @@ COMPARISONS = (
     ("demorl_real08", "none"),
     ("mbpo_real08", "none"),
     ("mbpo_own", "none"),
+    # the options beside mbpo (SCARCE_OPTIONS_RULE; added with the report, after the runs)
+    ("demorl_independent", "mbpo"),
+    ("demorl_pessimistic", "mbpo"),
+    ("demorl_target_value", "mbpo"),
 )
 PRIMARY = "demorl-mbpo"  # the comparison of the target
 TARGET = (
