@@ -22,7 +22,13 @@ import torch
 from torchrl_demorl.robots._actions import checked_action
 from torchrl_demorl.validation import check_bool, check_int, check_range
 
-__all__ = ["Leg2REnv", "leg2r_reward", "leg2r_termination", "LEG2R_OBS_LAYOUT"]
+__all__ = [
+    "Leg2REnv",
+    "leg2r_reward",
+    "leg2r_termination",
+    "LEG2R_OBS_LAYOUT",
+    "LEG2R_TRACKING_LAYOUT",
+]
 
 #: Name of each entry of the observation vector, in order (SI units: rad, rad/s, m, m/s).
 LEG2R_OBS_LAYOUT = (
@@ -38,6 +44,17 @@ LEG2R_OBS_LAYOUT = (
     "desired_z",
     "desired_vx",
     "desired_vz",
+)
+#: Entries appended to ``LEG2R_OBS_LAYOUT`` with ``tracking_features=True``: the tracking
+#: error ``desired - actual`` in the reward's units (``position_scale`` and
+#: ``velocity_scale``), and the gait phase.
+LEG2R_TRACKING_LAYOUT = (
+    "error_x",
+    "error_z",
+    "error_vx",
+    "error_vz",
+    "sin_phase",
+    "cos_phase",
 )
 
 
@@ -291,6 +308,9 @@ class Leg2REnv(gym.Env):
         motor_strength_range: tuple[float, float] = (0.8, 1.2),
         angle_noise_std: float = 0.002,
         velocity_noise_std: float = 0.05,
+        control_substeps: int = 1,
+        max_torque: float | tuple[float, float] = 3.0,
+        tracking_features: bool = False,
         width: int = 480,
         height: int = 480,
     ) -> None:
@@ -316,6 +336,15 @@ class Leg2REnv(gym.Env):
         ):
             check_range(name, value, 0.0, np.inf, open_high=True)
         randomize = check_bool("randomize", randomize)
+        control_substeps = check_int("control_substeps", control_substeps, 1)
+        tracking_features = check_bool("tracking_features", tracking_features)
+        max_torque = np.broadcast_to(np.asarray(max_torque, dtype=object), (2,))
+        max_torque = np.array(
+            [
+                check_range(f"max_torque[{i}] (N·m)", t, 0.0, self.torque_limit, open_low=True)
+                for i, t in enumerate(max_torque)
+            ]
+        )
         width, height = check_int("width", width, 1), check_int("height", height, 1)
         self._mass_range = _check_range("mass_scale_range", mass_scale_range, low_bound=1e-3)
         self._damping_range = _check_range("damping_scale_range", damping_scale_range)
@@ -344,6 +373,9 @@ class Leg2REnv(gym.Env):
         self.randomize = bool(randomize)
         self.angle_noise_std = float(angle_noise_std)
         self.velocity_noise_std = float(velocity_noise_std)
+        self.control_substeps = control_substeps
+        self.max_torque = max_torque
+        self.tracking_features = tracking_features
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
 
@@ -367,11 +399,14 @@ class Leg2REnv(gym.Env):
             "actuator_gear": self.model.actuator_gear.copy(),
         }
         self._motor_strength = np.ones(2)
-        self._step_count = 0
+        self._tick = 0  # MuJoCo steps since the reset (the path's clock)
         self._renderer = None
+        #: Policy rate in Hz (the torque loop stays at 500 Hz underneath).
+        self.control_rate = 1.0 / (self.dt * control_substeps)
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(12,), dtype=np.float32)
+        size = len(LEG2R_OBS_LAYOUT) + len(LEG2R_TRACKING_LAYOUT) * tracking_features
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
     # ------------------------------------------------------------------ kinematics
     def _path(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -496,7 +531,7 @@ class Leg2REnv(gym.Env):
         obs = np.asarray(observation, dtype=np.float64)
         q_d, dq_d = self.inverse_kinematics(obs[..., 8:10], obs[..., 10:12])
         tau = kp * (q_d - obs[..., 0:2]) + kd * (dq_d - obs[..., 2:4])
-        return np.clip(tau / self.torque_limit, -1.0, 1.0).astype(np.float32)
+        return np.clip(tau / self.max_torque, -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------ gym API
     def _apply_randomization(self) -> None:
@@ -525,8 +560,17 @@ class Leg2REnv(gym.Env):
             q += self.np_random.normal(0.0, self.angle_noise_std, size=2)
             dq += self.np_random.normal(0.0, self.velocity_noise_std, size=2)
         p, v = self.forward_kinematics(q, dq)
-        p_d, v_d = self.desired_state(self._step_count * self.dt)
-        return np.concatenate([q, dq, p, v, p_d, v_d]).astype(np.float32)
+        t = self._tick * self.dt
+        p_d, v_d = self.desired_state(t)
+        parts = [q, dq, p, v, p_d, v_d]
+        if self.tracking_features:
+            phase = 2 * np.pi * t / self.period
+            parts += [
+                self.position_scale * (p_d - p),
+                self.velocity_scale * (v_d - v),
+                [np.sin(phase), np.cos(phase)],
+            ]
+        return np.concatenate(parts).astype(np.float32)
 
     def reward_from_observation(self, observation: np.ndarray) -> np.ndarray:
         """The paper's tracking reward computed from (next) observations.
@@ -556,7 +600,7 @@ class Leg2REnv(gym.Env):
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         self._apply_randomization()
-        self._step_count = 0
+        self._tick = 0
         q0, dq0 = self.inverse_kinematics(*self.desired_state(0.0))
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         self.data.qpos[:] = q0 + noise[:2]
@@ -565,13 +609,14 @@ class Leg2REnv(gym.Env):
         return self._observe(), self._info()
 
     def _info(self) -> dict[str, Any]:
-        return {"motor_strength": self._motor_strength.copy(), "time": self._step_count * self.dt}
+        return {"motor_strength": self._motor_strength.copy(), "time": self._tick * self.dt}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = np.clip(checked_action(action, size=2, owner="Leg2REnv.step"), -1.0, 1.0)
-        self.data.ctrl[:] = action
-        mujoco.mj_step(self.model, self.data)
-        self._step_count += 1
+        # the actuators' command is a fraction of the motor's peak (gear = torque_limit)
+        self.data.ctrl[:] = action * self.max_torque / self.torque_limit
+        mujoco.mj_step(self.model, self.data, nstep=self.control_substeps)  # torques held
+        self._tick += self.control_substeps
         obs = self._observe()
         reward = float(self.reward_from_observation(obs))
         info = self._info()
@@ -586,7 +631,7 @@ class Leg2REnv(gym.Env):
                 self._renderer = _EGLRenderer(self.model, self.height, self.width)
             else:
                 self._renderer = mujoco.Renderer(self.model, self.height, self.width)
-        p_d, _ = self.desired_state(self._step_count * self.dt)
+        p_d, _ = self.desired_state(self._tick * self.dt)
         self.data.mocap_pos[self._target_mocap] = [p_d[0], 0.0, p_d[1]]
         mujoco.mj_forward(self.model, self.data)
         if isinstance(self._renderer, _EGLRenderer):

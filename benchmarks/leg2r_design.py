@@ -1,0 +1,70 @@
+"""Issue 32's Leg2R task design and comparison, fixed before their runs (git log shows when).
+
+``benchmarks/leg2r.py`` runs and reports them; this file holds only what was decided before
+any run, so that a reader can check the runs against it.
+
+**Fixed from measurements, not swept** (``python benchmarks/leg2r.py pd`` prints them):
+
+- *Policy rate 100 Hz* (``control_substeps=5``: the 500 Hz torque loop underneath, the torque
+  held between policy steps). The joint PD reference on the path's inverse kinematics, its
+  gains gridded per rate, tracks with a mean foot error of 0.08 cm at 500 Hz, 0.09 at 250 Hz,
+  0.22 at 100 Hz and 0.67 at 50 Hz (10 s, after the first 0.4 s). 100 Hz keeps a 4x margin
+  under the 1.0 cm target; SAC's discount 0.99 then spans 1 s (two gait periods) instead of
+  0.2 s at 500 Hz, and exploration noise is not averaged away within 2 ms.
+- *Torque range 1 N·m per joint* (``max_torque=1.0``; the motors' peak stays 3 N·m). The PD
+  reference's 95th-percentile torques at 500 Hz are 0.5 N·m (hip) and 0.12 N·m (knee): at
+  3 N·m, uniform random and early SAC actions slam the light leg into its joint limits.
+- *Observation*: the v0 entries, plus the tracking error in the reward's units and the gait
+  phase (``tracking_features=True``). The error is a difference of observed entries that a
+  network would otherwise have to learn to form from inputs 100x smaller than the others.
+- *Episode*: 1,000 interactions (10 s at 100 Hz), one epoch each, as the paper's 1,000
+  interactions per epoch.
+- *Learner*: 2 SAC updates per interaction (the paper's 20 costs ~2 h per 20k-interaction run
+  here), target entropy -|A| = -2 (SAC's default).
+
+**Swept on diagnostic seeds**: the reward's unit ``u`` (the paper's form
+``0.8 exp(-|p - p_d|^2) + 0.2 exp(-|v - v_d|^2)`` with ``p`` in ``u`` and ``v`` in
+``10 u`` per second: ``position_scale = 100 / u``, ``velocity_scale = 10 / u``).
+"""
+
+from __future__ import annotations
+
+#: Leg2REnv keyword arguments every candidate shares.
+FIXED_ENV_KWARGS = {"control_substeps": 5, "max_torque": 1.0, "tracking_features": True}
+
+#: Candidate reward units (cm): 1 is the v0 task's (a 3 cm error earns e^-9), 3 gives a
+#: gradient out to ~6 cm.
+REWARD_UNITS_CM = (1.0, 3.0)
+
+DIAGNOSTIC = {
+    "preset": "sac",
+    "seeds": [100, 101],  # disjoint from the comparison's seeds
+    "total_steps": 8000,
+    "utd_ratio": 2,
+    # the final actor, 10 fixed episodes (reset seeds 20000 + i), mean foot error in cm over
+    # every step of every episode
+    "eval_episodes": 10,
+    "eval_seed": 20_000,
+}
+
+#: The rule: the unit with the lower diagnostic foot error (mean over the seeds); within
+#: 0.1 cm of each other, the paper's strict 1 cm. Frozen into ``torchrl_demorl/Leg2R-v1``.
+TIE_CM = 0.1
+
+
+def choose_unit(errors_cm: dict[float, float]) -> float:
+    """The rule above, on ``{unit: mean diagnostic foot error (cm)}``.
+
+    Examples:
+        >>> choose_unit({1.0: 2.5, 3.0: 0.9}), choose_unit({1.0: 0.95, 3.0: 0.9})
+        (3.0, 1.0)
+    """
+    best = min(errors_cm, key=errors_cm.get)
+    if errors_cm[best] > errors_cm[min(errors_cm)] - TIE_CM:
+        return min(errors_cm)
+    return best
+
+
+def env_kwargs(unit_cm: float) -> dict:
+    """Leg2REnv keyword arguments of the candidate with reward unit ``unit_cm``."""
+    return {**FIXED_ENV_KWARGS, "position_scale": 100.0 / unit_cm, "velocity_scale": 10.0 / unit_cm}
