@@ -68,3 +68,45 @@ def choose_unit(errors_cm: dict[float, float]) -> float:
 def env_kwargs(unit_cm: float) -> dict:
     """Leg2REnv keyword arguments of the candidate with reward unit ``unit_cm``."""
     return {**FIXED_ENV_KWARGS, "position_scale": 100.0 / unit_cm, "velocity_scale": 10.0 / unit_cm}
+
+
+# --- Stage 2, written at 03:01 UTC while stage 1's unit-3 runs were under way ---------------
+# Stage 1's 1 cm runs had not learned at 5,000 interactions (eval return 0.8-2.4 of ~800):
+# random actions leave the foot 16 cm (median) from the path and zero torque 10 cm, where a
+# 1 or 3 cm kernel has vanished, and a 10 s episode never brings the foot back. The tracking
+# field's answer (DeepMimic, Peng et al. 2018): reference state initialisation (each episode
+# starts on the path at a random phase) and early termination once tracking is lost, so that
+# data gathers where the reward is informative. Stage 2 runs only if stage 1's choice scores
+# > TARGET_CM; its candidates end an episode where the reward's position term has vanished
+# (3 units: e^-9).
+TARGET_CM = 1.0
+STAGE2_TERMINATION_UNITS = 3.0
+
+
+def stage2_env_kwargs(unit_cm: float) -> dict:
+    """Stage 2's candidate with reward unit ``unit_cm`` (same units as stage 1)."""
+    return {
+        **env_kwargs(unit_cm),
+        "max_tracking_error": STAGE2_TERMINATION_UNITS * unit_cm / 100.0,
+        "initial_phase": "random",
+    }
+
+
+#: What every candidate is scored on: whole 10 s episodes from the path's start, never ended
+#: early, so that a candidate cannot score by ending its episodes.
+EVAL_ENV_KWARGS = {"max_tracking_error": None, "initial_phase": "start"}
+
+
+def choose_candidate(errors_cm: dict[str, float]) -> str:
+    """Among ``{"s1-u1.0": err, "s1-u3.0": err, "s2-u1.0": err, ...}``: the lowest mean
+    diagnostic error; within ``TIE_CM`` of it, stage 1 before stage 2, then the smaller unit.
+
+    Examples:
+        >>> choose_candidate({"s1-u1.0": 5.0, "s1-u3.0": 4.0, "s2-u1.0": 0.8, "s2-u3.0": 0.85})
+        's2-u1.0'
+        >>> choose_candidate({"s1-u1.0": 5.0, "s1-u3.0": 0.9, "s2-u1.0": 0.85})
+        's1-u3.0'
+    """
+    best = min(errors_cm.values())
+    close = [k for k, e in errors_cm.items() if e <= best + TIE_CM]
+    return min(close, key=lambda k: (k.split("-")[0], float(k.split("-u")[1])))
