@@ -110,3 +110,40 @@ def choose_candidate(errors_cm: dict[str, float]) -> str:
     best = min(errors_cm.values())
     close = [k for k, e in errors_cm.items() if e <= best + TIE_CM]
     return min(close, key=lambda k: (k.split("-")[0], float(k.split("-u")[1])))
+
+
+# --- Stage 1's result and the comparison, written at 03:09 UTC before any comparison run ----
+# `python benchmarks/leg2r.py choose`: 1 cm: 12.66 / 13.13 cm (seeds 100 / 101), worse than
+# zero torque (10.2 cm); 3 cm: 0.34 / 0.47 cm (returns 959 / 945; PD reference 0.22 cm / 895).
+# Stage 1's choice, 3 cm, scores <= TARGET_CM: stage 2 does not run. Frozen as
+# torchrl_demorl/Leg2R-v1 (registration.LEG2R_V1_KWARGS == env_kwargs(3.0)).
+CHOSEN_UNIT_CM = 3.0
+
+
+def frozen_env_kwargs() -> dict:
+    return env_kwargs(CHOSEN_UNIT_CM)
+
+
+#: The paper's leg claim (demorl learns faster than sac) on the frozen task, with mbpo beside.
+#: Sized to ~90 min of 2 cores (two runs side by side, one thread each): 10,000 interactions
+#: (sac tracked by 5,000-7,000 on the diagnostic; the paper's 20,000 would double it), the
+#: presets' leg settings (recipes/config/preset_task/*/leg2r.yaml: 2 updates per interaction,
+#: model every 500, fits <= 10 epochs, demorl <= 250 start states a round).
+COMPARISON = {
+    "task": "leg2r",
+    "env_id": "torchrl_demorl/Leg2R-v1",
+    "presets": ["sac", "demorl", "mbpo"],
+    "seeds": [0, 1, 2, 3, 4],
+    "total_steps": 10_000,
+    "epoch_steps": 1000,  # one evaluation (10 fixed episodes) per epoch
+    "max_episode_steps": 1000,
+    "overrides": ["task.total_steps=10000"],
+    "target_cm": TARGET_CM,  # "tracks": mean foot error <= 1.0 cm on the 10 episodes
+    "budgets": [5000, 10_000],  # returns compared at these interactions
+    # primary: demorl - sac interactions to the target (the paper's "faster"); then the
+    # returns at the budgets and the final foot error; each paired over seeds, bootstrap 95 %
+    "differences": [("demorl", "sac"), ("demorl", "mbpo"), ("mbpo", "sac")],
+}
+#: The reading, fixed now: the paper's claim holds here if demorl - sac interactions to the
+#: target has its interval below 0; the issue's target is met if the best preset tracks on 4
+#: of 5 seeds at 10,000 interactions.

@@ -134,8 +134,16 @@ def main(cfg: DictConfig) -> float:
     def end_of_epoch(epoch: int) -> None:  # evaluate, log, checkpoint
         progress.epoch = epoch
         progress.eval_steps.append(progress.env_steps)
-        progress.eval_returns.append(evaluator.mean(learner.actor))
-        log({"eval/return": progress.eval_returns[-1], **prefixed("time", learner.timers())})
+        episodes = evaluator.rollout(learner.actor)
+        progress.eval_returns.append(sum(episodes["returns"]) / len(episodes["returns"]))
+        infos = {f"eval/{k}": sum(episodes[k]) / len(episodes[k]) for k in evaluator.info_keys}
+        log(
+            {
+                "eval/return": progress.eval_returns[-1],
+                **infos,
+                **prefixed("time", learner.timers()),
+            }
+        )
         write_eval_csv(run_dir / "eval.csv", progress.eval_steps, progress.eval_returns)
         save()
         bar.set_postfix(eval_return=f"{progress.eval_returns[-1]:.1f}", updates=progress.updates)

@@ -156,6 +156,9 @@ class TaskBlock(Section):
     batch_size: Count
     buffer_size: Count
     eval_episodes: Count
+    # step-info entries averaged per evaluation episode, logged as eval/<key> (Leg2R's
+    # tracking_error); every step's info must hold each as a number
+    eval_info: list[Text] | None = None
     max_episode_steps: Count
     target_entropy: Annotated[Literal["auto"] | float, Field(description="auto or a number")]
     link: LinkBlock | None = None

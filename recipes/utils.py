@@ -454,6 +454,7 @@ def make_evaluator(cfg: DictConfig, *, seed: int, device: torch.device) -> Seede
         seed=seed,
         env_kwargs=dict(cfg.task.get("env_kwargs", {}) or {}),
         device=device,
+        info_keys=list(cfg.task.get("eval_info") or ()),
     )
 
 

@@ -133,6 +133,55 @@ def test_leg_pd_on_ik_tracks_and_zero_torque_does_not():
     env.close()
 
 
+def test_leg_control_substeps_hold_the_torque_and_advance_the_path_clock():
+    fast, slow = Leg2REnv(), Leg2REnv(control_substeps=5)
+    assert slow.control_rate == pytest.approx(100.0) and fast.control_rate == pytest.approx(500.0)
+    fast.reset(seed=0), slow.reset(seed=0)
+    action = np.array([0.3, -0.2], np.float32)
+    for _ in range(5):
+        fast_obs, *_ = fast.step(action)
+    slow_obs, _, _, _, info = slow.step(action)
+    # one held 100 Hz step is five 500 Hz steps of the same torque, desired path included
+    np.testing.assert_allclose(slow_obs, fast_obs, atol=1e-6)
+    assert info["time"] == pytest.approx(0.01)
+
+
+def test_leg_max_torque_scales_the_action_and_is_bounded_by_the_motors():
+    full, small = Leg2REnv(), Leg2REnv(max_torque=1.0)
+    full.reset(seed=0), small.reset(seed=0)
+    a, *_ = full.step(np.array([1 / 3, -1 / 3], np.float32))
+    b, *_ = small.step(np.array([1.0, -1.0], np.float32))
+    np.testing.assert_allclose(a, b, atol=1e-6)  # 1 N·m either way
+    with pytest.raises(ValueError, match=r"max_torque\[0\] \(N·m\)"):
+        Leg2REnv(max_torque=4.0)  # above the motors' 3 N·m peak
+
+
+def test_leg_tracking_features_are_the_scaled_error_and_the_phase():
+    from torchrl_demorl.robots.leg2r import LEG2R_OBS_LAYOUT, LEG2R_TRACKING_LAYOUT
+
+    env = Leg2REnv(tracking_features=True, position_scale=50.0, velocity_scale=5.0)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (len(LEG2R_OBS_LAYOUT) + len(LEG2R_TRACKING_LAYOUT),)
+    assert env.observation_space.shape == obs.shape
+    for _ in range(30):
+        obs, *_ = env.step(env.pd_action(obs))
+    np.testing.assert_allclose(obs[12:14], 50.0 * (obs[8:10] - obs[4:6]), atol=1e-5)
+    np.testing.assert_allclose(obs[14:16], 5.0 * (obs[10:12] - obs[6:8]), atol=1e-4)
+    phase = 2 * np.pi * 30 * env.dt / env.period
+    np.testing.assert_allclose(obs[16:18], [np.sin(phase), np.cos(phase)], atol=1e-6)
+
+
+def test_leg_v1_pd_reference_tracks_at_100_hz():
+    # Leg2R-v1's rate: the PD reference's gains for it track within a few millimetres
+    env = gym.make("torchrl_demorl/Leg2R-v1").unwrapped
+    assert env.control_rate == pytest.approx(100.0)
+    pd, _ = _rollout(env, env.pd_action, 1000, seed=0)
+    err = np.linalg.norm(pd["next_obs"][40:, 4:6] - pd["next_obs"][40:, 8:10], axis=-1)
+    assert err.mean() < 0.004, err.mean()
+    zero, _ = _rollout(env, lambda o: np.zeros(2, np.float32), 1000, seed=0)
+    assert pd["reward"].mean() > 0.6 > 5 * zero["reward"].mean()
+
+
 def test_leg_pd_is_robust_to_domain_randomisation():
     env = Leg2REnv(randomize=True)
     pd, _ = _rollout(env, env.pd_action, 500, seed=3)

@@ -38,6 +38,9 @@ class SeededEvaluator:
         device: where the policy's inputs go (its actions come back to the CPU).
         observation_key: the policy's input key.
         action_key: the policy's output key.
+        info_keys: entries of the envs' step ``info`` to average per episode in
+            :meth:`rollout` (e.g. Leg2R's ``"tracking_error"``); each must be a number in
+            every step's ``info``.
 
     Examples:
         >>> import torch
@@ -51,6 +54,13 @@ class SeededEvaluator:
         (3, True)
         >>> round(evaluator.mean(damping), 3) == round(sum(returns) / 3, 3)
         True
+        >>> from torchrl_demorl.robots import LEG2R_ID
+        >>> leg = SeededEvaluator(LEG2R_ID, episodes=2, max_steps=5, seed=0,
+        ...                       info_keys=["tracking_error"])
+        >>> report = leg.rollout(TensorDictModule(
+        ...     lambda o: o[..., :2] * 0, in_keys=["observation"], out_keys=["action"]))
+        >>> sorted(report), len(report["tracking_error"]), report["steps"]
+        (['returns', 'steps', 'tracking_error'], 2, [5, 5])
     """
 
     def __init__(
@@ -64,6 +74,7 @@ class SeededEvaluator:
         device: torch.device | str | None = None,
         observation_key="observation",
         action_key="action",
+        info_keys: tuple[str, ...] | list[str] = (),
     ) -> None:
         import gymnasium as gym
 
@@ -79,13 +90,24 @@ class SeededEvaluator:
         self.seed = int(seed)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.observation_key, self.action_key = observation_key, action_key
+        if isinstance(info_keys, str) or not all(isinstance(k, str) for k in info_keys):
+            raise ValueError(f"info_keys must be a list of strings, got {info_keys!r}")
+        self.info_keys = tuple(info_keys)
 
-    @torch.no_grad()
     def __call__(self, policy) -> list[float]:
         """Each episode's undiscounted return under ``policy`` (deterministic exploration)."""
+        return self.rollout(policy)["returns"]
+
+    @torch.no_grad()
+    def rollout(self, policy) -> dict[str, list]:
+        """Every episode under ``policy``: ``returns``, ``steps`` and each of ``info_keys``'
+        per-episode mean over its steps (deterministic exploration).
+        """
         n = len(self.envs)
         obs = np.stack([env.reset(seed=self.seed + i)[0] for i, env in enumerate(self.envs)])
         returns = np.zeros(n)
+        steps = np.zeros(n, dtype=int)
+        info_sums = {key: np.zeros(n) for key in self.info_keys}
         alive = np.ones(n, dtype=bool)
         fork = [self.device] if self.device.type == "cuda" else []
         with (
@@ -104,14 +126,25 @@ class SeededEvaluator:
                     )
                 actions = out.get(self.action_key).detach().cpu().numpy()
                 for j, i in enumerate(idx):
-                    o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
+                    o, r, terminated, truncated, info = self.envs[i].step(actions[j])
                     obs[i] = o
                     returns[i] += float(r)
+                    steps[i] += 1
+                    for key, sums in info_sums.items():
+                        if key not in info:
+                            raise KeyError(
+                                f"info_keys: the env's step info has no {key!r}; it has "
+                                f"{sorted(info)}"
+                            )
+                        sums[i] += float(info[key])
                     if terminated or truncated:
                         alive[i] = False
                 if not alive.any():
                     break
-        return [float(r) for r in returns]
+        report = {"returns": [float(r) for r in returns], "steps": steps.tolist()}
+        for key, sums in info_sums.items():
+            report[key] = (sums / np.maximum(steps, 1)).tolist()
+        return report
 
     def mean(self, policy) -> float:
         """The mean return of :meth:`__call__`."""

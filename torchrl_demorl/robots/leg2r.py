@@ -20,10 +20,11 @@ import numpy as np
 import torch
 
 from torchrl_demorl.robots._actions import checked_action
-from torchrl_demorl.validation import check_bool, check_int, check_range
+from torchrl_demorl.validation import check_bool, check_choice, check_int, check_range
 
 __all__ = [
     "Leg2REnv",
+    "Leg2RTermination",
     "leg2r_reward",
     "leg2r_termination",
     "LEG2R_OBS_LAYOUT",
@@ -161,6 +162,50 @@ def leg2r_termination(
     )
 
 
+class Leg2RTermination:
+    """Termination function of a :class:`Leg2REnv` built with ``max_tracking_error``.
+
+    An episode ends when the foot is farther than ``max_tracking_error`` (m) from the
+    desired point, read from the next observation as the env does; with ``None`` it never
+    ends (:func:`leg2r_termination`).
+
+    Args:
+        max_tracking_error: the env's ``max_tracking_error`` (m), or ``None``.
+
+    Examples:
+        >>> import torch
+        >>> nxt = torch.zeros(3, 18)
+        >>> nxt[1, 4] = 0.08  # 8 cm ahead of the desired point
+        >>> Leg2RTermination(0.06)(None, None, nxt).squeeze(-1).tolist()
+        [False, True, False]
+        >>> bool(Leg2RTermination(None)(None, None, nxt).any())
+        False
+    """
+
+    def __init__(self, max_tracking_error: float | None) -> None:
+        if max_tracking_error is not None:
+            max_tracking_error = check_range(
+                "max_tracking_error (m)", max_tracking_error, 0.0, np.inf, open_low=True
+            )
+        self.max_tracking_error = max_tracking_error
+
+    def __call__(
+        self, observation: torch.Tensor, action: torch.Tensor, next_observation: torch.Tensor
+    ) -> torch.Tensor:
+        if self.max_tracking_error is None:
+            return leg2r_termination(observation, action, next_observation)
+        error = next_observation[..., 4:6] - next_observation[..., 8:10]
+        return error.norm(dim=-1, keepdim=True) > self.max_tracking_error
+
+    @classmethod
+    def from_env_kwargs(cls, env_kwargs: dict) -> Leg2RTermination:
+        """The termination of a :class:`Leg2REnv` built with ``env_kwargs``."""
+        return cls(env_kwargs.get("max_tracking_error"))
+
+    def __repr__(self) -> str:
+        return f"Leg2RTermination(max_tracking_error={self.max_tracking_error})"
+
+
 def leg2r_reward(
     observation: np.ndarray, *, position_scale: float = 100.0, velocity_scale: float = 10.0
 ) -> np.ndarray:
@@ -264,6 +309,17 @@ class Leg2REnv(gym.Env):
         motor_strength_range: range of the per-motor torque scale.
         angle_noise_std: std of the joint angle sensor noise, rad.
         velocity_noise_std: std of the joint velocity sensor noise, rad/s.
+        control_substeps: MuJoCo steps of 2 ms per env step, the torque held between them
+            (1: the policy at 500 Hz; 5: at 100 Hz over the 500 Hz torque loop).
+        max_torque: torque (N·m) at action ``±1``, one number or one per joint (hip, knee),
+            at most the motors' 3 N·m peak.
+        tracking_features: append ``LEG2R_TRACKING_LAYOUT`` to the observation: the
+            tracking error ``p_d - p`` and ``v_d - v`` in the reward's units and the
+            phase's sine and cosine.
+        max_tracking_error: end the episode (``terminated``) once the foot is farther than
+            this (m) from the desired point (``None``: never; :class:`Leg2RTermination`).
+        initial_phase: where on the path an episode starts: ``"start"`` (phase 0) or
+            ``"random"`` (a random phase, the foot on the path there).
         width: rendered image width in pixels.
         height: rendered image height in pixels.
 
@@ -311,6 +367,8 @@ class Leg2REnv(gym.Env):
         control_substeps: int = 1,
         max_torque: float | tuple[float, float] = 3.0,
         tracking_features: bool = False,
+        max_tracking_error: float | None = None,
+        initial_phase: str = "start",
         width: int = 480,
         height: int = 480,
     ) -> None:
@@ -376,6 +434,10 @@ class Leg2REnv(gym.Env):
         self.control_substeps = control_substeps
         self.max_torque = max_torque
         self.tracking_features = tracking_features
+        check_choice("initial_phase", initial_phase, ("start", "random"))
+        self.initial_phase = initial_phase
+        self.termination = Leg2RTermination(max_tracking_error)
+        self.max_tracking_error = self.termination.max_tracking_error
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
 
@@ -399,7 +461,8 @@ class Leg2REnv(gym.Env):
             "actuator_gear": self.model.actuator_gear.copy(),
         }
         self._motor_strength = np.ones(2)
-        self._tick = 0  # MuJoCo steps since the reset (the path's clock)
+        self._tick = 0  # the path's clock, in MuJoCo steps
+        self._start_tick = 0  # the clock at the reset
         self._renderer = None
         #: Policy rate in Hz (the torque loop stays at 500 Hz underneath).
         self.control_rate = 1.0 / (self.dt * control_substeps)
@@ -505,19 +568,33 @@ class Leg2REnv(gym.Env):
         dq = np.linalg.solve(self._jacobian(q), np.asarray(v, dtype=np.float64)[..., None])[..., 0]
         return q, dq
 
+    @property
+    def pd_gains(self) -> tuple[float, float]:
+        """``(kp, kd)`` of the PD reference at this env's policy rate.
+
+        The best mean foot error of a grid (kp 2-40 N·m/rad, kd 0.05-0.6 N·m·s/rad) with
+        a 1 N·m torque range, per ``control_substeps`` (``python benchmarks/leg2r.py pd``):
+        a joint PD with held torques turns unstable at high gains as the rate falls (the
+        light shank first). Other substep counts take the nearest measured one's gains.
+        """
+        measured = {1: (40.0, 0.6), 2: (40.0, 0.6), 5: (20.0, 0.2), 10: (8.0, 0.1)}
+        nearest = min(measured, key=lambda k: abs(k - self.control_substeps))
+        return measured[nearest]
+
     def pd_action(
-        self, observation: np.ndarray, *, kp: float = 40.0, kd: float = 0.6
+        self, observation: np.ndarray, *, kp: float | None = None, kd: float | None = None
     ) -> np.ndarray:
         """Joint-space PD baseline on the IK of the desired state in ``observation``.
 
-        ``tau = kp (q_d - q) + kd (dq_d - dq)``, normalised by the torque limit and
+        ``tau = kp (q_d - q) + kd (dq_d - dq)``, normalised by ``max_torque`` and
         clipped to ``[-1, 1]``. A pure function of the observation, so it can also be
         used as a scripted policy on batches.
 
         Args:
-            observation: observations ``[..., 12]`` (layout ``LEG2R_OBS_LAYOUT``).
-            kp: proportional gain, N·m/rad.
-            kd: derivative gain, N·m·s/rad.
+            observation: observations ``[..., 12]`` or more (layout ``LEG2R_OBS_LAYOUT``,
+                then ``LEG2R_TRACKING_LAYOUT``).
+            kp: proportional gain, N·m/rad (``None``: :attr:`pd_gains`).
+            kd: derivative gain, N·m·s/rad (``None``: :attr:`pd_gains`).
 
         Returns:
             Normalised actions ``[..., 2]`` (float32).
@@ -529,6 +606,8 @@ class Leg2REnv(gym.Env):
             (2,)
         """
         obs = np.asarray(observation, dtype=np.float64)
+        kp = self.pd_gains[0] if kp is None else kp
+        kd = self.pd_gains[1] if kd is None else kd
         q_d, dq_d = self.inverse_kinematics(obs[..., 8:10], obs[..., 10:12])
         tau = kp * (q_d - obs[..., 0:2]) + kd * (dq_d - obs[..., 2:4])
         return np.clip(tau / self.max_torque, -1.0, 1.0).astype(np.float32)
@@ -601,7 +680,10 @@ class Leg2REnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         self._apply_randomization()
         self._tick = 0
-        q0, dq0 = self.inverse_kinematics(*self.desired_state(0.0))
+        if self.initial_phase == "random":  # DeepMimic's reference state initialisation
+            self._tick = int(self.np_random.integers(0, round(self.period / self.dt)))
+        self._start_tick = self._tick
+        q0, dq0 = self.inverse_kinematics(*self.desired_state(self._tick * self.dt))
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         self.data.qpos[:] = q0 + noise[:2]
         self.data.qvel[:] = dq0 + noise[2:]
@@ -609,7 +691,8 @@ class Leg2REnv(gym.Env):
         return self._observe(), self._info()
 
     def _info(self) -> dict[str, Any]:
-        return {"motor_strength": self._motor_strength.copy(), "time": self._tick * self.dt}
+        time = (self._tick - self._start_tick) * self.dt  # since the reset
+        return {"motor_strength": self._motor_strength.copy(), "time": time}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = np.clip(checked_action(action, size=2, owner="Leg2REnv.step"), -1.0, 1.0)
@@ -621,7 +704,8 @@ class Leg2REnv(gym.Env):
         reward = float(self.reward_from_observation(obs))
         info = self._info()
         info["tracking_error"] = float(np.linalg.norm(obs[4:6] - obs[8:10]))
-        return obs, reward, False, False, info
+        limit = self.max_tracking_error
+        return obs, reward, limit is not None and info["tracking_error"] > limit, False, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":

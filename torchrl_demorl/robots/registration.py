@@ -4,17 +4,36 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["LEG2R_ID", "LEG2R_LINK_ID", "QUADRUPED_TG_ID", "register_envs"]
+__all__ = [
+    "LEG2R_ID",
+    "LEG2R_V1_ID",
+    "LEG2R_V1_KWARGS",
+    "LEG2R_LINK_ID",
+    "QUADRUPED_TG_ID",
+    "register_envs",
+]
 
-#: gymnasium id of :class:`~torchrl_demorl.robots.leg2r.Leg2REnv`.
+#: gymnasium id of :class:`~torchrl_demorl.robots.leg2r.Leg2REnv` as first built: 500 Hz
+#: policy, 3 N·m actions, rewards in cm (no learner tracked with it: issue 32).
 LEG2R_ID = "torchrl_demorl/Leg2R-v0"
+#: gymnasium id of the frozen learnable 2R leg task (issue 32; ``LEG2R_V1_KWARGS``).
+LEG2R_V1_ID = "torchrl_demorl/Leg2R-v1"
+#: Leg2R-v1's keyword arguments, chosen by ``benchmarks/leg2r_design.py``'s rule on its
+#: diagnostic seeds and frozen (each choice and its reason: :class:`Leg2REnv`'s docstring).
+LEG2R_V1_KWARGS = {
+    "control_substeps": 5,
+    "max_torque": 1.0,
+    "tracking_features": True,
+    "position_scale": 100.0 / 3.0,  # the reward's unit: 3 cm (and 0.3 m/s)
+    "velocity_scale": 10.0 / 3.0,
+}
 #: gymnasium id of :class:`~torchrl_demorl.robots.quadruped.QuadrupedTGEnv`.
 QUADRUPED_TG_ID = "torchrl_demorl/QuadrupedTG-v0"
 #: gymnasium id of the 2R leg behind the UDP robot link
 #: (:func:`~torchrl_demorl.robots.link.client.make_leg2r_link_env`).
 LEG2R_LINK_ID = "torchrl_demorl/Leg2RLink-v0"
 
-# id -> (entry point, max_episode_steps, termination function "module:name").
+# id -> (entry point, max_episode_steps, termination function "module:name"[, kwargs]).
 # 1000 steps per episode, as in the paper's hardware runs (1000 interactions per
 # epoch / episode): 2 s of the 500 Hz leg, 20 s of the 50 Hz quadruped.
 _SPECS = {
@@ -22,6 +41,12 @@ _SPECS = {
         "torchrl_demorl.robots.leg2r:Leg2REnv",
         1000,
         "torchrl_demorl.robots.leg2r:leg2r_termination",
+    ),
+    LEG2R_V1_ID: (
+        "torchrl_demorl.robots.leg2r:Leg2REnv",
+        1000,  # 10 s at 100 Hz
+        "torchrl_demorl.robots.leg2r:Leg2RTermination",
+        LEG2R_V1_KWARGS,
     ),
     QUADRUPED_TG_ID: (
         "torchrl_demorl.robots.quadruped:QuadrupedTGEnv",
@@ -44,7 +69,8 @@ def _load(path: str):
 
 
 def register_envs() -> list[str]:
-    """Register the robot tasks: ``torchrl_demorl/Leg2R-v0``, ``QuadrupedTG-v0``, ``Leg2RLink-v0``.
+    """Register the robot tasks: ``torchrl_demorl/Leg2R-v0``, ``-v1``, ``QuadrupedTG-v0``,
+    ``Leg2RLink-v0``.
 
     Importing :mod:`torchrl_demorl.robots` calls this; nothing else in the library
     does, so the model env and the planner stay free of MuJoCo and PyBullet.
@@ -60,8 +86,9 @@ def register_envs() -> list[str]:
 
     Examples:
         >>> import gymnasium as gym
-        >>> register_envs()
-        ['torchrl_demorl/Leg2R-v0', 'torchrl_demorl/QuadrupedTG-v0', 'torchrl_demorl/Leg2RLink-v0']
+        >>> register_envs()  # doctest: +NORMALIZE_WHITESPACE
+        ['torchrl_demorl/Leg2R-v0', 'torchrl_demorl/Leg2R-v1', 'torchrl_demorl/QuadrupedTG-v0',
+         'torchrl_demorl/Leg2RLink-v0']
         >>> register_envs() == register_envs()  # idempotent
         True
         >>> env = gym.make("torchrl_demorl/Leg2R-v0", period=1.0)
@@ -76,8 +103,16 @@ def register_envs() -> list[str]:
     # gymnasium-only users of the envs do not need at import time.
     from torchrl_demorl.models.termination import register_termination_fn
 
-    for env_id, (entry_point, max_steps, termination) in _SPECS.items():
+    for env_id, (entry_point, max_steps, termination, *kwargs) in _SPECS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
-        register_termination_fn(env_id, _load(termination), overwrite=True)
+            gym.register(
+                id=env_id,
+                entry_point=entry_point,
+                max_episode_steps=max_steps,
+                kwargs=dict(kwargs[0]) if kwargs else {},
+            )
+        fn = _load(termination)
+        if kwargs and hasattr(fn, "from_env_kwargs"):  # a rule that depends on the kwargs
+            fn = fn.from_env_kwargs(kwargs[0])
+        register_termination_fn(env_id, fn, overwrite=True)
     return list(_SPECS)
