@@ -209,14 +209,11 @@ def choose(args: argparse.Namespace) -> None:
 
 
 def compare(args: argparse.Namespace) -> None:
+    """Every preset x seed in one multirun (no core idles between presets), seeds slowest."""
     c = design.COMPARISON
-    for preset in args.presets or c["presets"]:
-        overrides = [
-            f"task={c['task']}",
-            *c["overrides"],
-            *c.get("preset_overrides", {}).get(preset, []),
-        ]
-        sweep(args.root, seeds=c["seeds"], preset=preset, overrides=overrides, sub=preset)
+    presets = ",".join(args.presets or c["presets"])
+    overrides = [f"task={c['task']}", *c["overrides"]]
+    sweep(args.root, seeds=c["seeds"], preset=presets, overrides=overrides, sub="${preset.name}")
 
 
 def read_curve(run_dir: Path, name: str) -> list[tuple[int, float]]:
