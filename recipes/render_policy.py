@@ -1,4 +1,5 @@
-"""Render a trained run's deterministic policy: a GIF, a PNG strip and (Leg2R) the foot path.
+"""Render a trained run's deterministic policy: a GIF, a PNG strip and (Leg2R) the foot path
+and the foot error over the episode.
 
     python recipes/render_policy.py runs/leg2r/leg2r/demorl/seed0 -o benchmarks/results/leg2r
 
@@ -6,8 +7,8 @@ Reads ``<run_dir>/checkpoint.pt`` (its config and SAC weights), plays one
 episode of the task with ``render_mode="rgb_array"`` and writes
 ``<out>/<task>_<preset>.gif`` (every ``--every``-th step), a strip of
 ``--strip`` frames spread over the episode, and for Leg2R a plot of the foot
-path against the desired ellipse, read from the observations. Prints the
-episode's return and mean per-step reward.
+path against the desired ellipse and of the foot error over the episode, read
+from the observations. Prints the episode's return and mean per-step reward.
 """
 
 from __future__ import annotations
@@ -80,6 +81,24 @@ def save_foot_path(observations: np.ndarray, title: str, path: Path) -> None:
     plt.close(fig)
 
 
+def save_tracking_error(observations: np.ndarray, rate: float, title: str, path: Path) -> None:
+    """Leg2R's foot error |p - p_d| (cm) against time over the episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    error = 100 * np.linalg.norm(observations[:, 4:6] - observations[:, 8:10], axis=-1)
+    fig, ax = plt.subplots(figsize=(6, 2.6))
+    ax.plot(np.arange(len(error)) / rate, error, lw=0.8)
+    ax.set(
+        xlabel="time (s)", ylabel="foot error (cm)", title=f"{title}: mean {error.mean():.2f} cm"
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run_dir", type=Path)
@@ -101,10 +120,13 @@ def main() -> None:
     save_gif(frames, min(env_fps / args.every, 50.0), out / f"{stem}.gif")
     save_strip(frames, args.strip, out / f"{stem}_strip.png")
     written = [out / f"{stem}.gif", out / f"{stem}_strip.png"]
-    if cfg.task.env_id.endswith("Leg2R-v0"):
+    if "/Leg2R-v" in cfg.task.env_id:
         title = f"{cfg.preset.name}, {ckpt['progress']['env_steps']} env steps"
         save_foot_path(observations, title, out / f"{stem}_foot_path.png")
-        written.append(out / f"{stem}_foot_path.png")
+        kwargs = dict(cfg.task.get("env_kwargs") or {})
+        rate = gym.make(cfg.task.env_id, **kwargs).unwrapped.control_rate
+        save_tracking_error(observations, rate, title, out / f"{stem}_tracking_error.png")
+        written += [out / f"{stem}_foot_path.png", out / f"{stem}_tracking_error.png"]
     print(
         f"episode return {rewards.sum():.1f} over {len(rewards)} steps "
         f"(mean reward {rewards.mean():.3f}); wrote {', '.join(map(str, written))}"

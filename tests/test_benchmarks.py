@@ -147,7 +147,8 @@ def test_render_policy_writes_gif_strip_and_foot_path(tmp_path):
     )
     proc = run("recipes/render_policy.py", str(run_dir), "--every", "10", "--strip", "3")
     assert "episode return" in proc.stdout
-    for name in ("leg2r_sac.gif", "leg2r_sac_strip.png", "leg2r_sac_foot_path.png"):
+    names = ("leg2r_sac.gif", "leg2r_sac_strip.png", "leg2r_sac_foot_path.png")
+    for name in (*names, "leg2r_sac_tracking_error.png"):
         assert (run_dir / name).stat().st_size > 1000
 
 
