@@ -27,6 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType
 
+from torchrl_demorl._deprecation import pop_deprecated
 from torchrl_demorl.validation import check_bool, check_choice, check_int
 
 __all__ = [
@@ -306,8 +307,13 @@ _SHIFTS = {
 }
 
 
-def make_shift(shift: str | DMDShift) -> DMDShift:
+def make_shift(shift: str | DMDShift, **deprecated) -> DMDShift:
     """A shift object from its name (``"policy"``, ``"previous"``, ``"zero"``) or as given.
+
+    Args:
+        shift: a name or a :class:`DMDShift` (returned as given).
+        **deprecated: 0.1's ``previous_fill=`` (until 0.3, with a ``DeprecationWarning``):
+            write ``PreviousMeanShift(fill=...)``.
 
     Examples:
         >>> make_shift("previous")
@@ -317,6 +323,11 @@ def make_shift(shift: str | DMDShift) -> DMDShift:
         ...
         ValueError: unknown shift 'bogus'; valid choices: 'policy', 'previous', 'zero'
     """
+    if deprecated:
+        replacement = {"previous_fill": "make_shift(PreviousMeanShift(fill=...))"}
+        fill = pop_deprecated("make_shift", deprecated, replacement)["previous_fill"]
+        if shift == "previous":
+            return PreviousMeanShift(fill=fill)
     if isinstance(shift, DMDShift):
         return shift
     check_choice("shift", shift, _SHIFTS)
