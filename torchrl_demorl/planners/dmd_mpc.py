@@ -27,7 +27,7 @@ from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_demorl._deprecation import pop_deprecated
+from torchrl_demorl._deprecation import pop_deprecated, warn_deprecated
 from torchrl_demorl.planners import _rollouts
 from torchrl_demorl.planners._tensor_policy import cached_actor_on_tensors, policy_action
 from torchrl_demorl.planners.budget import DMDIterations
@@ -196,6 +196,26 @@ class DMDMPCPlanner(MPCPlannerBase):
         >>> env = env.append_transform(planner.make_tensordict_primer())  # warm start carried
         >>> env.rollout(4, planner).batch_size  # as the policy of a rollout
         torch.Size([4])
+
+        As the policy of a TorchRL :class:`~torchrl.collectors.Collector`, the
+        env carries the warm start: append the primer (and TorchRL's
+        ``InitTracker``, which restarts it on a new episode) and the collector
+        has nothing to warn about. Keys with a leading underscore stay out of a
+        collected batch: rename the carried mean to find it there.
+
+        >>> import warnings
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
+        >>> planner.set_keys(previous_mean="plan_mean")
+        >>> env = TransformedEnv(PendulumDynamicsEnv(),
+        ...     Compose(InitTracker(), planner.make_tensordict_primer()))
+        >>> with warnings.catch_warnings():
+        ...     warnings.simplefilter("error")  # quiet: any warning would raise here
+        ...     collector = Collector(env, planner, frames_per_batch=4, total_frames=4)
+        ...     batch = next(iter(collector))
+        >>> collector.shutdown()
+        >>> batch["plan_mean"].shape, batch["is_init"].flatten().tolist()
+        (torch.Size([4, 10, 1]), [True, False, False, False])
     """
 
     @dataclass
@@ -377,6 +397,30 @@ class DMDMPCPlanner(MPCPlannerBase):
             if hasattr(self.shift, _SHIFT_KEYS.get(key, "")):
                 setattr(self.shift, _SHIFT_KEYS[key], value)
         self.out_keys = [self.tensor_keys.action]
+
+    def reset(self) -> None:
+        """Deprecated (0.1's way to forget the warm start); it has no effect, removed in 0.3.
+
+        The previous mean now lives in the tensordict: an env with
+        :meth:`make_tensordict_primer` appended zero-fills it on reset, and TorchRL's
+        ``InitTracker`` (``"is_init"``) makes the planner ignore it there.
+
+        Examples:
+            >>> import warnings
+            >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+            >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0,
+            ...     shift="previous")
+            >>> with warnings.catch_warnings(record=True) as caught:
+            ...     warnings.simplefilter("always")
+            ...     planner.reset()
+            >>> caught[0].category.__name__
+            'DeprecationWarning'
+        """
+        warn_deprecated(
+            "DMDMPCPlanner.reset()",
+            replacement="the env's reset with planner.make_tensordict_primer() appended "
+            "(and InitTracker), where the warm start lives now",
+        )
 
     def make_tensordict_primer(self):
         """A :class:`~torchrl.envs.transforms.TensorDictPrimer` for the shift's carried state.
