@@ -340,7 +340,9 @@ def test_removed_planner_switches_and_methods_warn():
     with pytest.warns(DeprecationWarning, match=r"reset\(\) is deprecated.*make_tensordict_primer"):
         planner.reset()
     with pytest.warns(DeprecationWarning, match=r"Use make_shift\(PreviousMeanShift\(fill"):
-        assert repr(make_shift("previous", previous_fill="zero")) == "PreviousMeanShift(fill='zero')"
+        assert (
+            repr(make_shift("previous", previous_fill="zero")) == "PreviousMeanShift(fill='zero')"
+        )
 
 
 def test_robot_names_moved_from_envs_warn_and_resolve():
