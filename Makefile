@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-slow lint bench notebooks clean
+.PHONY: install demo test test-slow lint bench notebooks device-check clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -39,6 +39,11 @@ notebooks: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/world_model.py
+
+# The GPU check (issue 34): <= 8 min on one H100, one JSON ($$OUT/ or outputs/device_check.json).
+# DEVICE=cpu BUDGET=ci make device-check is what CI runs (< 2 min).
+device-check: $(STAMP)
+	PY=$(PY) benchmarks/device_check.sh
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache
