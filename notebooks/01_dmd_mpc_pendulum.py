@@ -65,12 +65,14 @@
 import math
 import os
 import time
+import warnings
 
 import matplotlib.pyplot as plt
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-from torchrl.envs import GymEnv, SerialEnv
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, GymEnv, InitTracker, SerialEnv, TransformedEnv
 from torchrl.modules import CEMPlanner, MPPIPlanner
 from torchrl.objectives.value import TDLambdaEstimator
 
@@ -151,6 +153,41 @@ ax1.set_xlabel("step")
 fig.suptitle("Pendulum-v1 swing-up by online DMD-MPC on the known dynamics")
 fig.tight_layout()
 plt.show()
+
+# %% [markdown]
+# ## The planner in a TorchRL `Collector`
+#
+# The planner keeps no state: its warm start (with `shift="previous"`, the previous round's
+# mean) travels in the tensordict, as TorchRL's `TdMpc2Planner` carries its own. To act
+# inside a TorchRL `Collector`, append `planner.make_tensordict_primer()` to the env, which
+# makes the carried mean part of the env's specs, and TorchRL's `InitTracker`, whose
+# `is_init` flag restarts it on a new episode. Without them the collector warns ("missing
+# transforms required by the policy") and one episode's last plan warm-starts the next.
+# A collected batch leaves out keys with a leading underscore, so the carried mean is
+# renamed here to look at it.
+
+# %%
+collector_planner = make_planner(utility=CEMEliteUtility(elite_fraction=0.1))
+collector_planner.set_keys(previous_mean="plan_mean")
+collector_env = TransformedEnv(
+    GymEnv("Pendulum-v1"), Compose(InitTracker(), collector_planner.make_tensordict_primer())
+)
+collector_env.set_seed(0)
+with warnings.catch_warnings():
+    warnings.simplefilter("error", FutureWarning)  # a missing primer would raise here
+    collector = Collector(collector_env, collector_planner, frames_per_batch=100, total_frames=200)
+    batches = [batch for batch in collector]
+collector.shutdown()
+collected = torch.cat(batches)
+collector_return = collected["next", "reward"].sum().item()
+plans = collected["plan_mean"]  # [200, H, 1]: the plan of every step
+# warm start: each plan, one step on, continues the previous one
+drift = (plans[1:, :-1] - plans[:-1, 1:]).abs().mean().item()
+print(
+    f"collected {collected.batch_size[0]} steps, episode starts at {collected['is_init'].nonzero()[:, 0].tolist()}"
+)
+print(f"DMD-MPC episode return inside the collector: {collector_return:.1f}")
+print(f"mean |plan_t[h] - plan_(t-1)[h+1]|: {drift:.3f} (torque range [-2, 2])")
 
 # %% [markdown]
 # ## Shift, step size and utility
@@ -360,6 +397,10 @@ print(f"notebook ran in {time.perf_counter() - NOTEBOOK_START:.1f} s")
 assert gap < 1e-3, "the analytic model should step like gymnasium's Pendulum-v1"
 assert episode_return > -400, f"DMD-MPC failed to swing up: {episode_return:.1f}"
 assert episode_return > zero_return + 200, (episode_return, zero_return)
+assert collector_return > -400, (
+    f"DMD-MPC in the collector failed to swing up: {collector_return:.1f}"
+)
+assert collected["is_init"].flatten().tolist() == [True] + [False] * 199
 warm, cold = results["previous, alpha=1.0, CEM"], results["zero,     alpha=1.0, CEM"]
 assert warm.mean() > cold.mean(), "the warm-start shift should beat the zero shift"
 assert same and mbpo_stats["improvement"].abs().max() == 0, "alpha=0 must reproduce the policy"
