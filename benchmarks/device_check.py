@@ -145,6 +145,9 @@ def _rate(fn, n: int, device: torch.device, warmup: int = 2) -> float:
 
 # ---------------------------------------------------------------- sections
 def cuda_tests(device: torch.device) -> dict:
+    if device.type != "cuda" or not torch.cuda.is_available():  # they would all skip
+        return {"ok": True, "skipped": f"no CUDA device ({device}): the CUDA cases would skip",
+                "files": CUDA_TEST_FILES}  # fmt: skip
     proc = _run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-k", "cuda",
          *CUDA_TEST_FILES],

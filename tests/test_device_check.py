@@ -10,7 +10,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = {
-    "cuda_tests": {"rc", "summary"},
+    "cuda_tests": {"skipped", "files"},
     "recipes": {"sac", "mbpo", "demorl"},
     "sac_updates": {"eager_updates_per_s", "compiled_skipped", "cudagraphs_skipped"},
     "world_model_fit_step": {"fit_step_ms", "bare_step_ms", "ratio_to_bare"},
