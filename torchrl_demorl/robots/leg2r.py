@@ -284,6 +284,29 @@ class Leg2REnv(gym.Env):
     truncation (``max_episode_steps``, 1000 steps = 2 s by default in the
     registered ``torchrl_demorl/Leg2R-v0``).
 
+    **The registered tasks.** ``torchrl_demorl/Leg2R-v0`` is this class's defaults: the
+    policy at 500 Hz, actions over the motors' full 3 N·m, the reward in cm and dm/s. No
+    learner tracked with it (SAC: 47 of 1,000 after 10,000 steps; issue 32).
+    ``torchrl_demorl/Leg2R-v1`` (``registration.LEG2R_V1_KWARGS``) is the learnable task,
+    each choice measured (``benchmarks/leg2r_design.py``, ``benchmarks/results/leg2r_v1``):
+
+    - *policy at 100 Hz* (``control_substeps=5``), the 500 Hz torque loop underneath. The PD
+      reference tracks within 0.22 cm at 100 Hz (0.08 at 500 Hz, 0.67 at 50 Hz), a 4x margin
+      under the 1 cm target; SAC's discount 0.99 then spans 1 s (two gait periods), not 0.2 s.
+    - *1 N·m action range* (``max_torque=1.0``): the PD reference's 95th-percentile torques
+      are 0.5 N·m (hip) and 0.12 N·m (knee); over 3 N·m random and early actions slam the
+      light leg into its joint limits.
+    - *tracking features* (``tracking_features=True``): the error in the reward's units and
+      the phase, which a network would otherwise form from inputs 100x smaller.
+    - *reward unit 3 cm* (``position_scale=100/3``, ``velocity_scale=10/3``): chosen by the
+      design's rule on diagnostic seeds. With 1 cm, SAC ended at 12.7 and 13.1 cm after
+      8,000 interactions, worse than zero torque (10.2 cm): random actions leave the foot 16 cm
+      from the path, where a 1 cm kernel is 0. With 3 cm: 0.34 and 0.47 cm.
+    - episodes of 1,000 interactions (10 s), never ended early. Reference state
+      initialisation and early termination (``initial_phase="random"``,
+      ``max_tracking_error``, DeepMimic's) were the design's second stage; they were not
+      needed.
+
     **Domain randomisation** (``randomize=True``, off by default), drawn per episode
     at ``reset``: link masses and inertias scaled by ``mass_scale_range``, joint
     damping scaled by ``damping_scale_range``, dry friction drawn from
