@@ -554,3 +554,27 @@ def test_online_latencies_report_the_bare_forward_limit(tmp_path):
     assert [r["variant"] for r in rows] == ["reference", "n25"]
     assert rows[0]["model_steps_per_plan"] == 100 * 5 * 3 + 2 * 3
     assert all(r["online_latency_ms"] > 0 and r["bare_ms"] > 0 for r in rows)
+
+
+def test_simulator_replay_continues_leg2r_from_any_observation():
+    # Leg2R's physics state includes the path's clock: a replay from a stored observation
+    # (no simulator state kept) must step exactly as the env that made it
+    import torchrl_demorl.robots  # noqa: F401
+
+    env = gym.make("torchrl_demorl/Leg2R-v1").unwrapped
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    observations, actions, rewards, nexts = [], [], [], []
+    for _ in range(40):
+        action = np.clip(env.pd_action(obs) + rng.normal(0, 0.2, 2), -1, 1).astype(np.float32)
+        nxt, reward, *_ = env.step(action)
+        observations.append(obs), actions.append(action), rewards.append(reward)
+        nexts.append(nxt)
+        obs = nxt
+    replay = SimulatorReplay("torchrl_demorl/Leg2R-v1", gamma=1.0)
+    start = torch.as_tensor(np.stack(observations[::8]))
+    acts = torch.as_tensor(np.stack(actions[::8]))
+    result = replay.returns(start, lambda x, h: acts, horizon=1)
+    assert replay.last_reconstruction_error < 1e-5
+    np.testing.assert_allclose(result.returns.numpy(), rewards[::8], atol=1e-4)
+    np.testing.assert_allclose(result.final_observation.numpy(), np.stack(nexts[::8]), atol=1e-4)

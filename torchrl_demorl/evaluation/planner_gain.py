@@ -71,7 +71,12 @@ def _inverted_double_pendulum(obs: np.ndarray, nq: int, nv: int):
     return qpos, np.asarray(obs[5:8], dtype=np.float64).copy()
 
 
-SIMULATOR_STATE_FROM_OBSERVATION: dict[str, StateFromObservation | None] = {
+#: An env that rebuilds its own physics state: ``env.state_from_observation(obs) -> (qpos,
+#: qvel, time)`` and ``env.set_state(qpos, qvel, time=)`` (the robot tasks: Leg2R's path
+#: clock is part of its state).
+FROM_ENV = "env.state_from_observation"
+
+SIMULATOR_STATE_FROM_OBSERVATION: dict[str, StateFromObservation | str | None] = {
     **{f"HalfCheetah-v{v}": _positions_then_velocities(1) for v in (4, 5)},
     **{f"Hopper-v{v}": _positions_then_velocities(1) for v in (4, 5)},
     **{f"Walker2d-v{v}": _positions_then_velocities(1) for v in (4, 5)},
@@ -80,6 +85,7 @@ SIMULATOR_STATE_FROM_OBSERVATION: dict[str, StateFromObservation | None] = {
     **{f"InvertedPendulum-v{v}": _positions_then_velocities(0) for v in (4, 5)},
     **{f"InvertedDoublePendulum-v{v}": _inverted_double_pendulum for v in (4, 5)},
     "Pendulum-v1": None,  # classic control: the state is (theta, thetadot), set directly
+    **{f"torchrl_demorl/Leg2R-v{v}": FROM_ENV for v in (0, 1)},
 }
 
 
@@ -135,6 +141,9 @@ class SimulatorReplay:
         check_int("seed", seed, 0)  # gymnasium's own message names no argument
         import gymnasium as gym  # the simulators are optional at import time
 
+        if env_id.startswith("torchrl_demorl/"):
+            import torchrl_demorl.robots  # noqa: F401  (registers the robot tasks)
+
         self.env_id = env_id
         self.gamma = float(gamma)
         self.env = gym.make(env_id, **(env_kwargs or {})).unwrapped
@@ -156,6 +165,8 @@ class SimulatorReplay:
         Examples:
             >>> SimulatorReplay.supports("Hopper-v5"), SimulatorReplay.supports("Leg2R-v0")
             (True, False)
+            >>> SimulatorReplay.supports("torchrl_demorl/Leg2R-v1")
+            True
         """
         return env_id in SIMULATOR_STATE_FROM_OBSERVATION
 
@@ -165,8 +176,12 @@ class SimulatorReplay:
         if not self._mujoco:
             env.state = np.array([math.atan2(obs[1], obs[0]), obs[2]], dtype=np.float64)
             return env.state.copy()
-        qpos, qvel = self._state_from_obs(obs, env.model.nq, env.model.nv)
-        env.set_state(qpos, qvel)
+        if self._state_from_obs == FROM_ENV:
+            qpos, qvel, time = env.state_from_observation(obs)
+            env.set_state(qpos, qvel, time=time)
+        else:
+            qpos, qvel = self._state_from_obs(obs, env.model.nq, env.model.nv)
+            env.set_state(qpos, qvel)
         rebuilt = env._get_obs()
         n = min(rebuilt.shape[0], obs.shape[0])
         self._error = max(self._error, float(np.abs(rebuilt[:n] - obs[:n]).max()))

@@ -484,8 +484,9 @@ class Leg2REnv(gym.Env):
             "actuator_gear": self.model.actuator_gear.copy(),
         }
         self._motor_strength = np.ones(2)
-        self._tick = 0  # the path's clock, in MuJoCo steps
-        self._start_tick = 0  # the clock at the reset
+        # The path's clock is MuJoCo's own time (data.time), so that a saved physics state
+        # (mj_getState) carries it too (SimulatorReplay replays from any observation).
+        self._start_time = 0.0  # the clock at the reset
         self._renderer = None
         #: Policy rate in Hz (the torque loop stays at 500 Hz underneath).
         self.control_rate = 1.0 / (self.dt * control_substeps)
@@ -662,7 +663,7 @@ class Leg2REnv(gym.Env):
             q += self.np_random.normal(0.0, self.angle_noise_std, size=2)
             dq += self.np_random.normal(0.0, self.velocity_noise_std, size=2)
         p, v = self.forward_kinematics(q, dq)
-        t = self._tick * self.dt
+        t = float(self.data.time)
         p_d, v_d = self.desired_state(t)
         parts = [q, dq, p, v, p_d, v_d]
         if self.tracking_features:
@@ -673,6 +674,45 @@ class Leg2REnv(gym.Env):
                 [np.sin(phase), np.cos(phase)],
             ]
         return np.concatenate(parts).astype(np.float32)
+
+    def state_from_observation(
+        self, observation: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The physics state ``(qpos, qvel, time)`` behind an observation (no sensor noise).
+
+        The joint angles and velocities are read as they are; the path's clock from the
+        desired state (``cos phi`` from ``desired_x``, ``sin phi`` from ``desired_vx``),
+        within one period: the path is periodic. With :meth:`set_state`, a simulator that
+        continues from any stored observation (``SimulatorReplay``).
+
+        Examples:
+            >>> env = Leg2REnv()
+            >>> obs, _ = env.reset(seed=0)
+            >>> for _ in range(300):
+            ...     obs, *_ = env.step(env.pd_action(obs))
+            >>> qpos, qvel, time = env.state_from_observation(obs)
+            >>> round(time, 3), round(env.data.time % env.period, 3)
+            (0.1, 0.1)
+            >>> env.set_state(qpos, qvel, time=time)
+            >>> bool(np.abs(env._get_obs() - obs).max() < 1e-5)
+            True
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        (cx, _), (a, _) = self.centre, self.semi_axes
+        omega = 2 * np.pi / self.period
+        phase = np.arctan2(obs[10] / (a * omega), (cx - obs[8]) / a) % (2 * np.pi)
+        return obs[0:2].copy(), obs[2:4].copy(), float(phase / omega)
+
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray, *, time: float | None = None) -> None:
+        """Set the joints (and the path's clock, s) as MuJoCo envs' ``set_state`` does."""
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = qvel
+        if time is not None:
+            self.data.time = float(time)
+        mujoco.mj_forward(self.model, self.data)
+
+    def _get_obs(self) -> np.ndarray:  # the name MuJoCo envs give it
+        return self._observe()
 
     def reward_from_observation(self, observation: np.ndarray) -> np.ndarray:
         """The paper's tracking reward computed from (next) observations.
@@ -702,11 +742,10 @@ class Leg2REnv(gym.Env):
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         self._apply_randomization()
-        self._tick = 0
         if self.initial_phase == "random":  # DeepMimic's reference state initialisation
-            self._tick = int(self.np_random.integers(0, round(self.period / self.dt)))
-        self._start_tick = self._tick
-        q0, dq0 = self.inverse_kinematics(*self.desired_state(self._tick * self.dt))
+            self.data.time = self.dt * int(self.np_random.integers(0, round(self.period / self.dt)))
+        self._start_time = float(self.data.time)
+        q0, dq0 = self.inverse_kinematics(*self.desired_state(self._start_time))
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         self.data.qpos[:] = q0 + noise[:2]
         self.data.qvel[:] = dq0 + noise[2:]
@@ -714,7 +753,7 @@ class Leg2REnv(gym.Env):
         return self._observe(), self._info()
 
     def _info(self) -> dict[str, Any]:
-        time = (self._tick - self._start_tick) * self.dt  # since the reset
+        time = float(self.data.time) - self._start_time  # since the reset
         return {"motor_strength": self._motor_strength.copy(), "time": time}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -722,7 +761,6 @@ class Leg2REnv(gym.Env):
         # the actuators' command is a fraction of the motor's peak (gear = torque_limit)
         self.data.ctrl[:] = action * self.max_torque / self.torque_limit
         mujoco.mj_step(self.model, self.data, nstep=self.control_substeps)  # torques held
-        self._tick += self.control_substeps
         obs = self._observe()
         reward = float(self.reward_from_observation(obs))
         info = self._info()
@@ -738,7 +776,7 @@ class Leg2REnv(gym.Env):
                 self._renderer = _EGLRenderer(self.model, self.height, self.width)
             else:
                 self._renderer = mujoco.Renderer(self.model, self.height, self.width)
-        p_d, _ = self.desired_state(self._tick * self.dt)
+        p_d, _ = self.desired_state(float(self.data.time))
         self.data.mocap_pos[self._target_mocap] = [p_d[0], 0.0, p_d[1]]
         mujoco.mj_forward(self.model, self.data)
         if isinstance(self._renderer, _EGLRenderer):
