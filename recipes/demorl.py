@@ -131,19 +131,20 @@ def main(cfg: DictConfig) -> float:
     )
     bar = tqdm(total=task.total_steps, initial=progress.env_steps, desc=title)
 
+    def scored(policy, prefix: str) -> dict:  # the episodes' mean return and info entries
+        episodes = evaluator.rollout(policy)
+        means = {k: sum(v) / len(v) for k, v in episodes.items() if k != "steps"}
+        return {f"{prefix}/{'return' if k == 'returns' else k}": v for k, v in means.items()}
+
     def end_of_epoch(epoch: int) -> None:  # evaluate, log, checkpoint
         progress.epoch = epoch
         progress.eval_steps.append(progress.env_steps)
-        episodes = evaluator.rollout(learner.actor)
-        progress.eval_returns.append(sum(episodes["returns"]) / len(episodes["returns"]))
-        infos = {f"eval/{k}": sum(episodes[k]) / len(episodes[k]) for k in evaluator.info_keys}
-        log(
-            {
-                "eval/return": progress.eval_returns[-1],
-                **infos,
-                **prefixed("time", learner.timers()),
-            }
-        )
+        actor = scored(learner.actor, "eval")
+        progress.eval_returns.append(actor["eval/return"])
+        # the acting controller too (LOOP scores both), at the end: a plan per step is costly
+        done = progress.env_steps >= task.total_steps
+        controller = scored(behaviour, "eval/controller") if cfg.act_with_planner and done else {}
+        log({**actor, **controller, **prefixed("time", learner.timers())})
         write_eval_csv(run_dir / "eval.csv", progress.eval_steps, progress.eval_returns)
         save()
         bar.set_postfix(eval_return=f"{progress.eval_returns[-1]:.1f}", updates=progress.updates)

@@ -781,3 +781,33 @@ def test_sample_shift_with_alpha_zero_is_the_stochastic_policy_rollout():
     # Same start state: the mean shift gives one action sequence, the sampled one many.
     assert mean_shift["action"][:, 0].std() < 1e-6
     assert sampled["action"][:, 0].std() > 0.05
+
+
+def test_acting_keeps_never_worse_online_and_explores_with_the_policys_noise():
+    # act_with_planner: the planner as the behaviour policy takes the policy's first action
+    # where its plan scores below the policy's own rollout (as plan_rollout keeps data), and
+    # explores with the policy's sampling noise only under ExplorationType.RANDOM
+    actor, env, starts = tanh_actor(0), PendulumDynamicsEnv(), pendulum_starts(64)
+
+    def planner(never_worse=True):
+        return DMDMPCPlanner(
+            env=env, policy=actor, horizon=5, num_candidates=4, alpha=1.0,
+            never_worse=never_worse, proposal=GaussianProposal(action_std=2.0), generator=gen(0),
+        )  # fmt: skip
+
+    data, stats = planner().plan_rollout(starts.clone(), return_stats=True)
+    used = stats["used_plan"]
+    assert used.any() and not used.all(), used.float().mean()  # some plans lose to the policy
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        acted = planner()(starts.clone())["action"]
+        unguarded = planner(never_worse=False)(starts.clone())["action"]
+        policy_mean = actor(starts.clone())["action"]
+    torch.testing.assert_close(acted, data["action"][:, 0])
+    torch.testing.assert_close(acted[~used], policy_mean[~used])
+    torch.testing.assert_close(unguarded, stats["plan_actions"][:, 0].clamp(-2, 2))
+    assert not torch.allclose(acted[~used], unguarded[~used])
+    with set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(1)
+        noisy = planner()(starts.clone())["action"]
+    moved, inside = (noisy - acted).abs() > 1e-6, acted.abs() < 2.0 - 1e-6  # (bounds clip)
+    assert moved[inside].float().mean() > 0.95 and noisy.abs().max() <= 2.0

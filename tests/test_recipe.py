@@ -83,6 +83,9 @@ def test_other_logger_backends(tmp_path, backend):
 def test_act_with_planner_and_mopac_run(tmp_path):
     run_recipe("scale=tiny", "preset=mopac", "act_with_planner=true", f"run_dir={tmp_path}")
     assert (tmp_path / "learning_curve.png").exists()
+    # the acting controller is scored beside the actor at the end (LOOP scores both)
+    (controller,) = tmp_path.glob("logs/*/scalars/eval/controller/return.csv")
+    assert len(controller.read_text().splitlines()) == 1
 
 
 def test_resume_after_sigkill_continues(tmp_path):

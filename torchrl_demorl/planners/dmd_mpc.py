@@ -24,7 +24,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl.envs.transforms import TensorDictPrimer
-from torchrl.envs.utils import ExplorationType
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_demorl._deprecation import pop_deprecated, warn_deprecated
@@ -406,10 +406,26 @@ class DMDMPCPlanner(MPCPlannerBase):
 
         The warm start goes under ``previous_mean`` of the same tensordict, where
         ``step_mdp`` keeps it for the next step (see :meth:`make_tensordict_primer`).
+
+        Acting (the planner as the behaviour policy, the authors' released code's
+        ``act_with_planner``), with a policy that shifts the plan:
+
+        - ``never_worse`` holds online as in :meth:`plan_rollout`: where the plan scores
+          below the policy's own rollout on the model, the policy's first action is taken;
+        - under ``ExplorationType.RANDOM`` (a TorchRL ``Collector``'s default) the
+          policy's own sampling noise at the state is added, ``u + (a - mean(pi))`` with
+          ``a ~ pi``, so the acting controller explores as SAC's actor does (our choice:
+          the released code acts with the mean); deterministic otherwise (evaluation).
         """
-        out = self._plan(tensordict, rollout=False)
+        guarded = self.never_worse and self.policy is not None and self.shift.uses_policy
+        out = self._plan(tensordict, rollout=guarded)
+        first = out["first"]
+        if guarded:  # the kept data's first action: the plan's, or the policy's
+            first = out["rollout"].get(self.tensor_keys.action)[..., 0, :].to(first.device)
+        if self.policy is not None and exploration_type() == ExplorationType.RANDOM:
+            first = first + self._policy_noise(tensordict).to(first.device)
         tensordict_out = tensordict if tensordict_out is None else tensordict_out
-        tensordict_out.set(self.tensor_keys.action, self.action_spec.project(out["first"]))
+        tensordict_out.set(self.tensor_keys.action, self.action_spec.project(first))
         self.shift.write(tensordict_out, out["mean"])
         self._write_elites(tensordict_out, out)
         return tensordict_out
@@ -713,6 +729,19 @@ class DMDMPCPlanner(MPCPlannerBase):
             self.policy, fast, state, exploration, action_key=keys.action, scale_key=keys.scale
         )
         return self._project(action), scale
+
+    @torch.no_grad()
+    def _policy_noise(self, td: TensorDictBase) -> torch.Tensor:
+        """The policy's sampling noise at ``td``'s states, ``a - mean(pi)`` with ``a ~ pi``."""
+        start_td = _rollouts.start_states(td, self._obs_keys, self.env.device, self._obs_shapes)
+        fast = cached_actor_on_tensors(self.__dict__, self.policy)
+        keys, sample = self.tensor_keys, {}
+        for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+            sample[kind], _ = policy_action(
+                self.policy, fast, start_td, kind, action_key=keys.action, scale_key=keys.scale
+            )
+        noise = sample[ExplorationType.RANDOM] - sample[ExplorationType.DETERMINISTIC]
+        return noise.reshape(*td.batch_size, *self.action_spec.shape)
 
     def _project(self, action: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(action, self._high), self._low)
