@@ -41,6 +41,7 @@ EXPECTED_FIGURES = {
     "01_dmd_mpc_pendulum": 3,  # swing-up, planners at equal evaluations, plan vs policy
     "02_world_model_and_planning": 3,  # open-loop predictions, std/alpha sweep, termination
     "03_composing_m_demorl": 2,  # learning curves, true gain per round
+    "04_robot_leg_learns_to_track": 2,  # PD foot path + error, PD vs SAC paths + SAC's error
 }
 
 
