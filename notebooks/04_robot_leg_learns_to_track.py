@@ -292,11 +292,15 @@ v0_pd = TensorDictModule(
     in_keys=["observation"],
     out_keys=["action"],
 )
-# watchdog and staleness bound loose enough for a busy machine; the server stops by itself
-# if this notebook dies before stopping it
-server = start_server_process(watchdog=0.1, max_age=0.5, idle_exit=20.0, max_duration=120.0)
+# watchdog, staleness bound and timeouts loose enough for a busy machine; the server stops
+# by itself if this notebook dies before stopping it
+server = start_server_process(
+    watchdog=0.1, max_age=0.5, idle_exit=30.0, max_duration=300.0, ready_timeout=300.0
+)
 try:
-    link_env = GymEnv(LEG2R_LINK_ID, port=server.port, timeout=1.0, max_episode_steps=1000)
+    link_env = GymEnv(
+        LEG2R_LINK_ID, port=server.port, timeout=5.0, reset_timeout=30.0, max_episode_steps=1000
+    )
     link_rollout = link_env.rollout(100, v0_pd)  # reset (the robot's reset routine), 100 steps
     latency = link_env._env.unwrapped.latency_stats()  # the RobotLinkEnv under GymEnv
     link_env.close()  # latches the robot's e-stop
