@@ -260,12 +260,13 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
-# With the full budget SAC tracks within a few millimetres, about twice the PD
-# controller's error (the diagnostic runs of `benchmarks/leg2r_design.py`: 0.34 and
-# 0.47 cm after 8,000 interactions, against the PD's 0.22 cm), without knowing the leg's
-# kinematics. With `CI` set it has had a few hundred updates and does not track: the
-# numbers above then only show that the loop runs. For more seeds, the model-based
-# presets and the comparison: `python benchmarks/leg2r.py compare`.
+# The numbers above are this run's. In the recipe's diagnostic runs of the same settings
+# (`benchmarks/leg2r_design.py`, seeds 100 and 101) SAC tracked at 0.34 and 0.47 cm after
+# 8,000 interactions, against the PD's 0.22 cm, without knowing the leg's kinematics or the
+# path. With `CI` set it has had a few hundred updates and does not track (its foot error
+# stays near the untrained policy's ~10 cm): the numbers then only show that the loop runs.
+# For more seeds, the model-based presets and the comparison: `python benchmarks/leg2r.py
+# compare`.
 #
 # ## 4. The robot link
 #
