@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import functools
 import os
+import queue
 import time
 from pathlib import Path
 
@@ -235,10 +236,7 @@ def main(cfg: DictConfig) -> dict:
         ) from None
     finally:
         stop.set()
-        try:
-            acting_result = results.get(timeout=link.acting_timeout)
-        except Exception:
-            acting_result = None
+        acting_result = wait_for_acting(acting, results, timeout=link.acting_timeout)
         acting.join(timeout=10)
         if acting.is_alive():
             acting.kill()
@@ -255,9 +253,39 @@ def main(cfg: DictConfig) -> dict:
         "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
     }
     print(f"hil run: {summary}")
-    if acting_result and acting_result.get("error"):
-        raise RuntimeError(f"the acting process stopped: {acting_result['error']}")
+    if acting_result is None:
+        raise SystemExit(
+            f"error: the acting process sent no result within task.link.acting_timeout="
+            f"{link.acting_timeout} s; the transitions it logged are in {log_path}"
+        )
+    if acting_result.get("error"):
+        raise SystemExit(
+            f"error: the acting process stopped after {progress.env_steps} logged env steps "
+            f"(of task.total_steps={task.total_steps}): {acting_result['error']}; the logged "
+            f"transitions and the checkpoint are kept: fix the link, then resume=true"
+        )
     return summary
+
+
+def wait_for_acting(acting, results, *, timeout: float) -> dict | None:
+    """The acting process's result; ``{"error": ...}`` as soon as it died without one, or
+    ``None`` after ``timeout`` seconds of a process still running without one."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return results.get(timeout=0.2)
+        except queue.Empty:
+            pass
+        if not acting.is_alive():
+            try:  # its last put may still be in the pipe
+                return results.get(timeout=1.0)
+            except queue.Empty:
+                return {
+                    "error": f"the acting process exited with code {acting.exitcode} "
+                    "without a result (its traceback is above)"
+                }
+        if time.monotonic() > deadline:
+            return None
 
 
 if __name__ == "__main__":

@@ -57,3 +57,16 @@ def test_hil_recipe_refuses_a_task_without_a_link(tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=RECIPES.parent)
     assert done.returncode != 0
     assert "valid tasks for recipes/hil.py: leg2r_link" in done.stderr
+
+
+@pytest.mark.slow  # two processes start: ~20 s on 2 cores (the acting side: test_robot_link.py)
+def test_an_acting_side_that_cannot_reach_the_robot_fails_the_run_promptly(tmp_path):
+    """Issue 34: the learner waited task.link.acting_timeout (600 s), then exited 0."""
+    done = _run(
+        tmp_path / "run", "task.link.spawn_server=false", "task.env_kwargs.port=9",
+        "+task.env_kwargs.reset_timeout=0.5", check=False,
+    )  # fmt: skip
+    assert done.returncode != 0
+    assert "error: the acting process stopped after 0 logged env steps" in done.stderr
+    assert "RobotLinkTimeout: robot at 127.0.0.1:9 did not answer a reset" in done.stderr
+    assert "Traceback" not in done.stderr.split("error: the acting process")[-1]

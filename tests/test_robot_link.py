@@ -287,6 +287,20 @@ def test_a_reader_polling_a_log_being_created_sees_zero_not_an_error(tmp_path):
     assert not list((tmp_path / "fresh").glob("*.tmp"))
 
 
+def test_a_robot_that_never_answers_the_first_reset_is_reported_not_raised(tmp_path):
+    """Issue 34: the env was built and seeded (a reset) outside the loop's ``try``, so the
+    acting process died without a result and the learner waited ``acting_timeout``."""
+    factory = functools.partial(
+        make_leg2r_link_torchrl_env, port=9, timeout=0.05, reset_timeout=0.2
+    )  # nothing listens on the discard port
+    queue = mp.get_context("spawn").Queue()
+    result = run_acting_loop(
+        factory, None, log_path=tmp_path / "log", capacity=10, total_steps=5, result_queue=queue
+    )
+    assert "RobotLinkTimeout: robot at 127.0.0.1:9 did not answer a reset" in result["error"]
+    assert result["steps"] == 0 and queue.get(timeout=5)["error"] == result["error"]
+
+
 def test_server_killed_mid_episode_gives_the_clear_error_and_every_transition_is_on_disk(
     tmp_path, server
 ):

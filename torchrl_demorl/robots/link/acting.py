@@ -212,14 +212,14 @@ def run_acting_loop(
     if threads is not None:
         torch.set_num_threads(threads)
     log = DiskTransitionLog(log_path, capacity=capacity, keys=LOG_KEYS)
-    env = env_factory()
-    env.set_seed(seed)
     starts: list[float] = []
     resets: list[bool] = []
     result = {"steps": 0, "committed": log.committed, "weight_updates": 0, "episodes": 0}
-    error = None
+    error, env = None, None
     began = time.perf_counter()
-    try:
+    try:  # building and seeding the env talk to the robot too (a reset): errors reported
+        env = env_factory()
+        env.set_seed(seed)
         td = env.reset()
         while log.committed < total_steps:
             if stop_event is not None and stop_event.is_set():
@@ -246,9 +246,10 @@ def run_acting_loop(
         error = f"{type(err).__name__}: {err}"
         result["traceback"] = traceback.format_exc()
     finally:
-        result["round_trip"] = _latency_stats(env)
+        result["round_trip"] = _latency_stats(env) if env is not None else None
         try:
-            env.close()
+            if env is not None:
+                env.close()
         except Exception:
             pass
     exclude = np.asarray(resets[: max(len(starts) - 1, 0)], dtype=bool)
