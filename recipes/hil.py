@@ -44,7 +44,7 @@ from utils import (
     seed_everything,
 )
 
-from torchrl_demorl.data import DiskTransitionReader
+from torchrl_demorl.data import DiskTransitionReader, TransitionsLostError
 from torchrl_demorl.models import NonFiniteError
 from torchrl_demorl.robots.link import start_server_process
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
@@ -234,6 +234,8 @@ def main(cfg: DictConfig) -> dict:
             f"error: {err} at {progress.env_steps} env steps; stopping. The last good "
             f"checkpoint is intact ({ckpt_path}); lower a learning rate, then resume=true"
         ) from None
+    except TransitionsLostError as err:  # refused by the schema; a log reused elsewhere
+        raise SystemExit(f"error: {err}") from None
     finally:
         stop.set()
         acting_result = wait_for_acting(acting, results, timeout=link.acting_timeout)

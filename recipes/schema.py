@@ -497,6 +497,17 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             "preset.planner.sample_shift=false (it plans offsets around the policy's mean)",
         ),
     ]
+    link = t.get("link")
+    if link is not None:
+        rules.append(
+            (
+                link["log_capacity"] < t["total_steps"],
+                f"task.link.log_capacity={link['log_capacity']}: allowed: at least "
+                f"task.total_steps={t['total_steps']} (the circular log would overwrite real "
+                "transitions before the learner reads them, and a resume reads the whole "
+                "log back)",
+            )
+        )
     problems = [message for broken, message in rules if broken]
     problems += termination_problem(t["termination"], t["env_id"])
     if t.get("link") is not None:  # a link task: env_kwargs are RobotLinkEnv's

@@ -31,7 +31,11 @@ from torchrl_demorl.data import (
     make_transition_buffer,
     random_transitions,
 )
-from torchrl_demorl.data.persistent import DiskTransitionLog, DiskTransitionReader
+from torchrl_demorl.data.persistent import (
+    DiskTransitionLog,
+    DiskTransitionReader,
+    TransitionsLostError,
+)
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay, gain_summary
@@ -1514,3 +1518,25 @@ def test_store_steps_up_to_the_largest_horizon_is_accepted():  # the recipe's sc
             store_steps=store_steps,
         )
         assert mb.capacity == 4 * store_steps
+
+
+# -- issue 34 ---------------------------------------------------------------------------------
+def _log_steps(root, capacity: int, steps: int) -> None:
+    log, flag = DiskTransitionLog(root, capacity=capacity), torch.zeros(1, dtype=torch.bool)
+    for i in range(steps):
+        next_ = {"observation": torch.ones(3), "reward": torch.full((1,), float(i))}
+        next_.update(terminated=flag, truncated=flag, done=flag)
+        log.append(TensorDict({"observation": torch.zeros(3), "action": torch.zeros(1),
+                               "next": next_}, []))  # fmt: skip
+
+
+def test_a_reader_that_a_circular_log_overtook_names_the_lost_transitions(tmp_path):
+    """Was silent: the log kept the last 5 of 12 steps, ``reader.lost=7`` never reported."""
+    _log_steps(tmp_path, capacity=5, steps=12)
+    with pytest.raises(TransitionsLostError, match=r"capacity 5\) overwrote transitions 0..6 "
+                       r"before they were read: lost 7 of 12 transitions"):  # fmt: skip
+        DiskTransitionReader(tmp_path).read_new()
+    reader = DiskTransitionReader(tmp_path, allow_loss=True)  # the choice to go on, counted
+    rows = reader.read_new()
+    assert reader.lost == 7 and rows["next", "reward"].view(-1).tolist() == [7, 8, 9, 10, 11]
+    assert len(DiskTransitionReader(tmp_path, start=7).read_new()) == 5  # nothing lost from 7

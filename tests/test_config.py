@@ -521,3 +521,21 @@ def test_meaningless_values_and_unread_overrides_of_the_recent_keys_are_refused(
 )
 def test_the_recent_keys_still_accept_their_valid_values(overrides):
     check_config(composed(*overrides), overrides=list(overrides))
+
+
+# -- issue 34: bad inputs that were silent, obscure or lost data ------------------------------
+ISSUE34_REFUSALS = [
+    # the circular transition log kept the last 50 of 120 steps; a resume read back 50
+    (
+        ("task=leg2r_link", "scale=tiny", "task.link.log_capacity=50"),
+        "task.link.log_capacity=50: allowed: at least task.total_steps=120 (the circular log "
+        "would overwrite real transitions before the learner reads them",
+    ),
+]
+
+
+@pytest.mark.parametrize(("overrides", "expected"), ISSUE34_REFUSALS)
+def test_issue34_bad_inputs_are_refused_before_any_work(overrides, expected):
+    message = refusal(*overrides)
+    assert expected in message
+    assert message.count("allowed") == 1  # one error per bad value

@@ -9,12 +9,18 @@ from torchrl_demorl.data.mixed import (
     imagined_capacity,
     make_transition_buffer,
 )
-from torchrl_demorl.data.persistent import LOG_KEYS, DiskTransitionLog, DiskTransitionReader
+from torchrl_demorl.data.persistent import (
+    LOG_KEYS,
+    DiskTransitionLog,
+    DiskTransitionReader,
+    TransitionsLostError,
+)
 
 __all__ = [
     "LOG_KEYS",
     "DiskTransitionLog",
     "DiskTransitionReader",
+    "TransitionsLostError",
     "TRANSITION_KEYS",
     "MixedReplayBuffer",
     "imagined_capacity",

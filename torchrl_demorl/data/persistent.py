@@ -14,15 +14,19 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
-from torchrl_demorl.validation import check_int, check_key, check_keys
+from torchrl_demorl.validation import check_bool, check_int, check_key, check_keys
 
-__all__ = ["LOG_KEYS", "DiskTransitionLog", "DiskTransitionReader"]
+__all__ = ["LOG_KEYS", "DiskTransitionLog", "DiskTransitionReader", "TransitionsLostError"]
 
 #: What the log keeps of each transition: SAC's keys and the time-limit flag.
 LOG_KEYS: tuple[NestedKey, ...] = (*TRANSITION_KEYS, ("next", "truncated"))
 
 _STORAGE = "storage"
 _COMMITTED = "committed.int64"
+
+
+class TransitionsLostError(RuntimeError):
+    """A circular :class:`DiskTransitionLog` overwrote transitions before they were read."""
 
 
 def _open_counter(path: Path, mode: str) -> np.memmap:
@@ -146,16 +150,39 @@ class DiskTransitionReader:
 
     Keyword Args:
         start: first transition to return (0: all of them).
+        allow_loss: what a read does when the circular log has overwritten transitions
+            this reader never read (it wraps faster than it is read, or a reader starts
+            on a log that has wrapped): ``False`` (default) raises
+            :class:`TransitionsLostError` naming how many; ``True`` reads on from the
+            oldest kept one, counting the others in :attr:`lost`.
 
     Examples:
         >>> import tempfile
         >>> len(DiskTransitionReader(tempfile.mkdtemp()).read_new())  # nothing yet
         0
+        >>> from tensordict import TensorDict
+        >>> flag = torch.zeros(1, dtype=torch.bool)
+        >>> step = TensorDict(
+        ...     {"observation": torch.zeros(3), "action": torch.zeros(1),
+        ...      "next": {"observation": torch.ones(3), "reward": torch.ones(1),
+        ...               "terminated": flag, "truncated": flag, "done": flag}}, [])
+        >>> root = tempfile.mkdtemp()
+        >>> log = DiskTransitionLog(root, capacity=2)
+        >>> for _ in range(3):
+        ...     _ = log.append(step)
+        >>> DiskTransitionReader(root).read_new()
+        Traceback (most recent call last):
+        ...
+        torchrl_demorl.data.persistent.TransitionsLostError: ...lost 1 of 3 transitions...
+        >>> reader = DiskTransitionReader(root, allow_loss=True)
+        >>> len(reader.read_new()), reader.lost
+        (2, 1)
     """
 
-    def __init__(self, path: str | Path, *, start: int = 0) -> None:
+    def __init__(self, path: str | Path, *, start: int = 0, allow_loss: bool = False) -> None:
         self.path = Path(path)
         self.position = check_int("start", start, 0)
+        self.allow_loss = check_bool("allow_loss", allow_loss)
         self._stored: TensorDictBase | None = None
         self.lost = 0  # transitions overwritten before this reader got to them
 
@@ -182,7 +209,17 @@ class DiskTransitionReader:
             self._stored = TensorDict.load_memmap(self.path / _STORAGE)
         capacity = self._stored.shape[0]
         if committed - self.position > capacity:
-            self.lost += committed - self.position - capacity
+            lost = committed - self.position - capacity
+            if not self.allow_loss:
+                raise TransitionsLostError(
+                    f"the transition log {self.path} (capacity {capacity}) overwrote "
+                    f"transitions {self.position}..{self.position + lost - 1} before they "
+                    f"were read: lost {lost} of {committed} transitions; give the log a "
+                    "capacity of at least the run's steps (recipes/hil.py: "
+                    "task.link.log_capacity >= task.total_steps), or read it with "
+                    "allow_loss=True to go on without them"
+                )
+            self.lost += lost
             self.position = committed - capacity
         index = torch.arange(self.position, committed) % capacity
         out = self._stored[index].clone()
