@@ -88,7 +88,7 @@ class Learner:
         # SAC's batches: D_ENV U D_MPC, a share real_ratio(epoch) from D_ENV
         self.sac_batches, self.real_ratio = make_mixed_buffer(cfg, self.d_env, self.model_based)
         # diagnostics=true: the real simulator for data/label_* and data/critic_* (or None)
-        self.diagnostics = make_diagnostics_replays(cfg) if self.model_based is not None else None
+        self.diagnostics = make_diagnostics_replays(cfg)
         self.progress = Progress()
         self._timer_offsets = dict(self.progress.timers)
         timeit.erase()

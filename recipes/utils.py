@@ -132,6 +132,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
     """
     p = cfg.preset
     if p.inner_loop == "none":
+        make_true_gain_replay(cfg)  # true_gain=true: says why it is not logged
         return None
     m = cfg.model
     obs_dim = env.observation_spec["observation"].shape[-1]
@@ -185,7 +186,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         rounds_per_epoch=math.ceil(t.epoch_steps / p.model_train_every),
         last_epoch=t.total_steps // t.epoch_steps,
         reinitialize=p.reinit_d_mpc,
-        true_gain=make_true_gain_replay(cfg) if planner is not None else None,
+        true_gain=make_true_gain_replay(cfg),
         true_gain_states=cfg.true_gain_states,
         labels=make_labels(p.labels, penalty=p.label_penalty),
         stored_actions=make_stored_actions(p.stored_actions),  # the policy: the planner's
@@ -276,8 +277,17 @@ def termination_for(cfg: DictConfig, env):
 
 
 def make_true_gain_replay(cfg: DictConfig) -> SimulatorReplay | None:
-    """The real simulator for ``planner/true_gain`` (``true_gain=true``), where the task has one."""
+    """The real simulator for ``planner/true_gain`` (``true_gain=true``), where the task has one
+    and the preset plans (``None`` otherwise, said so)."""
     if not cfg.true_gain:
+        return None
+    inner = cfg.preset.inner_loop
+    if inner != "planner":
+        print(
+            f"true_gain: preset {cfg.preset.name} has no planner (preset.inner_loop={inner}); "
+            "planner/true_gain* replay DMD-MPC's plans (preset.inner_loop=planner: "
+            "preset=demorl or preset=mopac): not logged"
+        )
         return None
     env_id = cfg.task.env_id
     if not SimulatorReplay.supports(env_id):
@@ -292,7 +302,14 @@ def make_diagnostics_replays(cfg: DictConfig) -> tuple[SimulatorReplay, Simulato
 
     Their own simulators (not ``true_gain``'s): measuring never moves another replay's state.
     """
-    if not cfg.diagnostics or cfg.preset.inner_loop == "none":
+    if not cfg.diagnostics:
+        return None
+    if cfg.preset.inner_loop == "none":
+        print(
+            f"diagnostics: preset {cfg.preset.name} has no world model (preset.inner_loop=none); "
+            "data/label_* and data/critic_* are measured each model round (preset=mbpo, "
+            "demorl or mopac): not logged"
+        )
         return None
     env_id = cfg.task.env_id
     if not SimulatorReplay.supports(env_id):

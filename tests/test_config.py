@@ -539,3 +539,36 @@ def test_issue34_bad_inputs_are_refused_before_any_work(overrides, expected):
     message = refusal(*overrides)
     assert expected in message
     assert message.count("allowed") == 1  # one error per bad value
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (
+            ("preset=mbpo", "true_gain=true"),
+            "true_gain: preset mbpo has no planner (preset.inner_loop=policy); planner/true_gain* "
+            "replay DMD-MPC's plans (preset.inner_loop=planner: preset=demorl or preset=mopac): "
+            "not logged",
+        ),
+        (("preset=sac", "true_gain=true"), "true_gain: preset sac has no planner"),
+        (
+            ("preset=sac", "diagnostics=true"),
+            "diagnostics: preset sac has no world model (preset.inner_loop=none); data/label_* "
+            "and data/critic_* are measured each model round (preset=mbpo, demorl or mopac): "
+            "not logged",
+        ),
+    ],
+)
+def test_a_measurement_the_preset_cannot_make_says_why_it_is_not_logged(
+    overrides, expected, capsys
+):
+    """Issue 34: these logged nothing and said nothing (an unsupported task said so)."""
+    import torch
+
+    cfg = composed("scale=tiny", *overrides)
+    check_config(cfg, overrides=list(overrides))
+    env = utils.make_env(cfg, seed=0, device=torch.device("cpu"))
+    actor, loss, _, _ = utils.make_sac(cfg, env, torch.device("cpu"))
+    utils.make_model_based(cfg, env, actor, loss, torch.device("cpu"))
+    utils.make_diagnostics_replays(cfg)
+    assert expected in capsys.readouterr().out
