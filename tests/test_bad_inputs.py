@@ -1540,3 +1540,18 @@ def test_a_reader_that_a_circular_log_overtook_names_the_lost_transitions(tmp_pa
     rows = reader.read_new()
     assert reader.lost == 7 and rows["next", "reward"].view(-1).tolist() == [7, 8, 9, 10, 11]
     assert len(DiskTransitionReader(tmp_path, start=7).read_new()) == 5  # nothing lost from 7
+
+
+@pytest.mark.parametrize("width", [3, 0])
+def test_seeded_evaluator_refuses_actions_of_another_shape_naming_both(width):
+    """Was silent: a [B, 3] policy got the [B, 1] policy's returns (gymnasium reads u[0])."""
+    from torchrl_demorl.evaluation import SeededEvaluator
+
+    evaluator = SeededEvaluator("Pendulum-v1", episodes=2, max_steps=5, seed=0)
+    wide = TensorDictModule(
+        lambda o: torch.zeros(*o.shape[:-1], width), in_keys=["observation"], out_keys=["action"]
+    )
+    with pytest.raises(ValueError, match=rf"'action' has shape \(2, {width}\), but 2 "
+                       r"observations of Pendulum-v1 take actions of shape \(2, 1\)"):  # fmt: skip
+        evaluator(wide)
+    assert len(evaluator(_policy())) == 2  # the right shape still plays

@@ -103,6 +103,14 @@ class SeededEvaluator:
                         f"{sorted(map(str, out.keys(True, True)))} (set action_key=...)"
                     )
                 actions = out.get(self.action_key).detach().cpu().numpy()
+                expected = (len(idx), *self.envs[0].action_space.shape)
+                if actions.shape != expected:  # gymnasium would read a part of each action
+                    raise ValueError(
+                        f"the policy's {self.action_key!r} has shape {actions.shape}, but "
+                        f"{len(idx)} observations of {self.envs[0].spec.id} take actions of "
+                        f"shape {expected} (the env's action space "
+                        f"{tuple(self.envs[0].action_space.shape)} per observation)"
+                    )
                 for j, i in enumerate(idx):
                     o, r, terminated, truncated, _ = self.envs[i].step(actions[j])
                     obs[i] = o
