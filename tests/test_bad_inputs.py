@@ -1555,3 +1555,16 @@ def test_seeded_evaluator_refuses_actions_of_another_shape_naming_both(width):
                        r"observations of Pendulum-v1 take actions of shape \(2, 1\)"):  # fmt: skip
         evaluator(wide)
     assert len(evaluator(_policy())) == 2  # the right shape still plays
+
+
+@pytest.mark.parametrize("key", ["observation", "action"])
+def test_world_model_predict_refuses_one_nan_input(key):
+    """Was silent: a NaN row with ``terminated=False`` (``forward`` refused it, not predict)."""
+    inputs = {"observation": torch.randn(4, 3), "action": torch.zeros(4, 1)}
+    inputs[key][2, 0] = NAN
+    with pytest.raises(
+        NonFiniteError, match=rf"inputs of WorldModel.predict: {key} \(1 NaN, 0 inf of"
+    ):
+        _world_model().predict(**inputs)
+    inputs[key][2, 0] = 0.0
+    assert bool(torch.isfinite(_world_model().predict(**inputs)[0]).all())

@@ -210,8 +210,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         action = tensordict.get("action")
         member = tensordict.get(self.member_key, None)
         next_obs, reward, terminated = self.world_model.predict(
-            observation, action, member_slot=member
-        )
+            observation, action, member_slot=member, check_inputs=False
+        )  # reset refuses non-finite start states; the collector, non-finite predictions
         return TensorDict(
             {
                 "observation": next_obs,
@@ -293,8 +293,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             check_choice("scoring", scoring, ("sample", "mean", "elite_mean"))
         dtype = self.observation_spec["observation"].dtype
         next_obs, reward, terminated = self.world_model.predict(
-            observation.to(dtype), action, member_slot=member, **kwargs
-        )
+            observation.to(dtype), action, member_slot=member, check_inputs=False, **kwargs
+        )  # the planner's hot path: it refuses non-finite start states and returns
         return next_obs, reward, terminated
 
     def _set_seed(self, seed: int | None) -> None:

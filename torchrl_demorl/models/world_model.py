@@ -292,8 +292,12 @@ class WorldModel(TensorDictModuleBase):
         propagation: str | None = None,
         sample: bool | None = None,
         noise: Tensor | None = None,
+        check_inputs: bool = True,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Next observation, reward ``[..., 1]`` and terminated ``[..., 1]``.
+
+        NaN/inf inputs are refused (:class:`~torchrl_demorl.validation.NonFiniteError`): the
+        model would return NaN predictions with ``terminated=False``.
 
         Args:
             observation: ``[..., observation_dim]``.
@@ -305,6 +309,8 @@ class WorldModel(TensorDictModuleBase):
                 the member's mean, a deterministic estimate).
             noise: standard-normal noise ``[..., observation_dim + 1]`` to use
                 instead of drawing it (common random numbers across calls).
+            check_inputs: ``False`` skips the finiteness check (one ``isfinite().all()``
+                per input): the model env's hot path, whose callers check what it yields.
 
         Examples:
             >>> ens = ProbabilisticEnsemble(4, 4, num_members=3, num_elites=2, hidden_features=8)
@@ -315,8 +321,16 @@ class WorldModel(TensorDictModuleBase):
             >>> b = wm.predict(obs, act, member_slot=slot, noise=torch.zeros(5, 4))[0]
             >>> torch.equal(a, b)
             True
+            >>> wm.predict(obs.index_fill(1, torch.tensor([0]), float("nan")), act)
+            Traceback (most recent call last):
+            ...
+            torchrl_demorl.validation.NonFiniteError: non-finite values in the inputs of WorldModel.predict: observation (5 NaN, 0 inf of 15)
         """
         self._check_inputs(observation, action)
+        if check_inputs:
+            check_finite(
+                "the inputs of WorldModel.predict", {"observation": observation, "action": action}
+            )
         propagation = self.propagation if propagation is None else propagation
         if propagation not in PROPAGATIONS:
             check_choice("propagation", propagation, PROPAGATIONS)
@@ -405,8 +419,7 @@ class WorldModel(TensorDictModuleBase):
 
         Non-finite inputs are refused (:class:`~torchrl_demorl.validation.NonFiniteError`
         naming the key): the model would return NaN predictions with
-        ``terminated=False``. The check is one per call; :meth:`predict`, the
-        planners' hot path, does not check.
+        ``terminated=False``. The check is one per call (as in :meth:`predict`).
 
         Examples:
             >>> from tensordict import TensorDict
@@ -440,7 +453,9 @@ class WorldModel(TensorDictModuleBase):
                 tensordict.set(k.member, member_slot)
             else:
                 self._check_member_slot(member_slot, observation.shape[:-1])
-        next_obs, reward, terminated = self.predict(observation, action, member_slot=member_slot)
+        next_obs, reward, terminated = self.predict(
+            observation, action, member_slot=member_slot, check_inputs=False
+        )  # checked above, naming the keys
         tensordict.set(k.next_observation, next_obs)
         tensordict.set(k.reward, reward)
         tensordict.set(k.terminated, terminated)
