@@ -74,6 +74,13 @@ def main(cfg: DictConfig) -> float:
             check_config(cfg, overrides=overrides)
         except ConfigError as err:
             raise SystemExit(f"error: {err}") from None
+        if cfg.task.get("link") is not None:  # its env talks to a robot that acts on its own
+            raise SystemExit(
+                f"error: task={cfg.task.name} runs over the robot link: train it with "
+                f"recipes/hil.py (python recipes/hil.py task={cfg.task.name} ...); "
+                "recipes/demorl.py runs the simulated tasks (e.g. task=leg2r, the same robot "
+                "simulated)"
+            )
         run_dir = Path(cfg.run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)  # Hydra only makes it in single-run mode
         ckpt_path = run_dir / "checkpoint.pt"

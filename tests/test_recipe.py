@@ -503,3 +503,14 @@ def test_every_evaluation_of_a_run_plays_the_same_initial_states():
     assert first == second
     assert len(set(first)) == 3  # three different initial states
     assert torch.equal(state, torch.random.get_rng_state())  # torch's stream is untouched
+
+
+def test_a_link_task_is_refused_naming_the_hil_recipe(tmp_path):
+    """Issue 34: failed after 11 s with ``RobotLinkTimeout: robot at 127.0.0.1:0``."""
+    proc = run_recipe("task=leg2r_link", "scale=tiny", f"run_dir={tmp_path}", check=False)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert (
+        "error: task=leg2r_link runs over the robot link: train it with recipes/hil.py "
+        "(python recipes/hil.py task=leg2r_link ...)" in proc.stderr
+    )
+    assert not (tmp_path / "checkpoint.pt").exists()
