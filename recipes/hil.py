@@ -46,7 +46,7 @@ from utils import (
 
 from torchrl_demorl.data import DiskTransitionReader, TransitionsLostError
 from torchrl_demorl.models import NonFiniteError
-from torchrl_demorl.robots.link import start_server_process
+from torchrl_demorl.robots.link import resolve_host, start_server_process
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
 
 LINK_TASKS = ("leg2r_link",)
@@ -140,6 +140,11 @@ def main(cfg: DictConfig) -> dict:
                 "recipes/hil.py: " + ", ".join(LINK_TASKS)
             )
         task, link = cfg.task, cfg.task.link
+        host = (task.get("env_kwargs") or {}).get("host", "127.0.0.1")
+        try:  # a name that does not resolve: refused here, not as the client's socket error
+            resolve_host(host)
+        except ValueError as err:
+            raise SystemExit(f"error: task.env_kwargs.host={host!r}: {err}") from None
         run_dir = Path(cfg.run_dir)
         log_path = run_dir / "real_transitions"  # D_ENV's durable copy: a run too
         ckpt_path = run_dir / "checkpoint.pt"

@@ -70,3 +70,13 @@ def test_an_acting_side_that_cannot_reach_the_robot_fails_the_run_promptly(tmp_p
     assert "error: the acting process stopped after 0 logged env steps" in done.stderr
     assert "RobotLinkTimeout: robot at 127.0.0.1:9 did not answer a reset" in done.stderr
     assert "Traceback" not in done.stderr.split("error: the acting process")[-1]
+
+
+def test_a_robot_host_that_does_not_resolve_is_refused_before_any_work(tmp_path):
+    done = _run(
+        tmp_path, "task.link.spawn_server=false", "task.env_kwargs.host=robot.invalid", check=False
+    )
+    assert done.returncode != 0 and "Traceback" not in done.stderr
+    assert "error: task.env_kwargs.host='robot.invalid': robot host 'robot.invalid' does not " \
+        "resolve" in done.stderr  # fmt: skip
+    assert not (tmp_path / "real_transitions").exists()

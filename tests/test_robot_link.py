@@ -390,3 +390,20 @@ def test_acting_process_takes_fresh_weights_without_pausing_and_a_kill_loses_not
     assert (actions[switched:] == 0.25).all()
     # Reopening the log after the crash continues it where it stopped.
     assert DiskTransitionLog(log_path, capacity=10_000).committed == len(rows)
+
+
+def test_a_robot_host_that_does_not_resolve_is_named():
+    """Issue 34: ``socket.gaierror: [Errno -2] Name or service not known`` from a bind."""
+    with pytest.raises(ValueError, match=r"robot host 'robot.invalid' does not resolve to an "
+                       r"IPv4 address \(.*\); give the robot controller's IP address"):  # fmt: skip
+        RobotLinkClient("robot.invalid", 5600, observation_dim=OBS, action_dim=ACT)
+
+
+def test_a_client_reaches_a_robot_on_another_host():
+    """Its socket was bound to the robot's address: any host but this machine failed
+    (``OSError: [Errno 99] Cannot assign requested address``)."""
+    client = RobotLinkClient("192.0.2.7", 5600, observation_dim=OBS, action_dim=ACT)
+    try:
+        assert client.sock.getpeername() == ("192.0.2.7", 5600)
+    finally:
+        client.close()

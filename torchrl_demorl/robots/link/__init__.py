@@ -18,6 +18,7 @@ from torchrl_demorl.robots.link.client import (
     RobotLinkEnv,
     RobotLinkTimeout,
     make_leg2r_link_env,
+    resolve_host,
 )
 from torchrl_demorl.robots.link.protocol import (
     PROTOCOL_VERSION,
@@ -50,5 +51,6 @@ __all__ = [
     "decode",
     "encode",
     "make_leg2r_link_env",
+    "resolve_host",
     "start_server_process",
 ]

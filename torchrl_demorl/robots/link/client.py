@@ -28,11 +28,36 @@ __all__ = [
     "RobotLinkTimeout",
     "make_leg2r_link_env",
     "make_leg2r_link_torchrl_env",
+    "resolve_host",
 ]
 
 
 class RobotLinkTimeout(TimeoutError):
     """The robot did not answer within the timeout (server down, cable out, e-stop hardware)."""
+
+
+def resolve_host(host: str) -> str:
+    """``host``'s IPv4 address, or one ``ValueError`` naming it (not a bare ``gaierror``).
+
+    Examples:
+        >>> resolve_host("127.0.0.1")
+        '127.0.0.1'
+        >>> resolve_host("robot.invalid")
+        Traceback (most recent call last):
+        ...
+        ValueError: robot host 'robot.invalid' does not resolve to an IPv4 address (...); give the robot controller's IP address (e.g. '192.168.0.7') or a host name this machine resolves
+    """
+    if not isinstance(host, str) or not host:
+        raise ValueError(f"robot host must be a non-empty string; got {host!r}")
+    try:
+        return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+    except (socket.gaierror, UnicodeError) as err:
+        reason = getattr(err, "strerror", None) or str(err)
+        raise ValueError(
+            f"robot host {host!r} does not resolve to an IPv4 address ({reason}); give the "
+            "robot controller's IP address (e.g. '192.168.0.7') or a host name this machine "
+            "resolves"
+        ) from None
 
 
 class RobotLinkClient:
@@ -73,11 +98,19 @@ class RobotLinkClient:
         self.address = (host, int(port))
         self.observation_dim = int(observation_dim)
         self.action_dim = int(action_dim)
+        address = (resolve_host(host), int(port))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, 0))
-        # connect(): only the robot's datagrams are delivered, and a dead robot's
-        # "port unreachable" surfaces as ConnectionRefusedError instead of silence.
-        self.sock.connect(self.address)
+        # connect() (no bind to the robot's address, which fails for any robot but this
+        # machine): the local port and interface are the ones that reach it, only the
+        # robot's datagrams are delivered, and a dead robot's "port unreachable" surfaces
+        # as ConnectionRefusedError instead of silence.
+        try:
+            self.sock.connect(address)
+        except OSError as err:
+            self.sock.close()
+            raise ConnectionError(
+                f"cannot open a UDP link to the robot at {host}:{port} ({err.strerror or err})"
+            ) from None
         self.session = int.from_bytes(os.urandom(4), "little")
         self.seq = 0
         self.filter = PacketFilter(
