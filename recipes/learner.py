@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
-from schema import config_differences, plain
+from schema import config_differences, migrate_config, plain
 from tensordict import TensorDict
 from torchrl import timeit
 from utils import (
@@ -259,6 +259,13 @@ def open_run(cfg: DictConfig, run_dir: Path, *, also_held: tuple[Path, ...] = ()
         ckpt = load_checkpoint(ckpt_path)
     except (FileNotFoundError, RuntimeError) as err:
         raise SystemExit(f"error: {err}") from None
+    # a run written before a key existed: the key's old behaviour, where it is asked for now
+    ckpt["config"], migrated = migrate_config(ckpt["config"], plain(cfg))
+    if migrated:
+        print(
+            f"resuming a run written before {len(migrated)} keys; taken as what it did without "
+            "them (recorded in the next checkpoint): " + ", ".join(migrated)
+        )
     shaping, budget = config_differences(ckpt["config"], plain(cfg))
     if shaping:
         raise SystemExit(

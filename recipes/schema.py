@@ -318,6 +318,62 @@ BUDGET_KEYS = tuple(
 )
 
 
+#: Keys added to the config after runs were written without them, each with the value that
+#: reproduces what a run without the key did. Resuming such a run accepts the absent key where
+#: the current value is that one (and the next checkpoint records it): see
+#: :func:`migrate_config`. Any other value is a run-shaping difference, refused.
+ADDED_KEYS = {
+    # issue 18: what the inner loop stores into D_MPC, and SAC's planned-action term
+    "preset.labels": "selecting",
+    "preset.label_penalty": 1.0,
+    "preset.stored_actions": "plan",
+    "preset.store_steps": None,
+    "preset.planned_action_weight": 0.0,
+    "preset.planner.terminal_value_critic": "online",
+    "preset.planner.terminal_value_samples": 1,
+    "preset.planner.policy_tail_steps": 0,
+    # issue 20: the planner's cost-aware options, off
+    "preset.planner.noise_beta": 0.0,
+    "preset.planner.population_decay": 1.0,
+    "preset.planner.elite_carry_fraction": 0.0,
+    "preset.planner.elite_carry_across_rounds": True,
+    "preset.planner.early_stop_tolerance": None,
+}
+
+
+def migrate_config(stored: dict, current: dict) -> tuple[dict, list[str]]:
+    """``stored`` with each of :data:`ADDED_KEYS` it lacks filled in, where ``current`` holds
+    that key's old-behaviour value; and the keys filled (``key=value``).
+
+    A key is filled only where its section exists in ``stored`` (a preset without a planner
+    block gets no planner keys) and ``current`` has the value a run without it had; otherwise
+    it stays absent and :func:`config_differences` lists it.
+
+    Examples:
+        >>> stored = {"preset": {"name": "demorl"}}
+        >>> migrate_config(stored, {"preset": {"name": "demorl", "labels": "selecting"}})
+        ({'preset': {'name': 'demorl', 'labels': 'selecting'}}, ['preset.labels=selecting'])
+        >>> migrate_config(stored, {"preset": {"name": "demorl", "labels": "independent"}})[1]
+        []
+    """
+    import copy
+
+    migrated, filled = copy.deepcopy(stored), []
+    flat_now = _flatten(current)
+    for key, old in ADDED_KEYS.items():
+        *sections, name = key.split(".")
+        node = migrated
+        for section in sections:
+            node = node.get(section) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or name in node or key not in flat_now:
+            continue
+        now = flat_now[key]
+        if now == old and isinstance(now, bool) == isinstance(old, bool):  # True is not 1
+            node[name] = old
+            filled.append(f"{key}={old}")
+    return migrated, filled
+
+
 class ConfigError(ValueError):
     """A configuration value that is refused, with the key, the value and what is allowed."""
 

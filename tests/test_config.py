@@ -572,3 +572,54 @@ def test_a_measurement_the_preset_cannot_make_says_why_it_is_not_logged(
     utils.make_model_based(cfg, env, actor, loss, torch.device("cpu"))
     utils.make_diagnostics_replays(cfg)
     assert expected in capsys.readouterr().out
+
+
+def _run_written_before_the_stored_data_keys(run_dir: Path, cfg) -> dict:
+    """A checkpoint whose config lacks the 13 keys added since (issue 18 and 20)."""
+    import torch
+    from schema import ADDED_KEYS
+
+    stored = plain(cfg)
+    for key in ADDED_KEYS:
+        *sections, name = key.split(".")
+        node = stored
+        for section in sections:
+            node = node[section]
+        del node[name]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": utils.CHECKPOINT_FORMAT, "config": stored}, run_dir / "checkpoint.pt")
+    return stored
+
+
+def test_a_run_written_before_the_stored_data_keys_resumes_with_their_old_behaviour(
+    tmp_path, capsys
+):
+    """Issue 34: refused, listing 13 keys as ``<absent> -> default``, each of whose defaults
+    is what the old run did."""
+    from learner import open_run
+
+    cfg = composed("scale=tiny", "resume=true", f"run_dir={tmp_path}")
+    _run_written_before_the_stored_data_keys(tmp_path, cfg)
+    ckpt = open_run(cfg, tmp_path)
+    out = capsys.readouterr().out
+    assert "resuming a run written before 13 keys; taken as what it did without them" in out
+    assert "preset.labels=selecting" in out and "preset.planner.noise_beta=0.0" in out
+    assert ckpt["config"] == plain(cfg)  # recorded: the next checkpoint holds every key
+
+
+def test_a_run_written_before_a_key_still_refuses_another_value_of_it(tmp_path):
+    from learner import open_run
+
+    cfg = composed("scale=tiny", "resume=true", f"run_dir={tmp_path}")
+    _run_written_before_the_stored_data_keys(tmp_path, cfg)
+    changed = composed(
+        "scale=tiny", "resume=true", f"run_dir={tmp_path}", "preset.labels=independent",
+        "preset.planner.noise_beta=1.0",
+    )  # fmt: skip
+    with pytest.raises(SystemExit) as info:
+        open_run(changed, tmp_path)
+    message = str(info.value)
+    assert "refusing to resume" in message
+    assert "preset.labels: <absent> -> independent" in message
+    assert "preset.planner.noise_beta: <absent> -> 1.0" in message
+    assert message.count("<absent>") == 2  # the other 11 keys: their old behaviour
