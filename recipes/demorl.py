@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from pathlib import Path
 
 import hydra
@@ -35,6 +36,7 @@ from torchrl.checkpoint import StopOnSignal
 from torchrl.collectors import Collector
 from tqdm import tqdm
 from utils import (
+    check_run_dir_argument,
     hydra_record_on_acceptance,
     logger_state,
     make_env,
@@ -42,6 +44,7 @@ from utils import (
     make_logger,
     plot_learning_curve,
     purge_tensorboard_after,
+    resumed_logger_state,
     save_checkpoint,
     seed_everything,
     truncate_logs,
@@ -111,7 +114,7 @@ def main(cfg: DictConfig) -> float:
         )
         print(f"{run_dir} is complete ({progress.env_steps} env steps); nothing to do")
         return progress.eval_returns[-1] if progress.eval_returns else float("nan")
-    logger = make_logger(cfg, run_dir, ckpt.get("logger") if ckpt else None)
+    logger = make_logger(cfg, run_dir, resumed_logger_state(cfg, ckpt, run_dir))
     if ckpt is not None and cfg.logger.backend == "tensorboard":
         purge_tensorboard_after(logger, progress.env_steps)
 
@@ -212,4 +215,5 @@ def log_episodes(log, data) -> None:
 
 
 if __name__ == "__main__":
+    check_run_dir_argument(sys.argv[1:])  # before Hydra makes it
     main()

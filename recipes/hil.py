@@ -25,6 +25,7 @@ import copy
 import functools
 import os
 import queue
+import sys
 import time
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from schema import ConfigError, check_config
 from torch import multiprocessing as mp
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from utils import (
+    check_run_dir_argument,
     hydra_record_on_acceptance,
     make_env,
     make_logger,
@@ -296,4 +298,5 @@ def wait_for_acting(acting, results, *, timeout: float) -> dict | None:
 
 
 if __name__ == "__main__":
+    check_run_dir_argument(sys.argv[1:])  # before Hydra makes it
     main()

@@ -290,7 +290,7 @@ class RecipeConfig(Section):
     sac: SacBlock
     model: ModelBlock
     logger: LoggerBlock
-    seed: number(int, ge=0)
+    seed: number(int, ge=0, le=2**32 - 1)  # NumPy's seeds: 0 to 2**32 - 1
     device: checked(
         str,
         _is_available_device,
@@ -476,7 +476,7 @@ def check_config(cfg: DictConfig | dict, *, overrides: list[str] | None = None) 
 
 def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
     """Relations between keys (each key alone is valid)."""
-    from utils import termination_problem
+    from utils import env_kwargs_problem, termination_problem, wandb_key_problem
 
     t, p, m = c["task"], c["preset"], c["model"]
     batch = t["frames_per_batch"]
@@ -566,8 +566,11 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
         )
     problems = [message for broken, message in rules if broken]
     problems += termination_problem(t["termination"], t["env_id"])
+    problems += wandb_key_problem(c["logger"])
     if t.get("link") is not None:  # a link task: env_kwargs are RobotLinkEnv's
         problems += schema_problems(LinkEnvKwargs, t.get("env_kwargs") or {}, "task.env_kwargs.")
+    else:
+        problems += env_kwargs_problem(t["env_id"], t.get("env_kwargs"))
     return problems + _unread_overrides(p, overrides)
 
 

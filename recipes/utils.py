@@ -236,6 +236,80 @@ def resolve_termination(spec: str):
     )
 
 
+#: ``gymnasium.make``'s own keyword arguments (besides the env constructor's).
+MAKE_KWARGS = ("render_mode", "max_episode_steps", "disable_env_checker")
+
+
+def env_kwarg_names(env_id: str) -> list[str] | None:
+    """The keyword arguments ``gymnasium.make(env_id, ...)`` accepts (``None``: any).
+
+    The entry point's parameters; where it passes ``**kwargs`` on (MuJoCo envs to
+    ``MujocoEnv``), its base classes' ``__init__`` parameters too.
+
+    Examples:
+        >>> env_kwarg_names("Pendulum-v1")
+        ['disable_env_checker', 'g', 'max_episode_steps', 'render_mode']
+    """
+    import inspect
+
+    import gymnasium
+
+    entry = gymnasium.spec(env_id).entry_point
+    if isinstance(entry, str):
+        entry = gymnasium.envs.registration.load_env_creator(entry)
+    if isinstance(entry, type):  # object.__init__ last: it takes no keyword arguments
+        chain = [c.__init__ for c in entry.__mro__ if "__init__" in vars(c) and c is not object]
+    else:
+        chain = [entry]
+    names = set(MAKE_KWARGS)
+    for function in chain:
+        parameters = inspect.signature(function).parameters.values()
+        names |= {
+            p.name
+            for p in parameters
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"
+        }
+        if not any(p.kind is p.VAR_KEYWORD for p in parameters):
+            return sorted(names)
+    return sorted(names) if isinstance(entry, type) else None  # a function's **kwargs: any
+
+
+def env_kwargs_problem(env_id: str, env_kwargs: dict | None) -> list[str]:
+    """``task.env_kwargs``' keys that the env's constructor does not take (gymnasium's
+    ``TypeError`` at the first ``make``, otherwise), with the ones it takes."""
+    names = env_kwarg_names(env_id)
+    unknown = sorted(set(env_kwargs or {}) - set(names or ())) if names is not None else []
+    if not unknown:
+        return []
+    return [
+        f"task.env_kwargs.{key}: unknown keyword argument of {env_id}; allowed: " + ", ".join(names)
+        for key in unknown
+    ]
+
+
+def wandb_key_problem(logger: dict) -> list[str]:
+    """``logger.backend=wandb`` online without an API key (wandb's prompt or traceback at the
+    logger's creation, after the env and networks are built, otherwise)."""
+    if logger["backend"] != "wandb" or logger["wandb_mode"] != "online":
+        return []
+    if os.environ.get("WANDB_API_KEY"):
+        return []
+    import netrc
+    from urllib.parse import urlparse
+
+    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname
+    try:
+        if netrc.netrc(os.environ.get("NETRC")).authenticators(host):  # wandb login's record
+            return []
+    except (OSError, netrc.NetrcParseError):
+        pass
+    return [
+        f"logger.wandb_mode=online: no W&B API key (WANDB_API_KEY is unset and ~/.netrc has no "
+        f"entry for {host}); allowed: export WANDB_API_KEY=... (or run wandb login), or "
+        "logger.wandb_mode=offline (sync later with wandb sync) or logger.backend=csv"
+    ]
+
+
 def termination_problem(spec: str, env_id: str) -> list[str]:
     """``task.termination``'s problem, if any: unknown, or another env's rule than ``env_id``'s."""
     try:
@@ -371,6 +445,56 @@ def make_logger(cfg: DictConfig, run_dir: Path, state_dict: dict | None = None):
         state_dict=state_dict,
         **kwargs,
     )
+
+
+def resumed_logger_state(cfg: DictConfig, ckpt: dict | None, run_dir: Path) -> dict | None:
+    """The checkpoint's logger state for :func:`make_logger`, if it is this backend's.
+
+    ``logger.backend`` may change on a resume (a budget key): the other backend's state
+    (a CSV logger's counters given to wandb: "saved W&B logger state has no run ID") is
+    dropped, said so, and the new backend's log starts at the checkpoint's step.
+    """
+    if ckpt is None:
+        return None
+    stored = (ckpt.get("config") or {}).get("logger", {}).get("backend")
+    if stored is not None and stored != cfg.logger.backend:
+        print(
+            f"logger.backend changed on resume ({stored} -> {cfg.logger.backend}): a new "
+            f"{cfg.logger.backend} log starts at env step {ckpt['progress']['env_steps']}; the "
+            f"{stored} logs before it stay in {run_dir / LOG_DIR}"
+        )
+        return None
+    return ckpt.get("logger")
+
+
+def check_run_dir_argument(argv: list[str]) -> None:
+    """``run_dir=...`` on the command line, refused before Hydra makes it (Hydra's own
+    traceback otherwise): an existing file, or a directory that cannot be created."""
+    if any(arg in ("-m", "--multirun") for arg in argv):
+        return  # a sweep's values are each job's
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        if key.lstrip("+") != "run_dir" or not value or "${" in value:
+            continue
+        path = Path(value)
+        if path.exists() and not path.is_dir():
+            raise SystemExit(
+                f"error: run_dir={value}: is a file, not a directory; allowed: a directory "
+                "(a new one, or one holding a run)"
+            )
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            writable = os.access(path, os.W_OK)
+        except OSError as err:
+            raise SystemExit(
+                f"error: run_dir={value}: cannot be created ({err.strerror or err}); allowed: "
+                "a directory this user can create and write"
+            ) from None
+        if not writable:
+            raise SystemExit(
+                f"error: run_dir={value}: is not writable by this user; allowed: a directory "
+                "this user can create and write"
+            )
 
 
 def purge_tensorboard_after(logger, step: int) -> None:

@@ -6,6 +6,7 @@ end-to-end refusals (before the first env step) are in ``test_recipe.py``.
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -63,7 +64,7 @@ def refusal(*overrides: str) -> str:
         ("preset.horizon=[5,1,2,3]", "preset.horizon=[5, 1, 2, 3]: allowed"),
         ("resume=maybe", "resume='maybe': allowed: true, false or auto"),
         ("logger.backend=mlflow", "logger.backend='mlflow': allowed: one of csv"),
-        ("seed=-1", "seed=-1: allowed: an integer >= 0"),
+        ("seed=-1", "seed=-1: allowed: an integer in [0, 4294967295]"),
         ("model.num_elites=9", "model.num_elites=9: allowed: at most model.num_members=7"),
         ("device=gpu0", "device='gpu0': allowed: a torch device string"),
         ("sac.gamma=0", "sac.gamma=0: allowed: a number in (0.0, 1.0]"),
@@ -531,6 +532,18 @@ ISSUE34_REFUSALS = [
         "task.link.log_capacity=50: allowed: at least task.total_steps=120 (the circular log "
         "would overwrite real transitions before the learner reads them",
     ),
+    # NumPy refused the seed in np.random.seed, a raw traceback
+    (("seed=4294967296",), "seed=4294967296: allowed: an integer in [0, 4294967295]"),
+    # gymnasium's TypeError at the first make
+    (
+        ("+task.env_kwargs.bogus=1",),
+        "task.env_kwargs.bogus: unknown keyword argument of Pendulum-v1; allowed: "
+        "disable_env_checker, g, max_episode_steps, render_mode",
+    ),
+    (
+        ("task=hopper", "+task.env_kwargs.healthy_rewrd=2"),
+        "task.env_kwargs.healthy_rewrd: unknown keyword argument of Hopper-v5; allowed: ",
+    ),
 ]
 
 
@@ -539,6 +552,16 @@ def test_issue34_bad_inputs_are_refused_before_any_work(overrides, expected):
     message = refusal(*overrides)
     assert expected in message
     assert message.count("allowed") == 1  # one error per bad value
+
+
+def test_env_kwargs_the_constructor_takes_are_accepted():
+    for overrides in [
+        ("+task.env_kwargs.g=9.81",),
+        ("task=hopper", "+task.env_kwargs.frame_skip=4"),
+    ]:
+        check_config(composed(*overrides), overrides=list(overrides))
+    assert "healthy_reward" in utils.env_kwarg_names("Hopper-v5")  # HopperEnv's own
+    assert "width" in utils.env_kwarg_names("Hopper-v5")  # MujocoEnv's (via **kwargs)
 
 
 @pytest.mark.parametrize(
@@ -623,3 +646,52 @@ def test_a_run_written_before_a_key_still_refuses_another_value_of_it(tmp_path):
     assert "preset.labels: <absent> -> independent" in message
     assert "preset.planner.noise_beta: <absent> -> 1.0" in message
     assert message.count("<absent>") == 2  # the other 11 keys: their old behaviour
+
+
+def test_wandb_online_without_an_api_key_is_refused_naming_the_ways_out(tmp_path, monkeypatch):
+    """Issue 34: wandb's own error at the logger's creation, after the env and networks."""
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.delenv("WANDB_BASE_URL", raising=False)
+    (tmp_path / "netrc").write_text("")
+    monkeypatch.setenv("NETRC", str(tmp_path / "netrc"))
+    online = ("logger.backend=wandb", "logger.wandb_mode=online")
+    assert (
+        "logger.wandb_mode=online: no W&B API key (WANDB_API_KEY is unset and ~/.netrc has no "
+        "entry for api.wandb.ai); allowed: export WANDB_API_KEY=... (or run wandb login), or "
+        "logger.wandb_mode=offline" in refusal(*online)
+    )
+    check_config(composed("logger.backend=wandb", "logger.wandb_mode=offline"))
+    (tmp_path / "netrc").write_text("machine api.wandb.ai\n  login user\n  password k3y\n")
+    check_config(composed(*online))  # wandb login's record
+    (tmp_path / "netrc").write_text("")
+    monkeypatch.setenv("WANDB_API_KEY", "k3y")
+    check_config(composed(*online))
+
+
+def test_a_resume_with_another_logger_backend_starts_that_backends_log(tmp_path, capsys):
+    """Issue 34: a CSV-logged run resumed with wandb: "saved W&B logger state has no run ID"."""
+    cfg = composed("logger.backend=wandb", "logger.wandb_mode=offline")
+    csv_state = {"log_dir": "logs", "exp_name": "x", "_has_imported_moviepy": False}
+    ckpt = {"config": {"logger": {"backend": "csv"}}, "progress": {"env_steps": 80}}
+    ckpt["logger"] = csv_state
+    assert utils.resumed_logger_state(cfg, ckpt, tmp_path) is None
+    assert (
+        "logger.backend changed on resume (csv -> wandb): a new wandb log starts at env step 80"
+        in capsys.readouterr().out
+    )
+    same = composed("logger.backend=csv")
+    assert utils.resumed_logger_state(same, ckpt, tmp_path) is csv_state  # kept: same backend
+
+
+@pytest.mark.parametrize("kind", ["file", "proc"])
+def test_a_run_dir_that_cannot_be_a_directory_is_refused_before_hydra(tmp_path, kind):
+    """Issue 34: Hydra's own traceback (FileExistsError / PermissionError)."""
+    if kind == "file":
+        (tmp_path / "f").write_text("")
+        path, expected = tmp_path / "f", "is a file, not a directory; allowed: a directory"
+    else:
+        path, expected = "/proc/x", "cannot be created ("
+    with pytest.raises(SystemExit, match=re.escape(f"error: run_dir={path}: {expected}")):
+        utils.check_run_dir_argument(["scale=tiny", f"run_dir={path}"])
+    utils.check_run_dir_argument([f"run_dir={tmp_path / 'new'}"])
+    assert (tmp_path / "new").is_dir()
