@@ -555,6 +555,15 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
     ]
     link = t.get("link")
     if link is not None:
+        port = (t.get("env_kwargs") or {}).get("port")
+        rules.append(
+            (
+                port == 0 and link["spawn_server"] is False,
+                "task.env_kwargs.port=0 with task.link.spawn_server=false (0 is the port a "
+                "spawned server picks; nothing would answer): allowed: the robot's UDP port in "
+                "[1, 65535], or task.link.spawn_server=true",
+            )
+        )
         rules.append(
             (
                 link["log_capacity"] < t["total_steps"],

@@ -532,6 +532,12 @@ ISSUE34_REFUSALS = [
         "task.link.log_capacity=50: allowed: at least task.total_steps=120 (the circular log "
         "would overwrite real transitions before the learner reads them",
     ),
+    # beyond the list: sent to port 0 (no spawned server picks one): the robot never answers
+    (
+        ("task=leg2r_link", "task.link.spawn_server=false"),
+        "task.env_kwargs.port=0 with task.link.spawn_server=false (0 is the port a spawned "
+        "server picks; nothing would answer): allowed: the robot's UDP port in [1, 65535]",
+    ),
     # NumPy refused the seed in np.random.seed, a raw traceback
     (("seed=4294967296",), "seed=4294967296: allowed: an integer in [0, 4294967295]"),
     # gymnasium's TypeError at the first make

@@ -74,8 +74,9 @@ def test_an_acting_side_that_cannot_reach_the_robot_fails_the_run_promptly(tmp_p
 
 def test_a_robot_host_that_does_not_resolve_is_refused_before_any_work(tmp_path):
     done = _run(
-        tmp_path, "task.link.spawn_server=false", "task.env_kwargs.host=robot.invalid", check=False
-    )
+        tmp_path, "task.link.spawn_server=false", "task.env_kwargs.host=robot.invalid",
+        "task.env_kwargs.port=5600", check=False,
+    )  # fmt: skip
     assert done.returncode != 0 and "Traceback" not in done.stderr
     assert "error: task.env_kwargs.host='robot.invalid': robot host 'robot.invalid' does not " \
         "resolve" in done.stderr  # fmt: skip
