@@ -24,6 +24,8 @@ from __future__ import annotations
 import copy
 import functools
 import os
+import queue
+import sys
 import time
 from pathlib import Path
 
@@ -36,6 +38,7 @@ from schema import ConfigError, check_config
 from torch import multiprocessing as mp
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from utils import (
+    check_run_dir_argument,
     hydra_record_on_acceptance,
     make_env,
     make_logger,
@@ -43,9 +46,9 @@ from utils import (
     seed_everything,
 )
 
-from torchrl_demorl.data import DiskTransitionReader
+from torchrl_demorl.data import DiskTransitionReader, TransitionsLostError
 from torchrl_demorl.models import NonFiniteError
-from torchrl_demorl.robots.link import start_server_process
+from torchrl_demorl.robots.link import resolve_host, start_server_process
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
 
 LINK_TASKS = ("leg2r_link",)
@@ -139,6 +142,11 @@ def main(cfg: DictConfig) -> dict:
                 "recipes/hil.py: " + ", ".join(LINK_TASKS)
             )
         task, link = cfg.task, cfg.task.link
+        host = (task.get("env_kwargs") or {}).get("host", "127.0.0.1")
+        try:  # a name that does not resolve: refused here, not as the client's socket error
+            resolve_host(host)
+        except ValueError as err:
+            raise SystemExit(f"error: task.env_kwargs.host={host!r}: {err}") from None
         run_dir = Path(cfg.run_dir)
         log_path = run_dir / "real_transitions"  # D_ENV's durable copy: a run too
         ckpt_path = run_dir / "checkpoint.pt"
@@ -233,12 +241,11 @@ def main(cfg: DictConfig) -> dict:
             f"error: {err} at {progress.env_steps} env steps; stopping. The last good "
             f"checkpoint is intact ({ckpt_path}); lower a learning rate, then resume=true"
         ) from None
+    except TransitionsLostError as err:  # refused by the schema; a log reused elsewhere
+        raise SystemExit(f"error: {err}") from None
     finally:
         stop.set()
-        try:
-            acting_result = results.get(timeout=link.acting_timeout)
-        except Exception:
-            acting_result = None
+        acting_result = wait_for_acting(acting, results, timeout=link.acting_timeout)
         acting.join(timeout=10)
         if acting.is_alive():
             acting.kill()
@@ -255,10 +262,41 @@ def main(cfg: DictConfig) -> dict:
         "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
     }
     print(f"hil run: {summary}")
-    if acting_result and acting_result.get("error"):
-        raise RuntimeError(f"the acting process stopped: {acting_result['error']}")
+    if acting_result is None:
+        raise SystemExit(
+            f"error: the acting process sent no result within task.link.acting_timeout="
+            f"{link.acting_timeout} s; the transitions it logged are in {log_path}"
+        )
+    if acting_result.get("error"):
+        raise SystemExit(
+            f"error: the acting process stopped after {progress.env_steps} logged env steps "
+            f"(of task.total_steps={task.total_steps}): {acting_result['error']}; the logged "
+            f"transitions and the checkpoint are kept: fix the link, then resume=true"
+        )
     return summary
 
 
+def wait_for_acting(acting, results, *, timeout: float) -> dict | None:
+    """The acting process's result; ``{"error": ...}`` as soon as it died without one, or
+    ``None`` after ``timeout`` seconds of a process still running without one."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return results.get(timeout=0.2)
+        except queue.Empty:
+            pass
+        if not acting.is_alive():
+            try:  # its last put may still be in the pipe
+                return results.get(timeout=1.0)
+            except queue.Empty:
+                return {
+                    "error": f"the acting process exited with code {acting.exitcode} "
+                    "without a result (its traceback is above)"
+                }
+        if time.monotonic() > deadline:
+            return None
+
+
 if __name__ == "__main__":
+    check_run_dir_argument(sys.argv[1:])  # before Hydra makes it
     main()

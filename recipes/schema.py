@@ -293,7 +293,7 @@ class RecipeConfig(Section):
     sac: SacBlock
     model: ModelBlock
     logger: LoggerBlock
-    seed: number(int, ge=0)
+    seed: number(int, ge=0, le=2**32 - 1)  # NumPy's seeds: 0 to 2**32 - 1
     device: checked(
         str,
         _is_available_device,
@@ -319,6 +319,62 @@ BUDGET_KEYS = tuple(
     "logger.wandb_mode resume overwrite run_dir device compile max_run_seconds true_gain "
     "true_gain_states diagnostics diagnostics_states".split()
 )
+
+
+#: Keys added to the config after runs were written without them, each with the value that
+#: reproduces what a run without the key did. Resuming such a run accepts the absent key where
+#: the current value is that one (and the next checkpoint records it): see
+#: :func:`migrate_config`. Any other value is a run-shaping difference, refused.
+ADDED_KEYS = {
+    # issue 18: what the inner loop stores into D_MPC, and SAC's planned-action term
+    "preset.labels": "selecting",
+    "preset.label_penalty": 1.0,
+    "preset.stored_actions": "plan",
+    "preset.store_steps": None,
+    "preset.planned_action_weight": 0.0,
+    "preset.planner.terminal_value_critic": "online",
+    "preset.planner.terminal_value_samples": 1,
+    "preset.planner.policy_tail_steps": 0,
+    # issue 20: the planner's cost-aware options, off
+    "preset.planner.noise_beta": 0.0,
+    "preset.planner.population_decay": 1.0,
+    "preset.planner.elite_carry_fraction": 0.0,
+    "preset.planner.elite_carry_across_rounds": True,
+    "preset.planner.early_stop_tolerance": None,
+}
+
+
+def migrate_config(stored: dict, current: dict) -> tuple[dict, list[str]]:
+    """``stored`` with each of :data:`ADDED_KEYS` it lacks filled in, where ``current`` holds
+    that key's old-behaviour value; and the keys filled (``key=value``).
+
+    A key is filled only where its section exists in ``stored`` (a preset without a planner
+    block gets no planner keys) and ``current`` has the value a run without it had; otherwise
+    it stays absent and :func:`config_differences` lists it.
+
+    Examples:
+        >>> stored = {"preset": {"name": "demorl"}}
+        >>> migrate_config(stored, {"preset": {"name": "demorl", "labels": "selecting"}})
+        ({'preset': {'name': 'demorl', 'labels': 'selecting'}}, ['preset.labels=selecting'])
+        >>> migrate_config(stored, {"preset": {"name": "demorl", "labels": "independent"}})[1]
+        []
+    """
+    import copy
+
+    migrated, filled = copy.deepcopy(stored), []
+    flat_now = _flatten(current)
+    for key, old in ADDED_KEYS.items():
+        *sections, name = key.split(".")
+        node = migrated
+        for section in sections:
+            node = node.get(section) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or name in node or key not in flat_now:
+            continue
+        now = flat_now[key]
+        if now == old and isinstance(now, bool) == isinstance(old, bool):  # True is not 1
+            node[name] = old
+            filled.append(f"{key}={old}")
+    return migrated, filled
 
 
 class ConfigError(ValueError):
@@ -423,7 +479,7 @@ def check_config(cfg: DictConfig | dict, *, overrides: list[str] | None = None) 
 
 def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
     """Relations between keys (each key alone is valid)."""
-    from utils import termination_problem
+    from utils import env_kwargs_problem, termination_problem, wandb_key_problem
 
     t, p, m = c["task"], c["preset"], c["model"]
     batch = t["frames_per_batch"]
@@ -500,10 +556,33 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             "preset.planner.sample_shift=false (it plans offsets around the policy's mean)",
         ),
     ]
+    link = t.get("link")
+    if link is not None:
+        port = (t.get("env_kwargs") or {}).get("port")
+        rules.append(
+            (
+                port == 0 and link["spawn_server"] is False,
+                "task.env_kwargs.port=0 with task.link.spawn_server=false (0 is the port a "
+                "spawned server picks; nothing would answer): allowed: the robot's UDP port in "
+                "[1, 65535], or task.link.spawn_server=true",
+            )
+        )
+        rules.append(
+            (
+                link["log_capacity"] < t["total_steps"],
+                f"task.link.log_capacity={link['log_capacity']}: allowed: at least "
+                f"task.total_steps={t['total_steps']} (the circular log would overwrite real "
+                "transitions before the learner reads them, and a resume reads the whole "
+                "log back)",
+            )
+        )
     problems = [message for broken, message in rules if broken]
     problems += termination_problem(t["termination"], t["env_id"])
+    problems += wandb_key_problem(c["logger"])
     if t.get("link") is not None:  # a link task: env_kwargs are RobotLinkEnv's
         problems += schema_problems(LinkEnvKwargs, t.get("env_kwargs") or {}, "task.env_kwargs.")
+    else:
+        problems += env_kwargs_problem(t["env_id"], t.get("env_kwargs"))
     return problems + _unread_overrides(p, overrides)
 
 

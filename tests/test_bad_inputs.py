@@ -31,7 +31,11 @@ from torchrl_demorl.data import (
     make_transition_buffer,
     random_transitions,
 )
-from torchrl_demorl.data.persistent import DiskTransitionLog, DiskTransitionReader
+from torchrl_demorl.data.persistent import (
+    DiskTransitionLog,
+    DiskTransitionReader,
+    TransitionsLostError,
+)
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay, gain_summary
@@ -1514,3 +1518,53 @@ def test_store_steps_up_to_the_largest_horizon_is_accepted():  # the recipe's sc
             store_steps=store_steps,
         )
         assert mb.capacity == 4 * store_steps
+
+
+# -- issue 34 ---------------------------------------------------------------------------------
+def _log_steps(root, capacity: int, steps: int) -> None:
+    log, flag = DiskTransitionLog(root, capacity=capacity), torch.zeros(1, dtype=torch.bool)
+    for i in range(steps):
+        next_ = {"observation": torch.ones(3), "reward": torch.full((1,), float(i))}
+        next_.update(terminated=flag, truncated=flag, done=flag)
+        log.append(TensorDict({"observation": torch.zeros(3), "action": torch.zeros(1),
+                               "next": next_}, []))  # fmt: skip
+
+
+def test_a_reader_that_a_circular_log_overtook_names_the_lost_transitions(tmp_path):
+    """Was silent: the log kept the last 5 of 12 steps, ``reader.lost=7`` never reported."""
+    _log_steps(tmp_path, capacity=5, steps=12)
+    with pytest.raises(TransitionsLostError, match=r"capacity 5\) overwrote transitions 0..6 "
+                       r"before they were read: lost 7 of 12 transitions"):  # fmt: skip
+        DiskTransitionReader(tmp_path).read_new()
+    reader = DiskTransitionReader(tmp_path, allow_loss=True)  # the choice to go on, counted
+    rows = reader.read_new()
+    assert reader.lost == 7 and rows["next", "reward"].view(-1).tolist() == [7, 8, 9, 10, 11]
+    assert len(DiskTransitionReader(tmp_path, start=7).read_new()) == 5  # nothing lost from 7
+
+
+@pytest.mark.parametrize("width", [3, 0])
+def test_seeded_evaluator_refuses_actions_of_another_shape_naming_both(width):
+    """Was silent: a [B, 3] policy got the [B, 1] policy's returns (gymnasium reads u[0])."""
+    from torchrl_demorl.evaluation import SeededEvaluator
+
+    evaluator = SeededEvaluator("Pendulum-v1", episodes=2, max_steps=5, seed=0)
+    wide = TensorDictModule(
+        lambda o: torch.zeros(*o.shape[:-1], width), in_keys=["observation"], out_keys=["action"]
+    )
+    with pytest.raises(ValueError, match=rf"'action' has shape \(2, {width}\), but 2 "
+                       r"observations of Pendulum-v1 take actions of shape \(2, 1\)"):  # fmt: skip
+        evaluator(wide)
+    assert len(evaluator(_policy())) == 2  # the right shape still plays
+
+
+@pytest.mark.parametrize("key", ["observation", "action"])
+def test_world_model_predict_refuses_one_nan_input(key):
+    """Was silent: a NaN row with ``terminated=False`` (``forward`` refused it, not predict)."""
+    inputs = {"observation": torch.randn(4, 3), "action": torch.zeros(4, 1)}
+    inputs[key][2, 0] = NAN
+    with pytest.raises(
+        NonFiniteError, match=rf"inputs of WorldModel.predict: {key} \(1 NaN, 0 inf of"
+    ):
+        _world_model().predict(**inputs)
+    inputs[key][2, 0] = 0.0
+    assert bool(torch.isfinite(_world_model().predict(**inputs)[0]).all())

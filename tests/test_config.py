@@ -6,6 +6,7 @@ end-to-end refusals (before the first env step) are in ``test_recipe.py``.
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -63,7 +64,7 @@ def refusal(*overrides: str) -> str:
         ("preset.horizon=[5,1,2,3]", "preset.horizon=[5, 1, 2, 3]: allowed"),
         ("resume=maybe", "resume='maybe': allowed: true, false or auto"),
         ("logger.backend=mlflow", "logger.backend='mlflow': allowed: one of csv"),
-        ("seed=-1", "seed=-1: allowed: an integer >= 0"),
+        ("seed=-1", "seed=-1: allowed: an integer in [0, 4294967295]"),
         ("model.num_elites=9", "model.num_elites=9: allowed: at most model.num_members=7"),
         ("device=gpu0", "device='gpu0': allowed: a torch device string"),
         ("sac.gamma=0", "sac.gamma=0: allowed: a number in (0.0, 1.0]"),
@@ -521,3 +522,182 @@ def test_meaningless_values_and_unread_overrides_of_the_recent_keys_are_refused(
 )
 def test_the_recent_keys_still_accept_their_valid_values(overrides):
     check_config(composed(*overrides), overrides=list(overrides))
+
+
+# -- issue 34: bad inputs that were silent, obscure or lost data ------------------------------
+ISSUE34_REFUSALS = [
+    # the circular transition log kept the last 50 of 120 steps; a resume read back 50
+    (
+        ("task=leg2r_link", "scale=tiny", "task.link.log_capacity=50"),
+        "task.link.log_capacity=50: allowed: at least task.total_steps=120 (the circular log "
+        "would overwrite real transitions before the learner reads them",
+    ),
+    # beyond the list: sent to port 0 (no spawned server picks one): the robot never answers
+    (
+        ("task=leg2r_link", "task.link.spawn_server=false"),
+        "task.env_kwargs.port=0 with task.link.spawn_server=false (0 is the port a spawned "
+        "server picks; nothing would answer): allowed: the robot's UDP port in [1, 65535]",
+    ),
+    # NumPy refused the seed in np.random.seed, a raw traceback
+    (("seed=4294967296",), "seed=4294967296: allowed: an integer in [0, 4294967295]"),
+    # gymnasium's TypeError at the first make
+    (
+        ("+task.env_kwargs.bogus=1",),
+        "task.env_kwargs.bogus: unknown keyword argument of Pendulum-v1; allowed: "
+        "disable_env_checker, g, max_episode_steps, render_mode",
+    ),
+    (
+        ("task=hopper", "+task.env_kwargs.healthy_rewrd=2"),
+        "task.env_kwargs.healthy_rewrd: unknown keyword argument of Hopper-v5; allowed: ",
+    ),
+]
+
+
+@pytest.mark.parametrize(("overrides", "expected"), ISSUE34_REFUSALS)
+def test_issue34_bad_inputs_are_refused_before_any_work(overrides, expected):
+    message = refusal(*overrides)
+    assert expected in message
+    assert message.count("allowed") == 1  # one error per bad value
+
+
+def test_env_kwargs_the_constructor_takes_are_accepted():
+    for overrides in [
+        ("+task.env_kwargs.g=9.81",),
+        ("task=hopper", "+task.env_kwargs.frame_skip=4"),
+    ]:
+        check_config(composed(*overrides), overrides=list(overrides))
+    assert "healthy_reward" in utils.env_kwarg_names("Hopper-v5")  # HopperEnv's own
+    assert "width" in utils.env_kwarg_names("Hopper-v5")  # MujocoEnv's (via **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (
+            ("preset=mbpo", "true_gain=true"),
+            "true_gain: preset mbpo has no planner (preset.inner_loop=policy); planner/true_gain* "
+            "replay DMD-MPC's plans (preset.inner_loop=planner: preset=demorl or preset=mopac): "
+            "not logged",
+        ),
+        (("preset=sac", "true_gain=true"), "true_gain: preset sac has no planner"),
+        (
+            ("preset=sac", "diagnostics=true"),
+            "diagnostics: preset sac has no world model (preset.inner_loop=none); data/label_* "
+            "and data/critic_* are measured each model round (preset=mbpo, demorl or mopac): "
+            "not logged",
+        ),
+    ],
+)
+def test_a_measurement_the_preset_cannot_make_says_why_it_is_not_logged(
+    overrides, expected, capsys
+):
+    """Issue 34: these logged nothing and said nothing (an unsupported task said so)."""
+    import torch
+
+    cfg = composed("scale=tiny", *overrides)
+    check_config(cfg, overrides=list(overrides))
+    env = utils.make_env(cfg, seed=0, device=torch.device("cpu"))
+    actor, loss, _, _ = utils.make_sac(cfg, env, torch.device("cpu"))
+    utils.make_model_based(cfg, env, actor, loss, torch.device("cpu"))
+    utils.make_diagnostics_replays(cfg)
+    assert expected in capsys.readouterr().out
+
+
+def _run_written_before_the_stored_data_keys(run_dir: Path, cfg) -> dict:
+    """A checkpoint whose config lacks the 13 keys added since (issue 18 and 20)."""
+    import torch
+    from schema import ADDED_KEYS
+
+    stored = plain(cfg)
+    for key in ADDED_KEYS:
+        *sections, name = key.split(".")
+        node = stored
+        for section in sections:
+            node = node[section]
+        del node[name]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": utils.CHECKPOINT_FORMAT, "config": stored}, run_dir / "checkpoint.pt")
+    return stored
+
+
+def test_a_run_written_before_the_stored_data_keys_resumes_with_their_old_behaviour(
+    tmp_path, capsys
+):
+    """Issue 34: refused, listing 13 keys as ``<absent> -> default``, each of whose defaults
+    is what the old run did."""
+    from learner import open_run
+
+    cfg = composed("scale=tiny", "resume=true", f"run_dir={tmp_path}")
+    _run_written_before_the_stored_data_keys(tmp_path, cfg)
+    ckpt = open_run(cfg, tmp_path)
+    out = capsys.readouterr().out
+    assert "resuming a run written before 13 keys; taken as what it did without them" in out
+    assert "preset.labels=selecting" in out and "preset.planner.noise_beta=0.0" in out
+    assert ckpt["config"] == plain(cfg)  # recorded: the next checkpoint holds every key
+
+
+def test_a_run_written_before_a_key_still_refuses_another_value_of_it(tmp_path):
+    from learner import open_run
+
+    cfg = composed("scale=tiny", "resume=true", f"run_dir={tmp_path}")
+    _run_written_before_the_stored_data_keys(tmp_path, cfg)
+    changed = composed(
+        "scale=tiny", "resume=true", f"run_dir={tmp_path}", "preset.labels=independent",
+        "preset.planner.noise_beta=1.0",
+    )  # fmt: skip
+    with pytest.raises(SystemExit) as info:
+        open_run(changed, tmp_path)
+    message = str(info.value)
+    assert "refusing to resume" in message
+    assert "preset.labels: <absent> -> independent" in message
+    assert "preset.planner.noise_beta: <absent> -> 1.0" in message
+    assert message.count("<absent>") == 2  # the other 11 keys: their old behaviour
+
+
+def test_wandb_online_without_an_api_key_is_refused_naming_the_ways_out(tmp_path, monkeypatch):
+    """Issue 34: wandb's own error at the logger's creation, after the env and networks."""
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.delenv("WANDB_BASE_URL", raising=False)
+    (tmp_path / "netrc").write_text("")
+    monkeypatch.setenv("NETRC", str(tmp_path / "netrc"))
+    online = ("logger.backend=wandb", "logger.wandb_mode=online")
+    assert (
+        "logger.wandb_mode=online: no W&B API key (WANDB_API_KEY is unset and ~/.netrc has no "
+        "entry for api.wandb.ai); allowed: export WANDB_API_KEY=... (or run wandb login), or "
+        "logger.wandb_mode=offline" in refusal(*online)
+    )
+    check_config(composed("logger.backend=wandb", "logger.wandb_mode=offline"))
+    (tmp_path / "netrc").write_text("machine api.wandb.ai\n  login user\n  password k3y\n")
+    check_config(composed(*online))  # wandb login's record
+    (tmp_path / "netrc").write_text("")
+    monkeypatch.setenv("WANDB_API_KEY", "k3y")
+    check_config(composed(*online))
+
+
+def test_a_resume_with_another_logger_backend_starts_that_backends_log(tmp_path, capsys):
+    """Issue 34: a CSV-logged run resumed with wandb: "saved W&B logger state has no run ID"."""
+    cfg = composed("logger.backend=wandb", "logger.wandb_mode=offline")
+    csv_state = {"log_dir": "logs", "exp_name": "x", "_has_imported_moviepy": False}
+    ckpt = {"config": {"logger": {"backend": "csv"}}, "progress": {"env_steps": 80}}
+    ckpt["logger"] = csv_state
+    assert utils.resumed_logger_state(cfg, ckpt, tmp_path) is None
+    assert (
+        "logger.backend changed on resume (csv -> wandb): a new wandb log starts at env step 80"
+        in capsys.readouterr().out
+    )
+    same = composed("logger.backend=csv")
+    assert utils.resumed_logger_state(same, ckpt, tmp_path) is csv_state  # kept: same backend
+
+
+@pytest.mark.parametrize("kind", ["file", "proc"])
+def test_a_run_dir_that_cannot_be_a_directory_is_refused_before_hydra(tmp_path, kind):
+    """Issue 34: Hydra's own traceback (FileExistsError / PermissionError)."""
+    if kind == "file":
+        (tmp_path / "f").write_text("")
+        path, expected = tmp_path / "f", "is a file, not a directory; allowed: a directory"
+    else:
+        path, expected = "/proc/x", "cannot be created ("
+    with pytest.raises(SystemExit, match=re.escape(f"error: run_dir={path}: {expected}")):
+        utils.check_run_dir_argument(["scale=tiny", f"run_dir={path}"])
+    utils.check_run_dir_argument([f"run_dir={tmp_path / 'new'}"])
+    assert (tmp_path / "new").is_dir()

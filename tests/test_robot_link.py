@@ -287,6 +287,20 @@ def test_a_reader_polling_a_log_being_created_sees_zero_not_an_error(tmp_path):
     assert not list((tmp_path / "fresh").glob("*.tmp"))
 
 
+def test_a_robot_that_never_answers_the_first_reset_is_reported_not_raised(tmp_path):
+    """Issue 34: the env was built and seeded (a reset) outside the loop's ``try``, so the
+    acting process died without a result and the learner waited ``acting_timeout``."""
+    factory = functools.partial(
+        make_leg2r_link_torchrl_env, port=9, timeout=0.05, reset_timeout=0.2
+    )  # nothing listens on the discard port
+    queue = mp.get_context("spawn").Queue()
+    result = run_acting_loop(
+        factory, None, log_path=tmp_path / "log", capacity=10, total_steps=5, result_queue=queue
+    )
+    assert "RobotLinkTimeout: robot at 127.0.0.1:9 did not answer a reset" in result["error"]
+    assert result["steps"] == 0 and queue.get(timeout=5)["error"] == result["error"]
+
+
 def test_server_killed_mid_episode_gives_the_clear_error_and_every_transition_is_on_disk(
     tmp_path, server
 ):
@@ -376,3 +390,20 @@ def test_acting_process_takes_fresh_weights_without_pausing_and_a_kill_loses_not
     assert (actions[switched:] == 0.25).all()
     # Reopening the log after the crash continues it where it stopped.
     assert DiskTransitionLog(log_path, capacity=10_000).committed == len(rows)
+
+
+def test_a_robot_host_that_does_not_resolve_is_named():
+    """Issue 34: ``socket.gaierror: [Errno -2] Name or service not known`` from a bind."""
+    with pytest.raises(ValueError, match=r"robot host 'robot.invalid' does not resolve to an "
+                       r"IPv4 address \(.*\); give the robot controller's IP address"):  # fmt: skip
+        RobotLinkClient("robot.invalid", 5600, observation_dim=OBS, action_dim=ACT)
+
+
+def test_a_client_reaches_a_robot_on_another_host():
+    """Its socket was bound to the robot's address: any host but this machine failed
+    (``OSError: [Errno 99] Cannot assign requested address``)."""
+    client = RobotLinkClient("192.0.2.7", 5600, observation_dim=OBS, action_dim=ACT)
+    try:
+        assert client.sock.getpeername() == ("192.0.2.7", 5600)
+    finally:
+        client.close()
