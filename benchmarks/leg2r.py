@@ -280,6 +280,13 @@ def report(args: argparse.Namespace) -> None:
         seeds = sorted(set(runs[a]) & set(runs[b]))
         never = c["total_steps"] + c["epoch_steps"]  # a seed that never reaches counts as this
         figures = {
+            **{
+                f"return_at_{budget}": [
+                    dict(runs[a][s]["curve"])[budget] - dict(runs[b][s]["curve"])[budget]
+                    for s in seeds
+                ]
+                for budget in c["budgets"][:-1]
+            },
             "return": [runs[a][s]["return"] - runs[b][s]["return"] for s in seeds],
             "foot_error_cm": [
                 runs[a][s]["foot_error_cm"] - runs[b][s]["foot_error_cm"] for s in seeds
