@@ -227,8 +227,10 @@ def _check_notebook(path: Path) -> int:
     return checked
 
 
-def test_three_notebooks():
-    assert len(NOTEBOOKS) == 3, [p.name for p in NOTEBOOKS]
+def test_every_notebook_is_checked():
+    # each tutorial notebook's script is among those whose library calls are checked below
+    paired = sorted(p.stem for p in (ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+    assert paired and [p.stem for p in NOTEBOOKS] == paired
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
