@@ -3,7 +3,7 @@
 - every ````python```` block of ``README.md`` runs (they are small and fast);
 - every command of its ``bash`` blocks names a script, module or make target that exists;
 - every library call written inline in the README (```Name(kw=...)```, ```Name.attr```) and
-  every library name, attribute and keyword the three notebooks use exists, with keywords
+  every library name, attribute and keyword the tutorial notebooks use exists, with keywords
   checked against the signatures (a keyword taken only by a deprecation shim counts as broken);
 - the deprecations of 0.2 (``CHANGELOG.md``): 0.1's calls work with a ``DeprecationWarning``
   naming the replacement, give the same objects as the new calls, and are removed on time.
