@@ -189,7 +189,6 @@ def recipes(device: torch.device, budget: dict, workdir: Path) -> dict:
 
 
 def _sac(device: torch.device, budget: dict, *, capturable: bool = False):
-    from tensordict import TensorDict
     from torchrl.data import Bounded
 
     from torchrl_demorl.objectives import make_sac_loss, make_sac_modules, make_sac_optimizers
@@ -208,19 +207,9 @@ def _sac(device: torch.device, budget: dict, *, capturable: bool = False):
         }
     else:
         opts = make_sac_optimizers(loss)
-    batch = TensorDict(
-        {
-            "observation": torch.randn(n, obs_dim),
-            "action": torch.rand(n, act_dim) * 2 - 1,
-            "next": {
-                "observation": torch.randn(n, obs_dim),
-                "reward": torch.randn(n, 1),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
-    ).to(device)
+    from throughput import make_batch  # the SAC benchmark's random batch
+
+    batch = make_batch(n, obs_dim, act_dim).to(device)
     return loss, target_updater, opts, batch
 
 
