@@ -143,14 +143,9 @@ def evaluate(run_dir: Path) -> dict:
     ckpt_path = run_dir / "checkpoint.pt"
     if cache.exists() and cache.stat().st_mtime >= ckpt_path.stat().st_mtime:
         return json.loads(cache.read_text())
-    from omegaconf import OmegaConf
-    from utils import load_checkpoint, make_env, make_sac
+    from utils import load_trained_actor
 
-    ckpt = load_checkpoint(ckpt_path)
-    cfg = OmegaConf.create(ckpt["config"])
-    cpu = torch.device("cpu")
-    actor, loss, _, _ = make_sac(cfg, make_env(cfg, seed=0, device=cpu), cpu)
-    loss.load_state_dict(ckpt["sac"])
+    actor, cfg, ckpt = load_trained_actor(run_dir)
     kwargs = dict(cfg.task.get("env_kwargs") or {})
     result = score(cfg.task.env_id, kwargs, actor, max_steps=cfg.task.max_episode_steps)
     result["env_steps"] = int(ckpt["progress"]["env_steps"])

@@ -22,11 +22,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 from PIL import Image  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
-from utils import load_checkpoint, make_env, make_sac  # noqa: E402
+from utils import load_trained_actor  # noqa: E402
 
 
 def play(cfg, actor, *, every: int, seed: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
@@ -107,11 +106,7 @@ def main() -> None:
     parser.add_argument("--strip", type=int, default=6, help="frames in the PNG strip")
     parser.add_argument("--seed", type=int, default=12345)
     args = parser.parse_args()
-    ckpt = load_checkpoint(args.run_dir / "checkpoint.pt")
-    cfg = OmegaConf.create(ckpt["config"])
-    device = torch.device("cpu")
-    actor, loss, _, _ = make_sac(cfg, make_env(cfg, seed=0, device=device), device)
-    loss.load_state_dict(ckpt["sac"])
+    actor, cfg, ckpt = load_trained_actor(args.run_dir)
     frames, observations, rewards = play(cfg, actor, every=args.every, seed=args.seed)
     out = args.out or args.run_dir
     out.mkdir(parents=True, exist_ok=True)

@@ -673,6 +673,19 @@ def save_checkpoint(path: Path, payload: dict) -> None:
         ) from err
 
 
+def load_trained_actor(run_dir: Path, device: torch.device | None = None):
+    """``(actor, cfg, checkpoint)`` of the run in ``run_dir``: its SAC weights in its config's
+    networks (the renderers and the benchmarks that score a finished run)."""
+    from omegaconf import OmegaConf
+
+    device = torch.device("cpu") if device is None else device
+    ckpt = load_checkpoint(Path(run_dir) / "checkpoint.pt")
+    cfg = OmegaConf.create(ckpt["config"])
+    actor, loss, _, _ = make_sac(cfg, make_env(cfg, seed=0, device=device), device)
+    loss.load_state_dict(ckpt["sac"])
+    return actor, cfg, ckpt
+
+
 def load_checkpoint(path: Path) -> dict:
     """Load a checkpoint, or fail loudly (never a silent fresh start)."""
     if not path.exists():
