@@ -8,6 +8,7 @@
   is scored on the same initial states, at evenly spaced points (:func:`eval_schedule`),
   outside the run's random stream (:func:`evaluate`);
 - the figures of a round's imagined data (:func:`round_data_figures`);
+- recipe runs as one resumable Hydra multirun, two side by side (:func:`recipe_sweep`);
 - runs side by side in spawned processes, one thread each (:func:`side_by_side`, :func:`quiet`),
   their time per part (:class:`Stopwatch`), each result written atomically (:func:`write_json`).
 """
@@ -15,6 +16,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shlex
 import subprocess
 import sys
 import time
@@ -328,3 +331,32 @@ def critic_figures(loss, real_buffer, replay, *, count: int = 16) -> dict:
         torch.manual_seed(0)
         out = critic_overestimation(loss, data["observation"][index], replay)
     return {k: out[k] for k in ("q", "soft_return", "overestimation", "overestimation_stderr")}
+
+
+def recipe_sweep(root: str, *, seeds: list[int], overrides: list[str], sub: str) -> None:
+    """One ``recipes/demorl.py --multirun`` over ``seeds`` (the command printed first), two runs
+    side by side with one thread each, resumable (``resume=auto``), into
+    ``<root>/<sub>/seed<seed>``."""
+    cmd = [
+        sys.executable, str(ROOT / "recipes" / "demorl.py"), "--multirun",
+        "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={root}/.hydra",
+        f"seed={','.join(map(str, seeds))}", "threads=1", "resume=auto", "logger.backend=csv",
+        f"run_dir={root}/{sub}/seed${{seed}}", *overrides,
+    ]  # fmt: skip
+    print(shlex.join(cmd), flush=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    subprocess.run(cmd, check=True, cwd=ROOT, env=env)
+
+
+def env_overrides(kwargs: dict) -> list[str]:
+    """``+task.env_kwargs.<k>=<v>`` recipe overrides of env keyword arguments (nested dicts
+    as Hydra's ``{k: v}``)."""
+
+    def value(v) -> str:
+        if isinstance(v, dict):
+            return "{" + ",".join(f"{k}:{value(x)}" for k, x in v.items()) + "}"
+        if v is None:
+            return "null"
+        return str(v).lower() if isinstance(v, bool) else str(v)
+
+    return [f"+task.env_kwargs.{k}={value(v)}" for k, v in kwargs.items()]

@@ -19,21 +19,17 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
-import shlex
-import subprocess
 import sys
 from pathlib import Path
 
 import leg2r_design as design
 import numpy as np
 import torch
+from experiment import env_overrides, recipe_sweep
 from provenance import ROOT, provenance
 from stats import paired_bootstrap
 
 sys.path.insert(0, str(ROOT / "recipes"))
-
-RECIPE = ROOT / "recipes" / "demorl.py"
 
 
 def pd_table(seconds: float = 10.0) -> list[dict]:
@@ -69,23 +65,6 @@ def pd_table(seconds: float = 10.0) -> list[dict]:
     return rows
 
 
-def sweep(root: str, *, seeds: list[int], preset: str, overrides: list[str], sub: str) -> None:
-    """One ``recipes/demorl.py --multirun`` over ``seeds`` (printed first), resumable."""
-    cmd = [
-        sys.executable, str(RECIPE), "--multirun", "hydra/launcher=joblib",
-        "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={root}/.hydra",
-        f"seed={','.join(map(str, seeds))}", f"preset={preset}", "threads=1", "resume=auto",
-        "logger.backend=csv", f"run_dir={root}/{sub}/seed${{seed}}", *overrides,
-    ]  # fmt: skip
-    print(shlex.join(cmd), flush=True)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
-    subprocess.run(cmd, check=True, cwd=ROOT, env=env)
-
-
-def env_overrides(kwargs: dict) -> list[str]:
-    return [f"+task.env_kwargs.{k}={str(v).lower()}" for k, v in kwargs.items()]
-
-
 STAGES = {1: design.env_kwargs, 2: design.stage2_env_kwargs}
 
 
@@ -101,7 +80,9 @@ def diagnose(args: argparse.Namespace) -> None:
             f"task.eval_episodes={d['eval_episodes']}",
         ]
         sub = f"u{unit}" if args.stage == 1 else f"s{args.stage}-u{unit}"
-        sweep(args.root, seeds=d["seeds"], preset=d["preset"], overrides=overrides, sub=sub)
+        recipe_sweep(
+            args.root, seeds=d["seeds"], overrides=[f"preset={d['preset']}", *overrides], sub=sub
+        )
 
 
 def _scripted(fn):
@@ -208,7 +189,12 @@ def compare(args: argparse.Namespace) -> None:
     c = design.COMPARISON
     presets = ",".join(args.presets or c["presets"])
     overrides = [f"task={c['task']}", *c["overrides"]]
-    sweep(args.root, seeds=c["seeds"], preset=presets, overrides=overrides, sub="${preset.name}")
+    recipe_sweep(
+        args.root,
+        seeds=c["seeds"],
+        overrides=[f"preset={presets}", *overrides],
+        sub="${preset.name}",
+    )
 
 
 def read_curve(run_dir: Path, name: str) -> list[tuple[int, float]]:

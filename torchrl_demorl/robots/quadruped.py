@@ -44,6 +44,7 @@ __all__ = [
     "QUADRUPED_ACTION_LAYOUT",
     "QUADRUPED_MIN_HEIGHT",
     "QUADRUPED_MAX_TILT",
+    "DYNAMICS_PARAMETERS",
 ]
 
 #: Legs in the order of the URDF (and of the action blocks).
@@ -73,6 +74,9 @@ QUADRUPED_ACTION_LAYOUT = tuple(
     for leg in LEG_NAMES
     for what in ("x_shift", "y_shift", "z_shift", "step_length")
 )
+#: What ``dynamics_randomization`` may scale: every link's mass, the ground's and the toes'
+#: lateral friction, and the motors' strength (the PD gains and the torque limit together).
+DYNAMICS_PARAMETERS = ("mass", "friction", "motor_strength")
 #: Default fall rule: torso height above the ground (m) below this ...
 QUADRUPED_MIN_HEIGHT = 0.15
 #: ... or |roll| or |pitch| (rad) above this.
@@ -170,7 +174,19 @@ class QuadrupedTGEnv(gym.Env):
     **Slope**: a tilted infinite plane, orientation from ``slope_roll`` (about x)
     and ``slope_pitch`` (about y), PyBullet's Euler convention (``slope_pitch > 0``
     descends along +x). ``reset(options={"slope_roll": r, "slope_pitch": q})``
-    changes it per episode on ``terrain="slope"``.
+    changes it per episode on ``terrain="slope"``; ``slope_range > 0`` draws both
+    uniformly in ``[-slope_range, slope_range]`` at every reset instead (the options
+    still win), from the env's seeded generator.
+
+    **Dynamics randomization** (the sim-to-real practice of Tan et al., RSS 2018, that
+    the paper's "hardware transferable policies" rest on): ``dynamics_randomization``
+    maps entries of ``DYNAMICS_PARAMETERS`` to relative half-widths ``w`` in ``[0, 1)``;
+    every reset scales that quantity by a factor drawn uniformly in ``[1 - w, 1 + w]``.
+    ``mass`` scales every link's mass (and so the inertia PyBullet derives from it),
+    ``friction`` the ground's and the toes' lateral friction, ``motor_strength`` the PD
+    gains and the torque limit. The factors of the current episode are
+    ``env.dynamics_scales``. Draws happen only for what is enabled, after the slope's and
+    before the joint noise, so that a default env's seeded episodes are unchanged.
 
     Args:
         render_mode: ``None`` or ``"rgb_array"`` (TinyRenderer, works headless).
@@ -190,6 +206,10 @@ class QuadrupedTGEnv(gym.Env):
         torque_limit: motor torque limit, N·m.
         friction: lateral friction of the ground and the toes.
         init_noise: half-width of the uniform noise on the initial joint angles, rad.
+        slope_range: on ``terrain="slope"``, draw the slope's roll and pitch at every reset
+            uniformly within this many rad (``<= 0.4``); 0 keeps ``slope_roll``/``slope_pitch``.
+        dynamics_randomization: ``{parameter: relative half-width}`` over
+            ``DYNAMICS_PARAMETERS``, drawn at every reset; ``None`` keeps the nominal robot.
         forward_weight: reward per m/s of forward velocity.
         drift_weight: penalty per m/s of lateral velocity.
         energy_weight: penalty per W of mechanical power.
@@ -234,6 +254,8 @@ class QuadrupedTGEnv(gym.Env):
         torque_limit: float = 33.5,
         friction: float = 1.0,
         init_noise: float = 0.02,
+        slope_range: float = 0.0,
+        dynamics_randomization: dict[str, float] | None = None,
         forward_weight: float = 1.0,
         drift_weight: float = 0.5,
         energy_weight: float = 0.001,
@@ -255,6 +277,23 @@ class QuadrupedTGEnv(gym.Env):
                 f"(valid choices: {', '.join(map(repr, TERRAINS))})"
             )
         self._check_slope(slope_roll, slope_pitch)
+        slope_range = check_range("slope_range (rad)", slope_range, 0.0, _MAX_SLOPE)
+        if slope_range > 0 and terrain != "slope":
+            raise ValueError(
+                f"slope_range ({slope_range!r}) needs terrain='slope' "
+                f"(valid choices: {', '.join(map(repr, TERRAINS))})"
+            )
+        randomization = dict(dynamics_randomization or {})
+        unknown = sorted(set(randomization) - set(DYNAMICS_PARAMETERS))
+        if unknown:
+            raise ValueError(
+                f"unknown dynamics_randomization entries {unknown}; valid choices: "
+                f"{', '.join(map(repr, DYNAMICS_PARAMETERS))}"
+            )
+        randomization = {
+            name: check_range(f"dynamics_randomization[{name!r}]", w, 0.0, 1.0, open_high=True)
+            for name, w in randomization.items()
+        }
         control_frequency = check_int("control_frequency (Hz)", control_frequency, 1)
         sim_frequency = check_int("sim_frequency (Hz)", sim_frequency, 1)
         width, height = check_int("width", width, 1), check_int("height", height, 1)
@@ -317,6 +356,11 @@ class QuadrupedTGEnv(gym.Env):
         self.dt = self.sim_dt * self.n_substeps
         self.kp, self.kd, self.torque_limit = float(kp), float(kd), float(torque_limit)
         self.init_noise = float(init_noise)
+        self.slope_range = float(slope_range)
+        self.dynamics_randomization = {k: float(w) for k, w in randomization.items() if w > 0}
+        self.dynamics_scales = dict.fromkeys(DYNAMICS_PARAMETERS, 1.0)
+        self._nominal_kp, self._nominal_kd = float(kp), float(kd)
+        self._nominal_torque_limit, self._nominal_friction = float(torque_limit), float(friction)
         self.weights = {
             "forward": float(forward_weight),
             "drift": float(drift_weight),
@@ -391,6 +435,10 @@ class QuadrupedTGEnv(gym.Env):
         p.changeDynamics(self._plane, -1, lateralFriction=friction, physicsClientId=cid)
         for toe in self._toes:
             p.changeDynamics(self._robot, toe, lateralFriction=friction, physicsClientId=cid)
+        self._links = list(range(-1, p.getNumJoints(self._robot, physicsClientId=cid)))
+        self._nominal_masses = [
+            p.getDynamicsInfo(self._robot, link, physicsClientId=cid)[0] for link in self._links
+        ]
         # A pristine snapshot restored at every reset: clears contact caches too,
         # so that seeded episodes are reproducible.
         self._snapshot = p.saveState(physicsClientId=cid)
@@ -499,15 +547,19 @@ class QuadrupedTGEnv(gym.Env):
             raise ValueError(
                 f"unknown reset options {sorted(unknown)}; valid: 'slope_pitch', 'slope_roll'"
             )
+        if options and self.terrain != "slope":
+            raise ValueError("slope options need terrain='slope'")
+        if self.slope_range > 0:
+            self.slope = self.np_random.uniform(-self.slope_range, self.slope_range, size=2)
         if options:
-            if self.terrain != "slope":
-                raise ValueError("slope options need terrain='slope'")
             roll = float(options.get("slope_roll", self.slope[0]))
             pitch = float(options.get("slope_pitch", self.slope[1]))
             self._check_slope(roll, pitch)
             self.slope = np.array([roll, pitch])
         cid, robot = self._client, self._robot
         p.restoreState(self._snapshot, physicsClientId=cid)
+        if self.dynamics_randomization:
+            self._randomize_dynamics()
         slope_quat = p.getQuaternionFromEuler([self.slope[0], self.slope[1], 0.0])
         p.resetBasePositionAndOrientation(self._plane, [0, 0, 0], slope_quat, physicsClientId=cid)
 
@@ -528,6 +580,25 @@ class QuadrupedTGEnv(gym.Env):
         self._last_pos = base
         obs = self._observe()
         return obs, self._info(0.0)
+
+    def _randomize_dynamics(self) -> None:
+        """Draw this episode's ``dynamics_scales`` (in ``DYNAMICS_PARAMETERS`` order) and
+        apply them to the nominal robot."""
+        cid, robot = self._client, self._robot
+        for name in DYNAMICS_PARAMETERS:
+            width = self.dynamics_randomization.get(name, 0.0)
+            self.dynamics_scales[name] = (
+                float(self.np_random.uniform(1 - width, 1 + width)) if width else 1.0
+            )
+        mass, friction, strength = (self.dynamics_scales[k] for k in DYNAMICS_PARAMETERS)
+        for link, nominal in zip(self._links, self._nominal_masses):
+            p.changeDynamics(robot, link, mass=nominal * mass, physicsClientId=cid)
+        lateral = self._nominal_friction * friction
+        p.changeDynamics(self._plane, -1, lateralFriction=lateral, physicsClientId=cid)
+        for toe in self._toes:
+            p.changeDynamics(robot, toe, lateralFriction=lateral, physicsClientId=cid)
+        self.kp, self.kd = self._nominal_kp * strength, self._nominal_kd * strength
+        self.torque_limit = self._nominal_torque_limit * strength
 
     def _observe(self) -> np.ndarray:
         cid = self._client

@@ -1,0 +1,97 @@
+"""Issue 32's quadruped experiment, fixed before its runs (git log shows when).
+
+``benchmarks/quadruped.py`` runs and reports it; this file holds only what was decided before
+any learning run, so that a reader can check the runs against it.
+
+**Measured before deciding** (2-core AMD EPYC, AVX2, one thread; ``QuadrupedTG-v0``):
+
+- The trajectory generator alone (zero modulation) walks 4.7 m in 20 s on flat ground: return
+  160, lateral drift 0.44 m, no fall. It holds on slopes up to 0.1 rad of roll and pitch with
+  no fall, but earns -261 to +243 there (uphill it stalls, across a slope it slides sideways
+  up to 4.6 m); at roll 0.1 / pitch -0.2 it falls.
+- A constant modulation (x shift -0.5, step length +1 on every leg) earns 394 on flat ground,
+  2.5x the generator: the 1.3x target is within the action space.
+- Uniform random modulations fall within ~250 steps (return -163).
+- One environment step costs 3.7 ms; one SAC update (batch 256, 256x256) 16 ms.
+
+**Fixed, not swept:**
+
+- *Update ratio 2 per interaction* (``preset.utd_ratio=2``): MBPO's 20 costs ~4.4 h per
+  50-episode run here; 2 keeps a 30,000-interaction run near 20 min.
+- *Evaluation every 5 episodes* (``task.epoch_steps=5000``; 3 episodes each): an evaluation
+  episode costs ~4 s, so evaluating every episode would add a third to the run.
+- *Learner*: the ``sac`` preset's settings otherwise (target entropy -|A| = -16, 2,000
+  uniform random interactions first). ``demorl`` is not run: on the leg its runs cost 2-3x
+  ``sac``'s wall time and their critics diverged (``benchmarks/results/leg2r_v1``); its
+  quadruped run waits for that diagnosis.
+
+**Swept on diagnostic seeds**: where the policy trains. ``flat`` is ``QuadrupedTG-v0``;
+``slopes`` draws each episode's slope roll and pitch uniformly within 0.1 rad (the range the
+generator survives), the paper's setting, whose state carries the slope's orientation and
+whose policy shapes its X/Y shifts by the torso's pitch and roll.
+"""
+
+from __future__ import annotations
+
+ENV_ID = "torchrl_demorl/QuadrupedTG-v0"
+SLOPE_RANGE = 0.1  # rad
+
+#: The candidates' env keyword arguments.
+CANDIDATES = {
+    "flat": {},
+    "slopes": {"terrain": "slope", "slope_range": SLOPE_RANGE},
+}
+
+#: Every run's recipe overrides besides its seed and candidate.
+RUN_OVERRIDES = [
+    "task=quadruped",
+    "preset=sac",
+    "preset.utd_ratio=2",
+    "task.epoch_steps=5000",
+    "task.eval_episodes=3",
+]
+
+DIAGNOSTIC = {"seeds": [100, 101], "total_steps": 15_000}  # disjoint from the comparison's
+
+#: The fixed evaluation sets: 10 episodes each, reset seeds ``seed + i``. ``dynamics`` is the
+#: transfer test (Tan et al. 2018's ranges: every mass +-20 %, friction +-30 %, motor
+#: strength +-20 %), on flat ground, never trained on.
+EVAL_EPISODES = 10
+EVAL_SETS = {
+    "flat": ({}, 30_000),
+    "slopes": ({"terrain": "slope", "slope_range": SLOPE_RANGE}, 31_000),
+    "dynamics": (
+        {"dynamics_randomization": {"mass": 0.2, "friction": 0.3, "motor_strength": 0.2}},
+        32_000,
+    ),
+}
+
+#: The rule: the candidate whose diagnostic actors (final checkpoint, mean over the seeds)
+#: gain the most return over the generator alone, averaged over the ``flat`` and ``slopes``
+#: sets, among those with no fall on ``flat``; within TIE of each other, ``flat`` (the issue's
+#: named task).
+TIE = 10.0
+
+
+def choose(gains: dict[str, float], flat_falls: dict[str, int]) -> str:
+    """The rule above on ``{candidate: mean gain}`` and ``{candidate: falls on flat}``.
+
+    Examples:
+        >>> choose({"flat": 50.0, "slopes": 80.0}, {"flat": 0, "slopes": 0})
+        'slopes'
+        >>> choose({"flat": 75.0, "slopes": 80.0}, {"flat": 0, "slopes": 0})
+        'flat'
+        >>> choose({"flat": 50.0, "slopes": 80.0}, {"flat": 0, "slopes": 2})
+        'flat'
+    """
+    ok = [c for c in CANDIDATES if flat_falls[c] == 0] or list(CANDIDATES)
+    best = max(ok, key=gains.get)
+    return "flat" if "flat" in ok and gains["flat"] >= gains[best] - TIE else best
+
+
+#: The comparison on the chosen candidate: 5 paired seeds at 30 episodes (the paper's bound is
+#: < 60), against the generator alone on every evaluation set.
+COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 30_000}
+#: The issue's target, read on ``flat``: the actor's return >= 1.3x the generator's, with 0
+#: falls in the 10 episodes; met if it holds on 4 of 5 seeds.
+TARGET_RATIO = 1.3
