@@ -415,13 +415,13 @@ def test_one_elite_for_all_inputs_is_that_elites_prediction(n):
     torch.testing.assert_close(out[first], alone[first])
 
 
-# ------------------------------------------------------------------ planner_gain.py --budget
+# ------------------------------------------------- planner_gain.py --budget (planner_budget.py)
 def _budget_module():
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    import planner_gain as benchmark
+    import planner_budget as benchmark
 
     return benchmark
 

@@ -28,7 +28,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
 ROOT = Path(__file__).resolve().parents[4]
 sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
-import planner_gain as pg  # noqa: E402
+import planner_budget as pg  # noqa: E402
 
 from torchrl_demorl.envs import EnsembleModelEnv  # noqa: E402
 
