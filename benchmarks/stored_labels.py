@@ -8,7 +8,7 @@ elite that scored the candidates. On the mechanism experiment's fixed inputs (th
 10k real buffer of ``benchmarks/results/mechanism``, the world model fitted on it as there:
 25 epochs, seed 0, cached under ``--cache``), SAC makes ``--updates`` updates on the real
 buffer alone (the mechanism's SAC, seed 0), the ``demorl`` planner of
-``benchmarks/mechanism.py`` plans from ``--start-states`` real states, and the *same* stored
+``benchmarks/mechanism_run.py`` plans from ``--start-states`` real states, and the *same* stored
 batch is labelled by every option of :mod:`torchrl_demorl.collectors.stored_data`
 (``selecting``, ``independent``, ``elite_mean``, ``pessimistic`` with penalty 1, and the two
 first with ``PolicyNoiseActions``). Each is compared with MuJoCo stepped from the same
@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import experiment
-import mechanism
+import mechanism_run
 import torch
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
@@ -46,23 +46,23 @@ def measure(name: str, *, updates: int, start_states: int, cache: Path, seed: in
     """The label errors of every option on one planned batch of task ``name``."""
     experiment.quiet()
     t0 = time.perf_counter()
-    task = mechanism.TASKS[name]
+    task = mechanism_run.TASKS[name]
     cache.mkdir(parents=True, exist_ok=True)
     buffer, model = experiment.input_files(cache, name)
     if not buffer.exists():
-        buffer.write_bytes(experiment.input_files(mechanism.RESULTS, name)[0].read_bytes())
+        buffer.write_bytes(experiment.input_files(mechanism_run.RESULTS, name)[0].read_bytes())
     experiment.prepare_inputs(
         buffer,
         model,
         task.env_id,
         recipe=None,
-        random_steps=mechanism.REAL_STEPS,
-        epochs=mechanism.MODEL_EPOCHS,
-        lr=mechanism.MODEL_LR,
-        seed=mechanism.BUFFER_SEED,
+        random_steps=mechanism_run.REAL_STEPS,
+        epochs=mechanism_run.MODEL_EPOCHS,
+        lr=mechanism_run.MODEL_LR,
+        seed=mechanism_run.BUFFER_SEED,
     )
     real, world_model = experiment.load_inputs(
-        buffer, model, task.env_id, seed=mechanism.BUFFER_SEED
+        buffer, model, task.env_id, seed=mechanism_run.BUFFER_SEED
     )
     world_model.generator = torch.Generator().manual_seed(seed)
     spec_env = TransformedEnv(GymEnv(task.env_id), DoubleToFloat())
@@ -75,15 +75,15 @@ def measure(name: str, *, updates: int, start_states: int, cache: Path, seed: in
     loss, target_updater = make_sac_loss(
         actor,
         qvalue,
-        gamma=mechanism.GAMMA,
-        polyak=mechanism.POLYAK,
+        gamma=mechanism_run.GAMMA,
+        polyak=mechanism_run.POLYAK,
         target_entropy=task.target_entropy,
     )
-    update = SACUpdate(loss, target_updater, make_sac_optimizers(loss, lr=mechanism.LR))
-    mixed = MixedReplayBuffer(real, None, real_ratio=1.0, batch_size=mechanism.BATCH_SIZE)
+    update = SACUpdate(loss, target_updater, make_sac_optimizers(loss, lr=mechanism_run.LR))
+    mixed = MixedReplayBuffer(real, None, real_ratio=1.0, batch_size=mechanism_run.BATCH_SIZE)
     for _ in range(updates):
         update(mixed.sample())
-    planner = mechanism.make_planner(mechanism.ARMS["demorl"], model_env, actor, loss, seed)
+    planner = mechanism_run.make_planner(mechanism_run.ARMS["demorl"], model_env, actor, loss, seed)
     torch.manual_seed(seed + 1)
     rollout = planner.plan_rollout(real.sample(start_states).select("observation"))
     batch = rollout.select(*TRANSITION_KEYS, model_env.member_key)[rollout["valid"]]

@@ -19,7 +19,8 @@ from pathlib import Path
 import experiment
 import numpy as np
 import torch
-from mechanism import (
+from mechanism_design import DEFAULT_IMAGINED_PER_UPDATE
+from mechanism_run import (
     BUFFER_SEED,
     GAMMA,
     POLYAK,
@@ -28,7 +29,6 @@ from mechanism import (
     imagine_round,
     make_imagination,
 )
-from mechanism_design import DEFAULT_IMAGINED_PER_UPDATE
 
 from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.objectives import make_sac_loss, make_sac_modules

@@ -65,8 +65,8 @@ from pathlib import Path
 import experiment
 import numpy as np
 import torch
-from mechanism import GAMMA, RESULTS, RunSpec, run_one
 from mechanism_design import ARMS, DEFAULT_IMAGINED_PER_UPDATE
+from mechanism_run import GAMMA, RESULTS, RunSpec, run_one
 from stats import paired_bootstrap
 from tensordict import TensorDict
 
