@@ -3,6 +3,7 @@
     python benchmarks/mechanism.py --tasks hopper --arms none mbpo demorl --seeds 0 1 2 3 4 5 6
     python benchmarks/mechanism.py --workers 2                    # every arm, two runs side by side
     python benchmarks/mechanism.py --report-only                  # tables, figures, JSON from the runs
+    python benchmarks/mechanism.py --table states --tasks hopper  # a table over several run folders
 
 The claim of the paper, isolated from exploration and budgets (``benchmarks/experiment.py``):
 every arm has the same real data (one fixed buffer of 10,000 HalfCheetah-v5 / Hopper-v5 steps
@@ -43,11 +44,14 @@ and :data:`DECISION_RULE` were fixed before the runs. Resumable: each run writes
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from collections import defaultdict
 from functools import partial
 from pathlib import Path
 
 import experiment
+import numpy as np
 import report
 import torch
 from mechanism_design import (
@@ -76,6 +80,7 @@ from mechanism_run import (
     run_one,
     subset_buffer,  # noqa: F401  (re-exported: the --real-subset leg)
 )
+from provenance import ROOT
 from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-exported)
 
 # ---------------------------------------------------------------- report
@@ -146,6 +151,116 @@ def make_report(
     )
 
 
+# ---------------------------------------------------------------- tables over run folders
+# `--table`: the tables of results/mechanism_states/ and results/mechanism_critic/, read from
+# the runs of several folders of the same design (these folders' runs by default)
+RESULTS_ROOT = ROOT / "benchmarks" / "results"
+STATES_RUNS = (RESULTS_ROOT / "mechanism_fair" / "runs", RESULTS_ROOT / "mechanism_critic" / "runs")
+STATES_FIGURES = (
+    ("mean_reward", "stored reward", "{:.3f}"),
+    ("terminal_share", "terminal share", "{:.2%}"),
+    ("state_shift", "state shift", "{:.3f}"),
+    ("true_gain", "true 5-step gain", "{:+.2f}"),
+    ("true_tail_gain", "plan-then-policy gain", "{:+.1f}"),
+)
+
+
+def states_table(task: str, dirs=STATES_RUNS) -> str:
+    """Which part of the planned data SAC fails on (``results/mechanism_states/``).
+
+    Per arm with runs of ``task`` in ``dirs`` (a seed in two folders: the first folder's):
+    the seeds, the mean eval return after 0, its paired difference to ``demorl`` and to
+    ``mbpo`` (bootstrap 95 %), and the round figures of its imagined data (means over rounds
+    and seeds; ``state_shift``: only the runs made after it was added log it).
+    """
+    runs: dict[str, dict[int, dict]] = defaultdict(dict)
+    for folder in dirs:
+        for path in sorted(Path(folder).glob(f"{task}_*_seed*.json")):
+            run = json.loads(path.read_text())
+            runs[run["arm"]].setdefault(run["seed"], run)
+
+    def score(run: dict) -> float:
+        return float(np.mean([e["mean"] for e in run["evals"][1:]]))
+
+    def difference(arm: str, base: str) -> str:
+        seeds = sorted(set(runs[arm]) & set(runs.get(base, {})))
+        if arm == base or len(seeds) < 2:
+            return ""
+        d = paired_bootstrap([score(runs[arm][s]) - score(runs[base][s]) for s in seeds])
+        return f"{d['mean']:+.1f} [{d['low']:+.1f}, {d['high']:+.1f}] (n {d['n']})"
+
+    def round_figure(by_seed: dict, key: str, fmt: str) -> str:
+        values = [
+            r[key] for run in by_seed.values() for r in run["rounds"] if r.get(key) is not None
+        ]
+        values = [v for v in values if np.isfinite(v)]
+        return fmt.format(float(np.mean(values))) if values else ""
+
+    head = ["arm", "seeds", "eval (mean after 0)", "- demorl [95%]", "- mbpo [95%]"]
+    head += [name for _, name, _ in STATES_FIGURES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for arm in sorted(runs, key=lambda a: -np.mean([score(r) for r in runs[a].values()])):
+        by_seed = runs[arm]
+        mean = np.mean([score(r) for r in by_seed.values()])
+        cells = [arm, ",".join(map(str, sorted(by_seed))), f"{mean:.1f}"]
+        cells += [difference(arm, "demorl"), difference(arm, "mbpo")]
+        cells += [round_figure(by_seed, key, fmt) for key, _, fmt in STATES_FIGURES]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def critic_table(dirs=STATES_RUNS[::-1]) -> str:
+    """The critic check and the plan-then-policy gain by arm (``results/mechanism_critic/``).
+
+    Every run in ``dirs`` that logs the critic (a seed in two folders: the last folder's):
+    per eval point the mean return and SAC's ``Q(s, pi(s))`` minus the policy's soft MC
+    return, per round the true 5-step and plan-then-policy gains, means over seeds; then
+    demorl - mbpo's critic gap at the last eval point, paired by seed.
+    """
+    runs = defaultdict(dict)
+    for d in dirs:
+        for f in sorted(Path(d).glob("*.json")):
+            r = json.loads(f.read_text())
+            if "critic" in r["evals"][0]:
+                runs[r["arm"]][r["seed"]] = r
+
+    def row(values) -> str:
+        return " | ".join(f"{v:+.1f}" if np.isfinite(v) else "" for v in values)
+
+    points = [e["updates"] for e in next(iter(next(iter(runs.values())).values()))["evals"]]
+    out = ["| arm | seeds | figure | " + " | ".join(f"{p:,}" for p in points) + " |"]
+    out.append("|---|---|---|" + "---|" * len(points))
+    for arm, by_seed in sorted(runs.items()):
+        seeds = sorted(by_seed)
+        evals = np.array([[e["mean"] for e in by_seed[s]["evals"]] for s in seeds])
+        over = np.array(
+            [[e["critic"]["overestimation"] for e in by_seed[s]["evals"]] for s in seeds]
+        )
+        label = f"| {arm} | {','.join(map(str, seeds))} |"
+        out += [f"{label} return | {row(evals.mean(0))} |"]
+        out += [f"{label} Q - soft MC return | {row(over.mean(0))} |"]
+        rounds = [by_seed[s]["rounds"] for s in seeds]
+        if rounds[0] and "true_tail_gain" in rounds[0][0]:
+            for key, name in (
+                ("true_gain", "true 5-step gain"),
+                ("true_tail_gain", "plan-then-policy gain"),
+            ):
+                values = np.array([[r[key] for r in rs] for rs in rounds]).mean(0)
+                out.append(f"{label} {name} by round | {row(values)} |")
+    if "demorl" in runs and "mbpo" in runs:
+        seeds = sorted(set(runs["demorl"]) & set(runs["mbpo"]))
+        gap = [
+            runs["demorl"][s]["evals"][-1]["critic"]["overestimation"]
+            - runs["mbpo"][s]["evals"][-1]["critic"]["overestimation"]
+            for s in seeds
+        ]
+        out.append(
+            f"\ndemorl - mbpo, Q - soft MC return at the last eval point, seeds {seeds}: "
+            f"{', '.join(f'{g:+.1f}' for g in gap)} (mean {np.mean(gap):+.1f})"
+        )
+    return "\n".join(out)
+
+
 # ---------------------------------------------------------------- CLI
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -177,11 +292,23 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--note", help="the README's sizing paragraph (default: the defaults')")
+    parser.add_argument(
+        "--table",
+        choices=("states", "critic"),
+        help="print a table over run folders and stop: 'states' (results/mechanism_states/, "
+        "per --tasks) or 'critic' (results/mechanism_critic/)",
+    )
+    parser.add_argument("--table-runs", nargs="+", type=Path, help="--table's run folders")
     return parser.parse_args(argv)
 
 
 def main(argv=None) -> dict | None:
     args = parse_args(argv)
+    if args.table:
+        dirs = args.table_runs or (STATES_RUNS if args.table == "states" else STATES_RUNS[::-1])
+        tasks = args.tasks if args.table == "states" else [None]
+        print("\n\n".join(states_table(t, dirs) if t else critic_table(dirs) for t in tasks))
+        return None
     command = "python benchmarks/mechanism.py " + " ".join(sys.argv[1:] if argv is None else argv)
     out = args.out.resolve()
     torch.set_num_threads(1)
