@@ -16,7 +16,9 @@ same ``recipes/learner.py``: ``Learner`` and ``open_run``), and publishes the ac
 never waiting. A crash of either side loses no transition: ``resume=true``
 reopens the log (the acting side appends after it, this side reads it all back)
 and the networks' last checkpoint, refusing a run-shaping config change as
-``recipes/demorl.py`` does.
+``recipes/demorl.py`` does; the logger continues where the checkpoint left it. SIGINT or
+SIGTERM (``StopOnSignal``, as ``recipes/demorl.py``) ends the current round, stops the acting
+side and saves: ``resume=true`` continues.
 """
 
 from __future__ import annotations
@@ -36,14 +38,19 @@ from learner import Learner, open_run
 from omegaconf import DictConfig, OmegaConf
 from schema import ConfigError, check_config
 from torch import multiprocessing as mp
+from torchrl.checkpoint import StopOnSignal
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from utils import (
     check_run_dir_argument,
     hydra_record_on_acceptance,
+    logger_state,
     make_env,
     make_logger,
+    purge_tensorboard_after,
+    resumed_logger_state,
     save_checkpoint,
     seed_everything,
+    truncate_logs,
 )
 
 from torchrl_demorl.data import DiskTransitionReader, TransitionsLostError
@@ -76,9 +83,12 @@ class LinkRounds:
     ``task.link.model_time_share`` of the learner's time (the first one always).
     """
 
-    def __init__(self, cfg: DictConfig, learner: Learner, *, reader, weights, log) -> None:
+    def __init__(
+        self, cfg: DictConfig, learner: Learner, *, reader, weights, log, stop=None
+    ) -> None:
         self.task, self.link, self.preset = cfg.task, cfg.task.link, cfg.preset
         self.learner, self.reader, self.weights, self.log = learner, reader, weights, log
+        self.stop = stop  # a StopOnSignal: a requested stop ends the round's fit and updates
         self.returns: list[tuple[int, float]] = []
         self._episode_return = 0.0
         self._last_publish = time.monotonic()
@@ -116,12 +126,13 @@ class LinkRounds:
         model_time = timers["model"] + timers["imagine"]
         within_share = model_time <= self.link.model_time_share * (model_time + timers["sac"])
         if learner.model_due() and (self.model_rounds == 0 or within_share):
-            self.log(learner.model_round(epoch))
+            self.log(learner.model_round(epoch, stop=self.stop))
             self.model_rounds += 1
             worked = True
         owed = self.owed_updates()
         if learner.progress.env_steps >= task.init_random_steps and owed > 0:
-            self.log(learner.sac_updates(min(self.link.updates_per_round, owed), epoch))
+            updates = min(self.link.updates_per_round, owed)
+            self.log(learner.sac_updates(updates, epoch, stop=self.stop))
             worked = True
         if time.monotonic() - self._last_publish > self.link.weight_sync_seconds:
             self.weights.publish(learner.actor)
@@ -180,9 +191,15 @@ def main(cfg: DictConfig) -> dict:
     learner = Learner(cfg, env, device)
     if ckpt is not None:
         learner.load_state_dict(ckpt)
-        print(f"resumed networks from {ckpt_path} ({learner.progress.updates} updates)")
+        dropped = truncate_logs(run_dir, learner.progress.env_steps)
+        print(
+            f"resumed networks from {ckpt_path} ({learner.progress.updates} updates)"
+            + (f" ({dropped} log rows after it dropped)" if dropped else "")
+        )
     progress = learner.progress
-    logger = make_logger(cfg, run_dir)
+    logger = make_logger(cfg, run_dir, resumed_logger_state(cfg, ckpt, run_dir))
+    if ckpt is not None and cfg.logger.backend == "tensorboard":
+        purge_tensorboard_after(logger, progress.env_steps)
 
     def log(metrics: dict) -> None:
         if logger is not None:
@@ -190,7 +207,9 @@ def main(cfg: DictConfig) -> dict:
                 logger.log_scalar(name, float(value), step=progress.env_steps)
 
     def checkpoint() -> None:  # D_ENV is not in it: the transition log is its durable copy
-        save_checkpoint(ckpt_path, learner.state_dict(d_env=False))
+        save_checkpoint(
+            ckpt_path, {**learner.state_dict(d_env=False), "logger": logger_state(logger)}
+        )
 
     # --- The acting process ------------------------------------------------------------
     ctx = mp.get_context("spawn")
@@ -221,21 +240,23 @@ def main(cfg: DictConfig) -> dict:
         os.nice(int(link.learner_nice))
 
     # --- The learner: D_ENV from the log, model, imagination, SAC ------------------------
-    rounds = LinkRounds(
-        cfg, learner, reader=DiskTransitionReader(log_path), weights=weights, log=log
-    )
+    signals = StopOnSignal()  # SIGINT/SIGTERM: finish the current round, save, exit
+    reader = DiskTransitionReader(log_path)
+    rounds = LinkRounds(cfg, learner, reader=reader, weights=weights, log=log, stop=signals)
     acting_result = None
     try:
-        while True:
-            worked = rounds.step()
-            if not worked:
-                if not acting.is_alive() and rounds.caught_up():
-                    break
-                time.sleep(0.005)  # nothing to learn from yet
-            if progress.env_steps // task.epoch_steps > progress.epoch:
-                progress.epoch = progress.env_steps // task.epoch_steps
-                checkpoint()
-                log({"train/updates_per_real_step": progress.updates / max(progress.env_steps, 1)})
+        with signals:
+            while not signals.requested:
+                worked = rounds.step()
+                if not worked:
+                    if not acting.is_alive() and rounds.caught_up():
+                        break
+                    time.sleep(0.005)  # nothing to learn from yet
+                if progress.env_steps // task.epoch_steps > progress.epoch:
+                    progress.epoch = progress.env_steps // task.epoch_steps
+                    checkpoint()
+                    per_step = progress.updates / max(progress.env_steps, 1)
+                    log({"train/updates_per_real_step": per_step})
     except NonFiniteError as err:
         raise SystemExit(
             f"error: {err} at {progress.env_steps} env steps; stopping. The last good "
@@ -262,6 +283,12 @@ def main(cfg: DictConfig) -> dict:
         "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
     }
     print(f"hil run: {summary}")
+    if signals.requested:  # the acting side stopped too (an interrupt may have ended it)
+        print(
+            f"stopped by {signals.signal_name} at {progress.env_steps} env steps; saved "
+            f"{ckpt_path}; resume=true continues"
+        )
+        return summary
     if acting_result is None:
         raise SystemExit(
             f"error: the acting process sent no result within task.link.acting_timeout="

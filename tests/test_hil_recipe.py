@@ -52,6 +52,34 @@ def test_hil_recipe_trains_over_the_link_and_a_restart_picks_up_the_log(tmp_path
     assert ckpt["progress"]["updates"] == 80
 
 
+@pytest.mark.slow  # as above: three processes, two runs
+def test_hil_recipe_stops_on_sigterm_saves_and_its_logger_resumes(tmp_path):
+    """SIGTERM: the round ends, the checkpoint holds the logger's state; a resume restores it."""
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(RECIPES / "hil.py"), "task=leg2r_link", "preset=demorl",
+           "scale=tiny", f"run_dir={run_dir}", "logger.backend=csv", "threads=1",
+           "task.env_kwargs.timeout=1.0", "task.total_steps=100000"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=RECIPES.parent)  # fmt: skip
+    deadline = time.monotonic() + 240
+    while not (run_dir / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-3000:]
+    assert "stopped by SIGTERM at" in out and "resume=true continues" in out, out
+    ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert ckpt["logger"] is not None and ckpt["progress"]["env_steps"] < 100000
+    total = (ckpt["progress"]["env_steps"] // 20 + 2) * 20  # a multiple of frames_per_batch
+    out = _run(run_dir, f"task.total_steps={total}", "resume=true", "logger.backend=csv")
+    assert "hil run: {'env_steps': " in out, out  # the acting side may have logged past it
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=False)["logger"] is not None
+
+
 def test_hil_recipe_refuses_a_task_without_a_link(tmp_path):
     cmd = [sys.executable, str(RECIPES / "hil.py"), "task=pendulum", f"run_dir={tmp_path}"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=RECIPES.parent)
