@@ -40,8 +40,8 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from hil import Learner  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
+from run_files import Progress  # noqa: E402
 from utils import (  # noqa: E402
-    Progress,
     make_mixed_buffer,
     make_model_based,
     make_sac,

@@ -124,7 +124,7 @@ def evaluate(run_dir: Path) -> dict:
     ckpt_path = run_dir / "checkpoint.pt"
     if cache.exists() and cache.stat().st_mtime >= ckpt_path.stat().st_mtime:
         return json.loads(cache.read_text())
-    from utils import load_trained_actor
+    from run_files import load_trained_actor
 
     actor, cfg, ckpt = load_trained_actor(run_dir)
     kwargs = dict(cfg.task.get("env_kwargs") or {})

@@ -91,7 +91,7 @@ def score(run_dir: Path | None, *, record: str | None = None) -> dict:
     if run_dir is None:
         cache, act, stamp = ROOT / "runs" / "quadruped_generator.json", generator_alone, 0.0
     else:
-        from utils import load_trained_actor
+        from run_files import load_trained_actor
 
         ckpt_path = run_dir / "checkpoint.pt"
         cache, stamp = run_dir / "walking.json", ckpt_path.stat().st_mtime

@@ -30,26 +30,24 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from learner import Learner, open_run
 from omegaconf import DictConfig
-from schema import ConfigError, check_config
-from torchrl import timeit
-from torchrl.checkpoint import StopOnSignal
-from torchrl.collectors import Collector
-from tqdm import tqdm
-from utils import (
+from run_files import (
     check_run_dir_argument,
     hydra_record_on_acceptance,
     logger_state,
-    make_env,
-    make_evaluator,
     make_logger,
     plot_learning_curve,
     purge_tensorboard_after,
     resumed_logger_state,
     save_checkpoint,
-    seed_everything,
     truncate_logs,
     write_eval_csv,
 )
+from schema import ConfigError, check_config
+from torchrl import timeit
+from torchrl.checkpoint import StopOnSignal
+from torchrl.collectors import Collector
+from tqdm import tqdm
+from utils import make_env, make_evaluator, seed_everything
 
 from torchrl_demorl.data import TRANSITION_KEYS
 from torchrl_demorl.models import NonFiniteError

@@ -36,22 +36,21 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from learner import Learner, open_run
 from omegaconf import DictConfig, OmegaConf
-from schema import ConfigError, check_config
-from torch import multiprocessing as mp
-from torchrl.checkpoint import StopOnSignal
-from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
-from utils import (
+from run_files import (
     check_run_dir_argument,
     hydra_record_on_acceptance,
     logger_state,
-    make_env,
     make_logger,
     purge_tensorboard_after,
     resumed_logger_state,
     save_checkpoint,
-    seed_everything,
     truncate_logs,
 )
+from schema import ConfigError, check_config
+from torch import multiprocessing as mp
+from torchrl.checkpoint import StopOnSignal
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from utils import make_env, seed_everything
 
 from torchrl_demorl.data import DiskTransitionReader, TransitionsLostError
 from torchrl_demorl.models import NonFiniteError

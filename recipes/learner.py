@@ -13,23 +13,25 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
-from schema import config_differences, migrate_config, plain
-from tensordict import TensorDict
-from torchrl import timeit
-from utils import (
+from run_files import (
     CHECKPOINT_FORMAT,
     Progress,
     buffer_state,
     clear_run_dir,
     load_buffer_state,
     load_checkpoint,
+    rng_state,
+    set_rng_state,
+)
+from schema import config_differences, migrate_config, plain
+from tensordict import TensorDict
+from torchrl import timeit
+from utils import (
     make_diagnostics_replays,
     make_mixed_buffer,
     make_model_based,
     make_sac,
     make_sac_update,
-    rng_state,
-    set_rng_state,
 )
 
 from torchrl_demorl.data import TRANSITION_KEYS, make_transition_buffer

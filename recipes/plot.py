@@ -13,7 +13,7 @@ import argparse
 import os
 from pathlib import Path
 
-from utils import read_eval_csv
+from run_files import read_eval_csv
 
 
 def main() -> None:

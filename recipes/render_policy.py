@@ -23,9 +23,9 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from PIL import Image  # noqa: E402
+from run_files import load_trained_actor  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
-from utils import load_trained_actor  # noqa: E402
 
 
 def play(cfg, actor, *, every: int, seed: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
+import run_files  # noqa: E402
 import utils  # noqa: E402, F401  (registers the robot tasks' termination rules, as the recipe does)
 from schema import (  # noqa: E402
     BUDGET_KEYS,
@@ -302,14 +303,14 @@ def test_a_failed_checkpoint_write_is_one_clear_error_and_keeps_the_previous(tmp
     import torch
 
     path = tmp_path / "checkpoint.pt"
-    utils.save_checkpoint(path, {"step": 1})
+    run_files.save_checkpoint(path, {"step": 1})
 
     def full_disk(*args, **kwargs):
         raise RuntimeError("basic_ios::clear: iostream error")
 
     monkeypatch.setattr(torch, "save", full_disk)
     with pytest.raises(SystemExit, match="is the disk full or read-only"):
-        utils.save_checkpoint(path, {"step": 2})
+        run_files.save_checkpoint(path, {"step": 2})
     monkeypatch.undo()
     assert torch.load(path)["step"] == 1 and not path.with_suffix(".tmp").exists()
 
@@ -616,7 +617,7 @@ def _run_written_before_the_stored_data_keys(run_dir: Path, cfg) -> dict:
             node = node[section]
         del node[name]
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": utils.CHECKPOINT_FORMAT, "config": stored}, run_dir / "checkpoint.pt")
+    torch.save({"format": run_files.CHECKPOINT_FORMAT, "config": stored}, run_dir / "checkpoint.pt")
     return stored
 
 
@@ -680,13 +681,13 @@ def test_a_resume_with_another_logger_backend_starts_that_backends_log(tmp_path,
     csv_state = {"log_dir": "logs", "exp_name": "x", "_has_imported_moviepy": False}
     ckpt = {"config": {"logger": {"backend": "csv"}}, "progress": {"env_steps": 80}}
     ckpt["logger"] = csv_state
-    assert utils.resumed_logger_state(cfg, ckpt, tmp_path) is None
+    assert run_files.resumed_logger_state(cfg, ckpt, tmp_path) is None
     assert (
         "logger.backend changed on resume (csv -> wandb): a new wandb log starts at env step 80"
         in capsys.readouterr().out
     )
     same = composed("logger.backend=csv")
-    assert utils.resumed_logger_state(same, ckpt, tmp_path) is csv_state  # kept: same backend
+    assert run_files.resumed_logger_state(same, ckpt, tmp_path) is csv_state  # kept: same backend
 
 
 @pytest.mark.parametrize("kind", ["file", "proc"])
@@ -698,6 +699,6 @@ def test_a_run_dir_that_cannot_be_a_directory_is_refused_before_hydra(tmp_path, 
     else:
         path, expected = "/proc/x", "cannot be created ("
     with pytest.raises(SystemExit, match=re.escape(f"error: run_dir={path}: {expected}")):
-        utils.check_run_dir_argument(["scale=tiny", f"run_dir={path}"])
-    utils.check_run_dir_argument([f"run_dir={tmp_path / 'new'}"])
+        run_files.check_run_dir_argument(["scale=tiny", f"run_dir={path}"])
+    run_files.check_run_dir_argument([f"run_dir={tmp_path / 'new'}"])
     assert (tmp_path / "new").is_dir()

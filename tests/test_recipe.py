@@ -436,9 +436,9 @@ def test_overwrite_starts_fresh_logs(tmp_path):
 
 def test_tensorboard_events_after_a_checkpoint_are_purged_on_resume(tmp_path):
     sys.path.insert(0, str(ROOT / "recipes"))
+    from run_files import purge_tensorboard_after
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     from torchrl.record.loggers import TensorboardLogger
-    from utils import purge_tensorboard_after
 
     killed = TensorboardLogger("run", log_dir=str(tmp_path))
     for step in (100, 200, 300, 400):  # checkpoint at 200; 300 and 400 were logged after it

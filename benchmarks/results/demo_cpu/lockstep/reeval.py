@@ -23,7 +23,8 @@ from omegaconf import OmegaConf
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[3] / "recipes"))
-from utils import load_checkpoint, make_env, make_evaluator, make_sac  # noqa: E402
+from run_files import load_checkpoint  # noqa: E402
+from utils import make_env, make_evaluator, make_sac  # noqa: E402
 
 ARMS, SEEDS = ("A", "M"), range(7)
 

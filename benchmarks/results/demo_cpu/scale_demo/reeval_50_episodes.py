@@ -20,7 +20,8 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[4] / "recipes"))
-from utils import load_checkpoint, make_env, make_sac  # noqa: E402
+from run_files import load_checkpoint  # noqa: E402
+from utils import make_env, make_sac  # noqa: E402
 
 EPISODES, FIRST_SEED = 50, 100_000
 
