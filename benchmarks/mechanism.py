@@ -4,6 +4,7 @@
     python benchmarks/mechanism.py --workers 2                    # every arm, two runs side by side
     python benchmarks/mechanism.py --report-only                  # tables, figures, JSON from the runs
     python benchmarks/mechanism.py --table states --tasks hopper  # a table over several run folders
+    python benchmarks/mechanism.py --round0 --tasks hopper --seeds 0 1 2 --arms mbpo demorl  # round 0 only
 
 The claim of the paper, isolated from exploration and budgets (``benchmarks/experiment.py``):
 every arm has the same real data (one fixed buffer of 10,000 HalfCheetah-v5 / Hopper-v5 steps
@@ -72,11 +73,13 @@ from mechanism_run import (
     REAL_STEPS,
     RESULTS,
     RETAIN_ROUNDS,
+    ROUND0_FIGURES,
     RUN_SETTINGS,
     SIZING,
     TASKS,
     RunSpec,
     prepare_task,
+    round0,
     run_one,
     subset_buffer,  # noqa: F401  (re-exported: the --real-subset leg)
 )
@@ -261,6 +264,22 @@ def critic_table(dirs=STATES_RUNS[::-1]) -> str:
     return "\n".join(out)
 
 
+def round0_table(rows: list[dict], arms) -> str:
+    """``--round0``: each row's JSON line, then the means per arm as a markdown table."""
+    lines = [json.dumps(r) for r in rows]
+    lines += ["", "| arm | seeds | state shift | stored reward | terminal share | transitions |"]
+    lines.append("|---|---|---|---|---|---|")
+    for arm in arms:
+        mine = [r for r in rows if r["arm"] == arm]
+        mean = {k: float(np.mean([r[k] for r in mine])) for k in ROUND0_FIGURES}
+        lines.append(
+            f"| {arm} | {','.join(str(r['seed']) for r in mine)} | {mean['state_shift']:.3f} | "
+            f"{mean['mean_reward']:.3f} | {mean['terminal_share']:.2%} | "
+            f"{mean['transitions']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------- CLI
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -299,6 +318,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         "per --tasks) or 'critic' (results/mechanism_critic/)",
     )
     parser.add_argument("--table-runs", nargs="+", type=Path, help="--table's run folders")
+    parser.add_argument(
+        "--round0",
+        action="store_true",
+        help="round 0 of each arm and seed, no SAC update: where its D_MPC states lie "
+        "(results/mechanism_states/); prints JSON lines and a table, runs nothing else",
+    )
     return parser.parse_args(argv)
 
 
@@ -312,15 +337,23 @@ def main(argv=None) -> dict | None:
     command = "python benchmarks/mechanism.py " + " ".join(sys.argv[1:] if argv is None else argv)
     out = args.out.resolve()
     torch.set_num_threads(1)
+    common = {k: getattr(args, k) for k in RUN_SETTINGS}
+    spec = lambda name, arm, seed: RunSpec(  # noqa: E731
+        name, arm, seed, **common, out=str(out),
+        max_episode_steps=args.max_episode_steps or TASKS[name].max_episode_steps,
+    )  # fmt: skip
+    if args.round0:
+        experiment.quiet()
+        rounds = [spec(t, a, s) for t in args.tasks for a in args.arms for s in args.seeds]
+        print(round0_table([round0(r) for r in rounds], args.arms))
+        return None
     if not args.report_only:
-        common = {k: getattr(args, k) for k in RUN_SETTINGS}
         specs = [
-            RunSpec(name, arm, seed, **common, out=str(out),
-                    max_episode_steps=args.max_episode_steps or TASKS[name].max_episode_steps)
+            spec(name, arm, seed)
             for seed in args.seeds  # seed-major: a stopped sweep leaves whole seeds
             for name in args.tasks
             for arm in args.arms
-        ]  # fmt: skip
+        ]
         todo = [s for s in specs if not s.done()]
         if todo:
             report.record_command(out, command)

@@ -352,3 +352,35 @@ def run_one(spec: RunSpec, *, observe=None, stop_after_round: int | None = None)
     }
     experiment.write_json(spec.path, result)
     return result
+
+
+ROUND0_FIGURES = ("state_shift", "mean_reward", "terminal_share", "transitions")
+
+
+def round0(spec: RunSpec) -> dict:
+    """Where the arm's first ``D_MPC`` round puts its states, without any SAC update.
+
+    Round 0 of ``spec``'s run (its fixed buffer and model, the seed's initial actor and critic,
+    the round's seeded start states): the stored states' ``state_shift`` from the round's real
+    start states (:func:`torchrl_demorl.evaluation.state_shift`), the mean stored reward, the
+    terminal share and the transitions stored (``mechanism.py --round0``).
+    """
+    task = TASKS[spec.task]
+    real_buffer, spec_env, model_env = experiment.load_model_env(
+        *experiment.input_files(Path(spec.out), spec.task),
+        task.env_id,
+        fit_seed=BUFFER_SEED,
+        seed=spec.seed,
+    )
+    torch.manual_seed(spec.seed)  # the seed's initial weights, as in every arm of the experiment
+    obs_dim = spec_env.observation_spec["observation"].shape[-1]
+    actor, qvalue = make_sac_modules(obs_dim, spec_env.action_spec)
+    loss, _ = make_sac_loss(
+        actor, qvalue, gamma=GAMMA, polyak=POLYAK, target_entropy=task.target_entropy
+    )
+    imagination = make_imagination(spec, model_env, real_buffer, actor, loss)
+    label_replay = SimulatorReplay(task.env_id, gamma=1.0, seed=spec.seed)
+    stats = imagine_round(imagination, spec, 0, label_replay)
+    return {"task": spec.task, "arm": spec.arm, "seed": spec.seed} | {
+        k: stats.get(k) for k in ROUND0_FIGURES
+    }
