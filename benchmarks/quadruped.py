@@ -44,7 +44,7 @@ def episodes(act, eval_set: str, *, record: bool = False) -> dict:
         obs, info = env.reset(seed=seed0 + i)
         start = np.array([info["x"], info["y"]])
         total, steps, terminated = 0.0, 0, False
-        for steps in range(1, MAX_STEPS + 1):
+        for steps in range(1, MAX_STEPS + 1):  # noqa: B007  (read after the loop)
             action = act(obs)
             if record:
                 trace["observation"].append(obs)

@@ -382,6 +382,38 @@ def test_quadruped_slope_from_options_and_observation():
     env.close()
 
 
+def test_quadruped_draws_slopes_and_dynamics_per_episode_from_its_seed():
+    import pybullet as pb
+
+    ranges = {"mass": 0.2, "friction": 0.3, "motor_strength": 0.2}
+    env = QuadrupedTGEnv(terrain="slope", slope_range=0.1, dynamics_randomization=ranges)
+    draws = []
+    for seed in (3, 3, 4):
+        obs, _ = env.reset(seed=seed)
+        draws.append((env.slope.copy(), dict(env.dynamics_scales)))
+        np.testing.assert_allclose(obs[9:11], env.slope, atol=1e-6)  # observed as drawn
+    assert np.array_equal(draws[0][0], draws[1][0]) and draws[0][1] == draws[1][1]
+    assert not np.array_equal(draws[0][0], draws[2][0]) and draws[0][1] != draws[2][1]
+    for slope, scales in draws:
+        assert (np.abs(slope) <= 0.1).all()
+        assert all(abs(scales[k] - 1) <= w for k, w in ranges.items())
+    # the draws act on the robot: the base mass, the toes' friction, the motors' gains
+    mass = pb.getDynamicsInfo(env._robot, -1, physicsClientId=env._client)[0]
+    np.testing.assert_allclose(mass, env._nominal_masses[0] * scales["mass"], rtol=1e-6)
+    friction = pb.getDynamicsInfo(env._robot, env._toes[0], physicsClientId=env._client)[1]
+    np.testing.assert_allclose(friction, scales["friction"], rtol=1e-6)
+    np.testing.assert_allclose(env.kp, 150.0 * scales["motor_strength"])
+    env.close()
+    # nothing enabled: no draws, the nominal robot, the same seeded episode as before
+    plain, zeroed = QuadrupedTGEnv(), QuadrupedTGEnv(dynamics_randomization={"mass": 0.0})
+    a, _ = _rollout(plain, lambda o: np.zeros(16, np.float32), 20, seed=0)
+    b, _ = _rollout(zeroed, lambda o: np.zeros(16, np.float32), 20, seed=0)
+    np.testing.assert_array_equal(a["next_obs"], b["next_obs"])
+    assert set(zeroed.dynamics_scales.values()) == {1.0}
+    plain.close()
+    zeroed.close()
+
+
 def test_quadruped_render_rgb_array():
     env = QuadrupedTGEnv(render_mode="rgb_array", width=64, height=48)
     env.reset(seed=0)
@@ -409,6 +441,18 @@ def test_quadruped_render_rgb_array():
         (QuadrupedTGEnv, {"terrain": "slope", "slope_roll": 0.9}, r"within \[-0.4, 0.4\]"),
         (QuadrupedTGEnv, {"gait_period": 0.0}, "gait_period must be > 0"),
         (QuadrupedTGEnv, {"sim_frequency": 1001}, "multiple"),
+        (QuadrupedTGEnv, {"slope_range": 0.1}, "slope_range .* needs terrain='slope'"),
+        (QuadrupedTGEnv, {"terrain": "slope", "slope_range": 0.5}, r"slope_range \(rad\)"),
+        (
+            QuadrupedTGEnv,
+            {"dynamics_randomization": {"inertia": 0.1}},
+            "valid choices: 'mass', 'friction', 'motor_strength'",
+        ),
+        (
+            QuadrupedTGEnv,
+            {"dynamics_randomization": {"mass": 1.0}},
+            r"dynamics_randomization\['mass'\]",
+        ),
         (QuadrupedTGEnv, {"render_mode": "human"}, "valid choices: None, 'rgb_array'"),
     ],
 )
