@@ -8,6 +8,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One worker per core (make test: pytest -n auto): a worker with torch's default of one
+    # thread per core would fight the others for every core.
+    torch.set_num_threads(1)
+
 
 @pytest.fixture(params=["cpu", "cuda"])
 def device(request) -> torch.device:
