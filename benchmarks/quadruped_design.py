@@ -95,3 +95,24 @@ COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 30_000}
 #: The issue's target, read on ``flat``: the actor's return >= 1.3x the generator's, with 0
 #: falls in the 10 episodes; met if it holds on 4 of 5 seeds.
 TARGET_RATIO = 1.3
+
+
+# --- Stage 2, written at 06:05 UTC while stage 1's flat runs were at 7,000 of 15,000 -------
+# Their evaluations at 5,000 interactions scored -138 and -51 (the generator alone: 160).
+# Uniform random modulations at the v0 scale (shifts up to 4 cm, the step length +-4 cm
+# around 6 cm) make the robot fall within ~250 steps, so the first 2,000 interactions and
+# early SAC's wide actions are mostly falls. The field's answer for a policy-modulated
+# generator (Iscen et al., PMTG, CoRL 2018) is a residual bounded well inside the gait: at half
+# the scale (shifts up to 2 / 2 / 1.5 cm, the step length +-2 cm), measured before this was
+# written, uniform random modulations fall in 0 of 3 episodes (returns -190 to -134) and the
+# best constant modulation (x shift -1, step length +1) still earns 322, 2.0x the generator.
+# Stage 2 runs only if stage 1's choice does not reach TARGET_RATIO on ``flat`` (the mean of
+# its diagnostic seeds); its candidate is stage 1's choice at half scale, same seeds and
+# budget, and it replaces stage 1's choice if its rule score (gain over the generator, mean of
+# flat and slopes) is higher, with 0 falls on flat.
+HALF_SCALE = {"max_shift": [0.02, 0.02, 0.015], "max_step_length_change": 0.02}
+
+
+def stage2_candidate(chosen: str) -> dict:
+    """Stage 2's env keyword arguments: stage 1's choice at half the modulation scale."""
+    return {**CANDIDATES[chosen], **HALF_SCALE}
