@@ -109,19 +109,30 @@ def score(run_dir: Path | None, *, record: str | None = None) -> dict:
     return result
 
 
+def candidate_kwargs(candidate: str) -> dict:
+    """Env keyword arguments of a stage 1 candidate (``flat``) or stage 2's (``s2-flat``)."""
+    if candidate.startswith("s2-"):
+        return design.stage2_candidate(candidate[3:])
+    return design.CANDIDATES[candidate]
+
+
 def sweep(root: str, candidate: str, seeds: list[int], total_steps: int) -> None:
     overrides = [
         *design.RUN_OVERRIDES,
         f"task.total_steps={total_steps}",
-        *env_overrides(design.CANDIDATES[candidate]),
+        *env_overrides(candidate_kwargs(candidate)),
     ]
     recipe_sweep(root, seeds=seeds, overrides=overrides, sub=candidate)
 
 
 def diagnose(args: argparse.Namespace) -> None:
     d = design.DIAGNOSTIC
-    for candidate in design.CANDIDATES:
-        sweep(args.root, candidate, d["seeds"], d["total_steps"])
+    if args.stage == 1:
+        for candidate in design.CANDIDATES:
+            sweep(args.root, candidate, d["seeds"], d["total_steps"])
+    else:
+        chosen = stage1(Path(args.root))["chosen"]
+        sweep(args.root, f"s2-{chosen}", d["seeds"], d["total_steps"])
 
 
 def summary(result: dict, generator: dict) -> dict:
@@ -140,25 +151,52 @@ def summary(result: dict, generator: dict) -> dict:
     return out
 
 
-def choose(args: argparse.Namespace) -> None:
-    root, generator = Path(args.root), score(None)
-    gains, falls, rows = {}, {}, {}
-    for candidate in design.CANDIDATES:
-        runs = [
-            summary(score(root / candidate / f"seed{s}"), generator)
-            for s in design.DIAGNOSTIC["seeds"]
-        ]
-        rows[candidate] = runs
-        gains[candidate] = float(
-            np.mean([(r["flat"]["gain"] + r["slopes"]["gain"]) / 2 for r in runs])
-        )
-        falls[candidate] = int(sum(r["flat"]["falls"] for r in runs))
-        for seed, r in zip(design.DIAGNOSTIC["seeds"], runs):
-            print(candidate, seed, json.dumps(r))
+def diagnostic_figures(root: Path, candidate: str, generator: dict) -> dict:
+    """A candidate's diagnostic seeds: per-seed summaries, the rule's gain, falls on flat."""
+    seeds = design.DIAGNOSTIC["seeds"]
+    runs = [summary(score(root / candidate / f"seed{s}"), generator) for s in seeds]
+    for seed, r in zip(seeds, runs):
+        print(candidate, seed, json.dumps(r))
+    return {
+        "runs": runs,
+        "gain": float(np.mean([(r["flat"]["gain"] + r["slopes"]["gain"]) / 2 for r in runs])),
+        "flat_falls": int(sum(r["flat"]["falls"] for r in runs)),
+        "flat_ratio": float(np.mean([r["flat"]["ratio"] for r in runs])),
+    }
+
+
+def stage1(root: Path) -> dict:
+    generator = score(None)
+    figures = {c: diagnostic_figures(root, c, generator) for c in design.CANDIDATES}
+    gains = {c: f["gain"] for c, f in figures.items()}
+    falls = {c: f["flat_falls"] for c, f in figures.items()}
     chosen = design.choose(gains, falls)
-    print(f"gains over the generator {gains}, falls on flat {falls}: chosen {chosen!r}")
-    print(json.dumps({"gains": gains, "flat_falls": falls, "chosen": chosen, "runs": rows,
-                      "generator": summary(generator, generator), **provenance()}))  # fmt: skip
+    print(
+        f"stage 1: gains over the generator {gains}, falls on flat {falls}: chosen {chosen!r} "
+        f"(flat ratio {figures[chosen]['flat_ratio']:.2f}; stage 2 runs below "
+        f"{design.TARGET_RATIO})"
+    )
+    return {"figures": figures, "chosen": chosen, "generator": summary(generator, generator)}
+
+
+def choose(args: argparse.Namespace) -> None:
+    root = Path(args.root)
+    result = stage1(root)
+    chosen = result["chosen"]
+    s2 = f"s2-{chosen}"
+    seeds = design.DIAGNOSTIC["seeds"]
+    if all((root / s2 / f"seed{s}" / "checkpoint.pt").exists() for s in seeds):
+        f1, f2 = result["figures"][chosen], diagnostic_figures(root, s2, score(None))
+        result["figures"][s2] = f2
+        if f2["flat_falls"] == 0 and f2["gain"] > f1["gain"]:
+            chosen = s2
+        print(
+            f"stage 2: {s2} gain {f2['gain']:.1f} (stage 1's {f1['gain']:.1f}), falls on flat "
+            f"{f2['flat_falls']}: chosen {chosen!r}"
+        )
+    result["chosen"] = chosen
+    print(f"chosen: {chosen!r} {candidate_kwargs(chosen)}")
+    print(json.dumps({**result, **provenance()}))
 
 
 def compare(args: argparse.Namespace) -> None:
@@ -286,10 +324,15 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     for name in ("diagnose", "choose"):
         sub.add_parser(name).add_argument("--root", default="runs/quad_diag")
+    sub.choices["diagnose"].add_argument("--stage", type=int, choices=(1, 2), default=1)
     for name in ("compare", "report"):
         p_cmd = sub.add_parser(name)
         p_cmd.add_argument("--root", default="runs/quad")
-        p_cmd.add_argument("--candidate", choices=sorted(design.CANDIDATES), required=True)
+        p_cmd.add_argument(
+            "--candidate",
+            choices=sorted([*design.CANDIDATES, *(f"s2-{c}" for c in design.CANDIDATES)]),
+            required=True,
+        )
     sub.choices["report"].add_argument("--out", default="benchmarks/results/quadruped")
     args = parser.parse_args()
     {"diagnose": diagnose, "choose": choose, "compare": compare, "report": report}[args.command](
