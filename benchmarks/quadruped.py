@@ -34,10 +34,11 @@ from torchrl_demorl.robots.quadruped import QUADRUPED_ACTION_LAYOUT, QuadrupedTG
 MAX_STEPS = 1000
 
 
-def episodes(act, eval_set: str, *, record: bool = False) -> dict:
-    """``act(observation) -> action`` on the set's fixed episodes (``design.EVAL_SETS``)."""
+def episodes(act, eval_set: str, *, action_kwargs: dict, record: bool = False) -> dict:
+    """``act(observation) -> action`` on the set's fixed episodes (``design.EVAL_SETS``), with
+    the policy's action scale (``action_kwargs``, ``design.ACTION_KEYS``) and the nominal reward."""
     kwargs, seed0 = design.EVAL_SETS[eval_set]
-    env = QuadrupedTGEnv(**kwargs)
+    env = QuadrupedTGEnv(**kwargs, **action_kwargs)
     rows = {"return": [], "steps": [], "fell": [], "forward_m": [], "drift_m": []}
     trace = {"observation": [], "action": []}
     for i in range(design.EVAL_EPISODES):
@@ -88,6 +89,7 @@ def actor_policy(actor):
 def score(run_dir: Path | None, *, record: str | None = None) -> dict:
     """Every evaluation set for a run's final actor (``run_dir``) or the generator alone
     (``None``); cached as ``walking.json`` beside the checkpoint (or in ``runs/``)."""
+    action_kwargs = {}
     if run_dir is None:
         cache, act, stamp = ROOT / "runs" / "quadruped_generator.json", generator_alone, 0.0
     else:
@@ -95,13 +97,18 @@ def score(run_dir: Path | None, *, record: str | None = None) -> dict:
 
         ckpt_path = run_dir / "checkpoint.pt"
         cache, stamp = run_dir / "walking.json", ckpt_path.stat().st_mtime
-        actor, _, ckpt = load_trained_actor(run_dir)
+        actor, cfg, ckpt = load_trained_actor(run_dir)
         act = actor_policy(actor)
+        env_kwargs = dict(cfg.task.get("env_kwargs") or {})
+        action_kwargs = {k: env_kwargs[k] for k in design.ACTION_KEYS if k in env_kwargs}
     if cache.exists() and cache.stat().st_mtime >= stamp:
         result = json.loads(cache.read_text())
         if record is None or "trace" in result.get(record, {}):
             return result
-    result = {name: episodes(act, name, record=name == record) for name in design.EVAL_SETS}
+    result = {
+        name: episodes(act, name, action_kwargs=action_kwargs, record=name == record)
+        for name in design.EVAL_SETS
+    }
     if run_dir is not None:
         result["env_steps"] = int(ckpt["progress"]["env_steps"])
     cache.parent.mkdir(parents=True, exist_ok=True)
@@ -110,10 +117,16 @@ def score(run_dir: Path | None, *, record: str | None = None) -> dict:
 
 
 def candidate_kwargs(candidate: str) -> dict:
-    """Env keyword arguments of a stage 1 candidate (``flat``) or stage 2's (``s2-flat``)."""
-    if candidate.startswith("s2-"):
-        return design.stage2_candidate(candidate[3:])
-    return design.CANDIDATES[candidate]
+    """Env keyword arguments of a stage 1 candidate (``flat``) or stage 2's
+    (``<variant>-<terrain>``, e.g. ``half-flat``)."""
+    if candidate in design.CANDIDATES:
+        return design.CANDIDATES[candidate]
+    variant, _, terrain = candidate.rpartition("-")
+    return design.stage2_candidate(terrain, variant)
+
+
+def stage2_names(chosen: str) -> list[str]:
+    return [f"{variant}-{chosen}" for variant in design.STAGE2]
 
 
 def sweep(root: str, candidate: str, seeds: list[int], total_steps: int) -> None:
@@ -132,7 +145,8 @@ def diagnose(args: argparse.Namespace) -> None:
             sweep(args.root, candidate, d["seeds"], d["total_steps"])
     else:
         chosen = stage1(Path(args.root))["chosen"]
-        sweep(args.root, f"s2-{chosen}", d["seeds"], d["total_steps"])
+        for candidate in stage2_names(chosen):
+            sweep(args.root, candidate, d["seeds"], d["total_steps"])
 
 
 def summary(result: dict, generator: dict) -> dict:
@@ -182,17 +196,18 @@ def stage1(root: Path) -> dict:
 def choose(args: argparse.Namespace) -> None:
     root = Path(args.root)
     result = stage1(root)
-    chosen = result["chosen"]
-    s2 = f"s2-{chosen}"
-    seeds = design.DIAGNOSTIC["seeds"]
-    if all((root / s2 / f"seed{s}" / "checkpoint.pt").exists() for s in seeds):
-        f1, f2 = result["figures"][chosen], diagnostic_figures(root, s2, score(None))
+    chosen = stage1_choice = result["chosen"]
+    seeds, generator = design.DIAGNOSTIC["seeds"], score(None)
+    for s2 in stage2_names(stage1_choice):
+        if not all((root / s2 / f"seed{s}" / "checkpoint.pt").exists() for s in seeds):
+            continue
+        best, f2 = result["figures"][chosen], diagnostic_figures(root, s2, generator)
         result["figures"][s2] = f2
-        if f2["flat_falls"] == 0 and f2["gain"] > f1["gain"]:
+        if f2["flat_falls"] == 0 and f2["gain"] > best["gain"]:
             chosen = s2
         print(
-            f"stage 2: {s2} gain {f2['gain']:.1f} (stage 1's {f1['gain']:.1f}), falls on flat "
-            f"{f2['flat_falls']}: chosen {chosen!r}"
+            f"stage 2: {s2} gain {f2['gain']:.1f} (best so far {chosen!r}), falls on flat "
+            f"{f2['flat_falls']}, flat ratio {f2['flat_ratio']:.2f}"
         )
     result["chosen"] = chosen
     print(f"chosen: {chosen!r} {candidate_kwargs(chosen)}")
@@ -330,7 +345,9 @@ def main() -> None:
         p_cmd.add_argument("--root", default="runs/quad")
         p_cmd.add_argument(
             "--candidate",
-            choices=sorted([*design.CANDIDATES, *(f"s2-{c}" for c in design.CANDIDATES)]),
+            choices=sorted(
+                [*design.CANDIDATES, *(n for c in design.CANDIDATES for n in stage2_names(c))]
+            ),
             required=True,
         )
     sub.choices["report"].add_argument("--out", default="benchmarks/results/quadruped")

@@ -89,9 +89,11 @@ def choose(gains: dict[str, float], flat_falls: dict[str, int]) -> str:
     return "flat" if "flat" in ok and gains["flat"] >= gains[best] - TIE else best
 
 
-#: The comparison on the chosen candidate: 5 paired seeds at 30 episodes (the paper's bound is
-#: < 60), against the generator alone on every evaluation set.
-COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 30_000}
+#: The comparison on the chosen candidate: 5 paired seeds at 20 episodes (the paper's bound is
+#: < 60), against the generator alone on every evaluation set. (30 episodes until 06:09 UTC,
+#: before any comparison run: stage 1 ran at 8-15 interactions/s per run, two side by side,
+#: so 5 seeds x 30,000 would take ~100 min beside stage 2; 20,000 takes ~60.)
+COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 20_000}
 #: The issue's target, read on ``flat``: the actor's return >= 1.3x the generator's, with 0
 #: falls in the 10 episodes; met if it holds on 4 of 5 seeds.
 TARGET_RATIO = 1.3
@@ -107,12 +109,31 @@ TARGET_RATIO = 1.3
 # written, uniform random modulations fall in 0 of 3 episodes (returns -190 to -134) and the
 # best constant modulation (x shift -1, step length +1) still earns 322, 2.0x the generator.
 # Stage 2 runs only if stage 1's choice does not reach TARGET_RATIO on ``flat`` (the mean of
-# its diagnostic seeds); its candidate is stage 1's choice at half scale, same seeds and
-# budget, and it replaces stage 1's choice if its rule score (gain over the generator, mean of
-# flat and slopes) is higher, with 0 falls on flat.
+# its diagnostic seeds); its candidates are stage 1's choice with each of ``STAGE2``'s
+# variants (below), same seeds and budget; the one with the highest rule score (gain over the
+# generator, mean of flat and slopes), with 0 falls on flat, replaces stage 1's choice if it
+# scores higher.
 HALF_SCALE = {"max_shift": [0.02, 0.02, 0.015], "max_step_length_change": 0.02}
 
+# --- Stage 2's second candidate, written at 06:09 UTC, stage 1's flat runs at 10,000 -------
+# Their evaluations at 10,000 interactions: -69 and -174. Their logs show the other known cause:
+# the reward is ~0.16 per step (m/s), 10-50x MuJoCo locomotion's, so SAC's entropy bonus
+# (alpha starts at 1, |A| = 16) outweighs it for the first ~8,000 interactions (alpha 0.31 at
+# 3,750, 0.04 at 7,750) and the critic's targets are mostly entropy (actor loss -133). The
+# field's answer is a reward scale (Haarnoja et al. 2018 tune it per task). Stage 2's second
+# candidate is the first at 10x every reward weight. Candidates are scored on the nominal
+# reward (``EVAL_SETS`` keep the weights at their defaults; only the action's scale, part of
+# the policy's parametrisation, follows the candidate: ``ACTION_KEYS``).
+REWARD_X10 = {
+    "forward_weight": 10.0,
+    "drift_weight": 5.0,
+    "energy_weight": 0.01,
+    "tilt_weight": 10.0,
+}
+ACTION_KEYS = ("max_shift", "max_step_length_change")
+STAGE2 = {"half": HALF_SCALE, "half_r10": {**HALF_SCALE, **REWARD_X10}}
 
-def stage2_candidate(chosen: str) -> dict:
-    """Stage 2's env keyword arguments: stage 1's choice at half the modulation scale."""
-    return {**CANDIDATES[chosen], **HALF_SCALE}
+
+def stage2_candidate(chosen: str, variant: str) -> dict:
+    """A stage 2 candidate's env keyword arguments: stage 1's choice with ``STAGE2[variant]``."""
+    return {**CANDIDATES[chosen], **STAGE2[variant]}
