@@ -432,6 +432,7 @@ def test_quadruped_render_rgb_array():
         (Leg2REnv, {"centre": (0.0, -0.4)}, "reachable workspace"),
         (Leg2REnv, {"mass_scale_range": (1.2, 0.8)}, "mass_scale_range"),
         (Leg2REnv, {"render_mode": "human"}, "valid choices: None, 'rgb_array'"),
+        (Leg2REnv, {"max_torque": (0.5, 0.5, 0.5)}, "one per joint \\(hip, knee\\)"),
         (
             QuadrupedTGEnv,
             {"terrain": "ice"},

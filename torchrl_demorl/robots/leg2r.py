@@ -419,6 +419,11 @@ class Leg2REnv(gym.Env):
         randomize = check_bool("randomize", randomize)
         control_substeps = check_int("control_substeps", control_substeps, 1)
         tracking_features = check_bool("tracking_features", tracking_features)
+        shape = np.shape(max_torque)
+        if shape not in ((), (1,), (2,)):
+            raise ValueError(
+                f"max_torque must be one number or one per joint (hip, knee), got {max_torque!r}"
+            )
         max_torque = np.broadcast_to(np.asarray(max_torque, dtype=object), (2,))
         max_torque = np.array(
             [
