@@ -146,7 +146,7 @@ def diagnose(args: argparse.Namespace) -> None:
     else:
         chosen = stage1(Path(args.root))["chosen"]
         for candidate in stage2_names(chosen):
-            sweep(args.root, candidate, d["seeds"], d["total_steps"])
+            sweep(args.root, candidate, d["seeds"], design.STAGE2_STEPS)
 
 
 def summary(result: dict, generator: dict) -> dict:

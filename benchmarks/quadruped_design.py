@@ -94,6 +94,15 @@ def choose(gains: dict[str, float], flat_falls: dict[str, int]) -> str:
 #: before any comparison run: stage 1 ran at 8-15 interactions/s per run, two side by side,
 #: so 5 seeds x 30,000 would take ~100 min beside stage 2; 20,000 takes ~60.)
 COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 20_000}
+
+# --- Budgets cut at 06:32 UTC, stage 1's slopes runs at 9,250 of 15,000, before any stage 2 or
+# comparison run: beside the other work on this machine two runs make ~12 interactions/s each
+# (21 when alone), so stage 2 (4 runs) and the comparison at the budgets above would end after
+# this session. Stage 2 runs 10,000 interactions (scored against stage 1's choice at 15,000:
+# conservative for stage 2), the comparison 15 episodes. Flat stage 1 at 15,000: -128 and
+# -232 on the recipe's evaluation (the generator alone: 160).
+STAGE2_STEPS = 10_000
+COMPARISON["total_steps"] = 15_000
 #: The issue's target, read on ``flat``: the actor's return >= 1.3x the generator's, with 0
 #: falls in the 10 episodes; met if it holds on 4 of 5 seeds.
 TARGET_RATIO = 1.3
