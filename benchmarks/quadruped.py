@@ -86,31 +86,30 @@ def actor_policy(actor):
     return act
 
 
-def score(run_dir: Path | None, *, record: str | None = None) -> dict:
-    """Every evaluation set for a run's final actor (``run_dir``) or the generator alone
-    (``None``); cached as ``walking.json`` beside the checkpoint (or in ``runs/``)."""
-    action_kwargs = {}
+def score(run_dir: Path | None, *, sets=tuple(design.EVAL_SETS), record: str | None = None) -> dict:
+    """Evaluation ``sets`` for a run's final actor (``run_dir``) or the generator alone
+    (``None``); cached per set as ``walking.json`` beside the checkpoint (or in ``runs/``)."""
     if run_dir is None:
-        cache, act, stamp = ROOT / "runs" / "quadruped_generator.json", generator_alone, 0.0
+        cache, stamp = ROOT / "runs" / "quadruped_generator.json", 0.0
     else:
+        cache, stamp = run_dir / "walking.json", (run_dir / "checkpoint.pt").stat().st_mtime
+    result = {}
+    if cache.exists() and cache.stat().st_mtime >= stamp:
+        result = json.loads(cache.read_text())
+    missing = [n for n in sets if n not in result or (n == record and "trace" not in result[n])]
+    if not missing:
+        return result
+    action_kwargs, act = {}, generator_alone
+    if run_dir is not None:
         from utils import load_trained_actor
 
-        ckpt_path = run_dir / "checkpoint.pt"
-        cache, stamp = run_dir / "walking.json", ckpt_path.stat().st_mtime
         actor, cfg, ckpt = load_trained_actor(run_dir)
         act = actor_policy(actor)
         env_kwargs = dict(cfg.task.get("env_kwargs") or {})
         action_kwargs = {k: env_kwargs[k] for k in design.ACTION_KEYS if k in env_kwargs}
-    if cache.exists() and cache.stat().st_mtime >= stamp:
-        result = json.loads(cache.read_text())
-        if record is None or "trace" in result.get(record, {}):
-            return result
-    result = {
-        name: episodes(act, name, action_kwargs=action_kwargs, record=name == record)
-        for name in design.EVAL_SETS
-    }
-    if run_dir is not None:
         result["env_steps"] = int(ckpt["progress"]["env_steps"])
+    for name in missing:
+        result[name] = episodes(act, name, action_kwargs=action_kwargs, record=name == record)
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(result))
     return result
@@ -152,7 +151,7 @@ def diagnose(args: argparse.Namespace) -> None:
 def summary(result: dict, generator: dict) -> dict:
     """Per set: mean return, its gain over the generator and their ratio, falls, distances."""
     out = {}
-    for name in design.EVAL_SETS:
+    for name in [n for n in design.EVAL_SETS if n in result]:
         r, g = result[name], generator[name]
         out[name] = {
             "return": float(np.mean(r["return"])),
@@ -168,7 +167,8 @@ def summary(result: dict, generator: dict) -> dict:
 def diagnostic_figures(root: Path, candidate: str, generator: dict) -> dict:
     """A candidate's diagnostic seeds: per-seed summaries, the rule's gain, falls on flat."""
     seeds = design.DIAGNOSTIC["seeds"]
-    runs = [summary(score(root / candidate / f"seed{s}"), generator) for s in seeds]
+    rule_sets = ("flat", "slopes")
+    runs = [summary(score(root / candidate / f"seed{s}", sets=rule_sets), generator) for s in seeds]
     for seed, r in zip(seeds, runs):
         print(candidate, seed, json.dumps(r))
     return {
