@@ -142,6 +142,18 @@ REWARD_X10 = {
 ACTION_KEYS = ("max_shift", "max_step_length_change")
 STAGE2 = {"half": HALF_SCALE, "half_r10": {**HALF_SCALE, **REWARD_X10}}
 
+# --- Stage 2's second candidate replaced at 06:33 UTC, before any stage 2 run ---------------
+# Stage 1's flat actors, scored on the fixed sets: they fall in 8 and 1 of 10 flat episodes
+# and walk 0.5 / -0.3 m (the generator: 0 falls, 4.7 m). With no alive bonus, every step of a
+# poor gait earns less than 0 (uniform random modulations: -0.45 per step, of which -0.20 is
+# the energy term), so ending the episode by falling is what the return rewards: a defect of
+# the task. The locomotion field's answer is a reward for staying up (gymnasium's Hopper, Ant
+# and Humanoid: ``healthy_reward``); 0.5 per step keeps even random modulations' steps
+# positive. It replaces the 10x reward candidate, which leaves that incentive in place (10x a
+# negative step is still negative); both cannot run in this session. Still scored on the
+# nominal reward (no bonus).
+STAGE2 = {"half": HALF_SCALE, "half_alive": {**HALF_SCALE, "alive_bonus": 0.5}}
+
 
 def stage2_candidate(chosen: str, variant: str) -> dict:
     """A stage 2 candidate's env keyword arguments: stage 1's choice with ``STAGE2[variant]``."""
