@@ -95,7 +95,7 @@ def choose(gains: dict[str, float], flat_falls: dict[str, int]) -> str:
 #: so 5 seeds x 30,000 would take ~100 min beside stage 2; 20,000 takes ~60.)
 COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 20_000}
 
-# --- Budgets cut at 06:32 UTC, stage 1's slopes runs at 9,250 of 15,000, before any stage 2 or
+# --- Budgets cut at 06:31 UTC, stage 1's slopes runs at 9,250 of 15,000, before any stage 2 or
 # comparison run: beside the other work on this machine two runs make ~12 interactions/s each
 # (21 when alone), so stage 2 (4 runs) and the comparison at the budgets above would end after
 # this session. Stage 2 runs 10,000 interactions (scored against stage 1's choice at 15,000:
