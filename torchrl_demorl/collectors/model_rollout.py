@@ -22,6 +22,7 @@ from torchrl_demorl.collectors.stored_data import (
     TransitionLabels,
 )
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
+from torchrl_demorl.evaluation import gain_summary, state_shift, true_gain_of_round
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import check_finite, check_int, check_keys, key_name
 
@@ -47,9 +48,9 @@ class ModelRolloutCollector(BaseCollector):
     It is a TorchRL collector (:class:`~torchrl.collectors.BaseCollector`): an
     iterator (``for batch in collector``, ``total_batches`` of them, endless by
     default), with ``update_policy_weights_`` (weights copied in place into the
-    policy: the planner's, else the collector's), ``set_seed`` (the model env's
-    generator), ``state_dict``/``load_state_dict`` (epoch and batches made) and
-    ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
+    policy: the planner's, else the collector's), ``next()`` (one batch at a time), ``set_seed``
+    (the model env's generator), ``state_dict``/``load_state_dict`` (epoch and batches
+    made) and ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
     :attr:`last_stats` holds the statistics of the last batch (planner
     improvement, sizes, terminal share, and ``state_shift``: the standardised mean
     difference of the stored states from the round's real start states,
@@ -73,13 +74,19 @@ class ModelRolloutCollector(BaseCollector):
 
     Args:
         model_env: the model env (e.g. :class:`~torchrl_demorl.envs.EnsembleModelEnv`).
-        real_buffer: ``D_ENV``, sampled for start states.
+        real_buffer: ``D_ENV``, sampled for start states (``None``: set
+            :attr:`real_buffer` before the first batch).
 
     Keyword Args:
-        planner: the DMD-MPC planner (must plan on ``model_env``), or ``None``.
+        planner: the DMD-MPC planner (must plan on ``model_env``), or ``None``; built
+            at any horizon: :meth:`set_epoch` sets it from ``horizon``.
         policy: the policy rolled out when ``planner`` is ``None``.
-        num_start_states: number or ``[epoch_a, epoch_b, y_a, y_b]``.
-        horizon: number or ``[epoch_a, epoch_b, y_a, y_b]``.
+        num_start_states: start states per batch: a number, ``[epoch_a, epoch_b, y_a,
+            y_b]`` or an integer :class:`~torchrl_demorl.schedules.TruncatedLinearSchedule`
+            (e.g. one capped by a compute budget, ``schedule.capped(500)``); >= 1 at every
+            epoch.
+        horizon: ``H``, a number, ``[epoch_a, epoch_b, y_a, y_b]`` or an integer
+            schedule; >= 1 at every epoch.
         total_batches: stop after this many batches (``None``: endless).
         true_gain: optional real-simulator replay for the true-gain statistics
             (needs a planner with a policy).
@@ -118,6 +125,12 @@ class ModelRolloutCollector(BaseCollector):
         [torch.Size([8])]
         >>> collector.set_epoch(5); collector.horizon
         3
+        >>> from torchrl_demorl.schedules import TruncatedLinearSchedule
+        >>> starts = TruncatedLinearSchedule(0, 10, 8, 800, integer=True).capped(16)
+        >>> capped = ModelRolloutCollector(PendulumDynamicsEnv(), real, policy=policy,
+        ...     num_start_states=starts)
+        >>> capped.set_epoch(10); capped.next().batch_size  # 16 start states x horizon 1
+        torch.Size([16])
     """
 
     def __init__(
@@ -231,7 +244,7 @@ class ModelRolloutCollector(BaseCollector):
         self.labels, self.stored_actions, self.store_steps = labels, stored_actions, store_steps
 
     def set_epoch(self, epoch: int) -> None:
-        """Move the schedules to ``epoch``."""
+        """Move the schedules to ``epoch``: the horizon, the start states, the planner's horizon."""
         self.epoch = epoch
         self.horizon = self.horizon_schedule(epoch)
         self.num_start_states = self.start_schedule(epoch)
@@ -242,8 +255,21 @@ class ModelRolloutCollector(BaseCollector):
     def iterator(self) -> Iterator[TensorDictBase]:
         """``total_batches`` batches (endless if ``None``), counted across calls."""
         while self.total_batches is None or self.batches < self.total_batches:
-            yield self.next_batch()
-            self.batches += 1
+            batch = self.next_batch()
+            self.batches += 1  # counted once made: a state_dict() between batches says so
+            yield batch
+
+    def next(self) -> TensorDictBase | None:
+        """The next batch (``None`` once ``total_batches`` are made): TorchRL's ``next()``.
+
+        A batch that raises (non-finite data, no start states) ends TorchRL's generator;
+        the next call starts a fresh one, so the collector stays usable after the error.
+        """
+        try:
+            return super().next()
+        except Exception:
+            self._iterator = None
+            raise
 
     def __len__(self) -> int:
         if self.total_batches is None:
@@ -387,8 +413,6 @@ class ModelRolloutCollector(BaseCollector):
             if batch.batch_size.numel()
             else math.nan
         )
-        from torchrl_demorl.evaluation import state_shift  # lazy: evaluation imports collectors
-
         obs_dim = real_start["observation"].shape[-1]
         stats["state_shift"] = state_shift(  # of the stored states from the real starts
             batch.get("observation").reshape(-1, obs_dim),
@@ -432,8 +456,6 @@ class ModelRolloutCollector(BaseCollector):
         return batch.select(*TRANSITION_KEYS), stats
 
     def _true_gain(self, start: TensorDictBase, plan_stats: TensorDictBase) -> dict[str, float]:
-        from torchrl_demorl.evaluation import gain_summary, true_gain_of_round
-
         k = min(self.true_gain_states, start.shape[0])
         # measurement only: the replay's random draws (a sampled policy, the soft value) must not
         # shift torch's global stream, so that a run with and without true_gain is the same run
