@@ -111,7 +111,7 @@ def run_condition(name, args, cfg, server, *, train: bool, nice: int) -> dict:
             cfg,
             reader=DiskTransitionReader(log_path),
             real_buffer=(real_buffer := make_transition_buffer(cfg.task.buffer_size)),
-            mb=(mb := make_model_based(cfg, spec, actor, loss, device)),
+            mb=(mb := make_model_based(cfg, spec, actor, loss, device, real_buffer)),
             **dict(zip(("mixed", "real_ratio"), make_mixed_buffer(cfg, real_buffer, mb))),
             sac_update=make_sac_update(loss, target_updater, optimizers),
             actor=actor,

@@ -67,7 +67,7 @@ from mechanism_design import (
 from provenance import ROOT
 from stats import excludes_zero_above, paired_bootstrap  # noqa: F401  (re-exported)
 
-from torchrl_demorl.collectors import make_labels, make_stored_actions
+from torchrl_demorl.collectors import ModelRolloutCollector, make_labels, make_stored_actions
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.evaluation import SeededEvaluator, SimulatorReplay
 from torchrl_demorl.model_based import ModelBasedImagination
@@ -266,14 +266,13 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
     task = TASKS[spec.task]
     planned = arm.planner is not None
     planner = make_planner(arm, model_env, actor, loss, spec.seed) if planned else None
-    imagination = ModelBasedImagination(
-        WorldModelTrainer(model_env.world_model),  # never fitted here: the model is fixed
+    collector = ModelRolloutCollector(
         model_env,
+        real_buffer,  # D_ENV: the start states
         planner=planner,
         policy=actor,
+        num_start_states=spec.start_states,
         horizon=arm.horizon if planned else task.mbpo_rollout_length,
-        start_states=spec.start_states,
-        rounds_per_epoch=RETAIN_ROUNDS,  # D_MPC keeps one "epoch" of RETAIN_ROUNDS rounds
         true_gain=SimulatorReplay(task.env_id, gamma=GAMMA, seed=spec.seed)
         if planned and PLANNERS[arm.planner]["alpha"] > 0
         else None,
@@ -285,8 +284,11 @@ def make_imagination(spec: RunSpec, model_env, real_buffer, actor, loss):
         store_steps=arm.store_steps,
         branch_steps=arm.branch_steps,
     )
-    imagination.sample_start_states_from(real_buffer)
-    return imagination
+    return ModelBasedImagination(
+        WorldModelTrainer(model_env.world_model),  # never fitted here: the model is fixed
+        collector,
+        rounds_per_epoch=RETAIN_ROUNDS,  # D_MPC keeps one "epoch" of RETAIN_ROUNDS rounds
+    )
 
 
 def imagine_round(imagination, spec: RunSpec, round_index: int, label_replay) -> dict:

@@ -84,7 +84,7 @@ class Learner:
         )
         self.d_env = make_transition_buffer(cfg.task.buffer_size, device=device)
         # f_phi, its trainer, the inner loop (DMD-MPC or the policy's rollouts) and D_MPC
-        self.model_based = make_model_based(cfg, env, self.actor, self.loss, device)
+        self.model_based = make_model_based(cfg, env, self.actor, self.loss, device, self.d_env)
         # SAC's batches: D_ENV U D_MPC, a share real_ratio(epoch) from D_ENV
         self.sac_batches, self.real_ratio = make_mixed_buffer(cfg, self.d_env, self.model_based)
         # diagnostics=true: the real simulator for data/label_* and data/critic_* (or None)
@@ -112,9 +112,7 @@ class Learner:
         the round stays owed (a resumed run fits again).
         """
         with timeit("model"):
-            fit = self.model_based.fit(
-                self.d_env, stop=None if stop is None else lambda: stop.requested
-            )
+            fit = self.model_based.fit(stop=None if stop is None else lambda: stop.requested)
         if fit["stopped_by"] == "stop":
             return {}
         with timeit("imagine"):

@@ -24,7 +24,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, RewardSum, StepCounter, Transfor
 from torchrl.record.loggers import get_logger
 
 import torchrl_demorl.robots  # noqa: F401  (registers the robot tasks with gymnasium)
-from torchrl_demorl.collectors import make_labels, make_stored_actions
+from torchrl_demorl.collectors import ModelRolloutCollector, make_labels, make_stored_actions
 from torchrl_demorl.data import MixedReplayBuffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SeededEvaluator, SimulatorReplay
@@ -122,13 +122,18 @@ def make_sac_update(
     return SACUpdate(loss, target_updater, optimizers, compile=compile, constraint=constraint)
 
 
-def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedImagination | None:
+def make_model_based(
+    cfg: DictConfig, env, actor, loss, device, d_env
+) -> ModelBasedImagination | None:
     """World model, trainer, model env and inner loop (planner or policy) with its ``D_MPC``.
 
     Built from the preset's values only: ``preset.inner_loop`` says whether
     there is a model (``none``: no) and what fills ``D_MPC`` (``planner``:
     DMD-MPC with the ``preset.planner`` block; ``policy``: the policy's own
-    rollouts, MBPO).
+    rollouts, MBPO). ``d_env`` is ``D_ENV``: the rollout collector draws its start
+    states from it and the world model is fitted on it. The horizon and start-state
+    schedules are parsed once, here, and owned by the collector, whose ``set_epoch``
+    writes the planner's horizon.
     """
     p = cfg.preset
     if p.inner_loop == "none":
@@ -166,31 +171,38 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
         max_seconds=m.max_seconds,
     )
     model_env = EnsembleModelEnv.from_env(env, world_model)
+    horizon = TruncatedLinearSchedule.from_spec(_plain(p.horizon), integer=True)
+    start_states = TruncatedLinearSchedule.from_spec(_plain(p.start_states), integer=True)
     planner = None
     if p.inner_loop == "planner":
-        horizon0 = TruncatedLinearSchedule.from_spec(_plain(p.horizon), integer=True)(0)
+        if p.planner.max_start_states is not None:  # a compute budget on the planner's rounds
+            start_states = start_states.capped(p.planner.max_start_states)
         planner_config = DMDMPCPlannerConfig.from_config(p.planner, gamma=cfg.sac.gamma)
         # used with planner.terminal_value: terminal_value_critic's critics, _samples actions
         value = planner_config.make_value(loss)
-        planner = planner_config.make(model_env, actor, value, horizon=horizon0, device=device)
-    t = cfg.task
-    return ModelBasedImagination(
-        trainer,
+        # built at the first epoch's horizon; the collector's set_epoch moves it from then on
+        planner = planner_config.make(model_env, actor, value, horizon=horizon(0), device=device)
+    collector = ModelRolloutCollector(
         model_env,
+        d_env,
         planner=planner,
         policy=actor,
-        horizon=_plain(p.horizon),
-        start_states=_plain(p.start_states),
-        max_start_states=p.planner.max_start_states if planner is not None else None,
-        retain_epochs=p.retain_epochs,
-        rounds_per_epoch=math.ceil(t.epoch_steps / p.model_train_every),
-        last_epoch=t.total_steps // t.epoch_steps,
-        reinitialize=p.reinit_d_mpc,
+        num_start_states=start_states,
+        horizon=horizon,
         true_gain=make_true_gain_replay(cfg),
         true_gain_states=cfg.true_gain_states,
         labels=make_labels(p.labels, penalty=p.label_penalty),
         stored_actions=make_stored_actions(p.stored_actions),  # the policy: the planner's
         store_steps=p.store_steps,
+    )
+    t = cfg.task
+    return ModelBasedImagination(
+        trainer,
+        collector,
+        retain_epochs=p.retain_epochs,
+        rounds_per_epoch=math.ceil(t.epoch_steps / p.model_train_every),
+        last_epoch=t.total_steps // t.epoch_steps,
+        reinitialize=p.reinit_d_mpc,
         device=device,
     )
 

@@ -174,14 +174,13 @@ def test_model_env_reset_refuses_non_finite_start_states():
 def test_a_diverging_model_writes_nothing_to_d_mpc():
     wm = _world_model()
     env = _env(wm)
-    mb = ModelBasedImagination(
-        WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1),
-        env,
-        policy=_policy(),
-        horizon=2,
-        start_states=8,
+    collector = ModelRolloutCollector(
+        env, _buffer(_transitions(64)), policy=_policy(), horizon=2, num_start_states=8
     )
-    mb.fit(_buffer(_transitions(64)))
+    mb = ModelBasedImagination(
+        WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1), collector
+    )
+    mb.fit()
     with torch.no_grad():
         wm.ensemble.biases[-1].fill_(INF)  # finite start states, infinite predictions
     with pytest.raises(NonFiniteError, match="imagined transitions"):
@@ -304,8 +303,8 @@ def test_numpy_integers_are_integers():
     )
     assert collector.horizon == 3 and collector.next_batch().batch_size.numel() <= 12
     trainer = WorldModelTrainer(env.world_model, batch_size=np.int64(8), max_epochs=1)
-    mb = ModelBasedImagination(trainer, env, policy=_policy(), horizon=np.int64(3))
-    assert mb.horizon == 3
+    mb = ModelBasedImagination(trainer, collector, last_epoch=np.int64(5))
+    assert mb.horizon == 3 and mb.capacity == 4 * 3
     assert TruncatedLinearSchedule.from_spec(np.int32(5), integer=True)(0) == 5
     assert TruncatedLinearSchedule(np.int64(0), 10, 1, np.int64(5), integer=True)(10) == 5
 
@@ -483,20 +482,20 @@ BAD_INPUTS = {
         "lacks 'observation'",
     ),
     "imagination retain_epochs=1.5": (
-        lambda: ModelBasedImagination(
-            WorldModelTrainer(_world_model()), _env(), policy=_policy(), retain_epochs=1.5
-        ),
+        lambda: _imagination(retain_epochs=1.5),
         "retain_epochs must be an integer",
     ),
     "imagination reinitialize='no'": (
-        lambda: ModelBasedImagination(
-            WorldModelTrainer(_world_model()), _env(), policy=_policy(), reinitialize="no"
-        ),
+        lambda: _imagination(reinitialize="no"),
         "reinitialize must be True or False",
     ),
     "imagination of a world model, not a trainer": (
-        lambda: ModelBasedImagination(_world_model(), _env(), policy=_policy()),
+        lambda: ModelBasedImagination(_world_model(), _collector()),
         "trainer must be a WorldModelTrainer",
+    ),
+    "imagination of a model env, not a collector": (
+        lambda: ModelBasedImagination(WorldModelTrainer(_world_model()), _env()),
+        "collector must be a ModelRolloutCollector",
     ),
     # MixedReplayBuffer / make_transition_buffer
     "mixed real_ratio=True": (lambda: _mixed(True), "real_ratio must lie in"),
@@ -731,8 +730,13 @@ def _update(constraint) -> SACUpdate:
     return SACUpdate(loss, target, make_sac_optimizers(loss), constraint=constraint)
 
 
-def _imagination() -> ModelBasedImagination:
-    return ModelBasedImagination(WorldModelTrainer(_world_model()), _env(), policy=_policy())
+def _imagination(collector_kwargs: dict | None = None, **kwargs) -> ModelBasedImagination:
+    """The component over a collector (``collector_kwargs``) on its trainer's world model."""
+    world_model = _world_model()
+    collector = ModelRolloutCollector(
+        _env(world_model), _buffer(_transitions(8)), policy=_policy(), **(collector_kwargs or {})
+    )
+    return ModelBasedImagination(WorldModelTrainer(world_model), collector, **kwargs)
 
 
 def _leg2r():
@@ -786,13 +790,7 @@ RECENT_BAD_INPUTS = {
     ),
     # ModelBasedImagination: store_steps beyond the run's horizons (silent: stored every step)
     "imagination store_steps above every horizon (silent: all stored)": (
-        lambda: ModelBasedImagination(
-            WorldModelTrainer(_world_model()),
-            _env(),
-            policy=_policy(),
-            horizon=[0, 4, 1, 3],
-            store_steps=5,
-        ),
+        lambda: _imagination({"horizon": [0, 4, 1, 3], "store_steps": 5}),
         ValueError,
         r"store_steps=5 is more than every horizon of the run \(at most 3",
     ),
@@ -898,9 +896,7 @@ RECENT_BAD_INPUTS = {
         "non-finite values in the weights given to update_policy_weights_",
     ),
     "imagination state {} (obscure KeyError 'world_model')": (
-        lambda: ModelBasedImagination(
-            WorldModelTrainer(_world_model()), _env(), policy=_policy()
-        ).load_state_dict({"epoch": 0}),
+        lambda: _imagination().load_state_dict({"epoch": 0}),
         KeyError,
         "needs 'world_model', 'trainer' and 'd_mpc'",
     ),
@@ -914,10 +910,30 @@ RECENT_BAD_INPUTS = {
         RuntimeError,
         r"has no real buffer \(real_buffer=None\) to draw start states from",
     ),
-    "imagination start states from a tensordict (obscure, at imagine)": (
-        lambda: _imagination().sample_start_states_from(_transitions(8)),
-        TypeError,
-        "start states come from a torchrl ReplayBuffer",
+    "imagination over a collector without D_ENV (obscure, at imagine)": (
+        lambda: ModelBasedImagination(
+            WorldModelTrainer(_world_model()), ModelRolloutCollector(_env(), None, policy=_policy())
+        ),
+        ValueError,
+        r"the collector has no D_ENV \(real_buffer=None\): build it with "
+        r"ModelRolloutCollector\(model_env, d_env, \.\.\.\)",
+    ),
+    "start-state cap 2.5 (silent: rounded)": (
+        lambda: TruncatedLinearSchedule.constant(8, integer=True).capped(2.5),
+        ValueError,
+        r"a schedule's cap must be a whole number \(an integer schedule\); got 2.5",
+    ),
+    "collector start states of a float schedule (silent: 2.5 start states)": (
+        lambda: _collector(num_start_states=TruncatedLinearSchedule(0, 2, 1, 4)),
+        ValueError,
+        r"an integer schedule is needed here \(a count or a horizon\)",
+    ),
+    "collector start states capped at 0 (silent: no start states)": (
+        lambda: _collector(
+            num_start_states=TruncatedLinearSchedule.constant(8, integer=True).capped(0)
+        ),
+        ValueError,
+        r"num_start_states must be >= 1 at every epoch, got .*\.capped\(0\)",
     ),
     # PlannedActionConstraint, SACUpdate(constraint=)
     "constraint weight inf (silent: an infinite loss)": (
@@ -1509,15 +1525,8 @@ def test_collector_state_round_trips_and_update_weights_still_copies():
 
 def test_store_steps_up_to_the_largest_horizon_is_accepted():  # the recipe's schedules
     for store_steps in (1, 3):
-        mb = ModelBasedImagination(
-            WorldModelTrainer(_world_model()),
-            _env(),
-            policy=_policy(),
-            horizon=[0, 4, 1, 3],
-            start_states=4,
-            store_steps=store_steps,
-        )
-        assert mb.capacity == 4 * store_steps
+        collector = {"horizon": [0, 4, 1, 3], "num_start_states": 4, "store_steps": store_steps}
+        assert _imagination(collector).capacity == 4 * store_steps
 
 
 # -- issue 34 ---------------------------------------------------------------------------------

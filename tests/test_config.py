@@ -594,11 +594,14 @@ def test_a_measurement_the_preset_cannot_make_says_why_it_is_not_logged(
     """Issue 34: these logged nothing and said nothing (an unsupported task said so)."""
     import torch
 
+    from torchrl_demorl.data import make_transition_buffer
+
     cfg = composed("scale=tiny", *overrides)
     check_config(cfg, overrides=list(overrides))
     env = utils.make_env(cfg, seed=0, device=torch.device("cpu"))
     actor, loss, _, _ = utils.make_sac(cfg, env, torch.device("cpu"))
-    utils.make_model_based(cfg, env, actor, loss, torch.device("cpu"))
+    d_env = make_transition_buffer(10)
+    utils.make_model_based(cfg, env, actor, loss, torch.device("cpu"), d_env)
     utils.make_diagnostics_replays(cfg)
     assert expected in capsys.readouterr().out
 

@@ -10,6 +10,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
+from torchrl_demorl.collectors import ModelRolloutCollector
 from torchrl_demorl.data import MixedReplayBuffer, make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.model_based import ModelBasedImagination
@@ -90,13 +91,11 @@ def test_inner_loop_fills_d_mpc_on_the_device(device):
     wm = world_model(device)
     env = EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(1,), device=device))
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,), device=device)
-    mb = ModelBasedImagination(
-        WorldModelTrainer(wm, max_epochs=2), env, policy=actor, horizon=2, start_states=8,
-        device=device,
-    )  # fmt: skip
     d_env = make_transition_buffer(200, device=device)
     d_env.extend(transitions(200, device))
-    mb.fit(d_env)
+    collector = ModelRolloutCollector(env, d_env, policy=actor, horizon=2, num_start_states=8)
+    mb = ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), collector, device=device)
+    mb.fit()
     d_mpc = mb.imagine(epoch=0)
     assert len(d_mpc) == 16
     assert d_mpc[:4]["next", "observation"].device.type == device.type

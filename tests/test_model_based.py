@@ -8,6 +8,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
 
+from torchrl_demorl.collectors import ModelRolloutCollector
 from torchrl_demorl.data import make_transition_buffer
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.model_based import (
@@ -21,6 +22,7 @@ from torchrl_demorl.models import (
     WorldModel,
     WorldModelTrainer,
 )
+from torchrl_demorl.schedules import TruncatedLinearSchedule
 
 
 def transitions(n: int, *, seed: int = 0) -> TensorDict:
@@ -42,7 +44,14 @@ def transitions(n: int, *, seed: int = 0) -> TensorDict:
     )
 
 
-def component(**kwargs) -> ModelBasedImagination:
+def d_env(data: TensorDict):
+    rb = make_transition_buffer(1000)
+    rb.extend(data)
+    return rb
+
+
+def component(real=None, *, horizon=2, start_states=8, **kwargs) -> ModelBasedImagination:
+    """The component on a collector over ``real`` (``D_ENV``; default 64 finite transitions)."""
     torch.manual_seed(0)
     ens = ProbabilisticEnsemble(3, 3, num_members=3, num_elites=2, hidden_features=16)
     wm = WorldModel(ens, observation_dim=2, action_dim=1)
@@ -50,14 +59,12 @@ def component(**kwargs) -> ModelBasedImagination:
     policy = TensorDictModule(
         lambda o: o[..., :1].tanh(), in_keys=["observation"], out_keys=["action"]
     )
-    defaults = dict(policy=policy, horizon=2, start_states=8, rounds_per_epoch=1)
-    return ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), env, **{**defaults, **kwargs})
-
-
-def d_env(data: TensorDict):
-    rb = make_transition_buffer(1000)
-    rb.extend(data)
-    return rb
+    real = d_env(transitions(64)) if real is None else real
+    collector = ModelRolloutCollector(
+        env, real, policy=policy, num_start_states=start_states, horizon=horizon
+    )
+    kwargs = {"rounds_per_epoch": 1, **kwargs}
+    return ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), collector, **kwargs)
 
 
 @pytest.mark.parametrize(
@@ -66,10 +73,10 @@ def d_env(data: TensorDict):
 def test_fit_refuses_non_finite_data_with_counts(key, value):
     data = transitions(64)
     data[key][[3, 7]] = value
-    mb = component()
+    mb = component(d_env(data))
     before = {k: v.clone() for k, v in mb.world_model.state_dict().items()}
     with pytest.raises(NonFiniteError, match="in 2 of 64 transitions"):
-        mb.fit(d_env(data))
+        mb.fit()
     after = mb.world_model.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)  # nothing was fitted
 
@@ -79,7 +86,7 @@ def test_fit_refuses_non_finite_weights():
     with torch.no_grad():
         next(mb.world_model.ensemble.parameters()).fill_(float("nan"))
     with pytest.raises(NonFiniteError, match="the world model after fitting"):
-        mb.fit(d_env(transitions(64)))
+        mb.fit()
 
 
 def test_trainer_refuses_a_negative_learning_rate():
@@ -90,49 +97,86 @@ def test_trainer_refuses_a_negative_learning_rate():
 
 def test_fit_is_bounded_by_epochs_and_says_what_stopped_it():
     mb = component()
-    assert mb.fit(d_env(transitions(64)))["stopped_by"] == "max_epochs"
+    assert mb.fit()["stopped_by"] == "max_epochs"
 
 
-def test_imagine_needs_a_fit_first():
-    with pytest.raises(RuntimeError, match="fit"):
-        component().imagine(0)
+def test_the_collector_must_have_d_env_and_be_endless():
+    """D_ENV and the schedules are the collector's: the component refuses one it cannot run."""
+    mb = component()
+    collector, trainer = mb.collector, mb.trainer
+    collector.real_buffer = None
+    with pytest.raises(ValueError, match=r"no D_ENV \(real_buffer=None\)"):
+        ModelBasedImagination(trainer, collector)
+    collector.real_buffer, collector.total_batches = d_env(transitions(8)), 3
+    with pytest.raises(ValueError, match="total_batches=3.*total_batches=None"):
+        ModelBasedImagination(trainer, collector)
+    with pytest.raises(TypeError, match="collector must be a ModelRolloutCollector"):
+        ModelBasedImagination(trainer, collector.model_env)
+    other = component().trainer  # another world model than the collector's env steps
+    collector.total_batches = None
+    with pytest.raises(ValueError, match="steps another world model than the trainer fits"):
+        ModelBasedImagination(other, collector)
 
 
 def test_d_mpc_retained_as_a_fifo_or_reinitialised_each_round():
     real = d_env(transitions(64))
-    kept = component(retain_epochs=2)
-    kept.fit(real)
+    kept = component(real, retain_epochs=2)
+    kept.fit()
     sizes = [len(kept.imagine(0)) for _ in range(3)]
     assert kept.capacity == 2 * 8 * 2 and sizes == [16, 32, 32]
-    fresh = component(retain_epochs=2, reinitialize=True)
-    fresh.fit(real)
+    fresh = component(real, retain_epochs=2, reinitialize=True)
+    fresh.fit()
     assert [len(fresh.imagine(0)) for _ in range(3)] == [16, 16, 16]
 
 
 def test_start_states_cap_and_schedules():
-    mb = component(start_states=[0, 4, 8, 40], max_start_states=20, horizon=[0, 4, 1, 3])
-    mb.fit(d_env(transitions(64)))
+    """The cap is the start-state schedule's (``capped``); D_MPC is sized from the collector's."""
+    starts = TruncatedLinearSchedule.from_spec([0, 4, 8, 40], integer=True).capped(20)
+    mb = component(start_states=starts, horizon=[0, 4, 1, 3])
+    assert mb.capacity == 20 * 3
+    mb.fit()
     mb.imagine(4)
     assert mb.last_stats["start_states"] == 20 and mb.horizon == 3
+    assert mb.collector.planner is None and mb.planner is None
+
+
+def test_imagine_takes_the_collectors_next_batch_and_survives_an_error():
+    """imagine() iterates the collector as TorchRL's (next()); a failed batch does not end it."""
+    mb = component()
+    mb.imagine(0)
+    assert mb.collector.batches == 1 and mb.collector.state_dict()["batches"] == 1
+    good = mb.d_env
+    mb.collector.real_buffer = make_transition_buffer(10)  # empty: no start states
+    with pytest.raises(RuntimeError, match="the real buffer is empty"):
+        mb.imagine(0)
+    mb.collector.real_buffer = good
+    assert len(mb.imagine(0)) == 8 * 2 and mb.collector.batches == 2  # the failed one: none
 
 
 def test_state_dict_round_trip_keeps_d_mpc_in_write_order():
     real = d_env(transitions(64))
-    mb = component(retain_epochs=1)
-    mb.fit(real)
-    for _ in range(3):  # wraps the FIFO (capacity 16)
-        mb.imagine(0)
-    other = component(retain_epochs=1)
-    other.load_state_dict(mb.state_dict())
-    a, b = mb.d_mpc[:16]["observation"], other.d_mpc[:16]["observation"]
+    mb = component(real, retain_epochs=1, horizon=[0, 4, 1, 3])
+    mb.fit()
+    for _ in range(3):  # wraps the FIFO (capacity 8 x 3 = 24)
+        mb.imagine(4)
+    other = component(real, retain_epochs=1, horizon=[0, 4, 1, 3])
+    state = mb.state_dict()
+    assert state["collector"] == {"epoch": 4, "batches": 3}
+    other.load_state_dict(state)
+    assert (other.horizon, other.collector.batches) == (3, 3)
+    a, b = mb.d_mpc[:24]["observation"], other.d_mpc[:24]["observation"]
     assert sorted(a.flatten().tolist()) == sorted(b.flatten().tolist())
     # both overwrite the same (oldest) rows next
     batch = transitions(4, seed=1)
     mb.d_mpc.extend(batch)
     other.d_mpc.extend(batch.clone())
-    assert sorted(mb.d_mpc[:16]["observation"].flatten().tolist()) == sorted(
-        other.d_mpc[:16]["observation"].flatten().tolist()
+    assert sorted(mb.d_mpc[:24]["observation"].flatten().tolist()) == sorted(
+        other.d_mpc[:24]["observation"].flatten().tolist()
     )
+    del state["collector"]  # a state saved before the collector's was in it
+    fresh = component(real, retain_epochs=1, horizon=[0, 4, 1, 3])
+    fresh.load_state_dict(state)
+    assert fresh.collector.epoch == 0 and len(fresh.d_mpc) == 24
 
 
 def test_filled_buffer_state_is_only_the_filled_part():
@@ -149,8 +193,5 @@ def test_start_states_from_d_env_without_fitting_a_fixed_model():
     """A model fitted elsewhere: imagine() from D_ENV's states with the weights untouched."""
     mb = component()
     weights = {k: v.clone() for k, v in mb.world_model.state_dict().items()}
-    mb.sample_start_states_from(d_env(transitions(64)))
     assert len(mb.imagine(0)) == 8 * 2 and mb.last_stats["start_states"] == 8
     assert all(torch.equal(v, mb.world_model.state_dict()[k]) for k, v in weights.items())
-    with pytest.raises(RuntimeError, match="sample_start_states_from"):
-        component().imagine(0)

@@ -258,33 +258,23 @@ def test_store_steps_keeps_only_the_first_k_planned_steps(k):
 
 def test_store_steps_sizes_d_mpc_and_is_passed_through():
     env = _env()
-    mb = ModelBasedImagination(
-        WorldModelTrainer(env.world_model, max_epochs=1),
-        env,
-        planner=_planner(env),
-        horizon=4,
-        start_states=8,
-        store_steps=1,
+    collector = ModelRolloutCollector(
+        env, _real(), planner=_planner(env), horizon=4, num_start_states=8, store_steps=1,
         labels=EliteMean(),
-    )
+    )  # fmt: skip
+    mb = ModelBasedImagination(WorldModelTrainer(env.world_model, max_epochs=1), collector)
     assert mb.capacity == 8  # 8 start states x the 1 stored step, not x H = 4
     assert isinstance(mb.collector.labels, EliteMean) and mb.collector.store_steps == 1
-    mb.sample_start_states_from(_real())
     assert len(mb.imagine(epoch=0)) == 8
     assert "relabel_reward_shift" in mb.last_stats and "terminal_share" in mb.last_stats
     # two stored transitions per kept step (plan and policy): the pool holds both
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
-    both = ModelBasedImagination(
-        WorldModelTrainer(env.world_model, max_epochs=1),
-        env,
-        planner=_planner(env, policy=actor),
-        horizon=4,
-        start_states=8,
-        store_steps=1,
-        stored_actions=PlanAndPolicyActions(),
-    )
+    collector = ModelRolloutCollector(
+        env, _real(), planner=_planner(env, policy=actor), horizon=4, num_start_states=8,
+        store_steps=1, stored_actions=PlanAndPolicyActions(),
+    )  # fmt: skip
+    both = ModelBasedImagination(WorldModelTrainer(env.world_model, max_epochs=1), collector)
     assert both.capacity == 16
-    both.sample_start_states_from(_real())
     assert len(both.imagine(epoch=0)) == 16
 
 
@@ -546,9 +536,9 @@ def test_branch_steps_plan_from_the_policys_own_model_states():
     with pytest.raises(ValueError, match="branch_steps=2 .* needs a planner with a policy"):
         ModelRolloutCollector(_env(), _real(), policy=_damping(), branch_steps=2)
     env = _env()
-    mb = ModelBasedImagination(
-        WorldModelTrainer(env.world_model, max_epochs=1), env,
-        planner=_planner(env, policy=actor), horizon=4, start_states=8, store_steps=1,
-        branch_steps=3,
+    collector = ModelRolloutCollector(
+        env, _real(), planner=_planner(env, policy=actor), horizon=4, num_start_states=8,
+        store_steps=1, branch_steps=3,
     )  # fmt: skip
+    mb = ModelBasedImagination(WorldModelTrainer(env.world_model, max_epochs=1), collector)
     assert mb.capacity == 8 * 4

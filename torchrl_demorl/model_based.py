@@ -9,61 +9,44 @@ from torchrl.data import ReplayBuffer
 from torchrl_demorl.collectors import ModelRolloutCollector
 from torchrl_demorl.data import make_transition_buffer
 from torchrl_demorl.models.training import NonFiniteError, WorldModelTrainer, check_finite
-from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import check_bool, check_int
 
 
 class ModelBasedImagination:
-    """Algorithm 1's model-based half: ``fit(D_ENV)``, then ``imagine(epoch) -> D_MPC``.
+    """Algorithm 1's model-based half: ``fit()`` on ``D_ENV``, then ``imagine(epoch) -> D_MPC``.
 
-    :meth:`fit` trains the world model ``f_phi`` on all of ``D_ENV`` (the
-    trainer's holdout split, early stopping and elite selection) and refuses
-    non-finite data or weights. :meth:`imagine` runs one round of the inner
-    loop from start states sampled uniformly from ``D_ENV``: DMD-MPC when a
-    ``planner`` is given (M-DeMoRL, MoPAC), the policy's own rollouts on the
-    model otherwise (MBPO), with the horizon ``H`` and the number of start
-    states taken from their schedules at ``epoch``. The transitions go to
-    ``D_MPC``, which this component owns:
+    It composes a built :class:`~torchrl_demorl.collectors.ModelRolloutCollector`,
+    which owns ``D_ENV`` (its ``real_buffer``), the horizon and start-state schedules
+    and what is stored. :meth:`fit` trains the world model ``f_phi`` on all of the
+    collector's ``D_ENV`` (the trainer's holdout split, early stopping and elite
+    selection) and refuses non-finite data or weights. :meth:`imagine` moves the
+    collector to ``epoch`` (``set_epoch``: the horizon ``H``, the number of start
+    states and the planner's horizon) and takes its next batch, as from any TorchRL
+    collector (``next()``): DMD-MPC when the collector has a planner (M-DeMoRL,
+    MoPAC), the policy's own rollouts on the model otherwise (MBPO), from start
+    states sampled uniformly from ``D_ENV``. The transitions go to ``D_MPC``, which
+    this component owns:
 
     - **retained** (default, MBPO's ``model_retain_epochs``): ``D_MPC`` is a
       FIFO sized for ``retain_epochs`` epochs of rounds at the largest horizon
-      and start-state count the schedules reach by ``last_epoch``; the oldest
-      transitions are overwritten first;
+      and start-state count the collector's schedules reach by ``last_epoch``;
+      the oldest transitions are overwritten first;
     - **re-initialised** (``reinitialize=True``, Algorithm 1's literal
       "Initialize ``D_MPC``"): emptied before every round.
 
     Args:
         trainer: fits the world model (its ``world_model`` is the one the
-            model env steps).
-        model_env: the model env the inner loop rolls out on.
+            collector's model env steps).
+        collector: the inner loop, an endless
+            :class:`~torchrl_demorl.collectors.ModelRolloutCollector`
+            (``total_batches=None``) built with ``D_ENV``.
 
     Keyword Args:
-        planner: a :class:`~torchrl_demorl.planners.DMDMPCPlanner` on
-            ``model_env`` (``None``: roll ``policy`` out instead).
-        policy: the policy rolled out when there is no planner.
-        horizon: ``H``, a number or ``[epoch_a, epoch_b, y_a, y_b]``.
-        start_states: start states per round, a number or a schedule.
-        max_start_states: optional cap on the start-state schedule (a compute
-            budget).
         retain_epochs: epochs of rounds that ``D_MPC`` keeps.
         rounds_per_epoch: model rounds per epoch (sizes ``D_MPC``).
         last_epoch: the last epoch of the run (sizes ``D_MPC`` for the largest
             schedule values reached; ``None``: the schedules' maxima).
         reinitialize: empty ``D_MPC`` before each round.
-        true_gain: optional real-simulator replay for the planner's true gain
-            (passed to :class:`~torchrl_demorl.collectors.ModelRolloutCollector`).
-        true_gain_states: start states replayed per round for it.
-        true_gain_tail_steps: policy steps after the plan for ``true_tail_gain`` (``0``: off).
-        labels: the labels of the stored transitions (a
-            :class:`~torchrl_demorl.collectors.TransitionLabels`; ``None``: the
-            rollout's own, :class:`~torchrl_demorl.collectors.SelectingElite`).
-        stored_actions: the stored actions (a
-            :class:`~torchrl_demorl.collectors.StoredActions`; ``None``: the rollout's
-            own, :class:`~torchrl_demorl.collectors.PlannedActions`).
-        store_steps: store only the first ``k`` steps of each rollout (``None``: all); at
-            most the largest horizon of the run.
-        branch_steps: also plan from the states of the policy's own ``branch_steps``-step
-            model rollout from each start state (:class:`ModelRolloutCollector`'s).
         device: where ``D_MPC`` is stored.
 
     Examples:
@@ -71,6 +54,7 @@ class ModelBasedImagination:
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
         >>> from torchrl.data import Bounded
+        >>> from torchrl_demorl.collectors import ModelRolloutCollector
         >>> from torchrl_demorl.data import make_transition_buffer
         >>> from torchrl_demorl.envs import EnsembleModelEnv
         >>> from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
@@ -80,16 +64,17 @@ class ModelBasedImagination:
         >>> model_env = EnsembleModelEnv(wm, action_spec=Bounded(-1.0, 1.0, shape=(1,)))
         >>> policy = TensorDictModule(lambda o: o[..., :1].tanh(), in_keys=["observation"],
         ...     out_keys=["action"])
-        >>> mb = ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), model_env,
-        ...     policy=policy, horizon=[0, 2, 1, 3], start_states=8, retain_epochs=1,
-        ...     rounds_per_epoch=1)
         >>> obs, act = torch.randn(64, 2), torch.rand(64, 1) * 2 - 1
         >>> d_env = make_transition_buffer(100)
         >>> _ = d_env.extend(TensorDict({"observation": obs, "action": act, "next": {
         ...     "observation": obs + 0.1 * act, "reward": obs[:, :1],
         ...     "terminated": torch.zeros(64, 1, dtype=torch.bool),
         ...     "done": torch.zeros(64, 1, dtype=torch.bool)}}, [64]))
-        >>> mb.fit(d_env)["epochs"]
+        >>> collector = ModelRolloutCollector(model_env, d_env, policy=policy,
+        ...     num_start_states=8, horizon=[0, 2, 1, 3])
+        >>> mb = ModelBasedImagination(WorldModelTrainer(wm, max_epochs=2), collector,
+        ...     retain_epochs=1, rounds_per_epoch=1)
+        >>> mb.fit()["epochs"]
         2
         >>> len(mb.imagine(epoch=0))  # 8 start states x H = 1
         8
@@ -102,24 +87,12 @@ class ModelBasedImagination:
     def __init__(
         self,
         trainer: WorldModelTrainer,
-        model_env,
+        collector: ModelRolloutCollector,
         *,
-        planner=None,
-        policy=None,
-        horizon: int | list = 1,
-        start_states: int | list = 400,
-        max_start_states: int | None = None,
         retain_epochs: int = 1,
         rounds_per_epoch: int = 1,
         last_epoch: int | None = None,
         reinitialize: bool = False,
-        true_gain=None,
-        true_gain_states: int = 32,
-        true_gain_tail_steps: int = 0,
-        labels=None,
-        stored_actions=None,
-        store_steps: int | None = None,
-        branch_steps: int = 0,
         device: torch.device | str | None = None,
     ) -> None:
         if not isinstance(trainer, WorldModelTrainer):
@@ -127,58 +100,31 @@ class ModelBasedImagination:
                 f"trainer must be a WorldModelTrainer (it fits the world model), got "
                 f"{type(trainer).__name__}"
             )
+        _check_collector(collector, trainer)
         retain_epochs = check_int("retain_epochs", retain_epochs, 1)
         rounds_per_epoch = check_int("rounds_per_epoch", rounds_per_epoch, 1)
-        if max_start_states is not None:
-            max_start_states = check_int("max_start_states", max_start_states, 1)
         if last_epoch is not None:
             last_epoch = check_int("last_epoch", last_epoch, 0)
         reinitialize = check_bool("reinitialize", reinitialize)
         self.trainer = trainer
         self.world_model = trainer.world_model
-        self.model_env = model_env
-        self.planner = planner
+        self.collector = collector
         self.reinitialize = reinitialize
-        horizon_sched = TruncatedLinearSchedule.from_spec(horizon, integer=True)
-        start_sched = TruncatedLinearSchedule.from_spec(start_states, integer=True)
-        if max_start_states is not None:
-            start_sched = _Capped(start_sched, max_start_states)
-        self.collector = ModelRolloutCollector(
-            model_env,
-            None,
-            planner=planner,
-            policy=policy,
-            num_start_states=1,
-            horizon=1,
-            true_gain=true_gain,
-            true_gain_states=true_gain_states,
-            true_gain_tail_steps=true_gain_tail_steps,
-            labels=labels,
-            stored_actions=stored_actions,
-            store_steps=store_steps,
-            branch_steps=branch_steps,
-        )
-        # The collector's schedules, capped where asked (a compute budget).
-        self.collector.horizon_schedule = horizon_sched
-        self.collector.start_schedule = start_sched
-        for name, sched in (("horizon", horizon_sched), ("start_states", start_sched)):
-            if _max(sched, last_epoch) < 1 or sched(0) < 1:
-                raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
-        self.collector.set_epoch(0)
-        steps = _max(horizon_sched, last_epoch)
-        store_steps = self.collector.store_steps
+        # D_MPC's size: the largest round the collector's schedules reach by last_epoch
+        steps = _max(collector.horizon_schedule, last_epoch)
+        store_steps = collector.store_steps
         if store_steps is not None and store_steps > steps:  # would store every step, silently
             raise ValueError(
                 f"store_steps={store_steps} is more than every horizon of the run (at most "
-                f"{steps}: {horizon_sched!r}), so it would store every step; allowed: 1 to "
-                f"{steps}, or None to store every step"
+                f"{steps}: {collector.horizon_schedule!r}), so it would store every step; "
+                f"allowed: 1 to {steps}, or None to store every step"
             )
         if store_steps is not None:  # the first k steps of each rollout only
             steps = store_steps
         # a stored-actions option may store more than one transition per kept step
-        per_state = self.collector.stored_actions.transitions_per_state
-        per_state *= 1 + self.collector.branch_steps  # the branch's states are planned from too
-        per_round = _max(start_sched, last_epoch) * steps * per_state
+        per_state = collector.stored_actions.transitions_per_state
+        per_state *= 1 + collector.branch_steps  # the branch's states are planned from too
+        per_round = _max(collector.start_schedule, last_epoch) * steps * per_state
         self.capacity = max(
             1, per_round * rounds_per_epoch * (1 if reinitialize else retain_epochs)
         )
@@ -186,8 +132,8 @@ class ModelBasedImagination:
         self.last_fit: dict = {}
 
     # -- Algorithm 1 ---------------------------------------------------------
-    def fit(self, d_env: ReplayBuffer, *, stop=None) -> dict:
-        """Train ``f_phi`` on all of ``D_ENV``; its start states feed :meth:`imagine`.
+    def fit(self, *, stop=None) -> dict:
+        """Train ``f_phi`` on all of ``D_ENV`` (the collector's, where the start states come from).
 
         ``stop``: optional callable checked after every epoch (``WorldModelTrainer.fit``):
         a recipe's SIGTERM ends the fit there (``stopped_by="stop"``).
@@ -196,8 +142,7 @@ class ModelBasedImagination:
             NonFiniteError: ``D_ENV`` holds NaN/inf (refused, with counts per
                 key), or the fitted weights or holdout errors are not finite.
         """
-        self.sample_start_states_from(d_env)
-        metrics = self.trainer.fit(d_env, stop=stop)
+        metrics = self.trainer.fit(self.d_env, stop=stop)
         check_finite(
             "the world model after fitting",
             {name: p for name, p in self.world_model.named_parameters()}
@@ -206,29 +151,15 @@ class ModelBasedImagination:
         self.last_fit = metrics
         return metrics
 
-    def sample_start_states_from(self, d_env: ReplayBuffer) -> None:
-        """Draw :meth:`imagine`'s start states from ``d_env`` without fitting.
-
-        :meth:`fit` does this first; call it alone for a world model fitted elsewhere
-        (a fixed model shared by several runs, as in ``benchmarks/mechanism.py``).
-        """
-        if not isinstance(d_env, ReplayBuffer):
-            raise TypeError(
-                "start states come from a torchrl ReplayBuffer (D_ENV, e.g. "
-                f"make_transition_buffer), got {type(d_env).__name__}"
-            )
-        self.collector.real_buffer = d_env
-
     @torch.no_grad()
     def imagine(self, epoch: int) -> ReplayBuffer:
-        """One inner-loop round at ``epoch``'s horizon and start states; returns ``D_MPC``."""
-        if self.collector.real_buffer is None:
-            raise RuntimeError(
-                "call fit(D_ENV) or sample_start_states_from(D_ENV) before imagine(): "
-                "start states come from D_ENV"
-            )
+        """One inner-loop round at ``epoch``'s horizon and start states; returns ``D_MPC``.
+
+        A world model fitted elsewhere (a fixed model shared by several runs, as in
+        ``benchmarks/mechanism.py``) imagines without :meth:`fit`.
+        """
         self.collector.set_epoch(epoch)
-        batch = self.collector.next_batch()  # DMD-MPC (or the policy) on f_phi from x_{t,0} ~ D_ENV
+        batch = self.collector.next()  # DMD-MPC (or the policy) on f_phi from x_{t,0} ~ D_ENV
         check_finite("the imagined transitions (inner-loop output)", _tensors(batch))
         if self.reinitialize:
             self.d_mpc.empty()  # Algorithm 1: "Initialize D_MPC" every round
@@ -238,8 +169,18 @@ class ModelBasedImagination:
 
     # -- bookkeeping ----------------------------------------------------------
     @property
+    def d_env(self) -> ReplayBuffer:
+        """``D_ENV``: the collector's real buffer, fitted on and sampled for start states."""
+        return self.collector.real_buffer
+
+    @property
+    def planner(self):
+        """The collector's planner (``None``: the policy's rollouts, MBPO)."""
+        return self.collector.planner
+
+    @property
     def horizon(self) -> int:
-        """The current horizon ``H``."""
+        """The current horizon ``H`` (the collector's)."""
         return self.collector.horizon
 
     @property
@@ -248,15 +189,20 @@ class ModelBasedImagination:
         return {**self.collector.last_stats, "d_mpc_size": len(self.d_mpc)}
 
     def state_dict(self) -> dict:
-        """World model, trainer and the filled part of ``D_MPC``."""
+        """World model, trainer, the collector's state and the filled part of ``D_MPC``."""
         return {
             "world_model": self.world_model.state_dict(),
             "trainer": self.trainer.state_dict(),
+            "collector": dict(self.collector.state_dict()),
             "d_mpc": filled_buffer_state(self.d_mpc),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` returned (a foreign dict is refused, naming its keys)."""
+        """Restore what :meth:`state_dict` returned (a foreign dict is refused, naming its keys).
+
+        A state saved before the collector's was part of it (no ``"collector"``) restores
+        the rest; the collector keeps its own.
+        """
         missing = [k for k in ("world_model", "trainer", "d_mpc") if k not in state]
         if missing:
             raise KeyError(
@@ -265,7 +211,34 @@ class ModelBasedImagination:
             )
         self.world_model.load_state_dict(state["world_model"])
         self.trainer.load_state_dict(state["trainer"])
+        if state.get("collector") is not None:
+            self.collector.load_state_dict(state["collector"])
         load_filled_buffer_state(self.d_mpc, state["d_mpc"])
+
+
+def _check_collector(collector, trainer: WorldModelTrainer) -> None:
+    """Refuse a collector :class:`ModelBasedImagination` cannot run round after round."""
+    if not isinstance(collector, ModelRolloutCollector):
+        raise TypeError(
+            "collector must be a ModelRolloutCollector (model_env, d_env, planner= or policy=, "
+            f"num_start_states=, horizon=), got {type(collector).__name__}"
+        )
+    if collector.real_buffer is None:
+        raise ValueError(
+            "the collector has no D_ENV (real_buffer=None): build it with "
+            "ModelRolloutCollector(model_env, d_env, ...); fit() and the start states read it"
+        )
+    if collector.total_batches is not None:
+        raise ValueError(
+            f"the collector stops after total_batches={collector.total_batches}, but imagine() "
+            "takes one batch per round for the whole run: build it with total_batches=None"
+        )
+    model = getattr(collector.model_env, "world_model", None)
+    if model is not None and model is not trainer.world_model:
+        raise ValueError(
+            "the collector's model env steps another world model than the trainer fits: build "
+            "the model env on trainer.world_model (EnsembleModelEnv(trainer.world_model, ...))"
+        )
 
 
 def filled_buffer_state(buffer: ReplayBuffer) -> dict:
@@ -306,20 +279,6 @@ def load_filled_buffer_state(buffer: ReplayBuffer, state: dict) -> None:
     """Refill an empty buffer with what :func:`filled_buffer_state` returned."""
     if state["data"] is not None:
         buffer.extend(state["data"])
-
-
-class _Capped:
-    """A schedule capped at ``cap`` (a compute budget on start states)."""
-
-    def __init__(self, schedule, cap: int) -> None:
-        self.schedule, self.cap = schedule, cap
-        self.bounds = (min(schedule.bounds[0], cap), min(schedule.bounds[1], cap))
-
-    def __call__(self, epoch: int) -> int:
-        return min(self.schedule(epoch), self.cap)
-
-    def __repr__(self) -> str:
-        return f"min({self.schedule!r}, {self.cap})"
 
 
 def _max(schedule, last_epoch: int | None) -> int:

@@ -42,13 +42,16 @@ class ModelRolloutCollector(BaseCollector):
     for ``horizon`` steps, and returns the transitions up to and including the
     first predicted ``done`` of each trajectory, flattened to ``[N]`` and
     restricted to :data:`~torchrl_demorl.data.TRANSITION_KEYS`. Horizon and
-    number of start states follow truncated-linear schedules over epochs
-    (:meth:`set_epoch`); the planner's horizon is set from the schedule.
+    number of start states follow truncated-linear schedules over epochs, which
+    the collector owns (:attr:`horizon_schedule`, :attr:`start_schedule`);
+    :meth:`set_epoch` moves them and is the one place that writes the planner's
+    horizon.
 
     It is a TorchRL collector (:class:`~torchrl.collectors.BaseCollector`): an
     iterator (``for batch in collector``, ``total_batches`` of them, endless by
     default), with ``update_policy_weights_`` (weights copied in place into the
-    policy: the planner's, else the collector's), ``next()`` (one batch at a time), ``set_seed``
+    policy: the planner's, else the collector's), ``next()`` (one batch at a time, as
+    :class:`~torchrl_demorl.model_based.ModelBasedImagination` draws them), ``set_seed``
     (the model env's generator), ``state_dict``/``load_state_dict`` (epoch and batches
     made) and ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
     :attr:`last_stats` holds the statistics of the last batch (planner
@@ -184,11 +187,11 @@ class ModelRolloutCollector(BaseCollector):
         self.real_buffer = real_buffer
         self.planner = planner
         self.policy = policy
-        self.start_schedule = TruncatedLinearSchedule.from_spec(num_start_states, integer=True)
-        self.horizon_schedule = TruncatedLinearSchedule.from_spec(horizon, integer=True)
+        self._start_schedule = TruncatedLinearSchedule.from_spec(num_start_states, integer=True)
+        self._horizon_schedule = TruncatedLinearSchedule.from_spec(horizon, integer=True)
         for name, sched in (
-            ("num_start_states", self.start_schedule),
-            ("horizon", self.horizon_schedule),
+            ("num_start_states", self._start_schedule),
+            ("horizon", self._horizon_schedule),
         ):
             if sched.bounds[0] < 1:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
@@ -242,6 +245,16 @@ class ModelRolloutCollector(BaseCollector):
         if store_steps is not None:
             store_steps = check_int("store_steps", store_steps, 1)
         self.labels, self.stored_actions, self.store_steps = labels, stored_actions, store_steps
+
+    @property
+    def horizon_schedule(self) -> TruncatedLinearSchedule:
+        """The horizon's schedule (``horizon=``); read-only: :meth:`set_epoch` follows it."""
+        return self._horizon_schedule
+
+    @property
+    def start_schedule(self) -> TruncatedLinearSchedule:
+        """The start states' schedule (``num_start_states=``); read-only."""
+        return self._start_schedule
 
     def set_epoch(self, epoch: int) -> None:
         """Move the schedules to ``epoch``: the horizon, the start states, the planner's horizon."""
@@ -353,8 +366,8 @@ class ModelRolloutCollector(BaseCollector):
         if self.real_buffer is None:
             raise RuntimeError(
                 "this ModelRolloutCollector has no real buffer (real_buffer=None) to draw start "
-                "states from: set collector.real_buffer to D_ENV (ModelBasedImagination: call "
-                "fit(d_env) or sample_start_states_from(d_env) before imagine)"
+                "states from: build it with ModelRolloutCollector(model_env, d_env, ...) or set "
+                "collector.real_buffer to D_ENV"
             )
         if len(self.real_buffer) == 0:
             raise RuntimeError("the real buffer is empty: no start states to imagine from")
