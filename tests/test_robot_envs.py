@@ -19,6 +19,8 @@ from torchrl_demorl.robots.quadruped import QuadrupedTGEnv, quadruped_terminatio
 from torchrl_demorl.robots.registration import (
     LEG2R_ID,
     LEG2R_LINK_ID,
+    LEG2R_LINK_V1_ID,
+    LEG2R_LINK_V1_KWARGS,
     LEG2R_V1_ID,
     LEG2R_V1_KWARGS,
     QUADRUPED_TG_ID,
@@ -106,7 +108,7 @@ def test_torchrl_check_env_specs(env_id):
 def test_register_envs_is_idempotent_and_registers_terminations():
     from torchrl_demorl.models.termination import get_termination_fn
 
-    ids = [LEG2R_ID, LEG2R_V1_ID, QUADRUPED_TG_ID, LEG2R_LINK_ID]
+    ids = [LEG2R_ID, LEG2R_V1_ID, QUADRUPED_TG_ID, LEG2R_LINK_ID, LEG2R_LINK_V1_ID]
     assert register_envs() == register_envs() == ids
     assert gym.spec(LEG2R_ID).max_episode_steps == gym.spec(LEG2R_V1_ID).max_episode_steps == 1000
     assert gym.spec(LEG2R_V1_ID).kwargs == LEG2R_V1_KWARGS
@@ -116,6 +118,10 @@ def test_register_envs_is_idempotent_and_registers_terminations():
     assert get_termination_fn(LEG2R_ID) is leg2r_termination
     assert get_termination_fn(QUADRUPED_TG_ID) is quadruped_termination
     assert get_termination_fn(LEG2R_LINK_ID) is leg2r_termination
+    # Leg2RLink-v1 is Leg2R-v1 behind the link: its observation, reward unit and rule
+    assert gym.spec(LEG2R_LINK_V1_ID).max_episode_steps == 1000
+    assert gym.spec(LEG2R_LINK_V1_ID).kwargs == LEG2R_LINK_V1_KWARGS
+    assert not get_termination_fn(LEG2R_LINK_V1_ID)(None, None, torch.ones(4, 18)).any()
     env = gym.make(LEG2R_ID)
     _, _ = env.reset(seed=0)
     truncated = False

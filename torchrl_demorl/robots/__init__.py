@@ -1,7 +1,7 @@
 """The paper's robot tasks and the hardware-in-the-loop link; importing this registers them.
 
 ``import torchrl_demorl.robots`` registers ``torchrl_demorl/Leg2R-v1`` and ``-v0`` (MuJoCo),
-``torchrl_demorl/QuadrupedTG-v0`` (PyBullet) and ``torchrl_demorl/Leg2RLink-v0``
+``torchrl_demorl/QuadrupedTG-v0`` (PyBullet) and ``torchrl_demorl/Leg2RLink-v1``, ``-v0``
 (the 2R leg behind :mod:`torchrl_demorl.robots.link`) with gymnasium. Only this
 package imports MuJoCo and PyBullet: the model env (:mod:`torchrl_demorl.envs`)
 and the planner do not.
@@ -20,6 +20,8 @@ from torchrl_demorl.robots.quadruped import QuadrupedTGEnv, quadruped_terminatio
 from torchrl_demorl.robots.registration import (
     LEG2R_ID,
     LEG2R_LINK_ID,
+    LEG2R_LINK_V1_ID,
+    LEG2R_LINK_V1_KWARGS,
     LEG2R_V1_ID,
     LEG2R_V1_KWARGS,
     QUADRUPED_TG_ID,
@@ -29,6 +31,8 @@ from torchrl_demorl.robots.registration import (
 __all__ = [
     "LEG2R_ID",
     "LEG2R_LINK_ID",
+    "LEG2R_LINK_V1_ID",
+    "LEG2R_LINK_V1_KWARGS",
     "LEG2R_V1_ID",
     "LEG2R_V1_KWARGS",
     "QUADRUPED_TG_ID",

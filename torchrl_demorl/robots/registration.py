@@ -8,7 +8,10 @@ __all__ = [
     "LEG2R_ID",
     "LEG2R_V1_ID",
     "LEG2R_V1_KWARGS",
+    "LINK_SERVER_TASKS",
     "LEG2R_LINK_ID",
+    "LEG2R_LINK_V1_ID",
+    "LEG2R_LINK_V1_KWARGS",
     "QUADRUPED_TG_ID",
     "register_envs",
 ]
@@ -32,6 +35,25 @@ QUADRUPED_TG_ID = "torchrl_demorl/QuadrupedTG-v0"
 #: gymnasium id of the 2R leg behind the UDP robot link
 #: (:func:`~torchrl_demorl.robots.link.client.make_leg2r_link_env`).
 LEG2R_LINK_ID = "torchrl_demorl/Leg2RLink-v0"
+#: gymnasium id of Leg2R-v1 behind the robot link (``recipes/hil.py task=leg2r_link``): the
+#: reference server runs ``LEG2R_V1_KWARGS`` (``server.link_task_kwargs("v1")``: the 500 Hz
+#: torque loop, a state every 5 ticks); the client's observation is v1's 18 entries. A new
+#: id, not a change of ``-v0``: a run's config names the task it learned, and ``-v0`` still
+#: serves a robot whose policy runs at the torque loop's rate.
+LEG2R_LINK_V1_ID = "torchrl_demorl/Leg2RLink-v1"
+#: The reference robot server's task (``link.server.LINK_TASKS``: its model and budgets)
+#: behind each link id, for ``recipes/hil.py``'s spawned server.
+LINK_SERVER_TASKS = {LEG2R_LINK_ID: "v0", LEG2R_LINK_V1_ID: "v1"}
+#: Leg2RLink-v1's client keyword arguments (:func:`~torchrl_demorl.robots.link.client.
+#: make_leg2r_link_env`): v1's observation and reward unit; the staleness bound and the
+#: resend period at 2 policy periods (20 ms) of its 100 Hz policy.
+LEG2R_LINK_V1_KWARGS = {
+    "tracking_features": True,
+    "position_scale": LEG2R_V1_KWARGS["position_scale"],
+    "velocity_scale": LEG2R_V1_KWARGS["velocity_scale"],
+    "max_age": 0.02,
+    "resend_every": 0.02,
+}
 
 # id -> (entry point, max_episode_steps, termination function "module:name"[, kwargs]).
 # 1000 steps per episode, as in the paper's hardware runs (1000 interactions per
@@ -58,6 +80,12 @@ _SPECS = {
         1000,
         "torchrl_demorl.robots.leg2r:leg2r_termination",
     ),
+    LEG2R_LINK_V1_ID: (
+        "torchrl_demorl.robots.link.client:make_leg2r_link_env",
+        1000,  # 10 s at 100 Hz, as Leg2R-v1
+        "torchrl_demorl.robots.leg2r:Leg2RTermination",
+        LEG2R_LINK_V1_KWARGS,
+    ),
 }
 
 
@@ -70,7 +98,7 @@ def _load(path: str):
 
 def register_envs() -> list[str]:
     """Register the robot tasks: ``torchrl_demorl/Leg2R-v0``, ``-v1``, ``QuadrupedTG-v0``,
-    ``Leg2RLink-v0``.
+    ``Leg2RLink-v0``, ``Leg2RLink-v1``.
 
     Importing :mod:`torchrl_demorl.robots` calls this; nothing else in the library
     does, so the model env and the planner stay free of MuJoCo and PyBullet.
@@ -88,7 +116,7 @@ def register_envs() -> list[str]:
         >>> import gymnasium as gym
         >>> register_envs()  # doctest: +NORMALIZE_WHITESPACE
         ['torchrl_demorl/Leg2R-v0', 'torchrl_demorl/Leg2R-v1', 'torchrl_demorl/QuadrupedTG-v0',
-         'torchrl_demorl/Leg2RLink-v0']
+         'torchrl_demorl/Leg2RLink-v0', 'torchrl_demorl/Leg2RLink-v1']
         >>> register_envs() == register_envs()  # idempotent
         True
         >>> env = gym.make("torchrl_demorl/Leg2R-v0", period=1.0)

@@ -4,9 +4,11 @@
   and the receiver's packet filter (stale, duplicate, out-of-order and malformed
   packets are counted and dropped).
 - :mod:`~torchrl_demorl.robots.link.server`: :class:`Leg2RRobotServer`, the Leg2R
-  MuJoCo model at 500 Hz behind the link, with watchdog, clamps, e-stop, reset.
+  MuJoCo model's 500 Hz torque loop behind the link, a state per policy period (5 ticks
+  for Leg2R-v1, 1 for v0), with watchdog, clamps, e-stop, reset.
 - :mod:`~torchrl_demorl.robots.link.client`: :class:`RobotLinkEnv`, a gymnasium env
-  over the link (``torchrl_demorl/Leg2RLink-v0``), usable through TorchRL's ``GymEnv``.
+  over the link (``torchrl_demorl/Leg2RLink-v1``: Leg2R-v1's task; ``-v0``: Leg2R-v0's),
+  usable through TorchRL's ``GymEnv``.
 - :mod:`~torchrl_demorl.robots.link.acting`: the acting process (control-rate loop,
   every transition to disk, policy weights from the learner without pausing).
 """
@@ -33,6 +35,7 @@ from torchrl_demorl.robots.link.protocol import (
 from torchrl_demorl.robots.link.server import (
     Leg2RRobotServer,
     RobotServerProcess,
+    link_task_kwargs,
     start_server_process,
 )
 
@@ -50,6 +53,7 @@ __all__ = [
     "StateFlags",
     "decode",
     "encode",
+    "link_task_kwargs",
     "make_leg2r_link_env",
     "resolve_host",
     "start_server_process",

@@ -328,6 +328,7 @@ class RobotLinkEnv(gym.Env):
         self.round_trip_times: deque[float] = deque(maxlen=100_000)
         self.resend_every = float(resend_every)
         self.resent = 0  # commands sent again because the first went unanswered
+        self.late_commands = 0  # steps whose command the robot flagged LATE_COMMAND
 
     def _split(self, packet: Packet) -> tuple[np.ndarray, dict[str, Any]]:
         obs = packet.payload[: self.observation_dim].copy()
@@ -369,10 +370,17 @@ class RobotLinkEnv(gym.Env):
         self.round_trip_times.append(rtt)
         obs, info = self._split(packet)
         info["round_trip_s"] = rtt
+        # the foot's distance to the desired point (m), as Leg2REnv's info has it
+        info["tracking_error"] = float(np.linalg.norm(obs[4:6] - obs[8:10]))
+        self.late_commands += int(bool(packet.flags & StateFlags.LATE_COMMAND))
         return obs, float(self.reward_fn(obs)), False, False, info
 
     def latency_stats(self) -> dict[str, float]:
-        """Round-trip times of the steps so far: count, p50, p99, max (ms).
+        """Round-trip times of the steps so far: count, p50, p99, max (ms); the commands
+        resent, the steps whose command the robot flagged late, the valid states skipped
+        as acknowledging an older command (``superseded``) and the states this side's
+        packet filter dropped (``dropped``: stale, malformed, ...; ``dropped_by``: per
+        reason).
 
         Examples:
             >>> env = RobotLinkEnv(port=9, observation_dim=1, action_dim=1, reward_fn=len)
@@ -384,9 +392,14 @@ class RobotLinkEnv(gym.Env):
         rtt = np.asarray(self.round_trip_times) * 1e3
         if rtt.size == 0:
             return {"count": 0}
+        counts = self.client.filter.counts
         return {
             "count": int(rtt.size),
             "resent": self.resent,
+            "late_commands": self.late_commands,
+            "superseded": self.client.superseded,
+            "dropped": self.client.filter.rejected,
+            "dropped_by": {k: v for k, v in counts.items() if v and k != "accepted"},
             "p50_ms": float(np.percentile(rtt, 50)),
             "p99_ms": float(np.percentile(rtt, 99)),
             "max_ms": float(rtt.max()),
@@ -406,26 +419,42 @@ def make_leg2r_link_env(
     reset_timeout: float = 5.0,
     max_age: float = 0.05,
     estop_on_close: bool = True,
+    resend_every: float = 0.01,
     position_scale: float = 100.0,
     velocity_scale: float = 10.0,
+    tracking_features: bool = False,
 ) -> RobotLinkEnv:
-    """The 2R leg behind the link (``torchrl_demorl/Leg2RLink-v0``): 12 observations, 2 torques.
+    """The 2R leg behind the link: 12 observations (18 with ``tracking_features``), 2 torques.
 
-    The reward is :func:`~torchrl_demorl.robots.leg2r.leg2r_reward` of the observation the
-    robot sends. Keyword arguments as :class:`RobotLinkEnv`; the scales as ``Leg2REnv``.
+    ``torchrl_demorl/Leg2RLink-v0`` is these defaults (Leg2R-v0 behind a server at 500 Hz);
+    ``torchrl_demorl/Leg2RLink-v1`` (``registration.LEG2R_LINK_V1_KWARGS``) is Leg2R-v1's
+    observation (tracking features) and reward unit, with the staleness bound and the resend
+    period at its 100 Hz policy rate (2 policy periods each: an answer normally comes one
+    period after the command, so resending sooner would duplicate every command). The
+    reward is :func:`~torchrl_demorl.robots.leg2r.leg2r_reward` of the observation the robot
+    sends. Keyword arguments as :class:`RobotLinkEnv`; the scales and ``tracking_features``
+    as ``Leg2REnv`` (they must match the robot server's model).
 
     Examples:
         >>> env = make_leg2r_link_env(port=9)  # no traffic until reset()
         >>> env.observation_space.shape, env.action_space.shape
         ((12,), (2,))
         >>> env.close()
+        >>> import gymnasium as gym, torchrl_demorl.robots
+        >>> env = gym.make("torchrl_demorl/Leg2RLink-v1", port=9)
+        >>> env.observation_space.shape, env.unwrapped.resend_every
+        ((18,), 0.02)
+        >>> env.close()
     """
-    from torchrl_demorl.robots.leg2r import leg2r_reward
+    from torchrl_demorl.robots.leg2r import LEG2R_OBS_LAYOUT, LEG2R_TRACKING_LAYOUT, leg2r_reward
+    from torchrl_demorl.validation import check_bool
 
+    tracking_features = check_bool("tracking_features", tracking_features)
+    obs_dim = len(LEG2R_OBS_LAYOUT) + len(LEG2R_TRACKING_LAYOUT) * tracking_features
     return RobotLinkEnv(
         host,
         port,
-        observation_dim=12,
+        observation_dim=obs_dim,
         action_dim=2,
         reward_fn=functools.partial(
             leg2r_reward, position_scale=position_scale, velocity_scale=velocity_scale
@@ -434,6 +463,7 @@ def make_leg2r_link_env(
         reset_timeout=reset_timeout,
         max_age=max_age,
         estop_on_close=estop_on_close,
+        resend_every=resend_every,
     )
 
 
@@ -443,6 +473,7 @@ def make_leg2r_link_torchrl_env(
     *,
     max_episode_steps: int = 1000,
     device: str = "cpu",
+    env_id: str | None = None,
     **kwargs,
 ):
     """TorchRL's ``GymEnv`` over ``torchrl_demorl/Leg2RLink-v0`` (a picklable env factory).
@@ -457,6 +488,7 @@ def make_leg2r_link_torchrl_env(
     Keyword Args:
         max_episode_steps: time limit of an episode.
         device: TorchRL device of the env's tensors.
+        env_id: the link's gymnasium id (None: ``Leg2RLink-v0``; ``Leg2RLink-v1``).
         **kwargs: :func:`make_leg2r_link_env` keyword arguments.
 
     Examples:
@@ -471,7 +503,7 @@ def make_leg2r_link_torchrl_env(
     from torchrl_demorl.robots.registration import LEG2R_LINK_ID
 
     return GymEnv(
-        LEG2R_LINK_ID,
+        env_id or LEG2R_LINK_ID,
         device=device,
         max_episode_steps=max_episode_steps,
         host=host,

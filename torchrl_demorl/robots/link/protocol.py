@@ -76,6 +76,10 @@ class StateFlags(enum.IntFlag):
     TORQUE_CLAMPED = 8  # the last command exceeded the torque limit and was clamped
     JOINT_LIMIT = 16  # a torque pushing a joint past its limit was zeroed
     RESET_FAILED = 32  # the reset routine did not reach the start pose in time
+    # The acknowledged command arrived after its policy window's first tick: it acted for
+    # fewer ticks than the window (the previous command filled the rest). Never at
+    # a policy period of one tick (Leg2R-v0).
+    LATE_COMMAND = 64
 
 
 class MalformedPacket(ValueError):

@@ -7,7 +7,8 @@ packet filter, the watchdog, the clamps, the e-stop and the reset routine.
 
 Run it on its own (prints ``READY <host> <port>`` once listening)::
 
-    python -m torchrl_demorl.robots.link.server --port 5600 --watchdog 0.02
+    python -m torchrl_demorl.robots.link.server --port 5600 --watchdog 0.02      # Leg2R-v0
+    python -m torchrl_demorl.robots.link.server --port 5600 --task v1            # Leg2R-v1
 """
 
 from __future__ import annotations
@@ -32,34 +33,111 @@ from torchrl_demorl.robots.link.protocol import (
     StateFlags,
     encode,
 )
+from torchrl_demorl.validation import check_int
 
-__all__ = ["SERVER_STATS", "Leg2RRobotServer", "RobotServerProcess", "start_server_process"]
+__all__ = [
+    "LINK_TASKS",
+    "SERVER_STATS",
+    "Leg2RRobotServer",
+    "RobotServerProcess",
+    "link_task_kwargs",
+    "start_server_process",
+]
 
 #: Server counters sent after the packet filter's in a STATS packet.
-SERVER_STATS = ("ticks", "overruns", "max_lateness_ms", "watchdog_trips", "resets", "estops")
+SERVER_STATS = (
+    "ticks",
+    "overruns",
+    "max_lateness_ms",
+    "watchdog_trips",
+    "resets",
+    "estops",
+    "states",
+    "late_commands",
+    "missed_windows",
+)
+
+#: The reference server's settings per robot-link task (``--task``, ``RobotLinkTask``): the
+#: model's keyword arguments and the watchdog and staleness bounds at that task's policy rate.
+#: Why these figures: the docstring of :class:`Leg2RRobotServer` (the policy rate's budgets).
+LINK_TASKS = {
+    "v0": {"env_kwargs": {}, "watchdog": 0.02, "max_age": 0.05},
+    "v1": {"env_kwargs": None, "watchdog": 0.03, "max_age": 0.02},  # LEG2R_V1_KWARGS
+}
+
+
+def link_task_kwargs(task: str) -> dict:
+    """The reference server's keyword arguments for the link task ``task`` (``v0`` or ``v1``).
+
+    Examples:
+        >>> link_task_kwargs("v1")["env_kwargs"]["control_substeps"]
+        5
+        >>> link_task_kwargs("v2")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown robot-link task 'v2'; valid choices: v0, v1
+    """
+    if task not in LINK_TASKS:
+        raise ValueError(
+            f"unknown robot-link task {task!r}; valid choices: {', '.join(LINK_TASKS)}"
+        )
+    out = dict(LINK_TASKS[task])
+    if out["env_kwargs"] is None:
+        from torchrl_demorl.robots.registration import LEG2R_V1_KWARGS
+
+        out["env_kwargs"] = dict(LEG2R_V1_KWARGS)
+    return out
 
 
 class Leg2RRobotServer:
     """The simulated 2R leg at a fixed control rate, commanded over UDP.
 
-    Every tick (``1 / control_hz`` s of wall time, one 2 ms MuJoCo step at the
-    default 500 Hz) it reads every datagram waiting on its socket, keeps the valid
+    Every tick (``1 / control_hz`` s of wall time, one 2 ms MuJoCo step of the 500 Hz
+    torque loop) it reads every datagram waiting on its socket, keeps the valid
     ones (:class:`~torchrl_demorl.robots.link.protocol.PacketFilter`: stale,
-    duplicate, out-of-order, malformed packets are counted and dropped), decides
-    the torque and sends one state packet to the client: the observation and the
-    torques it applied, acknowledging the command it applied.
+    duplicate, out-of-order, malformed packets are counted and dropped) and decides
+    the torque; at the end of every policy period (``hold_ticks`` ticks) it sends one
+    state packet to the client: the observation and the torques it applied,
+    acknowledging the command it applied.
+
+    **Torque loop and policy rate.** The loop runs at the model's 500 Hz whatever the
+    task; ``env_kwargs["control_substeps"]`` is the policy's period in ticks
+    (:attr:`hold_ticks`: 1 for ``Leg2R-v0``, 5 for ``Leg2R-v1``, whose policy runs at
+    100 Hz), and the model is built with one MuJoCo step per tick so that the safety
+    clamps below act on every tick of the torque loop, as a motor controller's would. A
+    state goes out every ``hold_ticks`` ticks on a fixed grid; a command is applied from
+    the first tick after it arrives and held until the next one (zero-order hold). A
+    command that arrived by the first tick of its window is held for the whole window:
+    the transition is exactly ``Leg2R-v1``'s step (the torque held over 5 substeps, the
+    observation after them, tracking features included). One that arrived later acts
+    for the rest of the window only (the previous command filled the ticks before it):
+    it is counted in ``late_commands`` and its state carries
+    ``StateFlags.LATE_COMMAND``. A window in which a commanding client sent nothing is
+    counted in ``missed_windows`` (the previous command is held on, up to the watchdog).
+    Why a fixed grid, not a window started by each command: the path's clock then
+    advances exactly one policy period per state, as in the simulator, so the world
+    model sees no jitter in the time step, and a slow client shows up as counted late
+    commands and missed windows rather than as a stretched step.
+
+    **Budgets at the policy rate** (:data:`LINK_TASKS`): for ``v1`` the watchdog is 3
+    policy periods (30 ms): one missed window is ridden out, the torques are zeroed in
+    the third (``v0``'s 20 ms was 10 periods at 500 Hz, but would be 2 at 100 Hz, and
+    one late command would trip it); the staleness bound ``max_age`` is 2 policy periods
+    (20 ms): a command that waited longer was computed from a state two periods old, and
+    ``v0``'s 50 ms (25 periods at 500 Hz) would let a 5-period-old command act.
 
     Safety, in the order applied:
 
-    - **reset routine**: a ``RESET`` packet makes a PD controller drive the leg to
-      its start pose (the desired path's start); commands are ignored meanwhile.
+    - **reset routine**: a ``RESET`` packet makes a PD controller (20 N·m/rad,
+      0.5 N·m·s/rad, within the torque clamp) drive the leg to its start pose (the desired path's start); commands are ignored meanwhile.
       Once within ``reset_tolerance`` (rad, rad/s) the episode restarts and the
       reset is acknowledged; after ``reset_timeout`` it restarts anyway with the
       ``RESET_FAILED`` flag. A reset also clears a latched e-stop.
     - **e-stop**: an ``ESTOP`` packet zeroes the torques until the next reset.
     - **watchdog**: no valid command within ``watchdog`` seconds: zero torques.
     - **torque clamp**: commands are clamped to ``[-max_torque, max_torque]``
-      (fraction of the motors' peak torque).
+      (fraction of the action's range: the model's ``max_torque`` N·m, the motors'
+      3 N·m peak in ``Leg2R-v0``, 1 N·m in ``Leg2R-v1``).
     - **joint-limit clamp**: each joint has a soft limit ``joint_limit_margin``
       inside its range. Where the joint would pass it even when braking at
       ``limit_decel`` (rad/s², a conservative bound on what the motor achieves),
@@ -73,9 +151,9 @@ class Leg2RRobotServer:
         port: UDP port (0: any free port, see :attr:`port`).
 
     Keyword Args:
-        control_hz: control rate, Hz; must match the model's timestep (500 Hz).
+        control_hz: torque-loop rate, Hz; must match the model's timestep (500 Hz).
         watchdog: seconds without a valid command before the torques are zeroed.
-        max_torque: torque limit as a fraction of the peak torque, in ``(0, 1]``.
+        max_torque: torque limit as a fraction of the action's range, in ``(0, 1]``.
         joint_limit_margin: distance of the soft limits inside the joint ranges, rad.
         limit_decel: deceleration assumed when braking for a soft limit, rad/s².
         reset_tolerance: joint angle / velocity error that ends the reset routine.
@@ -84,15 +162,21 @@ class Leg2RRobotServer:
         idle_exit: stop after this many seconds without a valid packet (None: never).
         max_duration: stop after this many seconds (None: never).
         seed: seed of the simulated leg's initial-state noise.
-        env_kwargs: keyword arguments of :class:`~torchrl_demorl.robots.leg2r.Leg2REnv`.
+        env_kwargs: keyword arguments of :class:`~torchrl_demorl.robots.leg2r.Leg2REnv`;
+            its ``control_substeps`` is the policy period in ticks (:attr:`hold_ticks`).
+            ``link_task_kwargs("v1")`` gives ``Leg2R-v1``'s, with its budgets.
 
     Examples:
         >>> server = Leg2RRobotServer(port=0, idle_exit=0.05)
-        >>> server.port > 0
-        True
+        >>> server.port > 0, server.hold_ticks
+        (True, 1)
         >>> stats = server.run()  # nobody talks to it: it stops after 50 ms
         >>> stats["ticks"] > 0, stats["accepted"]
         (True, 0)
+        >>> v1 = Leg2RRobotServer(port=0, **link_task_kwargs("v1"))
+        >>> v1.hold_ticks, v1.policy_hz, v1.obs_dim
+        (5, 100.0, 18)
+        >>> v1.sock.close()
     """
 
     def __init__(
@@ -119,13 +203,21 @@ class Leg2RRobotServer:
             raise ValueError(f"max_torque must lie in (0, 1] (fraction of peak), got {max_torque}")
         if not watchdog > 0:
             raise ValueError(f"watchdog must be > 0 seconds, got {watchdog!r}")
-        self.env = Leg2REnv(**(env_kwargs or {}))
+        env_kwargs = dict(env_kwargs or {})
+        #: Ticks of the torque loop per policy period: a state every ``hold_ticks`` ticks.
+        self.hold_ticks = check_int(
+            "env_kwargs['control_substeps']", env_kwargs.pop("control_substeps", 1), 1
+        )
+        self.env = Leg2REnv(**env_kwargs)  # one MuJoCo step per tick: this loop holds
         if abs(self.env.dt * control_hz - 1.0) > 1e-6:
             raise ValueError(
                 f"control_hz={control_hz} does not match the model's {1 / self.env.dt:g} Hz "
                 "(one MuJoCo step per tick)"
             )
         self.period = 1.0 / control_hz
+        #: The policy's period (s) and rate (Hz): ``hold_ticks`` torque ticks.
+        self.policy_period = self.hold_ticks * self.period
+        self.policy_hz = float(control_hz) / self.hold_ticks
         self.watchdog = float(watchdog)
         self.max_torque = float(max_torque)
         self.reset_tolerance = float(reset_tolerance)
@@ -200,6 +292,9 @@ class Leg2RRobotServer:
         last_valid = start
         deadline = start
         watchdog_tripped = False
+        # The policy window: ticks run since the last state, whether a command came in it,
+        # whether the command acting came after the window's first tick (late).
+        window_ticks, window_commanded, command_late = 0, False, False
         while not self._stop:
             now = time.monotonic()
             while True:  # drain the socket: act on the newest valid command only
@@ -217,6 +312,8 @@ class Leg2RRobotServer:
                     command = packet.payload.astype(np.float64)
                     applied_seq, applied_echo = packet.seq, packet.sent_time
                     last_command_time = now
+                    window_commanded, command_late = True, window_ticks > 0
+                    self.stats["late_commands"] += int(command_late)
                 elif packet.kind == MessageKind.RESET:
                     if not resetting:
                         self.stats["resets"] += 1
@@ -239,11 +336,12 @@ class Leg2RRobotServer:
 
             flags = StateFlags.NONE
             just_reset = False
+            commanding = False  # this tick applies a client's command
             q, dq = env.data.qpos.copy(), env.data.qvel.copy()
             if resetting:
                 flags |= StateFlags.RESETTING
                 q0, dq0 = self._start_pose()
-                tau = (20.0 * (q0 - q) + 0.5 * (dq0 - dq)) / env.torque_limit
+                tau = (20.0 * (q0 - q) + 0.5 * (dq0 - dq)) / env.max_torque  # N·m -> action
                 tau = np.clip(tau, -self.max_torque, self.max_torque)
                 near = np.abs(q - q0).max() < self.reset_tolerance
                 slow = np.abs(dq - dq0).max() < 10 * self.reset_tolerance
@@ -270,6 +368,7 @@ class Leg2RRobotServer:
                 watchdog_tripped = True
             else:
                 watchdog_tripped = False
+                commanding = math.isfinite(last_command_time)
                 tau = np.clip(command, -self.max_torque, self.max_torque)
                 if not np.array_equal(tau, command):
                     flags |= StateFlags.TORQUE_CLAMPED
@@ -291,16 +390,24 @@ class Leg2RRobotServer:
                 flags |= StateFlags.RESET_FAILED
             if not just_reset:  # a fresh episode's first state is the one reset() gave
                 obs = self._actuate(tau)
-            if client is not None:
-                self._send(
-                    client,
-                    MessageKind.STATE,
-                    np.concatenate([obs, tau]),
-                    ack=applied_seq,
-                    echo=applied_echo,
-                    flags=int(flags),
-                )
             self.stats["ticks"] += 1
+            window_ticks += 1
+            if window_ticks >= self.hold_ticks or just_reset:  # the policy period's end
+                if commanding and not window_commanded:
+                    self.stats["missed_windows"] += 1
+                if command_late:
+                    flags |= StateFlags.LATE_COMMAND
+                if client is not None:
+                    self._send(
+                        client,
+                        MessageKind.STATE,
+                        np.concatenate([obs, tau]),
+                        ack=applied_seq,
+                        echo=applied_echo,
+                        flags=int(flags),
+                    )
+                    self.stats["states"] += 1
+                window_ticks, window_commanded, command_late = 0, False, False
 
             if self.idle_exit is not None and now - last_valid > self.idle_exit:
                 break
@@ -420,6 +527,9 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, default=5600)
+    parser.add_argument(
+        "--task", default=None, choices=sorted(LINK_TASKS), help="the link task's model and budgets"
+    )
     parser.add_argument("--watchdog", type=float, default=None, help="seconds (default 0.02)")
     parser.add_argument("--max-torque", type=float, default=None, help="fraction of peak")
     parser.add_argument("--idle-exit", type=float, default=None, help="stop when idle, s")
@@ -427,6 +537,8 @@ def main(argv=None) -> None:
     parser.add_argument("--config", default="{}", help="JSON of Leg2RRobotServer kwargs")
     args = parser.parse_args(argv)
     kwargs = json.loads(args.config)
+    if args.task is not None:
+        kwargs = {**link_task_kwargs(args.task), **kwargs}
     for name in ("watchdog", "max_torque", "idle_exit", "max_duration"):
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
