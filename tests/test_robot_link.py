@@ -20,8 +20,15 @@ from torch import multiprocessing as mp
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_demorl.data import DiskTransitionLog, DiskTransitionReader
-from torchrl_demorl.robots import LEG2R_LINK_ID, Leg2REnv
+from torchrl_demorl.robots import (
+    LEG2R_LINK_ID,
+    LEG2R_LINK_V1_ID,
+    LEG2R_V1_ID,
+    LEG2R_V1_KWARGS,
+    Leg2REnv,
+)
 from torchrl_demorl.robots.link import (
+    Leg2RRobotServer,
     MessageKind,
     Packet,
     PacketFilter,
@@ -30,6 +37,7 @@ from torchrl_demorl.robots.link import (
     StateFlags,
     decode,
     encode,
+    link_task_kwargs,
     start_server_process,
 )
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
@@ -45,18 +53,49 @@ OBS, ACT = 12, 2
 
 @pytest.fixture(scope="module")
 def server():
+    # idle_exit: it waits while the v1 server's tests run (``robot``)
     with start_server_process(
         watchdog=WATCHDOG,
         max_torque=MAX_TORQUE,
         max_age=MAX_AGE,
-        idle_exit=20.0,
-        max_duration=240.0,
+        idle_exit=120.0,
+        max_duration=600.0,
     ) as running:
         yield running
 
 
+#: Per link task: the link's gymnasium id, the server's model, the observation size.
+TASKS = {
+    "v0": (LEG2R_LINK_ID, {}, 12),
+    "v1": (LEG2R_LINK_V1_ID, link_task_kwargs("v1")["env_kwargs"], 18),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(TASKS))
+def robot(request, server):
+    """The reference server of each link task (v0: the module's ``server``), with its
+    ``task``, ``env_id`` and ``obs_dim`` attached: the safety tests run against both."""
+    env_id, env_kwargs, obs_dim = TASKS[request.param]
+    if request.param == "v0":
+        running = server
+    else:
+        running = start_server_process(
+            watchdog=WATCHDOG,
+            max_torque=MAX_TORQUE,
+            max_age=MAX_AGE,
+            idle_exit=20.0,
+            max_duration=240.0,
+            env_kwargs=env_kwargs,
+        )
+    running.task, running.env_id, running.obs_dim = request.param, env_id, obs_dim
+    yield running
+    if running is not server:
+        running.stop()
+
+
 def _client(server) -> RobotLinkClient:
-    return RobotLinkClient(*server.address, observation_dim=OBS, action_dim=ACT, max_age=MAX_AGE)
+    obs = getattr(server, "obs_dim", OBS)
+    return RobotLinkClient(*server.address, observation_dim=obs, action_dim=ACT, max_age=MAX_AGE)
 
 
 def _states_for(client, seconds: float):
@@ -128,11 +167,12 @@ def test_filter_rejects_duplicate_out_of_order_stale_and_foreign_packets():
 
 
 # ---------------------------------------------------------------- against the server
-def test_full_episodes_through_the_link_track_like_the_simulator(server):
-    # PD on the IK of the desired path, closed over the link at 500 Hz: it must track
-    # as in the simulator (0.97 per step there), i.e. the link keeps the loop real-time.
-    pd = Leg2REnv()
-    env = gym.make(LEG2R_LINK_ID, port=server.port, max_episode_steps=300, timeout=1.0)
+def test_full_episodes_through_the_link_track_like_the_simulator(robot):
+    # PD on the IK of the desired path, closed over the link at the policy's rate (500 Hz
+    # for v0, 100 Hz for v1): it must track as in the simulator (0.97 per step there for
+    # v0, 0.90 for v1 in its 3 cm unit), i.e. the link keeps the loop real-time.
+    pd = Leg2REnv(**TASKS[robot.task][1])
+    env = gym.make(robot.env_id, port=robot.port, max_episode_steps=300, timeout=1.0)
     try:
         for _ in range(2):
             obs, _ = env.reset()
@@ -145,7 +185,11 @@ def test_full_episodes_through_the_link_track_like_the_simulator(server):
             assert steps == 300
             assert np.mean(rewards[100:]) > 0.8, np.mean(rewards[100:])
         latency = env.unwrapped.latency_stats()
-        assert latency["count"] == 600 and latency["p50_ms"] < 10.0, latency
+        # v0: a state every 2 ms tick; v1: the state closing the command's 10 ms window
+        bound_ms = {"v0": 10.0, "v1": 20.0}[robot.task]  # v1: two policy periods
+        assert latency["count"] == 600 and latency["p50_ms"] < bound_ms, latency
+        if robot.task == "v1":
+            assert latency["p50_ms"] > 2.0, latency  # not the next tick's state: the window's
     finally:
         env.close()
     pd.close()
@@ -163,8 +207,91 @@ def test_torchrl_gymenv_over_the_link_crosses_episode_boundaries(server):
         env.close()
 
 
-def test_garbage_truncated_and_replayed_packets_are_rejected_counted_and_not_acted_on(server):
-    client = _client(server)
+def test_a_v1_link_episode_runs_at_the_policy_rate_with_leg2r_v1_specs():
+    """Leg2RLink-v1 (``task=leg2r_link``): the server's 500 Hz torque loop sends a state every
+    5 ticks, so an episode steps at 100 Hz in the robot's time (the path's phase advances
+    10 ms per step, whatever the load) and in wall time, with Leg2R-v1's specs."""
+    from torchrl.envs import GymEnv
+
+    steps = 150
+    in_process = GymEnv(LEG2R_V1_ID, device="cpu")
+    with start_server_process(
+        **link_task_kwargs("v1"), idle_exit=10.0, max_duration=120.0
+    ) as v1:  # the v1 task's own budgets: watchdog 30 ms, staleness 20 ms
+        env = make_leg2r_link_torchrl_env(
+            env_id=LEG2R_LINK_V1_ID, port=v1.port, max_episode_steps=steps, timeout=1.0
+        )
+        try:
+            for key in ("observation_spec", "action_spec", "reward_spec", "done_spec"):
+                assert getattr(env, key) == getattr(in_process, key), key
+            assert env.observation_spec["observation"].shape == (18,)
+            check_env_specs(env)
+            pd = Leg2REnv(**LEG2R_V1_KWARGS)
+
+            def policy(td):
+                return td.set("action", torch.as_tensor(pd.pd_action(td["observation"].numpy())))
+
+            td = env.reset()  # the reset routine first: the wall clock times steps only
+            began = time.monotonic()
+            rollout = env.rollout(steps, policy, auto_reset=False, tensordict=td)
+            elapsed = time.monotonic() - began
+            link_env = env._env.unwrapped
+            robot_stats = link_env.client.stats()
+        finally:
+            env.close()
+        final = v1.stop()
+    in_process.close()
+    assert rollout.batch_size == torch.Size([steps])
+    assert bool(rollout["next", "truncated"][-1]) and not rollout["next", "done"][:-1].any()
+    # the robot's clock: the phase (sin, cos: the last two entries) advances one policy period
+    obs = torch.cat([rollout["observation"][:1], rollout["next", "observation"]]).double()
+    phase = torch.atan2(obs[:, 16], obs[:, 17])
+    advance = torch.remainder(phase.diff(), 2 * torch.pi)
+    torch.testing.assert_close(advance, torch.full_like(advance, 2 * torch.pi * 0.01 / 0.5),
+                               atol=1e-4, rtol=0)  # fmt: skip
+    # the wall clock: never faster than the robot's 100 Hz; a loaded 2-core machine slows it
+    assert steps * 0.01 * 0.9 < elapsed < steps * 0.01 * 4, elapsed
+    assert robot_stats["states"] >= steps and final["ticks"] >= 5 * final["states"] - 5
+    # the PD reference tracks through the link as in the simulator (0.22 cm there)
+    error = rollout["next", "observation"][20:, 4:6] - rollout["next", "observation"][20:, 8:10]
+    assert float(error.norm(dim=-1).mean()) < 0.01
+    latency = link_env.latency_stats()
+    assert latency["count"] >= steps and latency["p50_ms"] < 12.0, latency  # + check_env_specs
+
+
+def test_a_v1_server_holds_each_command_for_its_window_and_flags_late_ones():
+    """In-process (no sockets timing): a command held over the 5-tick window gives exactly
+    Leg2R-v1's step; one that came a tick late is flagged and counted."""
+    server = Leg2RRobotServer(port=0, **link_task_kwargs("v1"), idle_exit=1.0, max_duration=10.0)
+    assert (server.hold_ticks, server.policy_hz, server.obs_dim) == (5, 100.0, 18)
+    thread = threading.Thread(target=server.run)
+    thread.start()
+    client = RobotLinkClient(server.host, server.port, observation_dim=18, action_dim=2)
+    try:
+        client.reset(timeout=5.0)
+        seq = client.command([0.3, -0.2])
+        state = client.wait_state(min_ack=seq, timeout=1.0)
+        np.testing.assert_allclose(state.payload[18:], [0.3, -0.2], atol=1e-6)
+        flagged = 0
+        for _ in range(10):  # answer each state 2.5 ticks (5 ms) late
+            time.sleep(0.005)
+            seq = client.command([0.1, 0.0])
+            state = client.wait_state(min_ack=seq, timeout=1.0)
+            flagged += bool(state.flags & StateFlags.LATE_COMMAND)
+            np.testing.assert_allclose(state.payload[18:], [0.1, 0.0], atol=1e-6)
+        stats = client.stats()
+    finally:
+        client.close()
+        server.stop()
+        thread.join()
+    # a server stalled past the command's arrival applies it on its window's first tick (not
+    # late for the robot): on a loaded machine some go unflagged
+    assert flagged >= 5 and stats["late_commands"] >= flagged, (flagged, stats)
+    assert stats["states"] * 5 <= stats["ticks"] + 5
+
+
+def test_garbage_truncated_and_replayed_packets_are_rejected_counted_and_not_acted_on(robot):
+    client, OBS = _client(robot), robot.obs_dim
     try:
         client.reset(timeout=5.0)
         before = client.stats()
@@ -196,8 +323,8 @@ def test_garbage_truncated_and_replayed_packets_are_rejected_counted_and_not_act
     assert sum(delta.values()) == 10
 
 
-def test_a_client_that_stops_sending_sees_torques_zeroed_within_twice_the_watchdog(server):
-    client = _client(server)
+def test_a_client_that_stops_sending_sees_torques_zeroed_within_twice_the_watchdog(robot):
+    client, OBS = _client(robot), robot.obs_dim
     try:
         client.reset(timeout=5.0)
         for _ in range(25):  # 50 ms of commands
@@ -220,8 +347,8 @@ def test_a_client_that_stops_sending_sees_torques_zeroed_within_twice_the_watchd
         client.close()
 
 
-def test_limits_clamp_out_of_range_commands_and_stop_joints_at_their_range(server):
-    client = _client(server)
+def test_limits_clamp_out_of_range_commands_and_stop_joints_at_their_range(robot):
+    client, OBS = _client(robot), robot.obs_dim
     try:
         client.reset(timeout=5.0)
         seq = client.command([5.0, -5.0])  # raw link: no client-side clip
@@ -249,8 +376,8 @@ def test_limits_clamp_out_of_range_commands_and_stop_joints_at_their_range(serve
         client.close()
 
 
-def test_estop_latches_zero_torque_until_the_next_reset(server):
-    client = _client(server)
+def test_estop_latches_zero_torque_until_the_next_reset(robot):
+    client, OBS = _client(robot), robot.obs_dim
     try:
         client.reset(timeout=5.0)
         client.estop()
