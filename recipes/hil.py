@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import json
 import os
 import queue
 import sys
@@ -48,8 +49,9 @@ from utils import (
 
 from torchrl_demorl.data import DiskTransitionReader, TransitionsLostError
 from torchrl_demorl.models import NonFiniteError
-from torchrl_demorl.robots.link import resolve_host, start_server_process
+from torchrl_demorl.robots.link import link_task_kwargs, resolve_host, start_server_process
 from torchrl_demorl.robots.link.acting import SharedPolicyWeights, run_acting_loop
+from torchrl_demorl.robots.registration import LINK_SERVER_TASKS
 
 LINK_TASKS = ("leg2r_link",)
 
@@ -163,6 +165,7 @@ def main(cfg: DictConfig) -> dict:
         server = start_server_process(
             host=env_kwargs.get("host", "127.0.0.1"),
             port=int(env_kwargs.get("port", 0)),
+            **reference_server_kwargs(task.env_id, env_kwargs),
             watchdog=link.watchdog,
             max_torque=link.max_torque,
             idle_exit=max(30.0, 10 * float(env_kwargs.get("timeout", 0.1))),
@@ -225,8 +228,11 @@ def main(cfg: DictConfig) -> dict:
         cfg, learner, reader=DiskTransitionReader(log_path), weights=weights, log=log
     )
     acting_result = None
+    at_acting_end = None  # the learner's progress when the robot's last step was logged
     try:
         while True:
+            if at_acting_end is None and not acting.is_alive():
+                at_acting_end = {"env_steps": progress.env_steps, "updates": progress.updates}
             worked = rounds.step()
             if not worked:
                 if not acting.is_alive() and rounds.caught_up():
@@ -249,6 +255,7 @@ def main(cfg: DictConfig) -> dict:
         acting.join(timeout=10)
         if acting.is_alive():
             acting.kill()
+        server_stats = None
         if server is not None:
             server_stats = server.stop()
             print(f"robot server counters: {server_stats}")
@@ -259,8 +266,12 @@ def main(cfg: DictConfig) -> dict:
         "env_steps": progress.env_steps,
         "updates": progress.updates,
         "episodes": len(rounds.returns),
+        "train_returns": [round(r, 2) for _, r in rounds.returns],
+        "at_acting_end": at_acting_end,
+        "link": link_report(acting_result, server_stats, period=link.control_period),
         "acting": {k: v for k, v in (acting_result or {}).items() if k != "traceback"},
     }
+    (run_dir / "hil_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(f"hil run: {summary}")
     if acting_result is None:
         raise SystemExit(
@@ -274,6 +285,76 @@ def main(cfg: DictConfig) -> dict:
             f"transitions and the checkpoint are kept: fix the link, then resume=true"
         )
     return summary
+
+
+def reference_server_kwargs(env_id: str, env_kwargs: dict) -> dict:
+    """The spawned reference server's model and staleness bound for the link task ``env_id``.
+
+    The server simulates the task the client's id names (``registration.LINK_SERVER_TASKS``:
+    ``Leg2RLink-v1`` -> Leg2R-v1's model, a state every 5 ticks of its 500 Hz loop), so the
+    two sides cannot disagree on the observation; both sides drop packets older than the
+    same bound (the client's ``max_age``: ``task.env_kwargs.max_age`` or the id's default).
+    The watchdog and the torque clamp are ``task.link``'s (the caller's).
+    """
+    if env_id not in LINK_SERVER_TASKS:
+        raise SystemExit(
+            f"error: task.env_id={env_id!r} has no reference robot server; valid ids with "
+            f"task.link.spawn_server=true: {', '.join(LINK_SERVER_TASKS)}"
+        )
+    import gymnasium as gym
+
+    out = link_task_kwargs(LINK_SERVER_TASKS[env_id])
+    out.pop("watchdog")
+    default_age = gym.spec(env_id).kwargs.get("max_age", out["max_age"])
+    out["max_age"] = float(env_kwargs.get("max_age") or default_age)
+    return out
+
+
+def link_report(acting: dict | None, server: dict | None, *, period: float) -> dict:
+    """The link's figures of a run: the control rate the acting side held, late and dropped
+    packets, from the acting process's result and the reference server's counters.
+
+    ``rate_hz``: steps per second over the acting loop's intervals (resets left out), against
+    ``target_hz`` (``1 / task.link.control_period``); ``late_fraction``: intervals longer than
+    1.5 periods; ``late_commands``: commands the robot applied after their window's first
+    tick; ``missed_windows``: policy periods with no command; ``resent``: commands sent again
+    (unanswered within ``resend_every``); ``dropped_by_robot`` / ``dropped_by_client``:
+    packets each side's filter rejected (stale, malformed, duplicate, ...), per reason in
+    ``*_by``; ``server_overruns``: torque-loop ticks later than one tick.
+
+    Examples:
+        >>> acting = {"interval_mean_ms": 10.5, "late_fraction": 0.01, "jitter_p99_ms": 4.0,
+        ...           "round_trip": {"p50_ms": 9.0, "p99_ms": 18.0, "resent": 2,
+        ...                          "late_commands": 40, "dropped": 0, "dropped_by": {}}}
+        >>> server = {"accepted": 1000, "stale": 3, "late_commands": 41, "missed_windows": 5,
+        ...           "overruns": 7, "watchdog_trips": 0}
+        >>> r = link_report(acting, server, period=0.01)
+        >>> round(r["rate_hz"], 1), r["dropped_by_robot"], r["late_commands"]
+        (95.2, 3, 41)
+    """
+    from torchrl_demorl.robots.link.protocol import PacketFilter
+
+    acting, server = acting or {}, server or {}
+    trip = acting.get("round_trip") or {}
+    mean_ms = acting.get("interval_mean_ms")
+    robot_by = {k: server[k] for k in PacketFilter.REASONS[1:] if server.get(k)}
+    return {
+        "target_hz": 1.0 / period,
+        "rate_hz": 1e3 / mean_ms if mean_ms else None,
+        "late_fraction": acting.get("late_fraction"),
+        "jitter_p99_ms": acting.get("jitter_p99_ms"),
+        "round_trip_p50_ms": trip.get("p50_ms"),
+        "round_trip_p99_ms": trip.get("p99_ms"),
+        "late_commands": server.get("late_commands", trip.get("late_commands")),
+        "missed_windows": server.get("missed_windows"),
+        "resent": trip.get("resent"),
+        "dropped_by_robot": int(sum(robot_by.values())) if server else None,
+        "dropped_by_robot_by": robot_by,
+        "dropped_by_client": trip.get("dropped"),
+        "dropped_by_client_by": trip.get("dropped_by"),
+        "server_overruns": server.get("overruns"),
+        "watchdog_trips": server.get("watchdog_trips"),
+    }
 
 
 def wait_for_acting(acting, results, *, timeout: float) -> dict | None:

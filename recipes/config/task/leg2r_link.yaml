@@ -1,9 +1,12 @@
 # The paper's 2R leg trained over the robot link (hardware in the loop): recipes/hil.py.
-# With link.spawn_server=true the recipe starts the reference robot server (the Leg2R
-# MuJoCo model at 500 Hz in real time); for a real robot, set task.link.spawn_server=false and
-# env_kwargs.host / env_kwargs.port to its controller's address.
+# The task is Leg2R-v1's (policy at 100 Hz, 1 N·m, 18 observations, 3 cm reward unit) behind
+# the link. With link.spawn_server=true the recipe starts the reference robot server (the
+# Leg2R-v1 MuJoCo model's 500 Hz torque loop in real time, a state every 5 ticks); for a real
+# robot, set task.link.spawn_server=false and env_kwargs.host / env_kwargs.port to its
+# controller's address. The first link task (Leg2R-v0, policy at 500 Hz):
+# task.env_id=torchrl_demorl/Leg2RLink-v0 task.link.watchdog=0.02 task.link.control_period=0.002.
 name: leg2r_link
-env_id: torchrl_demorl/Leg2RLink-v0
+env_id: torchrl_demorl/Leg2RLink-v1
 termination: ${.env_id}   # model termination: the env's own rule (default), none, or module.function
 env_kwargs:
   host: 127.0.0.1
@@ -15,14 +18,15 @@ init_random_steps: 1000
 frames_per_batch: 250  # (recipes/demorl.py only)
 batch_size: 256
 buffer_size: 1000000
-eval_episodes: 1       # (recipes/demorl.py only) hil runs no evaluation episodes: training returns are logged
+eval_episodes: 1       # (recipes/demorl.py only) hil runs no evaluation episodes: training returns
+                       # are logged; benchmarks/leg2r_link.py scores the final actor on Leg2R-v1
 max_episode_steps: 1000
 target_entropy: auto
 link:
   spawn_server: true
-  watchdog: 0.02        # s (the server's)
+  watchdog: 0.03        # s (the server's): 3 policy periods (one missed command is ridden out)
   max_torque: 1.0       # fraction of peak torque (the server's clamp)
-  control_period: 0.002 # s, 500 Hz
+  control_period: 0.01  # s, the policy's 100 Hz (the rate the acting side's figures are held to)
   weight_sync_seconds: 0.5  # how often fresh policy weights are published to the acting side
   updates_per_round: 20     # SAC updates between two looks at the transition log
   model_time_share: 0.5     # most of the learner's time model rounds may take (SAC gets the rest)
