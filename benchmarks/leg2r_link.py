@@ -47,6 +47,23 @@ def run_recipe(recipe: str, overrides: list[str]) -> float:
     return time.monotonic() - began
 
 
+def finished(summary_path: Path, steps: int) -> bool:
+    """Whether ``recipes/hil.py`` finished a run of ``steps`` interactions there."""
+    if not summary_path.exists():
+        return False
+    return json.loads(summary_path.read_text()).get("env_steps", 0) >= steps
+
+
+def steps_done(run_dir: Path) -> int:
+    """The interactions of the run's last checkpoint (0: none)."""
+    import torch
+
+    path = run_dir / "checkpoint.pt"
+    if not path.exists():
+        return 0
+    return int(torch.load(path, weights_only=False)["progress"]["env_steps"])
+
+
 def score_run(run_dir: Path) -> dict:
     """The run's final actor on Leg2R-v1's fixed episodes (``leg2r.score``).
 
@@ -88,13 +105,22 @@ def main(argv=None) -> dict:
         )
     if args.preset not in ("sac", "demorl"):
         raise SystemExit(f"error: --preset={args.preset!r}: valid choices: sac, demorl")
-    root = Path(args.root)
+    root = ROOT / args.root  # relative to the repository (the recipes run there); absolute stays
     common = [f"preset={args.preset}", f"seed={args.seed}", f"task.total_steps={args.steps}",
               "threads=1", "logger.backend=csv", *args.overrides]  # fmt: skip
     load_before = os.getloadavg()[0]
     link_dir = root / "link" / args.preset / f"seed{args.seed}"
-    wall = run_recipe("hil.py", ["task=leg2r_link", f"run_dir={link_dir}", "resume=auto", *common])
-    summary = json.loads((link_dir / "hil_summary.json").read_text())
+    summary_path = link_dir / "hil_summary.json"
+    if finished(summary_path, args.steps):  # a rerun would overwrite its link figures
+        print(f"reusing the finished link run in {link_dir}", flush=True)
+        wall = json.loads(summary_path.read_text()).get("wall_s")
+    else:
+        overrides = ["task=leg2r_link", f"run_dir={link_dir}", "resume=auto", *common]
+        wall = run_recipe("hil.py", overrides)
+        summary_path.write_text(
+            json.dumps({**json.loads(summary_path.read_text()), "wall_s": wall}, indent=1)
+        )
+    summary = json.loads(summary_path.read_text())
     result = {
         "mode": "link",
         "preset": args.preset,
@@ -102,15 +128,22 @@ def main(argv=None) -> dict:
         "env_steps": summary["env_steps"],
         "updates": summary["updates"],
         "at_acting_end": summary.get("at_acting_end"),
-        "wall_s": round(wall, 1),
+        "wall_s": None if wall is None else round(wall, 1),
         "link": summary["link"],
         "train_returns": summary["train_returns"],
         "score": score_run(link_dir),
     }
     if args.in_process:
         twin = root / "in_process" / args.preset / f"seed{args.seed}"
-        wall = run_recipe("demorl.py", ["task=leg2r", f"run_dir={twin}", "resume=auto", *common])
-        result["in_process"] = {"wall_s": round(wall, 1), "score": score_run(twin)}
+        wall = None
+        if steps_done(twin) < args.steps:
+            wall = run_recipe(
+                "demorl.py", ["task=leg2r", f"run_dir={twin}", "resume=auto", *common]
+            )
+        result["in_process"] = {
+            "wall_s": None if wall is None else round(wall, 1),
+            "score": score_run(twin),
+        }
     result["cpu_load"] = {"before": load_before, "after": os.getloadavg()[0],
                           "cores": os.cpu_count()}  # fmt: skip
     (link_dir / "leg2r_link.json").write_text(json.dumps(result, indent=1) + "\n")
