@@ -320,7 +320,7 @@ def link_report(acting: dict | None, server: dict | None, *, period: float) -> d
     tick; ``missed_windows``: policy periods with no command; ``resent``: commands sent again
     (unanswered within ``resend_every``); ``dropped_by_robot`` / ``dropped_by_client``:
     packets each side's filter rejected (stale, malformed, duplicate, ...), per reason in
-    ``*_by``; ``server_overruns``: torque-loop ticks later than one tick.
+    ``*_by``; ``server_overruns``: torque-loop ticks later than one tick (of ``server_ticks``).
 
     Examples:
         >>> acting = {"interval_mean_ms": 10.5, "late_fraction": 0.01, "jitter_p99_ms": 4.0,
@@ -353,6 +353,7 @@ def link_report(acting: dict | None, server: dict | None, *, period: float) -> d
         "dropped_by_client": trip.get("dropped"),
         "dropped_by_client_by": trip.get("dropped_by"),
         "server_overruns": server.get("overruns"),
+        "server_ticks": server.get("ticks"),
         "watchdog_trips": server.get("watchdog_trips"),
     }
 
