@@ -77,7 +77,7 @@ from torchrl.modules import CEMPlanner, MPPIPlanner
 from torchrl.objectives.value import TDLambdaEstimator
 
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner
+from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner, GaussianProposal
 from torchrl_demorl.planners.utilities import CEMEliteUtility, MPPIUtility
 
 torch.set_num_threads(1)  # tiny batched problems: one thread is fastest
@@ -115,14 +115,23 @@ print(f"max |model - gymnasium| next observation over 50 steps: {gap:.2e}")
 def make_planner(**kwargs):
     defaults = dict(env=model, horizon=20, num_candidates=100, alpha=1.0, shift="previous")
     defaults.update(kwargs)
-    # a seeded generator draws the sampling noise: reproducible runs
-    return DMDMPCPlanner(generator=torch.Generator().manual_seed(0), **defaults)
+    # a seeded generator draws the proposal's sampling noise: reproducible runs
+    proposal = GaussianProposal(generator=torch.Generator().manual_seed(0))
+    return DMDMPCPlanner(proposal=proposal, **defaults)
+
+
+def rollout_with(env, steps, planner):
+    """``env.rollout`` with the planner's primer: its warm start, written under "next",
+    goes from step to step (TorchRL's planners carry no state: as they are)."""
+    if hasattr(planner, "make_tensordict_primer"):
+        env = TransformedEnv(env, planner.make_tensordict_primer())
+    return env.rollout(steps, planner)
 
 
 planner = make_planner(utility=CEMEliteUtility(elite_fraction=0.1))
 real.set_seed(0)
 t0 = time.perf_counter()
-episode = real.rollout(200, planner)
+episode = rollout_with(real, 200, planner)
 episode_return = episode["next", "reward"].sum().item()
 print(f"DMD-MPC episode return: {episode_return:.1f} ({time.perf_counter() - t0:.1f} s)")
 
@@ -212,7 +221,7 @@ zeros = batch_env.rollout(200, lambda td: td.set("action", torch.zeros(4, 1)))
 results["zero torque (baseline)"] = zeros["next", "reward"].sum((-2, -1))
 for name, kwargs in settings.items():
     batch_env.set_seed(0)
-    rollout = batch_env.rollout(200, make_planner(**kwargs))
+    rollout = rollout_with(batch_env, 200, make_planner(**kwargs))
     results[name] = rollout["next", "reward"].sum((-2, -1))
 batch_env.close()
 
@@ -281,7 +290,7 @@ for optim_steps in (1, 3):
     for name, candidate_planner in same_budget_planners(optim_steps).items():
         torch.manual_seed(0)  # TorchRL's planners draw from the global RNG
         batch_env.set_seed(0)
-        rollout = batch_env.rollout(episode_steps, candidate_planner)
+        rollout = rollout_with(batch_env, episode_steps, candidate_planner)
         planner_returns[name, optim_steps] = rollout["next", "reward"].sum((-2, -1)).mean().item()
 batch_env.close()
 

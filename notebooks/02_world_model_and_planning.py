@@ -225,7 +225,7 @@ planner = DMDMPCPlanner(
     num_candidates=200,
     iterations=DMDIterations(steps=3),
     gamma=1.0,
-    generator=torch.Generator().manual_seed(0),
+    proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
 )
 t0 = time.perf_counter()
 plan, stats = planner.plan_rollout(starts, return_stats=True)
@@ -282,7 +282,7 @@ planner_v = DMDMPCPlanner(
     alpha=1.0,
     horizon=15,
     num_candidates=100,
-    generator=torch.Generator().manual_seed(0),
+    proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
 )
 _, stats_v = planner_v.plan_rollout(starts, return_stats=True)
 print("with terminal value: mean improvement", stats_v["improvement"].mean().item())
@@ -300,10 +300,10 @@ online = DMDMPCPlanner(
     alpha=1.0,
     shift="previous",
     num_candidates=100,
-    generator=torch.Generator().manual_seed(0),
+    proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
 )
 real.set_seed(0)
-episode = real.rollout(200, online)
+episode = TransformedEnv(real, online.make_tensordict_primer()).rollout(200, online)
 online_return = episode["next", "reward"].sum().item()
 real.set_seed(0)
 zero_return = real.rollout(200, lambda td: td.set("action", torch.zeros(1)))["next", "reward"]
@@ -339,10 +339,12 @@ replay = SimulatorReplay("Pendulum-v1", gamma=0.99)
 
 
 def sweep_planner(*, action_std, **kwargs):
-    proposal = GaussianProposal(action_std=action_std)  # the sampling std is the proposal's
+    # the sampling std and the noise's generator are the proposal's
+    generator = torch.Generator().manual_seed(0)
+    proposal = GaussianProposal(action_std=action_std, generator=generator)
     settings = dict(env=model_env, policy=pd_policy, shift="policy", horizon=20, proposal=proposal)
     settings.update(kwargs)
-    return DMDMPCPlanner(num_candidates=100, generator=torch.Generator().manual_seed(0), **settings)
+    return DMDMPCPlanner(num_candidates=100, **settings)
 
 
 stds, alphas = (0.3, 1.0, 3.0), (0.1, 0.25, 0.5, 1.0)
@@ -462,7 +464,7 @@ def balance_planner(alpha):
         # keep every optimised sequence (no fallback to the policy's rollout), so that
         # `plan` is what `plan_controller` replays in the simulator below
         never_worse=False,
-        generator=torch.Generator().manual_seed(0),
+        proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
     )
 
 

@@ -42,11 +42,11 @@ def pendulum_start_states():
 def make_pendulum_planner(make_generator):
     """``make_pendulum_planner(**overrides)``: a small DMD-MPC planner on the known pendulum."""
     from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-    from torchrl_demorl.planners import DMDMPCPlanner
+    from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
 
     def make(**overrides):
         kwargs = dict(env=PendulumDynamicsEnv(), horizon=5, alpha=1.0, shift="zero")
-        kwargs.update(num_candidates=16, generator=make_generator(0))
+        kwargs.update(num_candidates=16, proposal=GaussianProposal(generator=make_generator(0)))
         return DMDMPCPlanner(**{**kwargs, **overrides})
 
     return make

@@ -778,9 +778,7 @@ RECENT_BAD_INPUTS = {
         r"two means of one shape \[N, H, \*A\]; got \(2, 3, 1\) and \(3, 3, 1\)",
     ),
     "colored noise without a horizon axis (obscure unpacking error)": (
-        lambda: ColoredNoiseProposal(beta=2.0, action_std=1.0).noise(
-            (2, 3), like=torch.zeros(1), generator=None
-        ),
+        lambda: ColoredNoiseProposal(beta=2.0, action_std=1.0).noise((2, 3), like=torch.zeros(1)),
         ValueError,
         r"needs shape \(N, M, H, \*A\) with a horizon axis; got \(2, 3\)",
     ),
@@ -1333,8 +1331,8 @@ RECENT_BAD_INPUTS = {
         TypeError,
         "value must be a TensorDict module",
     ),
-    "planner generator 3 (silent until a round)": (
-        lambda: _planner(generator=3),
+    "proposal generator 3 (silent until a round)": (
+        lambda: GaussianProposal(generator=3),
         TypeError,
         "generator must be a torch.Generator or None; got 3",
     ),
@@ -1491,7 +1489,7 @@ def test_reuse_statistics_takes_a_numpy_size():  # was an AttributeError ('numel
 
 def test_colored_noise_of_an_empty_horizon_is_empty():  # was a ZeroDivisionError
     proposal = ColoredNoiseProposal(beta=2.0, action_std=1.0)
-    eps = proposal.noise((2, 3, 0, 1), like=torch.zeros(1), generator=None)
+    eps = proposal.noise((2, 3, 0, 1), like=torch.zeros(1))
     assert eps.shape == (2, 3, 0, 1)
 
 

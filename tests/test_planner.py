@@ -13,7 +13,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import GymEnv
+from torchrl.envs import GymEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 from torchrl.modules import CEMPlanner, ProbabilisticActor, TanhNormal
 
@@ -204,7 +204,7 @@ def test_alpha_zero_is_the_policy(deterministic_policy):
         alpha=0.0,
         num_candidates=16,
         gamma=0.9,
-        generator=gen(),
+        proposal=GaussianProposal(generator=gen()),
     )
     start = pendulum_starts(5)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -237,10 +237,9 @@ def test_previous_shift_alpha_one_is_textbook_cem():
             alpha=1.0,
             shift="previous",
             num_candidates=M,
-            proposal=GaussianProposal(action_std=std),
+            proposal=GaussianProposal(action_std=std, generator=gen(7)),
             gamma=gamma,
             utility=CEMEliteUtility(elite_fraction=0.1, weighting="uniform"),
-            generator=gen(7),
         )
 
     planner = make()
@@ -261,6 +260,7 @@ def test_previous_shift_alpha_one_is_textbook_cem():
         mean = samples.gather(1, top[..., None, None].expand(-1, -1, H, 1)).mean(1)
         round_td = td.clone().set("is_init", is_init) if round_ == 2 else td
         torch.testing.assert_close(planner.plan_rollout(round_td)["action"], mean)
+        td.update(round_td.pop("next"))  # as step_mdp: the mean written under "next" to the root
         if round_ == 0:
             first_mean = mean
     # the online call returns the first action of the same update (fresh start states: td now
@@ -273,19 +273,20 @@ def test_previous_shift_state_resets(device):
     planner = _planner(policy=None, shift="previous", device=device)
     td = pendulum_starts(3, device=device)
     planner(td)  # the previous mean travels in the tensordict, not on the planner
+    td.update(td.pop("next"))  # as step_mdp: from under "next" to the root
     assert td[planner.tensor_keys.previous_mean].shape == (3, 6, 1)
     a = _planner(policy=None, shift="previous", device=device)
     fresh = a(pendulum_starts(2, device=device))["action"]
     # new start states (no carried mean) restart from the zero prior: a fresh planner's first round
-    planner.generator = gen(5, device)
+    planner.proposal.generator = gen(5, device)
     torch.testing.assert_close(planner(pendulum_starts(2, device=device))["action"], fresh)
     # the carried mean is used, and "is_init" forgets it
     first = _planner(policy=None, shift="previous", device=device)(
         pendulum_starts(3, device=device)
     )["action"]
-    planner.generator = gen(5, device)
+    planner.proposal.generator = gen(5, device)
     assert not torch.equal(planner(td.clone())["action"], first)
-    planner.generator = gen(5, device)
+    planner.proposal.generator = gen(5, device)
     reset = td.clone().set("is_init", torch.ones(3, 1, dtype=torch.bool, device=device))
     torch.testing.assert_close(planner(reset)["action"], first)
 
@@ -300,10 +301,9 @@ def test_mppi_tiny_temperature_picks_the_best_candidate():
         alpha=1.0,
         shift="zero",
         num_candidates=M,
-        proposal=GaussianProposal(action_std=std),
+        proposal=GaussianProposal(action_std=std, generator=gen(3)),
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
-        generator=gen(3),
     )
     samples = std * torch.randn(N, M, H, 1, generator=gen(3))
     best = lq_returns_by_hand(x0, samples, gamma).argmax(-1)
@@ -324,10 +324,9 @@ def test_policy_shift_dmd_step():
         horizon=H,
         alpha=alpha,
         num_candidates=M,
-        proposal=GaussianProposal(action_std=std),
+        proposal=GaussianProposal(action_std=std, generator=gen(11)),
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
-        generator=gen(11),
         never_worse=False,  # the DMD step itself, not the selection
     )
     nominal, x = [], x0
@@ -362,8 +361,7 @@ def test_lqr_first_action_within_5_percent():
         value=TensorDictModule(QuadraticValue(QF), ["observation"], ["state_value"]),
         num_candidates=500,
         iterations=DMDIterations(steps=10),
-        proposal=GaussianProposal(covariance_step=0.5, action_std=2.0),
-        generator=gen(),
+        proposal=GaussianProposal(covariance_step=0.5, action_std=2.0, generator=gen()),
     )
     u = planner(TensorDict({"observation": x0}, [4]))["action"]
     rel_err = ((u - u_lqr).abs() / u_lqr.abs()).max().item()
@@ -384,7 +382,7 @@ def test_good_policy_and_value_are_improved(device):
         alpha=1.0,
         iterations=DMDIterations(steps=3),
         num_candidates=100,
-        generator=gen(device=device),
+        proposal=GaussianProposal(generator=gen(device=device)),
     )
     start = pendulum_starts(64, device=device)
     data, stats = planner.plan_rollout(start, return_stats=True)
@@ -410,11 +408,11 @@ def test_good_policy_and_value_are_improved(device):
 
 def _pendulum_returns(planner, episodes):
     real = GymEnv("Pendulum-v1")
+    if hasattr(planner, "make_tensordict_primer"):  # its warm start, written under "next"
+        real = TransformedEnv(real, planner.make_tensordict_primer())
     returns = []
     for ep in range(episodes):
         real.set_seed(100 + ep)
-        if hasattr(planner, "reset"):
-            planner.reset()
         returns.append(real.rollout(200, planner)["next", "reward"].sum().item())
     return sum(returns) / len(returns)
 
@@ -430,7 +428,7 @@ def _pendulum_online(episodes):
         iterations=DMDIterations(steps=K),
         alpha=1.0,
         shift="previous",
-        generator=gen(),
+        proposal=GaussianProposal(generator=gen()),
     )
     cem = CEMPlanner(model, planning_horizon=H, optim_steps=K, num_candidates=M, top_k=M // 10)
     dmd_return = _pendulum_returns(dmd, episodes)
@@ -586,10 +584,12 @@ def _planner(
         num_candidates=20 - num_policy_candidates,  # the policy's candidates come on top
         iterations=DMDIterations(steps=2),
         proposal=GaussianProposal(
-            action_std=action_std, std_source=std_source, covariance_step=covariance_step
+            action_std=action_std,
+            std_source=std_source,
+            covariance_step=covariance_step,
+            generator=kwargs.pop("generator", gen(5, device)),
         ),
         stepper=EnvStepper(env, max_batch_elements=max_batch_elements),
-        generator=gen(5, device),
         value=TensorDictModule(PendulumValue(), ["observation"], ["state_value"]),
     )
     if num_policy_candidates:
@@ -649,9 +649,8 @@ def test_policy_std_source_and_policy_candidates():
         horizon=4,
         alpha=1.0,
         num_candidates=1,
-        proposal=GaussianProposal(std_source="policy", action_std=2.0),
+        proposal=GaussianProposal(std_source="policy", action_std=2.0, generator=gen(1)),
         utility=CEMEliteUtility(elite_fraction=1.0),
-        generator=gen(1),
         never_worse=False,  # the DMD step itself, not the selection
     )
     data = planner.plan_rollout(start)
@@ -689,15 +688,16 @@ def test_horizon_can_change_between_rounds():
     planner = _planner(shift="previous", policy=None)
     start = pendulum_starts(3)
     assert planner.plan_rollout(start).batch_size == (3, 6)
+    start.update(start.pop("next"))  # the carried mean of horizon 6, as step_mdp leaves it
     planner.horizon = 9  # e.g. by the horizon schedule
     # the carried mean of horizon 6 is forgotten: the same round as a fresh planner's
     fresh = _planner(shift="previous", policy=None)
     fresh.horizon = 9
-    planner.generator, fresh.generator = gen(5), gen(5)
+    planner.proposal.generator, fresh.proposal.generator = gen(5), gen(5)
     data, stats = planner.plan_rollout(start, return_stats=True)
     torch.testing.assert_close(data["action"], fresh.plan_rollout(pendulum_starts(3))["action"])
     key = planner.tensor_keys.previous_mean
-    assert data.batch_size == (3, 9) and start[key].shape == (3, 9, 1)
+    assert data.batch_size == (3, 9) and start["next", key].shape == (3, 9, 1)
     per_step = _planner(action_std=torch.linspace(0.5, 1.0, 6).unsqueeze(-1))
     with pytest.raises(ValueError, match="action_std must broadcast"):
         per_step.horizon = 9
@@ -792,7 +792,7 @@ def test_acting_keeps_never_worse_online_and_explores_with_the_policys_noise():
     def planner(never_worse=True):
         return DMDMPCPlanner(
             env=env, policy=actor, horizon=5, num_candidates=4, alpha=1.0,
-            never_worse=never_worse, proposal=GaussianProposal(action_std=2.0), generator=gen(0),
+            never_worse=never_worse, proposal=GaussianProposal(action_std=2.0, generator=gen(0)),
         )  # fmt: skip
 
     data, stats = planner().plan_rollout(starts.clone(), return_stats=True)

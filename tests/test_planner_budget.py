@@ -60,9 +60,10 @@ def planner(
         "shift": "zero",
         "num_candidates": M,
         "utility": CEMEliteUtility(elite_fraction=0.1),  # 4 elites of 40
-        "proposal": PROPOSALS[proposal](covariance_step=covariance_step),
+        "proposal": PROPOSALS[proposal](
+            covariance_step=covariance_step, generator=make_generator(seed)
+        ),
         "stepper": _CountingStepper(env),
-        "generator": make_generator(seed),
         **kwargs,
     }
     return DMDMPCPlanner(env=env, **kwargs)
@@ -84,7 +85,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         shift="zero",
         num_candidates=24,
         iterations=DMDIterations(steps=3),
-        generator=make_generator(2),
+        proposal=GaussianProposal(generator=make_generator(2)),
     )
     # the options at their neutral values change nothing either
     neutral = DMDMPCPlanner(
@@ -96,7 +97,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         iterations=DMDIterations(
             steps=3, population=PopulationDecay(rate=1.0), elite_carry=EliteCarryOver(fraction=0.0)
         ),
-        generator=make_generator(2),
+        proposal=GaussianProposal(generator=make_generator(2)),
     )
     td = pendulum_start_states(4)
     ref, stats = plain.plan_rollout(td.clone(), return_stats=True)
@@ -192,6 +193,7 @@ def test_elites_carried_into_the_next_round_join_its_candidates(
     first = planner(make_generator, optim_steps=2, elite_carry=carry)
     td = pendulum_start_states(6)
     first.plan_rollout(td, return_stats=True)
+    td.update(td.pop("next"))  # as step_mdp: the elites written under "next" to the root
     key = first.tensor_keys.carried_elites
     assert td[key].shape == (6, 2, H, 1)  # ceil(0.5 * 4) elites, shifted by one step
     with_carried = planner(make_generator, seed=5, optim_steps=1, elite_carry=carry)
@@ -290,5 +292,5 @@ def test_the_options_on_every_device(device):
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
     data, stats = p.plan_rollout(start, return_stats=True)
     assert data["action"].device == device and stats["model_steps"].device == device
-    assert start[p.tensor_keys.carried_elites].device == device
+    assert start["next", p.tensor_keys.carried_elites].device == device
     assert p(start)["action"].shape == (5, 1)

@@ -9,7 +9,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-from torchrl_demorl.planners import DMDMPCPlanner, PreviousMeanShift
+from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal, PreviousMeanShift
 
 
 class RecordingShift(PreviousMeanShift):
@@ -35,7 +35,7 @@ def _collect(env_transforms, frames=6, episode=3):
         alpha=0.5,  # mean = (1 - alpha) prior + alpha g: the carried plan shapes the next one
         shift=shift,
         num_candidates=32,
-        generator=torch.Generator().manual_seed(0),
+        proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
     )
     env = PendulumDynamicsEnv()
     if env_transforms:
@@ -54,7 +54,7 @@ def _collect(env_transforms, frames=6, episode=3):
 def test_planner_in_collector_carries_its_warm_start_quietly():
     batch, shift, messages = _collect(env_transforms=True)  # two episodes of 3 steps
     assert not [m for m in messages if "missing transforms" in m], messages
-    means = batch["plan_mean"]  # [T, H, 1]: the plan each step wrote (and carried on)
+    means = batch["next", "plan_mean"]  # [T, H, 1]: the plan each step wrote (and carried on)
     assert means.shape == (6, 5, 1)
     assert batch["is_init"].flatten().tolist() == [True, False, False] * 2
     assert len(shift.priors) == 6  # one planning round per step
@@ -71,9 +71,11 @@ def test_planner_in_collector_carries_its_warm_start_quietly():
         assert not torch.equal(means[t], previous)  # the plan moves step to step
 
 
-def test_planner_in_collector_without_its_primer_warns_and_leaks_the_plan_across_episodes():
+def test_planner_in_collector_without_its_primer_warns_and_carries_nothing():
     batch, shift, messages = _collect(env_transforms=False)
     assert [m for m in messages if "missing transforms" in m], messages
     assert "is_init" not in batch.keys()
-    # without InitTracker the new episode at t = 3 starts from the old episode's plan
-    assert shift.priors[3].abs().sum() > 0
+    # the mean written under ("next", key) is not in the env's specs: the collector drops it,
+    # so every round starts from the zero prior (TorchRL's TdMpc2Planner behaves the same)
+    assert shift.read == [None] * 6
+    assert all(prior.abs().sum() == 0 for prior in shift.priors)

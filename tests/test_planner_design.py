@@ -74,19 +74,22 @@ def test_one_planner_serves_interleaved_batches_as_separate_planners_do():
     a, b = starts(2, seed=1), starts(3, seed=2)
     out = {}
     for round_, (name, td) in enumerate([("a1", a), ("b1", b), ("a2", a), ("b2", b)]):
-        shared.generator = gen(round_)
+        shared.proposal.generator = gen(round_)
         out[name] = shared(td)["action"]
+        td.update(td.pop("next"))  # as step_mdp: the mean written under "next" to the root
     alone_a, alone_b = DMDMPCPlanner(**make), DMDMPCPlanner(**make)
     a, b = starts(2, seed=1), starts(3, seed=2)
     for round_, planner, td, name in [(0, alone_a, a, "a1"), (2, alone_a, a, "a2")]:
-        planner.generator = gen(round_)
+        planner.proposal.generator = gen(round_)
         assert torch.equal(planner(td)["action"], out[name])
+        td.update(td.pop("next"))
     for round_, planner, td, name in [(1, alone_b, b, "b1"), (3, alone_b, b, "b2")]:
-        planner.generator = gen(round_)
+        planner.proposal.generator = gen(round_)
         assert torch.equal(planner(td)["action"], out[name])
+        td.update(td.pop("next"))
     # and the carried mean matters: without it the second round is another plan
     fresh = DMDMPCPlanner(**make)
-    fresh.generator = gen(2)
+    fresh.proposal.generator = gen(2)
     assert not torch.equal(fresh(starts(2, seed=1))["action"], out["a2"])
 
 
@@ -159,8 +162,7 @@ def test_config_equals_the_planner_built_by_hand():
         alpha=0.5,
         num_candidates=24,
         iterations=DMDIterations(steps=2),
-        proposal=GaussianProposal(action_std=0.7, covariance_step=0.2),
-        generator=gen(4),
+        proposal=GaussianProposal(action_std=0.7, covariance_step=0.2, generator=gen(4)),
     )
     td = starts(6)
     assert torch.equal(by_config.plan_rollout(td)["action"], by_hand.plan_rollout(td)["action"])
@@ -205,22 +207,22 @@ def test_a_non_finite_plan_raises_non_finite_error(make_pendulum_planner, pendul
 # ---------------------------------------------------------------- proposals
 def test_colored_noise_with_beta_zero_is_the_gaussian_proposal():
     kwargs = dict(env=PendulumDynamicsEnv(), horizon=6, alpha=1.0, shift="zero", num_candidates=32)
-    white = DMDMPCPlanner(proposal=GaussianProposal(action_std=1.0), generator=gen(2), **kwargs)
+    white = DMDMPCPlanner(proposal=GaussianProposal(action_std=1.0, generator=gen(2)), **kwargs)
     beta0 = DMDMPCPlanner(
-        proposal=ColoredNoiseProposal(beta=0.0, action_std=1.0), generator=gen(2), **kwargs
+        proposal=ColoredNoiseProposal(beta=0.0, action_std=1.0, generator=gen(2)), **kwargs
     )
     td = starts(4)
     assert torch.equal(white(td.clone())["action"], beta0(td.clone())["action"])
 
 
 def test_colored_noise_is_correlated_along_the_horizon_with_unit_variance():
-    eps = ColoredNoiseProposal(beta=2.0).noise(
-        (400, 8, 16, 1), like=torch.zeros(1), generator=gen()
+    eps = ColoredNoiseProposal(beta=2.0, generator=gen()).noise(
+        (400, 8, 16, 1), like=torch.zeros(1)
     )
     lag1 = (eps[:, :, 1:] * eps[:, :, :-1]).mean() / eps.pow(2).mean()
     assert lag1 > 0.6  # white noise: ~0
     assert 0.8 < eps.var().item() < 1.6  # the colorednoise package's scale (DC term on top)
-    white = GaussianProposal().noise((400, 8, 16, 1), like=torch.zeros(1), generator=gen())
+    white = GaussianProposal(generator=gen()).noise((400, 8, 16, 1), like=torch.zeros(1))
     assert abs(((white[:, :, 1:] * white[:, :, :-1]).mean() / white.pow(2).mean()).item()) < 0.05
 
 
@@ -237,7 +239,7 @@ def test_planner_on_every_device(device):
         alpha=1.0,
         num_candidates=16,
         iterations=DMDIterations(steps=2),
-        generator=gen(0, device),
+        proposal=GaussianProposal(generator=gen(0, device)),
     )
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
     data, stats = planner.plan_rollout(start, return_stats=True)
@@ -256,7 +258,7 @@ def test_env_stepper_on_every_device(device):
         alpha=1.0,
         num_candidates=8,
         stepper=EnvStepper(env),
-        generator=gen(0, device),
+        proposal=GaussianProposal(generator=gen(0, device)),
     )
     start = TensorDict({"observation": torch.randn(4, 3, device=device)}, [4], device=device)
     data = planner.plan_rollout(start)
@@ -288,10 +290,8 @@ class _DecayThenStop(GaussianProposal):
         super().__init__(**kwargs)
         self.decay, self.tolerance = decay, tolerance
 
-    def sample(self, state, mean, m, iteration, *, generator):
-        return super().sample(
-            state, mean, max(2, int(m * self.decay**iteration)), iteration, generator=generator
-        )
+    def sample(self, state, mean, m, iteration):
+        return super().sample(state, mean, max(2, int(m * self.decay**iteration)), iteration)
 
     def converged(self, old_mean, new_mean):
         return bool((new_mean - old_mean).abs().max() < self.tolerance)
@@ -309,8 +309,8 @@ def _counted_round(proposal, optim_steps):
         iterations=DMDIterations(steps=optim_steps),
         proposal=proposal,
         stepper=stepper,
-        generator=gen(1),
     )
+    proposal.generator = gen(1)
     return planner(starts(3))["action"], stepper.steps
 
 

@@ -76,7 +76,7 @@ def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
         iterations=DMDIterations(steps=2),
         num_candidates=64,
         shift=FeedbackShift() if execution == "feedback" else "policy",
-        generator=gen(),
+        proposal=GaussianProposal(generator=gen()),
     )
     obs = pendulum_starts(40)
     per_state, summary = measure_planner_gain(planner, obs, SimulatorReplay("Pendulum-v1"))
@@ -94,7 +94,11 @@ def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
 
 def test_alpha_zero_has_no_true_gain():
     planner = DMDMPCPlanner(
-        env=PendulumDynamicsEnv(), policy=damping_policy(), horizon=8, alpha=0.0, generator=gen()
+        env=PendulumDynamicsEnv(),
+        policy=damping_policy(),
+        horizon=8,
+        alpha=0.0,
+        proposal=GaussianProposal(generator=gen()),
     )
     per_state, summary = measure_planner_gain(
         planner, pendulum_starts(10), SimulatorReplay("Pendulum-v1")
@@ -154,16 +158,18 @@ def test_never_worse_keeps_the_policy_rollout_where_the_plan_loses():
     policy = damping_policy()
     start = TensorDict({"observation": pendulum_starts(16)}, [16])
     kwargs = dict(env=env, policy=policy, horizon=6, alpha=1.0, utility=WorstCandidates())
-    data, stats = DMDMPCPlanner(**kwargs, generator=gen()).plan_rollout(start, return_stats=True)
+    data, stats = DMDMPCPlanner(**kwargs, proposal=GaussianProposal(generator=gen())).plan_rollout(
+        start, return_stats=True
+    )
     own = env.rollout(6, policy, auto_reset=False, tensordict=env.reset(start.clone()))
     assert not stats["used_plan"].any()  # the worst candidate never beats the policy
     torch.testing.assert_close(data["action"], own["action"])
     torch.testing.assert_close(data["next", "observation"], own["next", "observation"])
     assert torch.equal(stats["improvement"], torch.zeros(16))
     # without the rule the data is the (worse) plan: the rule is what made the difference
-    raw, raw_stats = DMDMPCPlanner(**kwargs, never_worse=False, generator=gen()).plan_rollout(
-        start, return_stats=True
-    )
+    raw, raw_stats = DMDMPCPlanner(
+        **kwargs, never_worse=False, proposal=GaussianProposal(generator=gen())
+    ).plan_rollout(start, return_stats=True)
     assert (raw_stats["improvement"] < 0).all()
     assert not torch.allclose(raw["action"], own["action"])
 
@@ -212,7 +218,7 @@ def _true_gain_collector(**kwargs):
         horizon=5,
         alpha=1.0,
         num_candidates=32,
-        generator=gen(),
+        proposal=GaussianProposal(generator=gen()),
     )
     real = make_transition_buffer(500)
     real.extend(random_transitions("Pendulum-v1", 200))
@@ -276,10 +282,9 @@ def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
             alpha=0.6,
             num_candidates=12 - num_policy_candidates,  # the policy's candidates come on top
             iterations=DMDIterations(steps=2),
-            proposal=GaussianProposal(covariance_step=0.3),
+            proposal=GaussianProposal(covariance_step=0.3, generator=gen(4)),
             shift=PolicyShift(policy_candidates=num_policy_candidates),
             stepper=EnsembleStepper(env, scoring="sample") if tensor_path else EnvStepper(env),
-            generator=gen(4),
         )
         assert isinstance(planner.stepper, EnsembleStepper) is tensor_path
         torch.manual_seed(1)  # the value's and policy candidates' samples
@@ -323,16 +328,21 @@ def test_shared_elite_scoring_is_deterministic_given_the_members():
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
     start = TensorDict({"observation": torch.randn(5, 3)}, [5])
     planner = DMDMPCPlanner(
-        env=env, policy=actor, horizon=4, alpha=1.0, num_candidates=20, generator=gen(0)
+        env=env,
+        policy=actor,
+        horizon=4,
+        alpha=1.0,
+        num_candidates=20,
+        proposal=GaussianProposal(generator=gen(0)),
     )
     assert planner.stepper.scoring == "mean"
     # candidate returns with the same noise must not depend on the model's sampling noise:
     # two rounds from the same planner seed and member draw give the same plan
     env.world_model.generator.manual_seed(3)
-    planner.generator.manual_seed(0)
+    planner.proposal.generator.manual_seed(0)
     first = planner(start.clone())["action"]
     env.world_model.generator.manual_seed(3)
-    planner.generator.manual_seed(0)
+    planner.proposal.generator.manual_seed(0)
     torch.randn(1000)  # the global stream is not used
     assert torch.equal(planner(start.clone())["action"], first)
     with pytest.raises(ValueError, match="EnsembleStepper needs a model env with step_tensors"):
@@ -368,8 +378,8 @@ def test_shift_objects():
         env=env, horizon=3, alpha=1.0, shift=PreviousMeanShift(fill="zero"), num_candidates=8
     )
     td = TensorDict({"observation": pendulum_starts(2)}, [2])
-    planner(td)  # the previous mean travels in the tensordict
-    assert td[planner.tensor_keys.previous_mean].shape == (2, 3, 1)
+    planner(td)  # the previous mean travels in the tensordict, written under "next"
+    assert td["next", planner.tensor_keys.previous_mean].shape == (2, 3, 1)
 
     class ConstantShift(DMDShift):
         def prior(self, td, *, policy_actions, zeros):

@@ -13,6 +13,7 @@ from torchrl_demorl.planners import (
     DMDIterations,
     DMDMPCPlanner,
     DMDMPCPlannerConfig,
+    GaussianProposal,
     PolicyTail,
 )
 
@@ -67,7 +68,7 @@ def planner(env, policy, *, tail, horizon=2, value=None, device="cpu"):
         num_candidates=200,
         iterations=DMDIterations(steps=4),
         tail=tail,
-        generator=gen(0, device),
+        proposal=GaussianProposal(generator=gen(0, device)),
     )
 
 
@@ -99,7 +100,7 @@ def test_the_tail_score_is_the_plan_then_policy_return_with_the_value_at_its_end
     horizon, steps, gamma = 3, 4, 0.9
     tail_planner = DMDMPCPlanner(
         env=env, policy=policy, value=value, horizon=horizon, alpha=1.0, num_candidates=8,
-        tail=PolicyTail(steps=steps), gamma=gamma, never_worse=False, generator=gen(1),
+        tail=PolicyTail(steps=steps), gamma=gamma, never_worse=False, proposal=GaussianProposal(generator=gen(1)),
     )  # fmt: skip
     start = torch.tensor([[0.5, 0.8, -0.3], [-0.9, 0.1, 1.0]])
     data, stats = tail_planner.plan_rollout(

@@ -273,7 +273,7 @@ def test_deprecation_deadline():
 
 def _plan(planner):
     td = TensorDict({"observation": torch.tensor([[-1.0, 0.0, 0.0], [0.5, 0.8, 1.0]])}, [2])
-    planner.generator = torch.Generator().manual_seed(0)
+    planner.proposal.generator = torch.Generator().manual_seed(0)
     return planner(td)
 
 
@@ -289,7 +289,8 @@ def test_old_action_std_warns_and_builds_the_same_planner():
     assert torch.equal(old._base_std, torch.tensor(0.3))  # not the default quarter range
     out_old, out_new = _plan(old), _plan(new)
     assert torch.equal(out_old["action"], out_new["action"])
-    assert torch.equal(out_old["_dmd_previous_mean"], out_new["_dmd_previous_mean"])
+    key = ("next", "_dmd_previous_mean")
+    assert torch.equal(out_old[key], out_new[key])
 
 
 @pytest.mark.parametrize(

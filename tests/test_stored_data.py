@@ -29,7 +29,7 @@ from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.model_based import ModelBasedImagination
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
 from torchrl_demorl.objectives import make_sac_modules
-from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner
+from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner, GaussianProposal
 
 LABEL_NAMES = ("selecting", "independent", "elite_mean", "pessimistic")
 
@@ -59,7 +59,7 @@ def _planner(env, policy=None, seed=0, **kwargs):
     return DMDMPCPlanner(
         env=env,
         policy=_damping() if policy is None else policy,
-        generator=torch.Generator(env.device).manual_seed(seed),
+        proposal=GaussianProposal(generator=torch.Generator(env.device).manual_seed(seed)),
         **kwargs,
     )
 
@@ -465,7 +465,7 @@ def test_relabelled_plans_are_not_more_biased_than_the_selecting_elite_on_pendul
         alpha=1.0,
         num_candidates=64,
         iterations=DMDIterations(steps=2),
-        generator=torch.Generator().manual_seed(0),
+        proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
     )
     rollout = planner.plan_rollout(d_env.sample(500).select("observation"))
     batch = rollout.select(*TRANSITION_KEYS, model_env.member_key)[rollout["valid"]]

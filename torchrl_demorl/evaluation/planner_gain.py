@@ -318,12 +318,12 @@ def true_gain_of_round(
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-        >>> from torchrl_demorl.planners import DMDMPCPlanner
+        >>> from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
         >>> from tensordict.nn import TensorDictModule
         >>> damping = TensorDictModule(lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2),
         ...     in_keys=["observation"], out_keys=["action"])
         >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=damping, horizon=5,
-        ...     alpha=1.0, generator=torch.Generator().manual_seed(0))
+        ...     alpha=1.0, proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)))
         >>> obs = PendulumDynamicsEnv().reset(TensorDict({}, [8]))["observation"]
         >>> _, stats = planner.plan_rollout(TensorDict({"observation": obs}, [8]),
         ...     return_stats=True)
@@ -393,12 +393,12 @@ def measure_planner_gain(
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-        >>> from torchrl_demorl.planners import DMDMPCPlanner
+        >>> from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
         >>> from tensordict.nn import TensorDictModule
         >>> damping = TensorDictModule(lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2),
         ...     in_keys=["observation"], out_keys=["action"])
         >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=damping, horizon=5,
-        ...     alpha=1.0, generator=torch.Generator().manual_seed(0))
+        ...     alpha=1.0, proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)))
         >>> obs = PendulumDynamicsEnv().reset(TensorDict({}, [16]))["observation"]
         >>> per_state, summary = measure_planner_gain(planner, obs, SimulatorReplay("Pendulum-v1"))
         >>> summary["states"], summary["mean_true_data_gain"] >= 0

@@ -6,6 +6,7 @@ planner's module keeps only the call.
 
 from __future__ import annotations
 
+from torchrl_demorl._deprecation import warn_deprecated
 from torchrl_demorl.planners.budget import DMDIterations
 from torchrl_demorl.planners.proposals import GaussianProposal
 
@@ -27,6 +28,7 @@ DEPRECATED_KWARGS = {
     "max_batch_elements": "stepper=EnsembleStepper(env, max_batch_elements=...) (or EnvStepper)",
     "optim_steps": "iterations=DMDIterations(steps=...)",
     **{k: f"iterations=DMDIterations({k}=...)" for k in _ITERATION_KWARGS[1:]},
+    "generator": "proposal=GaussianProposal(generator=...) (the proposal draws the noise)",
     "tensor_path": None,  # the tensor path is the only one
     "check_finite": None,  # non-finite inputs are always refused
 }
@@ -47,6 +49,14 @@ def from_deprecated(legacy, env, shift, proposal, stepper, iterations, num_candi
 
     if found := group(_PROPOSAL_KWARGS, proposal, "proposal"):
         proposal = GaussianProposal(**found)
+    if legacy.get("generator") is not None:  # 0.2's planner-level generator
+        proposal = GaussianProposal() if proposal is None else proposal
+        if proposal.generator is not None:
+            raise TypeError(
+                "DMDMPCPlanner got generator= and a proposal with its own generator; pass "
+                "the generator to the proposal only"
+            )
+        proposal.generator = legacy["generator"]
     if found := group(_SHIFT_KWARGS, None if isinstance(shift, str) else shift, "shift"):
         policy_candidates = found.pop("num_policy_candidates", 0)
         cfg = DMDMPCPlannerConfig(
@@ -65,3 +75,32 @@ def from_deprecated(legacy, env, shift, proposal, stepper, iterations, num_candi
         found["steps"] = found.pop("optim_steps", 1)
         iterations = DMDIterations(**found)
     return shift, proposal, stepper, iterations, num_candidates
+
+
+class LegacyPlannerMethods:
+    """0.1's methods of :class:`~torchrl_demorl.planners.DMDMPCPlanner`, kept until 0.3."""
+
+    def reset(self) -> None:
+        """Deprecated (0.1's way to forget the warm start); it has no effect, removed in 0.3.
+
+        The carried state now lives in the tensordict: an env with
+        ``planner.make_tensordict_primer()`` appended zero-fills it on reset, and TorchRL's
+        ``InitTracker`` (``"is_init"``) makes the planner ignore it there.
+
+        Examples:
+            >>> import warnings
+            >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+            >>> from torchrl_demorl.planners import DMDMPCPlanner
+            >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0,
+            ...     shift="previous")
+            >>> with warnings.catch_warnings(record=True) as caught:
+            ...     warnings.simplefilter("always")
+            ...     planner.reset()
+            >>> caught[0].category.__name__
+            'DeprecationWarning'
+        """
+        warn_deprecated(
+            "DMDMPCPlanner.reset()",
+            replacement="the env's reset with planner.make_tensordict_primer() appended "
+            "(and InitTracker), where the warm start lives now",
+        )

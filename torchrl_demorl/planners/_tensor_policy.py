@@ -134,3 +134,24 @@ def policy_action(
     )
     check_keys("the policy's output", out, [action_key], hint=hint)
     return out.get(action_key), out.get(scale_key, None)
+
+
+def policy_noise(
+    policy, fast: PolicyOnTensors | None, state, *, action_key: NestedKey, scale_key: NestedKey
+) -> torch.Tensor:
+    """The policy's sampling noise at ``state``, ``a - mean(pi)`` with ``a ~ pi``.
+
+    Both through :func:`policy_action` (the random draw first).
+
+    Examples:
+        >>> policy = TensorDictModule(lambda o: o[..., :1], ["observation"], ["action"])
+        >>> policy_noise(policy, None, torch.ones(2, 3), action_key="action", scale_key="scale")
+        tensor([[0.],
+                [0.]])
+    """
+    sample = {}
+    for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+        sample[kind], _ = policy_action(
+            policy, fast, state, kind, action_key=action_key, scale_key=scale_key
+        )
+    return sample[ExplorationType.RANDOM] - sample[ExplorationType.DETERMINISTIC]

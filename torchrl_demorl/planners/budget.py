@@ -29,6 +29,7 @@ import math
 import torch
 from tensordict import NestedKey, TensorDictBase
 
+from torchrl_demorl.planners.carried import CarriedState
 from torchrl_demorl.validation import check_bool, check_int, check_range
 
 __all__ = ["DMDIterations", "EliteCarryOver", "MeanChangeStop", "PopulationDecay"]
@@ -70,7 +71,7 @@ class PopulationDecay:
         return f"{type(self).__name__}(rate={self.rate})"
 
 
-class EliteCarryOver:
+class EliteCarryOver(CarriedState):
     r"""The best candidates of an iteration evaluated again in the next: iCEM's elite keeping.
 
     Pinneri et al., CoRL 2020 (iCEM), Sec. 3.2, "keep elites": a fraction of
@@ -84,10 +85,12 @@ class EliteCarryOver:
 
     ``ceil(fraction * K)`` sequences are kept, ``K`` the utility's elites of
     ``num_candidates`` (one without elites); they are added on top of the
-    sampled ones. Across rounds they travel in the tensordict (the planner's
-    ``carried_elites`` key, part of its :meth:`~.dmd_mpc.DMDMPCPlanner.make_tensordict_primer`),
-    so one planner still serves parallel envs; entries flagged ``is_init``
-    evaluate the prior instead. What is carried is what the mean averages
+    sampled ones. Across rounds they travel in the tensordict under ``key`` (the
+    planner's ``carried_elites``, part of its
+    :meth:`~.dmd_mpc.DMDMPCPlanner.make_tensordict_primer`) as the shift's
+    previous mean does (the :class:`~.carried.CarriedState` protocol: read at the
+    root, written under ``"next"``), so one planner still serves parallel envs;
+    entries flagged ``is_init_key`` evaluate the prior instead. What is carried is what the mean averages
     (the shift's ``parameters``: the executed actions open loop; for a
     :class:`~.shifts.FeedbackShift` the sampled sequences, executed in the next
     round as offsets around that round's prior).
@@ -95,6 +98,8 @@ class EliteCarryOver:
     Args:
         fraction: fraction of the elites kept, in ``[0, 1]`` (iCEM: 0.3).
         across_rounds: also carry the last iteration's elites into the next round.
+        key: where the elites ``[*B, k, H, *A]`` are carried across rounds.
+        is_init_key: the reset flag's key in the planner's input.
 
     Examples:
         >>> carry = EliteCarryOver(fraction=0.3)
@@ -107,9 +112,32 @@ class EliteCarryOver:
         [2.0, 3.0, 3.0]
     """
 
-    def __init__(self, *, fraction: float, across_rounds: bool = True) -> None:
+    key_attrs = {"is_init": "is_init_key", "carried_elites": "key"}
+
+    def __init__(
+        self,
+        *,
+        fraction: float,
+        across_rounds: bool = True,
+        key: NestedKey = "_dmd_carried_elites",
+        is_init_key: NestedKey = "is_init",
+    ) -> None:
         self.fraction = check_range("elite carry fraction", fraction, 0.0, 1.0)
         self.across_rounds = check_bool("across_rounds", across_rounds)
+        self.key, self.is_init_key = key, is_init_key
+
+    @property
+    def carried_keys(self) -> tuple[NestedKey, ...]:
+        return (self.key,) if self.across_rounds else ()
+
+    def state_spec(self, horizon: int, action_shape: torch.Size, *, num_elites: int, **sizes):
+        """``{key: [count, H, *A]}`` with ``across_rounds`` (else nothing carried)."""
+        from torchrl.data import Unbounded
+
+        if not self.across_rounds:
+            return {}
+        count = self.count(num_elites=num_elites)
+        return {self.key: Unbounded(shape=(count, horizon, *action_shape))}
 
     def count(self, *, num_elites: int) -> int:
         """How many sequences are carried: ``ceil(fraction * num_elites)``."""
@@ -125,31 +153,25 @@ class EliteCarryOver:
         """``[n, k, H, *A]`` moved one step forward for the next round, the last step repeated."""
         return torch.cat([elites[:, :, 1:], elites[:, :, -1:]], dim=2)
 
-    def read(
-        self,
-        td: TensorDictBase,
-        prior: torch.Tensor,
-        k: int,
-        *,
-        key: NestedKey,
-        is_init_key: NestedKey,
-    ) -> torch.Tensor | None:
+    def read(self, td: TensorDictBase, prior: torch.Tensor, k: int) -> torch.Tensor | None:
         """The previous round's ``k`` elites ``[n, k, H, *A]`` carried in ``td`` under ``key``.
 
-        ``None`` on a first round (nothing under ``key``, or another horizon or count); the
-        ``prior`` ``[n, H, *A]`` where ``td``'s ``is_init_key`` flags a reset.
+        ``None`` without ``across_rounds`` or on a first round (nothing under ``key``, or
+        another horizon or count); the ``prior`` ``[n, H, *A]`` where ``td``'s
+        ``is_init_key`` flags a reset.
         """
-        carried = td.get(key, None)
+        carried = td.get(self.key, None) if self.across_rounds else None
         n, shape = prior.shape[0], prior.shape[1:]
         if carried is None or carried.shape[td.batch_dims :] != (k, *shape):
             return None
         carried = carried.reshape(n, k, *shape).to(prior)
-        is_init = td.get(is_init_key, None)
-        if is_init is not None:
-            is_init = is_init.reshape(n, -1).any(-1).to(prior.device)
-            reset = is_init.view(n, *([1] * (carried.ndim - 1)))
-            carried = torch.where(reset, prior[:, None].expand_as(carried), carried)
-        return carried
+        return self.where_init(td, carried, prior[:, None].expand_as(carried))
+
+    def write(self, td: TensorDictBase, elites: torch.Tensor) -> None:
+        """The round's last elites ``[*B, k, H, *A]`` (:meth:`shift`-ed) under ``("next", key)``
+        with ``across_rounds``."""
+        if self.across_rounds:
+            self.set_next(td, self.key, elites)
 
     def __repr__(self) -> str:
         return (

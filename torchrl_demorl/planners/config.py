@@ -187,12 +187,14 @@ class DMDMPCPlannerConfig:
             return PreviousMeanShift(fill=self.previous_fill)
         return ZeroShift()
 
-    def make_proposal(self) -> GaussianProposal:
-        """:class:`GaussianProposal` (or :class:`ColoredNoiseProposal` with ``noise_beta > 0``)."""
+    def make_proposal(self, generator: torch.Generator | None = None) -> GaussianProposal:
+        """:class:`GaussianProposal` (or :class:`ColoredNoiseProposal` with ``noise_beta > 0``)
+        drawing from ``generator``."""
         kwargs = dict(
             action_std=self.action_std,
             std_source=self.std_source,
             covariance_step=self.covariance_step,
+            generator=generator,
         )
         if self.noise_beta == 0:
             return GaussianProposal(**kwargs)
@@ -299,13 +301,12 @@ class DMDMPCPlannerConfig:
             num_candidates=self.num_candidates,
             utility=self.make_utility(),
             shift=self.make_shift(),
-            proposal=self.make_proposal(),
+            proposal=self.make_proposal(generator),
             stepper=self.make_stepper(env),
             iterations=self.make_iterations(),
             tail=self.make_tail(),
             gamma=self.gamma,
             never_worse=self.never_worse,
-            generator=generator,
             device=device,
         )
 

@@ -9,8 +9,12 @@ out on the model, the transitions M-DeMoRL pushes to ``D_MPC``.
 
 It is composed of small objects owning their knobs (as mbrl-lib splits optimiser,
 warm start and agent): the shift (:mod:`.shifts`: prior and execution), the
-proposal (:mod:`.proposals`: sampling), the utility (:mod:`.utilities`: weights)
-and the stepper (:mod:`.steppers`: stepping the model, scoring candidates).
+proposal (:mod:`.proposals`: sampling and its generator), the utility
+(:mod:`.utilities`: weights), the stepper (:mod:`.steppers`: stepping the model,
+scoring candidates) and the iteration budget (:mod:`.budget`). The parts that
+carry state across rounds (the shift's previous mean, the carried elites) follow
+one protocol (:mod:`.carried`): read at the root of the input, written under
+``"next"``, declared in the planner's ``in_keys``/``out_keys`` and primer.
 """
 
 from __future__ import annotations
@@ -27,17 +31,21 @@ from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_demorl._deprecation import pop_deprecated, warn_deprecated
-from torchrl_demorl.planners import _rollouts
-from torchrl_demorl.planners._tensor_policy import cached_actor_on_tensors, policy_action
+from torchrl_demorl._deprecation import pop_deprecated
+from torchrl_demorl.planners import _legacy, _rollouts, _round
+from torchrl_demorl.planners._tensor_policy import (
+    cached_actor_on_tensors,
+    policy_action,
+    policy_noise,
+)
 from torchrl_demorl.planners.budget import DMDIterations
+from torchrl_demorl.planners.carried import CarriedState, next_key
 from torchrl_demorl.planners.proposals import GaussianProposal, check_std_shape
 from torchrl_demorl.planners.shifts import DMDShift, make_shift
 from torchrl_demorl.planners.steppers import ModelStepper, Trajectory, make_stepper
 from torchrl_demorl.planners.tail import PolicyTail
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility
 from torchrl_demorl.validation import (
-    NonFiniteError,
     check_bool,
     check_device,
     check_int,
@@ -46,11 +54,8 @@ from torchrl_demorl.validation import (
 
 __all__ = ["DMDMPCPlanner"]
 
-# planner key -> attribute of a shift that reads it
-_SHIFT_KEYS = {"is_init": "is_init_key", "previous_mean": "mean_key"}
 
-
-class DMDMPCPlanner(MPCPlannerBase):
+class DMDMPCPlanner(_legacy.LegacyPlannerMethods, MPCPlannerBase):
     r"""Dynamic-mirror-descent MPC over a model env, with M-DeMoRL's policy shift.
 
     One planning round at start states ``x_{t,0}`` (batch ``[*B]``):
@@ -61,7 +66,8 @@ class DMDMPCPlanner(MPCPlannerBase):
        sample), :class:`~.shifts.FeedbackShift` (the same prior, plans executed
        as offsets around the policy), :class:`~.shifts.PreviousMeanShift`
        (classical DMD-MPC: the previous round's mean, carried in the
-       tensordict) or :class:`~.shifts.ZeroShift`.
+       tensordict: read at the root, written under ``"next"``) or
+       :class:`~.shifts.ZeroShift`.
     2. **Sample** ``M = num_candidates`` sequences from the ``proposal``
        (:class:`~.proposals.GaussianProposal`: ``N(mu, diag(sigma^2))``), executed
        as the shift says (open loop: projected on the action bounds).
@@ -99,8 +105,9 @@ class DMDMPCPlanner(MPCPlannerBase):
             :class:`~.shifts.PolicyShift` may add its policy candidates on top).
         utility: the weighting rule; default ``CEMEliteUtility(elite_fraction=0.1)``.
         shift: a :class:`~.shifts.DMDShift` or ``"policy"``, ``"previous"``, ``"zero"``.
-        proposal: the sampling distribution; default :class:`~.proposals.GaussianProposal`
-            (a quarter of the action range, fixed).
+        proposal: the sampling distribution and its ``generator``; default
+            :class:`~.proposals.GaussianProposal` (a quarter of the action range, fixed,
+            torch's global generator).
         stepper: how the model is stepped; default :func:`~.steppers.make_stepper`
             (:class:`~.steppers.EnsembleStepper` with ``scoring="mean"`` for an
             :class:`~torchrl_demorl.envs.EnsembleModelEnv`, else
@@ -112,7 +119,6 @@ class DMDMPCPlanner(MPCPlannerBase):
         gamma: discount in ``(0, 1]``.
         never_worse: keep, per start state, the policy's rollout where it scores
             higher than the plan's (:meth:`plan_rollout`).
-        generator: ``torch.Generator`` (on the env's device) for the proposal's noise.
         device: device of the planner; defaults to the env's.
         **deprecated: 0.1's keywords, accepted with a ``DeprecationWarning`` until 0.3 and
             turned into the objects that own them now: ``action_std``, ``std_source``,
@@ -120,22 +126,25 @@ class DMDMPCPlanner(MPCPlannerBase):
             ``num_policy_candidates``, ``previous_fill``, ``execution`` (``shift=``),
             ``scoring``, ``max_batch_elements`` (``stepper=``), ``optim_steps``,
             ``population``, ``elite_carry``, ``early_stop`` (``iterations=DMDIterations(...)``);
-            ``tensor_path`` and ``check_finite`` have no effect (see ``CHANGELOG.md``).
+            ``tensor_path`` and ``check_finite`` have no effect; 0.2's ``generator``
+            (``proposal=GaussianProposal(generator=...)``) (see ``CHANGELOG.md``).
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-        >>> from torchrl_demorl.planners import DMDMPCPlanner
+        >>> from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
         >>> env = PendulumDynamicsEnv()
         >>> planner = DMDMPCPlanner(env=env, horizon=10, alpha=1.0, shift="previous",
-        ...     num_candidates=64, generator=torch.Generator().manual_seed(0))
+        ...     num_candidates=64, proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)))
         >>> td = TensorDict({"observation": torch.tensor([[-1.0, 0.0, 0.0]] * 3)}, [3])
         >>> planner(td)["action"].shape
         torch.Size([3, 1])
         >>> data, stats = planner.plan_rollout(td, return_stats=True)
         >>> data.batch_size, data["next", "reward"].shape, stats["plan_return"].shape
         (torch.Size([3, 10]), torch.Size([3, 10, 1]), torch.Size([3]))
+        >>> planner.in_keys, planner.out_keys  # the warm start: read, written under "next"
+        (['observation', 'is_init', '_dmd_previous_mean'], ['action', ('next', '_dmd_previous_mean')])
         >>> env = env.append_transform(planner.make_tensordict_primer())  # warm start carried
         >>> env.rollout(4, planner).batch_size  # as the policy of a rollout
         torch.Size([4])
@@ -171,12 +180,13 @@ class DMDMPCPlanner(MPCPlannerBase):
             state_value: output key of ``value``.
             scale: policy output read by a proposal with ``std_source="policy"``.
             is_init: optional input flag (TorchRL's ``InitTracker``) that resets
-                the ``"previous"`` shift for the flagged entries.
-            previous_mean: where the ``"previous"`` shift carries its mean.
+                the carried state for the flagged entries.
+            previous_mean: where the ``"previous"`` shift carries its mean (read at
+                the root, written under ``"next"``).
             valid: bool ``[*B, H]`` key of :meth:`plan_rollout`'s output, ``False``
                 after the first predicted ``done``.
             carried_elites: where an :class:`~.budget.EliteCarryOver` with
-                ``across_rounds`` carries its elites ``[*B, k, H, *A]``.
+                ``across_rounds`` carries its elites ``[*B, k, H, *A]`` (as ``previous_mean``).
         """
 
         action: NestedKey = "action"
@@ -208,13 +218,10 @@ class DMDMPCPlanner(MPCPlannerBase):
         tail: PolicyTail | None = None,
         gamma: float = 0.99,
         never_worse: bool = True,
-        generator: torch.Generator | None = None,
         device: torch.device | str | None = None,
         **deprecated,
     ) -> None:
         if deprecated:  # 0.1's keywords, moved into the objects (CHANGELOG.md)
-            from torchrl_demorl.planners import _legacy
-
             legacy = pop_deprecated("DMDMPCPlanner", deprecated, _legacy.DEPRECATED_KWARGS)
             shift, proposal, stepper, iterations, num_candidates = _legacy.from_deprecated(
                 legacy, env, shift, proposal, stepper, iterations, num_candidates
@@ -234,8 +241,6 @@ class DMDMPCPlanner(MPCPlannerBase):
                 "proposal must be a GaussianProposal (or a subclass such as "
                 f"ColoredNoiseProposal) or None; got {proposal!r}"
             )
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None; got {generator!r}")
         device = None if device is None else check_device(device)
         shift_arg, shift = shift, make_shift(shift)
         proposal = GaussianProposal() if proposal is None else proposal
@@ -255,17 +260,17 @@ class DMDMPCPlanner(MPCPlannerBase):
             raise ValueError(f"tail must be a PolicyTail or None; got {tail!r}")
         self._validate(self.num_candidates, shift, shift_arg, proposal, policy, tail)
         super().__init__(env=env)
-        self.tensor_keys = self._AcceptedKeys(action=env.action_key, reward=env.reward_key)
-        for key, attr in _SHIFT_KEYS.items():  # a shift built with its own keys keeps them
-            if hasattr(shift, attr):
-                setattr(self.tensor_keys, key, getattr(shift, attr))
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
         self.proposal, self.stepper, self.iterations = proposal, stepper, iterations
         self.tail = tail
         self.gamma = float(gamma)
         self.never_worse = check_bool("never_worse", never_worse)
-        self.generator = generator
         self._obs_keys = list(env.observation_spec.keys(True, True))
+        self.tensor_keys = self._AcceptedKeys(action=env.action_key, reward=env.reward_key)
+        for part in reversed(self._carried_parts()):  # a part built with its own keys keeps
+            for key, attr in part.key_attrs.items():  # them (the shift's is_init first)
+                setattr(self.tensor_keys, key, getattr(part, attr))
+        self.set_keys()
         batch_dims = len(env.batch_size)
         self._obs_shapes = {
             key: env.observation_spec[key].shape[batch_dims:] for key in self._obs_keys
@@ -339,41 +344,27 @@ class DMDMPCPlanner(MPCPlannerBase):
             if value is None:
                 value = getattr(self.default_keys(), key)
             setattr(self.tensor_keys, key, value)
-            if hasattr(self.shift, _SHIFT_KEYS.get(key, "")):
-                setattr(self.shift, _SHIFT_KEYS[key], value)
-        self.out_keys = [self.tensor_keys.action]
+        keys, carried = self.tensor_keys, []
+        for part in self._carried_parts():  # the parts read the planner's keys
+            for key, attr in part.key_attrs.items():
+                setattr(part, attr, getattr(keys, key))
+            carried += part.carried_keys
+        self.in_keys = [*self._obs_keys, *([keys.is_init] if carried else []), *carried]
+        self.out_keys = [keys.action, *map(next_key, carried)]
 
-    def reset(self) -> None:
-        """Deprecated (0.1's way to forget the warm start); it has no effect, removed in 0.3.
-
-        The previous mean now lives in the tensordict: an env with
-        :meth:`make_tensordict_primer` appended zero-fills it on reset, and TorchRL's
-        ``InitTracker`` (``"is_init"``) makes the planner ignore it there.
-
-        Examples:
-            >>> import warnings
-            >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-            >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0,
-            ...     shift="previous")
-            >>> with warnings.catch_warnings(record=True) as caught:
-            ...     warnings.simplefilter("always")
-            ...     planner.reset()
-            >>> caught[0].category.__name__
-            'DeprecationWarning'
-        """
-        warn_deprecated(
-            "DMDMPCPlanner.reset()",
-            replacement="the env's reset with planner.make_tensordict_primer() appended "
-            "(and InitTracker), where the warm start lives now",
-        )
+    def _carried_parts(self) -> list[CarriedState]:
+        """The parts that carry state across rounds (:mod:`.carried`): the shift, the elites."""
+        carry = self.iterations.elite_carry
+        return [self.shift] + ([carry] if carry is not None else [])
 
     def make_tensordict_primer(self):
-        """A :class:`~torchrl.envs.transforms.TensorDictPrimer` for the shift's carried state.
+        """A :class:`~torchrl.envs.transforms.TensorDictPrimer` for the carried state.
 
         Append it to the (real) env the planner acts in, so that the previous
-        mean of a :class:`~.shifts.PreviousMeanShift` is part of the env's specs
-        (carried by ``step_mdp``, kept by collectors, reset with the env). The
-        zero-filled state of a reset is ignored where ``"is_init"`` is set.
+        mean of a :class:`~.shifts.PreviousMeanShift` and the elites of an
+        :class:`~.budget.EliteCarryOver` are part of the env's specs (carried by
+        ``step_mdp``, kept by collectors, reset with the env). The zero-filled
+        state of a reset is ignored where ``"is_init"`` is set.
 
         Examples:
             >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
@@ -382,30 +373,20 @@ class DMDMPCPlanner(MPCPlannerBase):
             >>> list(planner.make_tensordict_primer().primers.keys())
             ['_dmd_previous_mean']
         """
-        shape = self.action_spec.shape
-        spec = self.shift.state_spec(self.horizon, shape)
-        k = self._carried_count(across_rounds=True)
-        if k:
-            from torchrl.data import Unbounded
-
-            spec[self.tensor_keys.carried_elites] = Unbounded(shape=(k, self.horizon, *shape))
+        spec, num_elites = {}, _round.num_elites(self)
+        for part in self._carried_parts():
+            spec.update(
+                part.state_spec(self.horizon, self.action_spec.shape, num_elites=num_elites)
+            )
         return TensorDictPrimer(spec, expand_specs=True)
-
-    def _carried_count(self, *, across_rounds: bool = False) -> int:
-        """How many elites ``iterations`` carries (to the next round: ``across_rounds``)."""
-        num_elites = self._num_elites(self.num_candidates)
-        return self.iterations.carried(num_elites=num_elites, across_rounds=across_rounds)
-
-    def _num_elites(self, num_candidates: int) -> int:
-        num_elites = getattr(self.utility, "num_elites", None)
-        return num_elites(num_candidates) if callable(num_elites) else 1
 
     # ------------------------------------------------------------------ public API
     def forward(self, tensordict: TensorDictBase, tensordict_out=None, **kwargs) -> TensorDictBase:
-        """One planning round: writes the first action and (``"previous"`` shift) the warm start.
+        """One planning round: writes the first action and the carried state (:mod:`.carried`).
 
-        The warm start goes under ``previous_mean`` of the same tensordict, where
-        ``step_mdp`` keeps it for the next step (see :meth:`make_tensordict_primer`).
+        The carried state (the ``"previous"`` shift's warm start, the carried elites) goes
+        under ``("next", key)``, where ``step_mdp`` moves it to the next step's root (see
+        :meth:`make_tensordict_primer`), as TorchRL's ``TdMpc2Planner`` carries its own.
 
         Acting (the planner as the behaviour policy, the authors' released code's
         ``act_with_planner``), with a policy that shifts the plan:
@@ -426,9 +407,14 @@ class DMDMPCPlanner(MPCPlannerBase):
             first = first + self._policy_noise(tensordict).to(first.device)
         tensordict_out = tensordict if tensordict_out is None else tensordict_out
         tensordict_out.set(self.tensor_keys.action, self.action_spec.project(first))
-        self.shift.write(tensordict_out, out["mean"])
-        self._write_elites(tensordict_out, out)
+        self._write_state(tensordict_out, out)
         return tensordict_out
+
+    def _write_state(self, td: TensorDictBase, out: dict) -> None:
+        """The round's carried state under ``"next"``: the shift's mean, the elites."""
+        self.shift.write(td, out["mean"])
+        if "elites" in out:
+            self.iterations.elite_carry.write(td, out["elites"])
 
     def planning(self, td: TensorDictBase) -> torch.Tensor:
         """First action of the optimised mean, ``[*B, *action_shape]`` (one planning round).
@@ -449,8 +435,9 @@ class DMDMPCPlanner(MPCPlannerBase):
     ) -> TensorDictBase | tuple[TensorDictBase, TensorDictBase]:
         """Optimise from the start states in ``td`` and roll the result out on the model.
 
-        A ``"previous"`` shift's mean for the next round on the same start
-        states is written into ``td`` (under ``previous_mean``).
+        The carried state for the next round (a ``"previous"`` shift's mean, the carried
+        elites) is written into ``td`` under ``"next"``, as :meth:`forward` writes it
+        (``step_mdp(td)`` or ``td.update(td["next"])`` plans the same states again with it).
 
         Args:
             td: start states, any batch shape ``[*B]``, holding the observation.
@@ -489,8 +476,7 @@ class DMDMPCPlanner(MPCPlannerBase):
             tensor(0.)
         """
         out = self._plan(td, rollout=True)
-        self.shift.write(td, out["mean"])
-        self._write_elites(td, out)
+        self._write_state(td, out)
         if return_stats:
             return out["rollout"], out["stats"]
         return out["rollout"]
@@ -545,135 +531,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         return lambda obs, h: self._policy(obs, self.shift.exploration)
 
     # ------------------------------------------------------------------ one round
-    @torch.no_grad()
-    def _plan(self, td: TensorDictBase, *, rollout: bool) -> dict:
-        batch_size, horizon, act_shape = td.batch_size, self.horizon, self.action_spec.shape
-        start_td = _rollouts.start_states(td, self._obs_keys, self.env.device, self._obs_shapes)
-        n, low = start_td.shape[0], self._low
-        zeros = self._project(
-            torch.zeros(n, horizon, *act_shape, device=low.device, dtype=low.dtype)
-        )
-        need_nominal = self.policy is not None and (
-            self.shift.uses_policy or self.proposal.uses_policy or rollout
-        )
-        # one start (reset / member draw / noise) per start state, shared by the policy's
-        # nominal rollout and the final rollout of the plan: both meet the same model
-        if need_nominal or rollout:  # step noise for the tail's steps too
-            start = self.stepper.start(start_td, horizon + self._tail_steps)
-        else:
-            start = None
-        nominal = self._rollout_policy(start) if need_nominal else None
-        prior = self.shift.prior(
-            td, policy_actions=None if nominal is None else nominal.action, zeros=zeros
-        )
-        std = self._base_std.expand(horizon, *act_shape).expand(n, horizon, *act_shape)
-        skip = self.alpha == 0.0 and self.shift.uses_policy  # MBPO: the policy's own rollout
-        if skip:
-            mean, spent = prior, None
-        else:
-            proposal_state = self.proposal.begin(std, None if nominal is None else nominal.scale)
-            carried = self._read_elites(td, prior)
-            mean, spent = self._optimise(start_td, start, prior, proposal_state, carried)
-        if not bool(torch.isfinite(mean).all()):
-            raise NonFiniteError(
-                "DMDMPCPlanner produced a non-finite action sequence (NaN/inf in the model, "
-                "the policy or the value?)"
-            )
-        out_device = td.device if td.device is not None else self.env.device
-        # feedback: u_0 = pi(x_0) + (mu_0 - mu~_0) = mu_0 at the (real) start state itself
-        out = {
-            "mean": mean.reshape(*batch_size, horizon, *act_shape).to(out_device),
-            "first": self._project(mean[:, 0]).reshape(*batch_size, *act_shape).to(out_device),
-        }
-        if spent is not None and spent["elites"] is not None:
-            elites = self.iterations.elite_carry.shift(spent["elites"])
-            out["elites"] = elites.reshape(*batch_size, *elites.shape[1:]).to(out_device)
-        if rollout:
-            data, stats = self._round_data(start, nominal, skip, mean, prior, spent)
-            out["rollout"] = data.reshape(*batch_size, horizon).to(out_device)
-            out["stats"] = stats.reshape(batch_size).to(out_device)
-        return out
-
-    def _round_data(self, start, nominal, skip: bool, mean, prior, spent):
-        """The plan's rollout (or the policy's where it scores higher) and the round's stats."""
-        plan = nominal if skip else self._rollout(start, self._controller(mean, prior))
-        return _rollouts.rollout_data(
-            plan,
-            nominal,
-            skip=skip,
-            mean=mean,
-            prior=prior,
-            spent=spent,
-            score=self._score,
-            never_worse=self.never_worse,
-            stepper=self.stepper,
-            valid_key=self.tensor_keys.valid,
-        )
-
-    def _controller(self, mean: torch.Tensor, prior: torch.Tensor):
-        return self.shift.controller(mean, prior, project=self._project, policy=self._policy)
-
-    def _read_elites(self, td: TensorDictBase, prior: torch.Tensor) -> torch.Tensor | None:
-        """The previous round's carried elites ``[n, k, H, *A]``, the prior where ``is_init``."""
-        k, keys = self._carried_count(across_rounds=True), self.tensor_keys
-        if not k:
-            return None
-        return self.iterations.elite_carry.read(
-            td, prior, k, key=keys.carried_elites, is_init_key=keys.is_init
-        )
-
-    def _write_elites(self, td: TensorDictBase, out: dict) -> None:
-        if "elites" in out and self.iterations.elite_carry.across_rounds:
-            elites = out["elites"] if td.device is None else out["elites"].to(td.device)
-            td.set(self.tensor_keys.carried_elites, elites)
-
-    def _optimise(self, start_td, start, prior: torch.Tensor, proposal_state, carried):
-        """The DMD iterations; returns the mean and what they spent (and the last elites)."""
-        n, cap, mean, its = prior.shape[0], self.stepper.max_batch_elements, prior, self.iterations
-        num_elites = self._num_elites(self.num_candidates)
-        keep = self._carried_count()
-        model_steps = 0
-        for iteration in range(its.steps):
-            m = its.size(self.num_candidates, iteration, num_elites=num_elites)
-            samples = self.proposal.sample(
-                proposal_state, mean, m, iteration, generator=self.generator
-            )  # [n, M_i, H, *A]: a proposal may change its population per iteration
-            if carried is not None:  # evaluated again among the new samples
-                samples = torch.cat([samples, carried], dim=1)
-            m_all = samples.shape[1] + self.shift.policy_candidates
-            chunk = n if cap is None else max(1, cap // m_all)
-            # per-candidate model state for the whole [n, M] batch before chunking, so that
-            # random per-trajectory state (e.g. an ensemble member) does not depend on it
-            candidates = self.stepper.candidates(start_td, start, m_all)
-            scores, params = [], []
-            for lo in range(0, n, chunk):
-                sl = slice(lo, min(n, lo + chunk))
-                act = self.shift.candidate_actions(
-                    samples[sl], prior[sl], project=self._project, policy=self._policy
-                )
-                traj = self._rollout(candidates[sl], act)
-                scores.append(self._score(traj)[0])  # [n_chunk, M]
-                params.append(self.shift.parameters(samples[sl], traj.action))
-            params, scores = torch.cat(params), torch.cat(scores)
-            model_steps += m_all * (self.horizon + self._tail_steps)
-            # weights broadcast over [H, *action_shape]:
-            weights = self.utility(scores).reshape(n, m_all, *([1] * (prior.ndim - 1)))
-            g = (weights * params).sum(1)
-            new_mean = (1 - self.alpha) * mean + self.alpha * g
-            proposal_state = self.proposal.update(proposal_state, params, weights, g)
-            stop = self.proposal.converged(mean, new_mean) or its.stop(mean, new_mean)
-            # what the mean averages is what is evaluated again (the executed actions open loop)
-            carried = its.elite_carry.select(params, scores, keep) if keep else None
-            mean = new_mean
-            if stop:
-                break
-        spent = {
-            "iterations": iteration + 1,
-            "model_steps": model_steps,
-            "best_candidate_score": scores.amax(1),
-            "elites": carried,
-        }
-        return mean, spent
+    _plan = _round.plan  # the prior, the DMD iterations and the round's data (:mod:`._round`)
 
     # ------------------------------------------------------------------ rollouts and scores
     def _rollout(self, state, act) -> Trajectory:
@@ -707,15 +565,7 @@ class DMDMPCPlanner(MPCPlannerBase):
         )
 
     def _tail_rollout(self, state) -> Trajectory:
-        """The tail's ``K`` policy steps from a rollout's last state (steps ``H .. H+K-1``)."""
-        exploration = self.tail.exploration
-        return _rollouts.rollout(
-            self.stepper,
-            self.tail.steps,
-            state,
-            lambda s, h: self._policy(s, exploration),
-            first_step=self.horizon,
-        )
+        return self.tail.rollout(self.stepper, state, self._policy, first_step=self.horizon)
 
     def _policy(self, state, exploration: ExplorationType) -> torch.Tensor:
         return self._policy_action(state, exploration)[0]
@@ -734,13 +584,10 @@ class DMDMPCPlanner(MPCPlannerBase):
     def _policy_noise(self, td: TensorDictBase) -> torch.Tensor:
         """The policy's sampling noise at ``td``'s states, ``a - mean(pi)`` with ``a ~ pi``."""
         start_td = _rollouts.start_states(td, self._obs_keys, self.env.device, self._obs_shapes)
-        fast = cached_actor_on_tensors(self.__dict__, self.policy)
-        keys, sample = self.tensor_keys, {}
-        for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
-            sample[kind], _ = policy_action(
-                self.policy, fast, start_td, kind, action_key=keys.action, scale_key=keys.scale
-            )
-        noise = sample[ExplorationType.RANDOM] - sample[ExplorationType.DETERMINISTIC]
+        fast, keys = cached_actor_on_tensors(self.__dict__, self.policy), self.tensor_keys
+        noise = policy_noise(
+            self.policy, fast, start_td, action_key=keys.action, scale_key=keys.scale
+        )
         return noise.reshape(*td.batch_size, *self.action_spec.shape)
 
     def _project(self, action: torch.Tensor) -> torch.Tensor:

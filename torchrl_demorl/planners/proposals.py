@@ -6,7 +6,7 @@ is updated between DMD iterations, and the noise itself. The planner's loop is
 
 .. code-block:: text
 
-    state = proposal.begin(mean, policy_scale)        # once per round
+    state = proposal.begin(std, policy_scale)         # once per round
     for i in range(iterations.steps):
         U = proposal.sample(state, mean, M, i)         # [N, M, H, *A]
         w = utility(score(U))
@@ -79,15 +79,18 @@ class GaussianProposal:
         covariance_step: step ``beta`` in ``[0, 1]`` of the variance update
             ``sigma^2 <- (1 - beta) sigma^2 + beta sum_i w_i (U_i - g)^2``
             (``0``: fixed within the round). The std restarts every round.
+        generator: ``torch.Generator`` (on the planner's device) the noise is drawn from
+            (``None``: torch's global one); the proposal's, so that whoever samples owns
+            the randomness (reseed with ``proposal.generator.manual_seed(...)``).
 
-    The noise is one ``randn((N, M, H, *action_shape), generator=...)`` per
+    The noise is one ``randn((N, M, H, *action_shape), generator=generator)`` per
     iteration, drawn whole before the planner splits the start states.
 
     Examples:
-        >>> proposal = GaussianProposal(action_std=0.5)
+        >>> proposal = GaussianProposal(action_std=0.5, generator=torch.Generator().manual_seed(0))
         >>> std = proposal.default_std(low=-torch.ones(1), high=torch.ones(1))
         >>> state = proposal.begin(std.expand(2, 4, 1), policy_scale=None)
-        >>> proposal.sample(state, torch.zeros(2, 4, 1), 8, 0, generator=None).shape
+        >>> proposal.sample(state, torch.zeros(2, 4, 1), 8, 0).shape
         torch.Size([2, 8, 4, 1])
         >>> GaussianProposal(std_source="bad")
         Traceback (most recent call last):
@@ -101,8 +104,12 @@ class GaussianProposal:
         action_std: float | torch.Tensor | None = None,
         std_source: str = "fixed",
         covariance_step: float = 0.0,
+        generator: torch.Generator | None = None,
     ) -> None:
         check_choice("std_source", std_source, _STD_SOURCES)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None; got {generator!r}")
+        self.generator = generator
         self.covariance_step = check_range("covariance_step", covariance_step, 0.0, 1.0)
         if action_std is not None:
             if isinstance(action_std, bool) or (
@@ -145,15 +152,15 @@ class GaussianProposal:
             std = std * policy_scale
         return ProposalState(variance=std.pow(2))
 
-    def noise(self, shape: tuple, *, like: torch.Tensor, generator) -> torch.Tensor:
+    def noise(self, shape: tuple, *, like: torch.Tensor) -> torch.Tensor:
         """Standard-normal noise ``shape = (N, M, H, *A)`` (white along the horizon)."""
-        return torch.randn(shape, generator=generator, device=like.device, dtype=like.dtype)
+        return torch.randn(shape, generator=self.generator, device=like.device, dtype=like.dtype)
 
     def sample(
-        self, state: ProposalState, mean: torch.Tensor, m: int, iteration: int, *, generator
+        self, state: ProposalState, mean: torch.Tensor, m: int, iteration: int
     ) -> torch.Tensor:
         """``m`` candidate sequences per start state, ``[N, m, H, *A]`` (not projected)."""
-        eps = self.noise((mean.shape[0], m, *mean.shape[1:]), like=mean, generator=generator)
+        eps = self.noise((mean.shape[0], m, *mean.shape[1:]), like=mean)
         std = state.variance.sqrt()
         return mean[:, None] + std[:, None] * eps
 
@@ -200,12 +207,12 @@ class ColoredNoiseProposal(GaussianProposal):
 
     Args:
         beta: the exponent ``>= 0`` (iCEM uses 2-4 for locomotion, 0.5-2 for manipulation).
-        action_std, std_source, covariance_step: as for :class:`GaussianProposal`.
+        action_std, std_source, covariance_step, generator: as for :class:`GaussianProposal`.
 
     Examples:
-        >>> proposal = ColoredNoiseProposal(beta=2.0, action_std=1.0)
-        >>> eps = proposal.noise((200, 16, 10, 1), like=torch.zeros(1),
+        >>> proposal = ColoredNoiseProposal(beta=2.0, action_std=1.0,
         ...     generator=torch.Generator().manual_seed(0))
+        >>> eps = proposal.noise((200, 16, 10, 1), like=torch.zeros(1))
         >>> eps.shape
         torch.Size([200, 16, 10, 1])
         >>> lag1 = (eps[:, :, 1:] * eps[:, :, :-1]).mean() / eps.pow(2).mean()
@@ -219,14 +226,14 @@ class ColoredNoiseProposal(GaussianProposal):
         super().__init__(**kwargs)
         self.beta = check_range("beta", beta, 0.0, self.MAX_BETA)
 
-    def noise(self, shape, *, like, generator):
+    def noise(self, shape, *, like):
         if len(shape) < 3:  # the horizon is the axis coloured: it must be there
             raise ValueError(
                 f"colored noise needs shape (N, M, H, *A) with a horizon axis; got {tuple(shape)}"
             )
         n, m, horizon, *rest = shape
         if horizon <= 1 or self.beta == 0:  # no spectrum to colour (0: an empty draw)
-            return super().noise(shape, like=like, generator=generator)
+            return super().noise(shape, like=like)
         # the colorednoise package's construction (Timmer & Koenig 1995), as iCEM uses it:
         # white noise in the frequency domain scaled by f^(-beta/2), back to time
         freqs = torch.fft.rfftfreq(horizon, device=like.device, dtype=torch.float64)
@@ -238,7 +245,7 @@ class ColoredNoiseProposal(GaussianProposal):
         spectral = (n, m, freqs.numel(), *rest)
         view = (1, 1, -1) + (1,) * len(rest)
         real, imag = (
-            torch.randn(spectral, generator=generator, device=like.device, dtype=torch.float64)
+            torch.randn(spectral, generator=self.generator, device=like.device, dtype=torch.float64)
             * scale.view(view)
             for _ in range(2)
         )

@@ -14,7 +14,8 @@ three of the four below with their defaults. Besides the prior, a
 shift says how a sequence is *executed* on the model: open loop (the default),
 or, for :class:`FeedbackShift`, as offsets around the policy at the state
 reached. A stateful shift (:class:`PreviousMeanShift`) keeps its state in the
-tensordict, not on the module, so one planner serves parallel envs.
+tensordict, not on the module, so one planner serves parallel envs: every shift is a
+:class:`~.carried.CarriedState` (read at the root, written under ``"next"``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType
 
 from torchrl_demorl._deprecation import pop_deprecated
+from torchrl_demorl.planners.carried import CarriedState
 from torchrl_demorl.validation import check_bool, check_choice, check_int
 
 __all__ = [
@@ -51,14 +53,15 @@ def _at_step(actions: torch.Tensor, h: int, action_ndim: int) -> torch.Tensor:
     return actions.select(-1 - action_ndim, h)
 
 
-class DMDShift(abc.ABC):
+class DMDShift(CarriedState, abc.ABC):
     """Base class of the shift ``Phi_t``: the prior mean ``mu~_t`` of a round, and its execution.
 
     The planner calls :meth:`prior` once per round with the start states, the
     actions of the policy's own closed-loop model rollout (``None`` when the
     planner has no policy or did not roll it out) and a zero sequence already
     projected on the action bounds; after optimising it calls :meth:`write`
-    with the new mean. :attr:`uses_policy` says whether the shift needs the
+    with the new mean (the :class:`~.carried.CarriedState` protocol: a stateless
+    shift writes nothing). :attr:`uses_policy` says whether the shift needs the
     policy's rollout, :attr:`exploration` how that rollout acts.
 
     Candidates are executed open loop (:meth:`candidate_actions`: the sampled
@@ -88,13 +91,6 @@ class DMDShift(abc.ABC):
         zeros: torch.Tensor,
     ) -> torch.Tensor:
         """The prior mean ``mu~_t``, ``[N, H, *action_shape]`` (``N`` flattened start states)."""
-
-    def write(self, td: TensorDictBase, mean: torch.Tensor) -> None:  # noqa: B027
-        """Write the round's mean ``[*B, H, *A]`` into ``td`` for the next round (stateful shifts)."""
-
-    def state_spec(self, horizon: int, action_shape: torch.Size) -> dict:
-        """Key -> spec of the state the shift carries in the tensordict (for a primer)."""
-        return {}
 
     def candidate_actions(
         self, samples: torch.Tensor, prior: torch.Tensor, *, project: ProjectFn, policy: PolicyFn
@@ -239,13 +235,15 @@ class PreviousMeanShift(DMDShift):
     The last step is repeated (``fill="repeat"``) or zero (``fill="zero"``).
     The previous mean travels in the tensordict under ``mean_key`` (as
     TorchRL's ``TdMpc2Planner`` carries its warm start), so the planner keeps
-    no state and serves parallel envs and collectors: each round writes it
-    into its input tensordict, where ``step_mdp`` keeps it for the next step
-    (and :meth:`~DMDMPCPlanner.plan_rollout`'s next round on the same start
-    states finds it). The planner's ``make_tensordict_primer()`` makes it part
-    of the env's specs (kept by collectors and parallel envs, refilled on reset). The prior is zero where the tensordict has no previous mean (the first
-    round), where its horizon differs, and for entries whose ``is_init`` flag is
-    set (TorchRL's ``InitTracker``: a new episode).
+    no state and serves parallel envs and collectors: each round reads it at
+    the root of its input and writes the new one under ``("next", mean_key)``,
+    where ``step_mdp`` moves it to the next step's root (the
+    :class:`~.carried.CarriedState` protocol). The planner's
+    ``make_tensordict_primer()`` makes it part of the env's specs (kept by
+    collectors and parallel envs, refilled on reset). The prior is zero where
+    the tensordict has no previous mean (the first round), where its horizon
+    differs, and for entries whose ``is_init`` flag is set (TorchRL's
+    ``InitTracker``: a new episode).
 
     Args:
         fill: ``"repeat"`` or ``"zero"``.
@@ -258,9 +256,11 @@ class PreviousMeanShift(DMDShift):
         >>> zeros = torch.zeros(1, 3, 1)
         >>> td = TensorDict({}, [1])
         >>> shift.write(td, torch.tensor([[[1.0], [2.0], [3.0]]]))
-        >>> shift.prior(td, policy_actions=None, zeros=zeros).flatten().tolist()
+        >>> shift.prior(td["next"], policy_actions=None, zeros=zeros).flatten().tolist()
         [2.0, 3.0, 3.0]
     """
+
+    key_attrs = {"is_init": "is_init_key", "previous_mean": "mean_key"}
 
     def __init__(
         self,
@@ -274,24 +274,22 @@ class PreviousMeanShift(DMDShift):
         self.is_init_key = is_init_key
         self.mean_key = mean_key
 
+    @property
+    def carried_keys(self) -> tuple[NestedKey, ...]:
+        return (self.mean_key,)
+
     def prior(self, td, *, policy_actions, zeros):
         prev = td.get(self.mean_key, None)
-        n = zeros.shape[0]
         if prev is None or prev.shape[td.batch_dims :] != zeros.shape[1:]:
             return zeros
         prev = prev.reshape(zeros.shape).to(zeros)
         tail = prev[:, -1:] if self.fill == "repeat" else zeros[:, -1:]
-        shifted = torch.cat([prev[:, 1:], tail], dim=1)
-        is_init = td.get(self.is_init_key, None)
-        if is_init is not None:
-            is_init = is_init.reshape(n, -1).any(-1).to(shifted.device)
-            shifted = torch.where(is_init.view(n, *([1] * (shifted.ndim - 1))), zeros, shifted)
-        return shifted
+        return self.where_init(td, torch.cat([prev[:, 1:], tail], dim=1), zeros)
 
     def write(self, td, mean):
-        td.set(self.mean_key, mean if td.device is None else mean.to(td.device))
+        self.set_next(td, self.mean_key, mean)
 
-    def state_spec(self, horizon, action_shape):
+    def state_spec(self, horizon, action_shape, **sizes):
         from torchrl.data import Unbounded
 
         return {self.mean_key: Unbounded(shape=(horizon, *action_shape))}

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from torchrl.envs.utils import ExplorationType
 
+from torchrl_demorl.planners import _rollouts
 from torchrl_demorl.validation import check_bool, check_int
 
 __all__ = ["PolicyTail"]
@@ -60,11 +61,11 @@ class PolicyTail:
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
         >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-        >>> from torchrl_demorl.planners import DMDMPCPlanner
+        >>> from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
         >>> policy = TensorDictModule(lambda o: -o[..., 2:], ["observation"], ["action"])
         >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=policy, horizon=3,
         ...     alpha=1.0, num_candidates=16, tail=PolicyTail(steps=10),
-        ...     generator=torch.Generator().manual_seed(0))
+        ...     proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)))
         >>> _, stats = planner.plan_rollout(
         ...     TensorDict({"observation": torch.tensor([[1.0, 0.0, 0.5]])}, [1]),
         ...     return_stats=True)
@@ -82,6 +83,14 @@ class PolicyTail:
         self.steps = check_int("steps", steps, 1)
         self.sample = check_bool("sample", sample)
         self.exploration = ExplorationType.RANDOM if self.sample else ExplorationType.DETERMINISTIC
+
+    def rollout(self, stepper, state, policy, *, first_step: int):
+        """The ``K`` policy steps from a rollout's last ``state``, steps ``first_step ..``
+        (``first_step + K - 1``), ``policy(state, exploration) -> action`` as the tail says."""
+        exploration = self.exploration
+        return _rollouts.rollout(
+            stepper, self.steps, state, lambda s, h: policy(s, exploration), first_step=first_step
+        )
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(steps={self.steps}, sample={self.sample})"
