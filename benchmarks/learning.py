@@ -5,8 +5,8 @@
     # the elite-fraction ablation (demorl, p in 1..100 %)
     python benchmarks/learning.py run --tasks halfcheetah --presets demorl --seeds 0 \\
         --scale cpu --root runs/ablation \\
-        --run-dir 'runs/ablation/${task.name}/p${preset.planner.elite_fraction}/seed${seed}' \\
-        -- preset.planner.elite_fraction=0.01,0.05,0.1,0.2,0.5,1.0
+        --run-dir 'runs/ablation/${task.name}/p${preset.planner.utility.elite_fraction}/seed${seed}' \\
+        -- preset.planner.utility.elite_fraction=0.01,0.05,0.1,0.2,0.5,1.0
     # the frozen demorl / mbpo / sac comparison (COMPARISON below), both tasks, resumable
     python benchmarks/learning.py compare --root runs/compare
     # tables, CSV and pictures from whatever runs exist

@@ -138,10 +138,12 @@ def make_model_half(env, actor, loss, real_buffer):
     # chosen on benchmarks/planner_gain.py's diagnostic
     planner_config = DMDMPCPlannerConfig(
         alpha=1.0,  # the full DMD step
-        optim_steps=5,  # five DMD iterations per round
+        iterations={"steps": 5},  # five DMD iterations per round
         num_candidates=100,
-        action_std=1.0,  # a quarter of the torque range (the preset's rule, 0.5 on [-1, 1])
-        sample_shift=False,  # the policy's mean as the shift: less noise in the comparison
+        # a quarter of the torque range (the preset's rule, 0.5 on [-1, 1])
+        proposal={"name": "gaussian", "action_std": 1.0},
+        # the policy's mean as the shift: less noise in the comparison
+        shift={"name": "policy", "sample": False},
     )
     planner = planner_config.make(
         model_env,

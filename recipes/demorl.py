@@ -30,7 +30,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from learner import Learner, open_run
 from omegaconf import DictConfig
-from schema import ConfigError, check_config
+from schema import ConfigError, check_config, check_planner_override_keys
 from torchrl import timeit
 from torchrl.checkpoint import StopOnSignal
 from torchrl.collectors import Collector
@@ -225,4 +225,5 @@ def log_episodes(log, data) -> None:
 
 if __name__ == "__main__":
     check_run_dir_argument(sys.argv[1:])  # before Hydra makes it
+    check_planner_override_keys(sys.argv[1:])  # 0.2's flat planner keys: the new ones named
     main()

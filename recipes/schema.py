@@ -20,6 +20,7 @@ from typing import Annotated, Literal, Union, get_args, get_origin
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from torchrl_demorl.planners._legacy import flat_planner_keys, grouped_planner_config
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
 
@@ -164,61 +165,37 @@ class TaskBlock(Section):
     link: LinkBlock | None = None
 
 
-class PlannerBlock(Section):
-    """DMD-MPC's settings (``preset.planner``, read where ``preset.inner_loop: planner``)."""
-
-    utility: Literal["cem", "mppi"]
-    elite_fraction: Fraction
-    weighting: Literal["return", "uniform"]
-    temperature: Positive
-    alpha: number(ge=0.0, le=1.0)
-    num_candidates: number(int, ge=2)
-    action_std: Positive | None = None  # null: a quarter of the action range
-    std_source: Literal["fixed", "policy"]
-    optim_steps: Count
-    sample_shift: bool
-    terminal_value: bool
-    terminal_value_critic: Literal["online", "target"]  # issue 18: SAC's online or target critics
-    terminal_value_samples: Count  # actions per state of the soft value V(x_H)
-    max_batch_elements: Count
-    scoring: Literal["sample", "mean", "elite_mean"] | None = None  # null: the model env's
-    execution: Literal["open_loop", "feedback"]
-    never_worse: bool  # keep a plan only where it beats the policy's
-    policy_tail_steps: number(int, ge=0)  # PolicyTail's K: policy steps scored after H (0: none)
-    max_start_states: Count | None = None  # a compute budget: start states per round
-    noise_beta: number(ge=0.0, le=10.0)  # the cost-aware options (DMDMPCPlannerConfig)
-    population_decay: number(ge=1.0)
-    elite_carry_fraction: number(ge=0.0, le=1.0)
-    elite_carry_across_rounds: bool
-    # finite: inf would stop every round after its first iteration, whatever optim_steps says
-    early_stop_tolerance: number(gt=0, finite=True) | None = None
-
-
-# DMDMPCPlannerConfig's fields that a preset's planner block does not set: gamma is SAC's
-# (sac.gamma); the others are library options no preset uses (their defaults apply).
-PLANNER_FIELDS_NOT_IN_PRESETS = frozenset(
-    {"gamma", "shift", "policy_candidates", "previous_fill", "covariance_step"}
-)
-
-
-def _planner_block_matches_the_config() -> None:
-    """The planner block is DMDMPCPlannerConfig's fields: a field added to one and not the
-    other fails at import, naming it (one source for the planner's settings)."""
+def _planner_config(block):
+    """The planner block is a :class:`~torchrl_demorl.planners.DMDMPCPlannerConfig`: valid where
+    the config builds (each bound checked once, by the object that reads it)."""
     import dataclasses
+    import warnings
+
+    from pydantic_core import PydanticCustomError
 
     from torchrl_demorl.planners import DMDMPCPlannerConfig
 
-    config = {f.name for f in dataclasses.fields(DMDMPCPlannerConfig)}
-    block = set(PlannerBlock.model_fields)
-    extra, missing = block - config, config - block - PLANNER_FIELDS_NOT_IN_PRESETS
-    if extra or missing:
-        raise TypeError(
-            f"recipes/schema.py PlannerBlock and DMDMPCPlannerConfig disagree: in the block only "
-            f"{sorted(extra)}, in the config only {sorted(missing)}"
-        )
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # 0.2's keys: see migrate_config
+            config = DMDMPCPlannerConfig.from_config(block)
+        # the values live in the yaml files: a preset sets every one (gamma is SAC's)
+        given = set(grouped_planner_config(block, warn=False))
+        missing = sorted({f.name for f in dataclasses.fields(config)} - given - {"gamma"})
+        if missing:
+            raise ValueError(f"missing planner settings {', '.join(missing)}")
+    except (TypeError, ValueError) as err:
+        raise PydanticCustomError("planner_config", "{message}", {"message": str(err)}) from None
+    return block
 
 
-_planner_block_matches_the_config()
+#: ``preset.planner``: DMDMPCPlannerConfig's settings (torchrl_demorl/planners/config.py), its
+#: sections (utility, shift, proposal, stepper, iterations, tail, value) as its objects take them
+PlannerConfig = Annotated[
+    dict,
+    AfterValidator(_planner_config),
+    Field(description="a mapping of DMDMPCPlannerConfig's settings"),
+]
 
 
 class PresetBlock(Section):
@@ -227,7 +204,7 @@ class PresetBlock(Section):
     name: Text
     # planner: DMD-MPC on the model; policy: the policy's own rollouts (MBPO); none: no model
     inner_loop: Literal["planner", "policy", "none"]
-    planner: PlannerBlock | None = None
+    planner: PlannerConfig | None = None
     horizon: schedule(integer=True, low=1)
     start_states: schedule(integer=True, low=1)
     retain_epochs: Count
@@ -332,15 +309,10 @@ ADDED_KEYS = {
     "preset.stored_actions": "plan",
     "preset.store_steps": None,
     "preset.planned_action_weight": 0.0,
-    "preset.planner.terminal_value_critic": "online",
-    "preset.planner.terminal_value_samples": 1,
-    "preset.planner.policy_tail_steps": 0,
-    # issue 20: the planner's cost-aware options, off
-    "preset.planner.noise_beta": 0.0,
-    "preset.planner.population_decay": 1.0,
-    "preset.planner.elite_carry_fraction": 0.0,
-    "preset.planner.elite_carry_across_rounds": True,
-    "preset.planner.early_stop_tolerance": None,
+    # preset.planner's keys added by issues 18 and 20 (terminal_value_critic, _samples,
+    # policy_tail_steps, noise_beta, population_decay, elite_carry_*, early_stop_tolerance) are
+    # filled by the regrouping of the flat block (issue 33: :func:`migrate_config`), with the
+    # values that reproduce a run without them
 }
 
 
@@ -362,6 +334,12 @@ def migrate_config(stored: dict, current: dict) -> tuple[dict, list[str]]:
     import copy
 
     migrated, filled = copy.deepcopy(stored), []
+    planner = (migrated.get("preset") or {}).get("planner")
+    if isinstance(planner, dict) and flat_planner_keys(planner):
+        # issue 33: a run written with 0.2's flat planner keys, regrouped into the sections of
+        # DMDMPCPlannerConfig as they were built (an absent key: the value of a run without it)
+        migrated["preset"]["planner"] = grouped_planner_config(planner, warn=False, complete=True)
+        filled.append("preset.planner: 0.2's flat keys regrouped into sections")
     flat_now = _flatten(current)
     for key, old in ADDED_KEYS.items():
         *sections, name = key.split(".")
@@ -375,6 +353,34 @@ def migrate_config(stored: dict, current: dict) -> tuple[dict, list[str]]:
             node[name] = old
             filled.append(f"{key}={old}")
     return migrated, filled
+
+
+def check_planner_override_keys(argv: list[str]) -> None:
+    """0.2's flat planner keys on the command line (``preset.planner.optim_steps=3``), refused
+    before Hydra composes (which would say only that the key is not in the config), each with
+    the key that replaces it (issue 33: the block is grouped as the planner's objects are).
+
+    Examples:
+        >>> check_planner_override_keys(["preset.planner.optim_steps=3"])
+        Traceback (most recent call last):
+        ...
+        SystemExit: error: preset.planner.optim_steps=3: 0.2's flat planner key; write preset.planner.iterations.steps (CHANGELOG.md)
+    """
+    from torchrl_demorl.planners._legacy import FLAT_PLANNER_KEYS
+
+    lines = []
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        name = key.lstrip("+~").removeprefix("preset.planner.")
+        if name == key.lstrip("+~") or name not in FLAT_PLANNER_KEYS:
+            continue
+        if name in ("utility", "shift") and value.lstrip().startswith("{"):
+            continue  # the section itself
+        lines.append(
+            f"{arg}: 0.2's flat planner key; write preset.planner.{FLAT_PLANNER_KEYS[name]}"
+        )
+    if lines:
+        raise SystemExit("error: " + "\n  ".join(lines) + " (CHANGELOG.md)")
 
 
 class ConfigError(ValueError):
@@ -431,6 +437,9 @@ def _problem(error: dict, model: type[BaseModel], value, prefix: str) -> tuple[s
         return key, f"{key}: unknown key; allowed keys of {section}: " + ", ".join(
             sorted(model.model_fields)
         )
+    if error["type"] == "planner_config":  # DMDMPCPlannerConfig's own message, naming the key
+        where = "torchrl_demorl/planners/config.py"
+        return key, f"{key}: {error['msg']} (allowed: what its object accepts, {where})"
     allowed = info.description or describe(info.annotation, info.metadata)
     if error["type"] == "missing":
         return key, f"{key}: missing; allowed: {allowed}"
@@ -548,13 +557,6 @@ def _cross_checks(c: dict, overrides: list[str]) -> list[str]:
             "preset.inner_loop=policy (the policy's rollout already stores its sampled actions; "
             "the other choices change planned actions: inner_loop=planner)",
         ),
-        (
-            p["inner_loop"] == "planner"
-            and p["planner"]["execution"] == "feedback"
-            and p["planner"]["sample_shift"],
-            "preset.planner.execution=feedback: allowed only with "
-            "preset.planner.sample_shift=false (it plans offsets around the policy's mean)",
-        ),
     ]
     link = t.get("link")
     if link is not None:
@@ -632,34 +634,18 @@ def _unread_overrides(preset: dict, overrides: list[str]) -> list[str]:
 
 
 def _unread_planner_override(planner: dict, key: str, override: str) -> list[str]:
-    """A planner value that the block's other settings make unread (another utility's knob, the
-    terminal value's options without it, the later iterations' options with one iteration)."""
-    utility = planner["utility"]
-    unread_by, read = {
-        "mppi": (("elite_fraction", "weighting"), "temperature"),
-        "cem": (("temperature",), "elite_fraction, weighting"),
-    }[utility]
-    rules = [(unread_by, f"preset.planner.utility={utility}; allowed: {read}")]
-    if planner.get("terminal_value") is False:
-        rules.append(
-            (
-                ("terminal_value_critic", "terminal_value_samples"),
-                "preset.planner.terminal_value=false; allowed: set "
-                "preset.planner.terminal_value=true (the soft value they configure)",
-            )
-        )
-    if planner.get("optim_steps") == 1:  # both act from the second iteration of a round on
-        rules.append(
-            (
-                ("population_decay", "early_stop_tolerance"),
-                "preset.planner.optim_steps=1 (one iteration per round); allowed: set "
-                "preset.planner.optim_steps >= 2",
-            )
-        )
+    """A planner value that the block's other settings make unread: the later iterations'
+    options with one iteration per round (another utility's or shift's knob, or the terminal
+    value's without one, cannot be set: a section holds its own object's settings only)."""
+    iterations = planner.get("iterations") or {}
+    if iterations.get("steps") != 1:  # both act from the second iteration of a round on
+        return []
+    names = [f"preset.planner.iterations.{name}" for name in ("population", "early_stop")]
+    if not any(key == name or key.startswith(f"{name}.") for name in names):
+        return []
     return [
-        f"{override}: has no effect with {reason}"
-        for names, reason in rules
-        if key in [f"preset.planner.{name}" for name in names]
+        f"{override}: has no effect with preset.planner.iterations.steps=1 (one iteration per "
+        "round); allowed: set preset.planner.iterations.steps >= 2"
     ]
 
 

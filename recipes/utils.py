@@ -170,7 +170,7 @@ def make_model_based(cfg: DictConfig, env, actor, loss, device) -> ModelBasedIma
     if p.inner_loop == "planner":
         horizon0 = TruncatedLinearSchedule.from_spec(_plain(p.horizon), integer=True)(0)
         planner_config = DMDMPCPlannerConfig.from_config(p.planner, gamma=cfg.sac.gamma)
-        # used with planner.terminal_value: terminal_value_critic's critics, _samples actions
+        # the value section's SoftStateValue (None where it is null): its critics and samples
         value = planner_config.make_value(loss)
         planner = planner_config.make(model_env, actor, value, horizon=horizon0, device=device)
     t = cfg.task

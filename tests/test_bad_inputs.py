@@ -1041,35 +1041,40 @@ RECENT_BAD_INPUTS = {
         TypeError,
         "from_config takes a mapping of planner settings .* got str",
     ),
-    "planner config population_decay=True (silent: no decay)": (
-        lambda: DMDMPCPlannerConfig(population_decay=True).make_iterations(),
+    "planner config population rate True (silent: no decay)": (
+        lambda: DMDMPCPlannerConfig(iterations={"steps": 2, "population": {"rate": True}}),
         ValueError,
-        r"population_decay must lie in \[1.0, inf\]; got True",
+        r"iterations.population: population decay rate must lie in \[1.0, inf\]; got True",
     ),
-    "planner config elite_carry_fraction=False (silent: none)": (
-        lambda: DMDMPCPlannerConfig(elite_carry_fraction=False).make_iterations(),
+    "planner config elite_carry fraction False (silent: none)": (
+        lambda: DMDMPCPlannerConfig(iterations={"steps": 2, "elite_carry": {"fraction": False}}),
         ValueError,
-        r"elite_carry_fraction must lie in \[0.0, 1.0\]; got False",
+        r"iterations.elite_carry: elite carry fraction must lie in \[0.0, 1.0\]; got False",
     ),
-    "planner config terminal_value_samples=0 (named num_samples)": (
-        lambda: DMDMPCPlannerConfig(terminal_value_samples=0).make_value(_loss_only()),
+    "planner config value num_samples=0": (
+        lambda: DMDMPCPlannerConfig(value={"num_samples": 0}),
         ValueError,
-        "terminal_value_samples must be an integer >= 1; got 0",
+        "planner setting value: num_samples must be an integer >= 1; got 0",
     ),
-    "planner config terminal_value='no' (silent: truthy)": (
-        lambda: DMDMPCPlannerConfig(terminal_value="no", shift="zero").make(_env(), horizon=2),
+    "planner config value target='no' (silent: truthy)": (
+        lambda: DMDMPCPlannerConfig(value={"target": "no"}),
         ValueError,
-        "terminal_value must be True or False; got 'no'",
+        "planner setting value: target must be True or False; got 'no'",
     ),
     "planner config never_worse='no' (silent: truthy)": (
-        lambda: DMDMPCPlannerConfig(never_worse="no", shift="zero").make(_env(), horizon=2),
+        lambda: DMDMPCPlannerConfig(never_worse="no", shift={"name": "zero"}),
         ValueError,
         "never_worse must be True or False; got 'no'",
     ),
     "planner config unknown scoring on an analytic env (named the env, not the value)": (
-        lambda: DMDMPCPlannerConfig(scoring="best").make_stepper(PendulumDynamicsEnv()),
+        lambda: DMDMPCPlannerConfig(stepper={"scoring": "best"}),
         ValueError,
-        "unknown scoring 'best'; valid choices: 'elite_mean', 'mean', 'sample'",
+        "planner setting stepper: unknown scoring 'best'; valid choices: 'elite_mean', 'mean'",
+    ),
+    "planner config flat key (0.2's, regrouped by from_config only)": (
+        lambda: DMDMPCPlannerConfig(optim_steps=3),
+        TypeError,
+        "unexpected keyword argument 'optim_steps'",
     ),
     # the data-quality measures
     "reuse statistics of a negative size (silent: negative draws)": (
@@ -1249,36 +1254,42 @@ RECENT_BAD_INPUTS = {
         ValueError,
         r"forward_weight must lie in \(-inf, inf\); got nan",
     ),
-    # the planner config: one validation block, unused settings included
-    "config sample_shift 'no' beside shift='zero' (silent: ignored)": (
-        lambda: DMDMPCPlannerConfig(shift="zero", sample_shift="no"),
+    # the planner config: each section's object checks it, a knob of another object is unknown
+    "config sample 'no' on the zero shift (silent: ignored)": (
+        lambda: DMDMPCPlannerConfig(shift={"name": "zero", "sample": "no"}),
         ValueError,
-        "sample_shift must be True or False; got 'no'",
+        "unknown planner setting shift.sample for ZeroShift; valid settings of shift: none",
     ),
-    "config policy_candidates -1 beside shift='zero' (silent: ignored)": (
-        lambda: DMDMPCPlannerConfig(shift="zero", policy_candidates=-1),
+    "config policy_candidates -1 (silent: ignored)": (
+        lambda: DMDMPCPlannerConfig(shift={"name": "policy", "policy_candidates": -1}),
         ValueError,
-        r"policy_candidates must be an integer >= 0; got -1",
+        r"shift: policy_candidates must be an integer >= 0; got -1",
     ),
     "config max_start_states 0 (silent until the inner loop)": (
         lambda: DMDMPCPlannerConfig(max_start_states=0),
         ValueError,
         r"max_start_states must be an integer >= 1; got 0",
     ),
-    "config terminal_value_critic 'both' (silent until make_value)": (
-        lambda: DMDMPCPlannerConfig(terminal_value_critic="both"),
+    "config flat terminal_value_critic 'both' (silent until make_value)": (
+        lambda: DMDMPCPlannerConfig.from_config({"terminal_value_critic": "both"}),
         ValueError,
         "unknown terminal_value_critic 'both'; valid choices: 'online', 'target'",
     ),
-    "config mppi temperature -1 beside utility='cem' (silent: ignored)": (
-        lambda: DMDMPCPlannerConfig(temperature=-1.0),
+    "config mppi temperature beside utility cem (silent: ignored)": (
+        lambda: DMDMPCPlannerConfig(utility={"name": "cem", "temperature": 1.0}),
         ValueError,
-        r"temperature must lie in \(0.0, inf\); got -1.0",
+        "unknown planner setting utility.temperature for CEMEliteUtility; valid settings of "
+        "utility: elite_fraction, eps, weighting",
     ),
-    "config early_stop_tolerance inf (silent at the config)": (
-        lambda: DMDMPCPlannerConfig(early_stop_tolerance=INF),
+    "config mppi temperature -1": (
+        lambda: DMDMPCPlannerConfig(utility={"name": "mppi", "temperature": -1.0}),
         ValueError,
-        r"early_stop_tolerance must lie in \(0.0, inf\); got inf",
+        r"utility: temperature must",
+    ),
+    "config early_stop tolerance inf (silent at the config)": (
+        lambda: DMDMPCPlannerConfig(iterations={"steps": 2, "early_stop": {"tolerance": INF}}),
+        ValueError,
+        r"iterations.early_stop: early stop tolerance must lie in \[0.0, inf\); got inf",
     ),
     "proposal action_std NaN (silent: NaN candidates)": (
         lambda: GaussianProposal(action_std=NAN),
@@ -1295,18 +1306,18 @@ RECENT_BAD_INPUTS = {
         TypeError,
         "action_std must be a number or a tensor",
     ),
-    "config utility set to 'icem' after construction (silent until make)": (
-        lambda: setattr(DMDMPCPlannerConfig(), "utility", "icem"),
+    "config utility set to icem after construction (silent until make)": (
+        lambda: setattr(DMDMPCPlannerConfig(), "utility", {"name": "icem"}),
         ValueError,
-        "unknown utility 'icem'; valid choices: 'cem', 'mppi'",
+        "unknown utility.name 'icem'; valid choices: 'cem', 'mppi'",
     ),
-    "config population_decay set to True after construction (silent: True == 1)": (
-        lambda: setattr(DMDMPCPlannerConfig(), "population_decay", True),
+    "config population rate set to True after construction (silent: True == 1)": (
+        lambda: setattr(DMDMPCPlannerConfig(), "iterations", {"population": {"rate": True}}),
         ValueError,
-        r"population_decay must lie in \[1.0, inf\]; got True",
+        r"population decay rate must lie in \[1.0, inf\]; got True",
     ),
     "config action_std NaN (silent until the proposal is made)": (
-        lambda: DMDMPCPlannerConfig(action_std=NAN),
+        lambda: DMDMPCPlannerConfig(proposal={"name": "gaussian", "action_std": NAN}),
         ValueError,
         r"action_std must be finite and > 0 everywhere; got nan",
     ),

@@ -47,14 +47,14 @@ def refusal(*overrides: str) -> str:
     [
         # the issue's probes: each one trained silently, failed late or gave a raw TypeError
         ("model.lr=-1", "model.lr=-1: allowed: a number > 0"),
-        ("preset.planner.utility=cme", "preset.planner.utility='cme': allowed: one of cem, mppi"),
+        (
+            "preset.planner.utility.name=cme",
+            "preset.planner: unknown utility.name 'cme'; valid choices: 'cem', 'mppi'",
+        ),
         ("task.eval_episodes=0", "task.eval_episodes=0: allowed: an integer >= 1"),
         ("preset.retain_epochs=0", "preset.retain_epochs=0: allowed: an integer >= 1"),
         ("task.total_steps=abc", "task.total_steps='abc': allowed: an integer >= 1"),
-        (
-            "preset.planner.alpha=high",
-            "preset.planner.alpha='high': allowed: a number in [0.0, 1.0]",
-        ),
+        ("preset.planner.alpha=high", "preset.planner: alpha must lie in [0.0, 1.0]; got 'high'"),
         ("task.batch_size=1.5", "task.batch_size=1.5: allowed: an integer >= 1"),
         ("preset.utd_ratio=2.5", "preset.utd_ratio=2.5: allowed: an integer >= 1"),
         ("task.max_episode_steps=0", "task.max_episode_steps=0: allowed: an integer >= 1"),
@@ -133,14 +133,23 @@ def test_the_schema_holds_no_default_values_the_yaml_is_their_one_source():
         ),
         (("preset=sac", "preset.horizon=5"), "has no effect with preset.inner_loop=none"),
         (("preset=sac", "model.lr=0.1"), "has no effect with preset.inner_loop=none"),
-        (("preset=demorl", "preset.planner.temperature=5"), "has no effect with preset.planner"),
-        (("preset=mopac", "preset.planner.elite_fraction=0.2"), "has no effect with preset.plan"),
+        # another object's knob is no setting of this one (it was "has no effect" in 0.2)
         (
-            ("preset.planner.execution=feedback", "preset.planner.sample_shift=true"),
-            "allowed only with preset.planner.sample_shift",
+            ("preset=demorl", "+preset.planner.utility.temperature=5"),
+            "preset.planner: unknown planner setting utility.temperature for CEMEliteUtility",
+        ),
+        (
+            ("preset=mopac", "preset.planner.utility.elite_fraction=0.2"),
+            "unknown planner setting utility.elite_fraction for MPPIUtility; valid settings of "
+            "utility: temperature",
+        ),
+        (
+            ("preset=demorl", "preset.planner.shift={name: feedback, sample: true}"),
+            "preset.planner: unknown planner settings shift.policy_candidates, shift.sample for "
+            "FeedbackShift; valid settings of shift: none",
         ),
         # asking MBPO to plan needs a planner block
-        (("preset=mbpo", "preset.inner_loop=planner"), "preset.planner.utility: missing"),
+        (("preset=mbpo", "preset.inner_loop=planner"), "preset.planner: missing planner settings"),
     ],
 )
 def test_relations_between_keys_are_checked(overrides, expected):
@@ -160,14 +169,17 @@ def test_plain_override_of_an_unread_planner_value_is_refused_by_hydra():
 
 
 def test_mbpo_can_be_asked_to_plan_and_then_reads_the_planner():
-    block = ",".join(
-        f"{k}:{v}"
-        for k, v in plain(composed("preset=demorl").preset.planner).items()
-        if v is not None
-    )
+    def hydra(value) -> str:  # a value in Hydra's override grammar
+        if isinstance(value, dict):
+            return "{" + ",".join(f"{k}:{hydra(v)}" for k, v in value.items()) + "}"
+        if value is None or isinstance(value, bool):
+            return {None: "null", True: "true", False: "false"}[value]
+        return str(value)
+
+    block = hydra(plain(composed("preset=demorl").preset.planner))[1:-1]
     cfg = composed("preset=mbpo", "preset.inner_loop=planner", f"+preset.planner={{{block}}}")
     check_config(cfg, overrides=[])
-    assert cfg.preset.inner_loop == "planner" and cfg.preset.planner.utility == "cem"
+    assert cfg.preset.inner_loop == "planner" and cfg.preset.planner.utility.name == "cem"
 
 
 @pytest.mark.parametrize("task", ["pendulum", *MBPO_TASKS, "leg2r", "quadruped", "leg2r_link"])
@@ -211,8 +223,8 @@ def test_demorl_differs_from_mbpo_only_in_the_inner_loop(task):
 @pytest.mark.parametrize("task", ["halfcheetah", "hopper", "walker2d"])
 def test_mopac_preset_has_mopac_published_settings(task):
     p = plain(composed(f"task={task}", "preset=mopac").preset)
-    assert p["planner"]["utility"] == "mppi" and p["planner"]["num_candidates"] == 50
-    assert p["planner"]["action_std"] == 0.5 and p["planner"]["alpha"] == 1.0
+    assert p["planner"]["utility"]["name"] == "mppi" and p["planner"]["num_candidates"] == 50
+    assert p["planner"]["proposal"]["action_std"] == 0.5 and p["planner"]["alpha"] == 1.0
     assert p["horizon"] == [0, 80, 5, 15] and p["start_states"] == 10_000
     assert p["real_ratio"] == 0.8 and p["retain_epochs"] == 1
 
@@ -321,16 +333,16 @@ def test_a_failed_checkpoint_write_is_one_clear_error_and_keeps_the_previous(tmp
         ("diagnostics=yes", "diagnostics='yes': allowed: true or false"),
         ("diagnostics_states=0", "diagnostics_states=0: allowed: an integer >= 1"),
         (
-            "preset.planner.terminal_value_critic=polyak",
-            "preset.planner.terminal_value_critic='polyak': allowed: one of online, target",
+            "preset.planner.value.target=polyak",
+            "preset.planner: planner setting value: target must be True or False; got 'polyak'",
         ),
         (
-            "preset.planner.terminal_value_samples=0",
-            "preset.planner.terminal_value_samples=0: allowed: an integer >= 1",
+            "preset.planner.value.num_samples=0",
+            "preset.planner: planner setting value: num_samples must be an integer >= 1; got 0",
         ),
         (
-            "preset.planner.terminal_value_samples=2.5",
-            "preset.planner.terminal_value_samples=2.5: allowed: an integer >= 1",
+            "preset.planner.value.num_samples=2.5",
+            "preset.planner: planner setting value: num_samples must be an integer >= 1; got 2.5",
         ),
         (
             "preset.planned_action_weight=-0.1",
@@ -349,8 +361,8 @@ def test_issue18_keys_are_checked(override, expected):
 def test_issue18_defaults_keep_todays_run_and_measurement_keys_are_budget_keys():
     cfg = composed("preset=demorl")
     assert cfg.diagnostics is False and cfg.diagnostics_states == 32
-    assert cfg.preset.planner.terminal_value_critic == "online"
-    assert cfg.preset.planner.terminal_value_samples == 1
+    assert cfg.preset.planner.value.target is False
+    assert cfg.preset.planner.value.num_samples == 1
     for preset in ("demorl", "mopac", "mbpo", "sac"):
         assert composed(f"preset={preset}").preset.planned_action_weight == 0.0
     assert {"diagnostics", "diagnostics_states"} <= set(BUDGET_KEYS)  # measurement only
@@ -361,8 +373,8 @@ def test_issue18_defaults_keep_todays_run_and_measurement_keys_are_budget_keys()
     check_config(
         composed(
             "preset=demorl",
-            "preset.planner.terminal_value_critic=target",
-            "preset.planner.terminal_value_samples=4",
+            "preset.planner.value.target=true",
+            "preset.planner.value.num_samples=4",
             "preset.planned_action_weight=0.4",
             "diagnostics=true",
         ),
@@ -457,40 +469,25 @@ def test_a_stop_during_the_model_fit_ends_the_round_and_leaves_it_owed():
             "preset.planned_action_weight=inf: allowed: a finite number >= 0.0",  # inf loss
         ),
         (
-            ("preset=demorl", "preset.planner.early_stop_tolerance=inf"),
-            "preset.planner.early_stop_tolerance=inf: allowed: null or a finite number > 0",
+            ("preset=demorl", "preset.planner.iterations.early_stop={tolerance: inf}"),
+            "preset.planner: planner setting iterations.early_stop: early stop tolerance must lie "
+            "in [0.0, inf); got inf",
+        ),
+        # (a terminal value's settings without one cannot be given: value: null has no keys)
+        (
+            ("preset=mopac", "preset.planner.iterations.early_stop={tolerance: 0.01}"),
+            "preset.planner.iterations.early_stop={tolerance: 0.01}: has no effect with "
+            "preset.planner.iterations.steps=1 (one iteration per round); allowed: set "
+            "preset.planner.iterations.steps >= 2",
         ),
         (
             (
                 "preset=demorl",
-                "preset.planner.terminal_value=false",
-                "preset.planner.terminal_value_samples=4",
+                "preset.planner.iterations.steps=1",
+                "preset.planner.iterations.population={rate: 2.0}",
             ),
-            "preset.planner.terminal_value_samples=4: has no effect with "
-            "preset.planner.terminal_value=false; allowed: set preset.planner.terminal_value=true",
-        ),
-        (
-            (
-                "preset=demorl",
-                "preset.planner.terminal_value=false",
-                "preset.planner.terminal_value_critic=target",
-            ),
-            "preset.planner.terminal_value_critic=target: has no effect with "
-            "preset.planner.terminal_value=false",
-        ),
-        (
-            ("preset=mopac", "preset.planner.early_stop_tolerance=0.01"),  # mopac: optim_steps 1
-            "preset.planner.early_stop_tolerance=0.01: has no effect with "
-            "preset.planner.optim_steps=1 (one iteration per round); allowed: set "
-            "preset.planner.optim_steps >= 2",
-        ),
-        (
-            (
-                "preset=demorl",
-                "preset.planner.optim_steps=1",
-                "preset.planner.population_decay=2.0",
-            ),
-            "preset.planner.population_decay=2.0: has no effect with preset.planner.optim_steps=1",
+            "preset.planner.iterations.population={rate: 2.0}: has no effect with "
+            "preset.planner.iterations.steps=1",
         ),
     ],
 )
@@ -507,14 +504,14 @@ def test_meaningless_values_and_unread_overrides_of_the_recent_keys_are_refused(
     [
         (
             "preset=demorl",
-            "preset.planner.early_stop_tolerance=0.01",
-            "preset.planner.population_decay=1.25",
+            "preset.planner.iterations.early_stop={tolerance: 0.01}",
+            "preset.planner.iterations.population={rate: 1.25}",
         ),
-        ("preset=demorl", "preset.planner.terminal_value_samples=4"),
+        ("preset=demorl", "preset.planner.value.num_samples=4"),
         (
             "preset=mopac",
-            "preset.planner.optim_steps=3",
-            "preset.planner.early_stop_tolerance=0.01",
+            "preset.planner.iterations.steps=3",
+            "preset.planner.iterations.early_stop={tolerance: 0.01}",
         ),
         ("scale=demo",),
         ("scale=demo", "preset=mbpo"),
@@ -603,8 +600,31 @@ def test_a_measurement_the_preset_cannot_make_says_why_it_is_not_logged(
     assert expected in capsys.readouterr().out
 
 
+#: the tiny demorl planner block as 0.2 wrote it, flat (issue 33 grouped it), before issue 18's
+#: and 20's planner keys (terminal_value_critic, noise_beta, ...) were added
+FLAT_TINY_PLANNER = {
+    "utility": "cem",
+    "elite_fraction": 0.1,
+    "weighting": "return",
+    "temperature": 1.0,
+    "alpha": 1.0,
+    "num_candidates": 16,
+    "action_std": None,
+    "std_source": "fixed",
+    "optim_steps": 5,
+    "sample_shift": False,
+    "terminal_value": True,
+    "max_batch_elements": 200000,
+    "scoring": "mean",
+    "execution": "open_loop",
+    "never_worse": True,
+    "max_start_states": None,
+}
+
+
 def _run_written_before_the_stored_data_keys(run_dir: Path, cfg) -> dict:
-    """A checkpoint whose config lacks the 13 keys added since (issue 18 and 20)."""
+    """A checkpoint whose config lacks the 5 keys added since (issue 18), with 0.2's flat planner
+    block without the 8 planner keys added by issues 18 and 20."""
     import torch
     from schema import ADDED_KEYS
 
@@ -615,6 +635,7 @@ def _run_written_before_the_stored_data_keys(run_dir: Path, cfg) -> dict:
         for section in sections:
             node = node[section]
         del node[name]
+    stored["preset"]["planner"] = dict(FLAT_TINY_PLANNER)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.save({"format": utils.CHECKPOINT_FORMAT, "config": stored}, run_dir / "checkpoint.pt")
     return stored
@@ -624,15 +645,15 @@ def test_a_run_written_before_the_stored_data_keys_resumes_with_their_old_behavi
     tmp_path, capsys
 ):
     """Issue 34: refused, listing 13 keys as ``<absent> -> default``, each of whose defaults
-    is what the old run did."""
+    is what the old run did; issue 33: its flat planner block regrouped as 0.2 built it."""
     from learner import open_run
 
     cfg = composed("scale=tiny", "resume=true", f"run_dir={tmp_path}")
     _run_written_before_the_stored_data_keys(tmp_path, cfg)
     ckpt = open_run(cfg, tmp_path)
     out = capsys.readouterr().out
-    assert "resuming a run written before 13 keys; taken as what it did without them" in out
-    assert "preset.labels=selecting" in out and "preset.planner.noise_beta=0.0" in out
+    assert "resuming a run written before 6 keys; taken as what it did without them" in out
+    assert "preset.labels=selecting" in out and "preset.planner: 0.2's flat keys regrouped" in out
     assert ckpt["config"] == plain(cfg)  # recorded: the next checkpoint holds every key
 
 
@@ -643,15 +664,15 @@ def test_a_run_written_before_a_key_still_refuses_another_value_of_it(tmp_path):
     _run_written_before_the_stored_data_keys(tmp_path, cfg)
     changed = composed(
         "scale=tiny", "resume=true", f"run_dir={tmp_path}", "preset.labels=independent",
-        "preset.planner.noise_beta=1.0",
+        "preset.planner.proposal.covariance_step=0.5",
     )  # fmt: skip
     with pytest.raises(SystemExit) as info:
         open_run(changed, tmp_path)
     message = str(info.value)
     assert "refusing to resume" in message
     assert "preset.labels: <absent> -> independent" in message
-    assert "preset.planner.noise_beta: <absent> -> 1.0" in message
-    assert message.count("<absent>") == 2  # the other 11 keys: their old behaviour
+    assert "preset.planner.proposal.covariance_step: 0.0 -> 0.5" in message
+    assert message.count("<absent>") == 1  # the other 4 keys and the planner: their old behaviour
 
 
 def test_wandb_online_without_an_api_key_is_refused_naming_the_ways_out(tmp_path, monkeypatch):

@@ -73,7 +73,7 @@ def planner(
 def test_the_config_defaults_build_no_option_and_the_same_plan(
     make_generator, pendulum_start_states
 ):
-    config = DMDMPCPlannerConfig(num_candidates=24, optim_steps=3, shift="zero")
+    config = DMDMPCPlannerConfig(num_candidates=24, iterations={"steps": 3}, shift={"name": "zero"})
     by_config = config.make(PendulumDynamicsEnv(), horizon=H, generator=make_generator(2))
     its = by_config.iterations
     assert (its.population, its.elite_carry, its.early_stop) == (None,) * 3
@@ -125,10 +125,10 @@ def test_the_config_builds_each_option_from_plain_values():
     assert repr(built.iterations.early_stop) == "MeanChangeStop(tolerance=0.01)"
     with pytest.raises(ValueError, match="unknown planner setting 'elite_fraction_carry'"):
         DMDMPCPlannerConfig.from_config({"elite_fraction_carry": 0.3})
-    with pytest.raises(ValueError, match=r"population_decay must lie in \[1.0, inf\]"):
-        DMDMPCPlannerConfig(population_decay=0.8).make(PendulumDynamicsEnv(), horizon=H)
-    with pytest.raises(ValueError, match=r"early_stop_tolerance must lie in \(0.0, inf\); got 0.0"):
-        DMDMPCPlannerConfig(early_stop_tolerance=0.0).make(PendulumDynamicsEnv(), horizon=H)
+    with pytest.raises(ValueError, match=r"population decay rate must lie in \[1.0, inf\]"):
+        DMDMPCPlannerConfig(iterations={"steps": 2, "population": {"rate": 0.8}})
+    with pytest.raises(ValueError, match=r"early stop tolerance must be > 0 \(None: no early"):
+        DMDMPCPlannerConfig(iterations={"steps": 2, "early_stop": {"tolerance": 0.0}})
     with pytest.raises(ValueError, match="elite_carry must be a EliteCarryOver or None"):
         DMDIterations(elite_carry=0.3)
 
@@ -280,13 +280,15 @@ def test_the_options_on_every_device(device):
     model = WorldModel(ens, observation_dim=3, action_dim=1, generator=generator)
     env = EnsembleModelEnv(model, action_spec=Bounded(-2.0, 2.0, shape=(1,), device=device))
     config = DMDMPCPlannerConfig(
-        shift="previous",
+        shift={"name": "previous"},
         num_candidates=20,
-        optim_steps=3,
-        noise_beta=2.0,
-        population_decay=2.0,
-        elite_carry_fraction=0.5,
-        early_stop_tolerance=1e-6,
+        proposal={"name": "colored_noise", "beta": 2.0},
+        iterations={
+            "steps": 3,
+            "population": {"rate": 2.0},
+            "elite_carry": {"fraction": 0.5},
+            "early_stop": {"tolerance": 1e-6},
+        },
     )
     p = config.make(env, horizon=4, generator=torch.Generator(device=device).manual_seed(1))
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)

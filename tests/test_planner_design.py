@@ -138,8 +138,8 @@ def test_config_from_a_preset_block_builds_the_planner_of_those_values(preset):
     value = SoftStateValue.from_sac_loss(loss)
     planner = config.make(env, actor, value, horizon=3, generator=gen(3))
     assert planner.num_candidates == block.num_candidates and planner.alpha == block.alpha
-    assert planner.stepper.scoring == block.scoring
-    assert planner.shift.sample is block.sample_shift
+    assert planner.stepper.scoring == block.stepper.scoring
+    assert planner.shift.sample is block.shift.sample
     start = TensorDict({"observation": torch.randn(5, 3)}, [5])
     torch.manual_seed(0)
     env.world_model.generator.manual_seed(0)
@@ -152,7 +152,10 @@ def test_config_from_a_preset_block_builds_the_planner_of_those_values(preset):
 def test_config_equals_the_planner_built_by_hand():
     env = PendulumDynamicsEnv()
     config = DMDMPCPlannerConfig(
-        alpha=0.5, num_candidates=24, optim_steps=2, action_std=0.7, covariance_step=0.2
+        alpha=0.5,
+        num_candidates=24,
+        iterations={"steps": 2},
+        proposal={"name": "gaussian", "action_std": 0.7, "covariance_step": 0.2},
     )
     by_config = config.make(env, damping_policy(), horizon=5, generator=gen(4))
     by_hand = DMDMPCPlanner(

@@ -357,15 +357,17 @@ def test_feedback_alpha_zero_is_the_policy_and_needs_the_policy_shift():
         env=env, policy=damping_policy(), horizon=5, alpha=0.0, shift=FeedbackShift()
     )
     torch.testing.assert_close(planner.plan_rollout(start)["action"], own["action"])
-    # the planner takes one shift object; a preset's plain values are checked by the config
-    with pytest.raises(ValueError, match="execution='feedback'"):
-        DMDMPCPlannerConfig(alpha=0.5, execution="feedback", shift="previous").make(
-            env, damping_policy(), horizon=5
-        )
-    with pytest.raises(ValueError, match="execution='feedback'"):
-        DMDMPCPlannerConfig(alpha=0.5, execution="feedback", sample_shift=True).make(
-            env, damping_policy(), horizon=5
-        )
+    # the planner takes one shift object, and so does the config's shift section: the feedback
+    # shift has no knob of another shift's
+    built = DMDMPCPlannerConfig(alpha=0.5, shift={"name": "feedback"}).make(
+        env, damping_policy(), horizon=5
+    )
+    assert isinstance(built.shift, FeedbackShift)
+    with pytest.raises(ValueError, match="shift.sample for FeedbackShift; valid settings of sh"):
+        DMDMPCPlannerConfig(alpha=0.5, shift={"name": "feedback", "sample": True})
+    # 0.2's flat keys, regrouped (and still refused where they contradict each other)
+    with pytest.raises(ValueError, match="execution='feedback'"), pytest.warns(DeprecationWarning):
+        DMDMPCPlannerConfig.from_config({"alpha": 0.5, "execution": "feedback", "shift": "zero"})
 
 
 # ------------------------------------------------------------------ shifts, bad input

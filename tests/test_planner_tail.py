@@ -155,8 +155,11 @@ def test_a_tail_needs_a_policy_and_is_a_policy_tail():
 
 def test_the_config_builds_the_tail_and_zero_means_the_papers_score():
     env, policy = PendulumDynamicsEnv(), coasting_policy()
-    built = DMDMPCPlannerConfig(policy_tail_steps=7).make(env, policy, horizon=3)
+    built = DMDMPCPlannerConfig(tail={"steps": 7}).make(env, policy, horizon=3)
     assert built.tail.steps == 7 and not built.tail.sample
     assert DMDMPCPlannerConfig().make(env, policy, horizon=3).tail is None
-    with pytest.raises(ValueError, match="policy_tail_steps must be an integer >= 0"):
-        DMDMPCPlannerConfig(policy_tail_steps=1.5).make(env, policy, horizon=3)
+    with pytest.raises(ValueError, match="tail: steps must be an integer >= 1"):
+        DMDMPCPlannerConfig(tail={"steps": 1.5}).make(env, policy, horizon=3)
+    with pytest.warns(DeprecationWarning, match=r"Use tail.steps \(0: tail: null\)"):
+        flat = DMDMPCPlannerConfig.from_config({"policy_tail_steps": 7})  # 0.2's key
+    assert flat.tail == {"steps": 7}

@@ -189,8 +189,8 @@ def test_target_terminal_value_and_planned_action_term_run_and_change_the_run(tm
         "scale=tiny",
         f"run_dir={run_dir}",
         "task.total_steps=80",
-        "preset.planner.terminal_value_critic=target",
-        "preset.planner.terminal_value_samples=3",
+        "preset.planner.value.target=true",
+        "preset.planner.value.num_samples=3",
         "preset.planned_action_weight=0.4",
     )
     constraint = scalars(run_dir, "train/loss_constraint")
@@ -248,7 +248,12 @@ def test_diagnostics_are_logged_every_round_and_do_not_change_the_run(tmp_path):
         ("logger.backend=mlflow", "logger.backend='mlflow': allowed: one of csv"),
         # the issue's probes: these trained silently, crashed late or gave raw TypeErrors
         ("model.lr=-1", "model.lr=-1: allowed: a number > 0"),
-        ("preset.planner.utility=mpi", "preset.planner.utility='mpi': allowed: one of cem, mppi"),
+        (
+            "preset.planner.utility.name=mpi",
+            "preset.planner: unknown utility.name 'mpi'; valid choices: 'cem', 'mppi' (allowed:",
+        ),
+        # 0.2's flat planner keys: refused before Hydra, naming the key that replaces each
+        ("preset.planner.optim_steps=3", "write preset.planner.iterations.steps"),
         ("task.total_steps=130", "task.total_steps=130: allowed: a multiple of"),
         ("task.total_steps=20", "more than task.init_random_steps=40"),
         ("task.total_steps=abc", "task.total_steps='abc': allowed: an integer >= 1"),

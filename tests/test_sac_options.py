@@ -103,7 +103,7 @@ def test_planner_config_makes_todays_value_by_default_and_the_target_one_on_requ
     default = DMDMPCPlannerConfig().make_value(loss)
     assert default._qvalue_params is loss.qvalue_network_params and default.num_samples == 1
     chosen = DMDMPCPlannerConfig.from_config(
-        {"terminal_value_critic": "target", "terminal_value_samples": 5}
+        {"value": {"target": True, "num_samples": 5}}
     ).make_value(loss)
     assert chosen._qvalue_params is loss.target_qvalue_network_params
     assert chosen.num_samples == 5
@@ -113,8 +113,9 @@ def test_planner_config_makes_todays_value_by_default_and_the_target_one_on_requ
     torch.manual_seed(1)
     b = SoftStateValue.from_sac_loss(loss)(states.clone())["state_value"]
     assert torch.equal(a, b)  # bit for bit today's terminal value
-    with pytest.raises(ValueError, match="terminal_value_critic"):
-        DMDMPCPlannerConfig(terminal_value_critic="polyak").make_value(loss)
+    with pytest.raises(ValueError, match="unknown planner setting value.critic"):
+        DMDMPCPlannerConfig(value={"critic": "polyak"}).make_value(loss)
+    assert DMDMPCPlannerConfig(value=None).make_value(loss) is None
     with pytest.raises(TypeError, match="target must be True or False"):
         SoftStateValue.from_sac_loss(loss, target="yes")
 

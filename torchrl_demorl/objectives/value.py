@@ -13,6 +13,18 @@ from torchrl_demorl.objectives.fused_sac import FusedSACLoss
 from torchrl_demorl.validation import check_bool, check_int, check_keys
 
 
+def check_num_samples(num_samples) -> int:
+    """:class:`SoftStateValue`'s ``num_samples``, an integer ``>= 1`` (checked here only).
+
+    Examples:
+        >>> check_num_samples(0)
+        Traceback (most recent call last):
+        ...
+        ValueError: num_samples must be an integer >= 1; got 0
+    """
+    return check_int("num_samples", num_samples, 1)
+
+
 class SoftStateValue(TensorDictModuleBase):
     """``V(x) = E_{a ~ pi(.|x)} [ min_i Q_i(x, a) - alpha log pi(a|x) ]``.
 
@@ -61,7 +73,7 @@ class SoftStateValue(TensorDictModuleBase):
         value_key: NestedKey = "state_value",
     ) -> None:
         super().__init__()
-        num_samples = check_int("num_samples", num_samples, 1)
+        num_samples = check_num_samples(num_samples)
         # Plain attributes (not submodules): the SAC loss owns these parameters.
         self.__dict__["_actor"] = actor
         self.__dict__["_qvalue"] = qvalue_network

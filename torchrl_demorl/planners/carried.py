@@ -18,6 +18,35 @@ part follows the one protocol of :class:`CarriedState`, the way TorchRL's
   the planner's ``make_tensordict_primer()``);
 - it names the attributes that hold its keys (:attr:`CarriedState.key_attrs`), so that
   ``planner.set_keys(...)`` renames them in the part too.
+
+As the policy of a TorchRL :class:`~torchrl.collectors.Collector`, the env carries
+the state: append the planner's primer (and TorchRL's ``InitTracker``, which
+restarts it on a new episode) and the collector has nothing to warn about. Keys
+with a leading underscore stay out of a collected batch: rename the carried mean
+to find it there (the mean each step read at the root, and wrote under ``"next"``).
+
+Examples:
+    >>> import warnings
+    >>> import torch
+    >>> from torchrl.collectors import Collector
+    >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
+    >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
+    >>> from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
+    >>> planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=10, alpha=1.0,
+    ...     shift="previous", num_candidates=64,
+    ...     proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)))
+    >>> planner.set_keys(previous_mean="plan_mean")
+    >>> env = TransformedEnv(PendulumDynamicsEnv(),
+    ...     Compose(InitTracker(), planner.make_tensordict_primer()))
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("error")  # quiet: any warning would raise here
+    ...     collector = Collector(env, planner, frames_per_batch=4, total_frames=4)
+    ...     batch = next(iter(collector))
+    >>> collector.shutdown()
+    >>> batch["next", "plan_mean"].shape, batch["is_init"].flatten().tolist()
+    (torch.Size([4, 10, 1]), [True, False, False, False])
+    >>> torch.equal(batch["plan_mean"][1:], batch["next", "plan_mean"][:-1])  # carried on
+    True
 """
 
 from __future__ import annotations

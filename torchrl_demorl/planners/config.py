@@ -1,19 +1,28 @@
 """One config for the DMD-MPC planner: plain values in, the planner and its objects out.
 
 :class:`DMDMPCPlannerConfig` is the planner block of a preset
-(``recipes/config/preset/demorl.yaml``'s ``planner:``) as a dataclass, the
-way TorchRL's ``TdMpc2PlannerConfig`` describes its planner; it imports no
-Hydra, so a recipe, a benchmark or a notebook builds the same planner from
-the same values (:meth:`DMDMPCPlannerConfig.from_config` takes a dict or an
-OmegaConf ``DictConfig`` and refuses unknown keys).
+(``recipes/config/preset/demorl.yaml``'s ``planner:``) as a dataclass, the way
+TorchRL's ``TdMpc2PlannerConfig`` describes its planner: its fields are the
+constructor's parameters, and each section (``utility``, ``shift``, ``proposal``,
+``stepper``, ``iterations``, ``tail``, ``value``) holds the keyword arguments of
+the one object :meth:`DMDMPCPlannerConfig.make` builds from it, with ``name``
+choosing the class where there are several. Nothing is checked twice: a
+section is valid where its object can be built (each object checks its own
+knobs), so every bound is written once, in the object. It imports no Hydra, so
+a recipe (``recipes/schema.py`` validates the block with it), a benchmark or a
+notebook builds the same planner from the same values
+(:meth:`DMDMPCPlannerConfig.from_config` takes a dict or an OmegaConf
+``DictConfig`` and refuses unknown keys). 0.2's flat keys (``optim_steps``,
+``noise_beta``, ...) are still read, with a ``DeprecationWarning`` naming each
+new key (:data:`~torchrl_demorl.planners._legacy.FLAT_PLANNER_KEYS`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
+import inspect
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -23,7 +32,7 @@ from torchrl_demorl.planners.budget import (
     MeanChangeStop,
     PopulationDecay,
 )
-from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner
+from torchrl_demorl.planners.dmd_mpc import DMDMPCPlanner, check_planner_settings
 from torchrl_demorl.planners.proposals import ColoredNoiseProposal, GaussianProposal
 from torchrl_demorl.planners.shifts import (
     DMDShift,
@@ -32,118 +41,220 @@ from torchrl_demorl.planners.shifts import (
     PreviousMeanShift,
     ZeroShift,
 )
-from torchrl_demorl.planners.steppers import _SCORINGS, EnsembleStepper, EnvStepper, ModelStepper
+from torchrl_demorl.planners.steppers import (
+    EnsembleStepper,
+    EnvStepper,
+    ModelStepper,
+    check_stepper_settings,
+)
 from torchrl_demorl.planners.tail import PolicyTail
 from torchrl_demorl.planners.utilities import CEMEliteUtility, DMDUtility, MPPIUtility
-from torchrl_demorl.validation import check_bool, check_choice, check_int, check_range
+from torchrl_demorl.validation import check_bool, check_choice, check_int
 
 __all__ = ["DMDMPCPlannerConfig"]
+
+#: section -> ``name`` -> the class its other keys are the keyword arguments of
+_CLASSES = {
+    "utility": {"cem": CEMEliteUtility, "mppi": MPPIUtility},
+    "shift": {
+        "policy": PolicyShift,
+        "feedback": FeedbackShift,
+        "previous": PreviousMeanShift,
+        "zero": ZeroShift,
+    },
+    "proposal": {"gaussian": GaussianProposal, "colored_noise": ColoredNoiseProposal},
+}
+#: the keyword arguments a section may hold where its object is built from more than them
+_SECTION_KEYS = {
+    "stepper": ("scoring", "max_batch_elements"),
+    "iterations": ("steps", "population", "elite_carry", "early_stop"),
+    "tail": ("steps", "sample"),
+    "value": ("target", "num_samples"),
+}
+#: the objects of ``iterations``' sub-sections
+_ITERATION_PARTS = {
+    "population": PopulationDecay,
+    "elite_carry": EliteCarryOver,
+    "early_stop": MeanChangeStop,
+}
+# a section's keys set to null are left to the object's default (so that a preset deriving from
+# another can unset the knobs of the class it replaces: mopac's ``elite_fraction: null``)
+_UNSET = None
+
+
+def _given(section: Mapping) -> dict:
+    return {k: v for k, v in section.items() if v is not _UNSET}
+
+
+def _accepted(cls) -> list[str]:
+    """The keyword-only arguments of ``cls`` (through the ``**kwargs`` of subclasses)."""
+    keys = set()
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters.values()
+        keys |= {p.name for p in params if p.kind is p.KEYWORD_ONLY}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return sorted(keys - {"generator"})  # the generator is :meth:`make`'s argument
+
+
+def _build(path: str, cls, kwargs: dict, **given):
+    """``cls(**kwargs, **given)``; a bad key or value is one ``ValueError`` naming ``path``."""
+    accepted = _accepted(cls)
+    unknown = sorted(set(kwargs) - set(accepted))
+    if unknown:
+        names = ", ".join(f"{path}.{k}" for k in unknown)
+        raise ValueError(
+            f"unknown planner setting{'s' if len(unknown) > 1 else ''} {names} for "
+            f"{cls.__name__}; valid settings of {path}: {', '.join(accepted) or 'none'}"
+        )
+    try:
+        return cls(**kwargs, **given)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"planner setting {path}: {err}") from None
+
+
+def _section(path: str, value, *, nullable: bool = False) -> dict | None:
+    if value is None and nullable:
+        return None
+    if not isinstance(value, Mapping):
+        allowed = "a mapping" + (" or null" if nullable else "")
+        raise ValueError(f"planner setting {path} must be {allowed}; got {value!r}")
+    return dict(value)
+
+
+def _named(path: str, section: Mapping) -> tuple[type, dict]:
+    """The class ``section["name"]`` names among :data:`_CLASSES` and its keyword arguments."""
+    section = _section(path, section)
+    classes = _CLASSES[path]
+    name = section.pop("name", None)
+    check_choice(f"{path}.name", name, classes)
+    return classes[name], _given(section)
+
+
+def _keys(path: str, section: dict) -> dict:
+    unknown = sorted(set(section) - set(_SECTION_KEYS[path]))
+    if unknown:
+        raise ValueError(
+            f"unknown planner setting {path}.{unknown[0]}; valid settings of {path}: "
+            f"{', '.join(_SECTION_KEYS[path])}"
+        )
+    return _given(section)
 
 
 @dataclass
 class DMDMPCPlannerConfig:
     """The DMD-MPC planner's settings as plain values (a preset's ``planner`` block).
 
+    The fields are :class:`DMDMPCPlanner`'s parameters (but ``env``, ``horizon``,
+    ``policy`` and ``device``, given to :meth:`make`), each section the keyword
+    arguments of one object:
+
     Attributes:
         alpha: DMD step size in ``[0, 1]``.
-        num_candidates: sampled sequences per start state.
-        optim_steps: DMD iterations per round (an upper bound with ``early_stop_tolerance``).
-        gamma: discount (the recipes pass SAC's).
-        utility: ``"cem"`` (:class:`CEMEliteUtility`) or ``"mppi"`` (:class:`MPPIUtility`).
-        elite_fraction: CEM's elite fraction (``utility="cem"``).
-        weighting: CEM's elite weighting, ``"return"`` or ``"uniform"``.
-        temperature: MPPI's temperature (``utility="mppi"``).
-        shift: ``"policy"``, ``"previous"`` or ``"zero"``.
-        sample_shift: the policy shift samples the policy (``PolicyShift(sample=True)``).
-        policy_candidates: extra candidates following the policy (``PolicyShift``).
-        previous_fill: ``PreviousMeanShift(fill=...)``, ``"repeat"`` or ``"zero"``.
-        execution: ``"open_loop"`` or ``"feedback"`` (:class:`FeedbackShift`, with
-            ``shift="policy"`` and ``sample_shift=False``).
-        action_std: the proposal's std (``None``: a quarter of the action range).
-        std_source: ``"fixed"`` or ``"policy"``.
-        covariance_step: the proposal's covariance step in ``[0, 1]``.
-        noise_beta: colored-noise exponent of the proposal (:class:`ColoredNoiseProposal`);
-            ``0``: white noise (:class:`GaussianProposal`).
-        population_decay: :class:`PopulationDecay`'s rate ``>= 1`` (``1``: none).
-        elite_carry_fraction: :class:`EliteCarryOver`'s fraction of elites kept (``0``: none).
-        elite_carry_across_rounds: the kept elites also go to the next round.
-        early_stop_tolerance: :class:`MeanChangeStop`'s tolerance (``None``: no early stop).
-        scoring: candidate scoring of the :class:`EnsembleStepper` (``"mean"``,
-            ``"sample"``, ``"elite_mean"``; ``None``: the env's default stepper).
-        max_batch_elements: the stepper's cap on start states x candidates per pass.
+        num_candidates: sampled sequences per start state, ``>= 0`` (``0`` where the shift's
+            ``policy_candidates`` are the only ones).
+        utility: ``{name: cem, elite_fraction, weighting}`` (:class:`CEMEliteUtility`) or
+            ``{name: mppi, temperature}`` (:class:`MPPIUtility`).
+        shift: ``{name: policy, sample, policy_candidates}`` (:class:`PolicyShift`),
+            ``{name: feedback}`` (:class:`FeedbackShift`), ``{name: previous, fill}``
+            (:class:`PreviousMeanShift`) or ``{name: zero}`` (:class:`ZeroShift`).
+        proposal: ``{name: gaussian, action_std, std_source, covariance_step}``
+            (:class:`GaussianProposal`) or ``{name: colored_noise, beta, ...}``
+            (:class:`ColoredNoiseProposal`); :meth:`make` gives it the ``generator``.
+        stepper: ``{scoring, max_batch_elements}``: the :class:`EnsembleStepper`'s (``scoring``
+            null: the env's default stepper, :func:`~.steppers.make_stepper`).
+        iterations: ``{steps, population, elite_carry, early_stop}``
+            (:class:`DMDIterations`), each option null (off) or the keyword arguments of
+            its object: ``population: {rate}`` (:class:`PopulationDecay`),
+            ``elite_carry: {fraction, across_rounds}`` (:class:`EliteCarryOver`),
+            ``early_stop: {tolerance}`` (:class:`MeanChangeStop`).
+        tail: null (the value at ``x_H``, the paper's score) or ``{steps, sample}``
+            (:class:`PolicyTail`).
+        gamma: discount in ``(0, 1]`` (the recipes pass SAC's).
         never_worse: keep the policy's rollout where the plan scores lower.
-        policy_tail_steps: :class:`PolicyTail`'s ``K``, policy steps on the model after
-            the planned ones before the value is read (``0``: none, the paper's score).
-        terminal_value: :meth:`make` passes the value module (``False``: none).
-        terminal_value_critic: which critics :meth:`make_value` reads, ``"online"``
-            (SAC's current critics, the paper's) or ``"target"`` (the polyak-averaged ones:
-            the plans are not selected on the online critic's latest errors; issue 18).
-        terminal_value_samples: actions sampled per state in :meth:`make_value`'s soft value.
-        max_start_states: cap on start states per round (read by the inner loop, not here).
+        value: null (no terminal value) or ``{target, num_samples}``: :meth:`make_value`'s
+            :meth:`SoftStateValue.from_sac_loss <torchrl_demorl.objectives.SoftStateValue.from_sac_loss>`
+            (``target``: the polyak-averaged critics, issue 18; ``num_samples`` actions per state).
+        max_start_states: cap on start states per round, ``>= 1`` or null: not the planner's, read
+            by the inner loop's collector (``recipes/utils.py``).
+
+    A section's key set to null is left to its object's default (``action_std: null``: a
+    quarter of the action range).
 
     Examples:
         >>> from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-        >>> cfg = DMDMPCPlannerConfig.from_config({"alpha": 1.0, "shift": "previous",
-        ...     "num_candidates": 32, "optim_steps": 2})
+        >>> cfg = DMDMPCPlannerConfig.from_config({"alpha": 1.0, "shift": {"name": "previous"},
+        ...     "num_candidates": 32, "iterations": {"steps": 2}})
         >>> planner = cfg.make(PendulumDynamicsEnv(), horizon=5)
-        >>> planner.shift, planner.num_candidates
-        (PreviousMeanShift(fill='repeat'), 32)
+        >>> planner.shift, planner.num_candidates, planner.iterations.steps
+        (PreviousMeanShift(fill='repeat'), 32, 2)
         >>> DMDMPCPlannerConfig.from_config({"alpha": 1.0, "horizn": 5})
         Traceback (most recent call last):
         ...
-        ValueError: unknown planner setting 'horizn'; valid settings: action_std, alpha, ...
+        ValueError: unknown planner setting 'horizn'; valid settings: alpha, gamma, ...
+        >>> DMDMPCPlannerConfig(proposal={"name": "gaussian", "covariance_step": 2.0})
+        Traceback (most recent call last):
+        ...
+        ValueError: planner setting proposal: covariance_step must lie in [0.0, 1.0]; got 2.0
     """
 
     alpha: float = 1.0
     num_candidates: int = 100
-    optim_steps: int = 1
+    utility: dict = field(
+        default_factory=lambda: {"name": "cem", "elite_fraction": 0.1, "weighting": "return"}
+    )
+    shift: dict = field(default_factory=lambda: {"name": "policy"})
+    proposal: dict = field(default_factory=lambda: {"name": "gaussian"})
+    stepper: dict = field(default_factory=lambda: {"scoring": None, "max_batch_elements": None})
+    iterations: dict = field(default_factory=lambda: {"steps": 1})
+    tail: dict | None = None
     gamma: float = 0.99
-    utility: str = "cem"
-    elite_fraction: float = 0.1
-    weighting: str = "return"
-    temperature: float = 1.0
-    shift: str = "policy"
-    sample_shift: bool = False
-    policy_candidates: int = 0
-    previous_fill: str = "repeat"
-    execution: str = "open_loop"
-    action_std: float | None = None
-    std_source: str = "fixed"
-    covariance_step: float = 0.0
-    noise_beta: float = 0.0
-    population_decay: float = 1.0
-    elite_carry_fraction: float = 0.0
-    elite_carry_across_rounds: bool = True
-    early_stop_tolerance: float | None = None
-    scoring: str | None = None
-    max_batch_elements: int | None = None
     never_worse: bool = True
-    policy_tail_steps: int = 0
-    terminal_value: bool = True
-    terminal_value_critic: str = "online"
-    terminal_value_samples: int = 1
+    value: dict | None = field(default_factory=lambda: {"target": False, "num_samples": 1})
     max_start_states: int | None = None
 
     def __post_init__(self) -> None:
-        """One validation block: every setting, even one the other settings leave unused
-        (``temperature`` with ``utility="cem"``, ``previous_fill`` with the policy shift),
-        so that a wrong value is never silently ignored."""
-        for field in dataclasses.fields(self):
-            _check_setting(field.name, getattr(self, field.name))
-        self._checked = True
+        """Every setting checked once, by building the object that reads it (the env's stepper
+        and the value's critics excepted: their settings by those objects' own checks)."""
+        check_planner_settings(
+            alpha=self.alpha,
+            num_candidates=self.num_candidates,
+            gamma=self.gamma,
+            never_worse=self.never_worse,
+            policy_candidates=self.make_shift().policy_candidates,
+        )
+        self.make_utility(), self.make_proposal(), self.make_iterations(), self.make_tail()
+        stepper = _keys("stepper", _section("stepper", self.stepper))
+        try:
+            check_stepper_settings(**stepper)
+        except ValueError as err:
+            raise ValueError(f"planner setting stepper: {err}") from None
+        self._value_settings()
+        if self.max_start_states is not None:
+            check_int("max_start_states", self.max_start_states, 1)
+        object.__setattr__(self, "_checked", True)
 
     def __setattr__(self, name: str, value) -> None:
-        # a setting changed after construction goes through the same check, so the
-        # ``make_*`` methods below can trust every value (one check, in one place)
-        if getattr(self, "_checked", False) and name in _SETTING_CHECKS:
-            _check_setting(name, value)
+        # a setting changed after construction is checked as at construction (the same check)
+        if not getattr(self, "_checked", False):
+            return object.__setattr__(self, name, value)
+        old = getattr(self, name)
         object.__setattr__(self, name, value)
+        try:
+            self.__post_init__()
+        except (TypeError, ValueError):
+            object.__setattr__(self, name, old)
+            raise
 
     @classmethod
     def from_config(cls, config: Mapping, **overrides) -> DMDMPCPlannerConfig:
         """From a dict or ``DictConfig`` (a preset's planner block), plus ``overrides``.
 
-        Unknown keys raise one ``ValueError`` listing them and the valid ones.
+        Unknown keys raise one ``ValueError`` listing them and the valid ones; 0.2's flat keys
+        are regrouped with a ``DeprecationWarning`` naming the new ones.
         """
         if hasattr(config, "_metadata"):  # an OmegaConf DictConfig, without importing it
             from omegaconf import OmegaConf
@@ -154,7 +265,9 @@ class DMDMPCPlannerConfig:
                 "from_config takes a mapping of planner settings (a dict or a DictConfig), got "
                 f"{type(config).__name__}"
             )
-        values = {**dict(config), **overrides}
+        from torchrl_demorl.planners import _legacy
+
+        values = _legacy.grouped_planner_config({**dict(config), **overrides})
         valid = sorted(f.name for f in dataclasses.fields(cls))
         unknown = sorted(set(values) - set(valid))
         if unknown:
@@ -167,119 +280,102 @@ class DMDMPCPlannerConfig:
 
     # ------------------------------------------------------------------ the objects
     def make_utility(self) -> DMDUtility:
-        """:class:`CEMEliteUtility` or :class:`MPPIUtility` from ``utility`` and its knobs."""
-        if self.utility == "cem":
-            return CEMEliteUtility(elite_fraction=self.elite_fraction, weighting=self.weighting)
-        return MPPIUtility(temperature=self.temperature)
+        """The ``utility`` section's :class:`CEMEliteUtility` or :class:`MPPIUtility`."""
+        cls, kwargs = _named("utility", self.utility)
+        return _build("utility", cls, kwargs)
 
     def make_shift(self) -> DMDShift:
-        """The shift object from ``shift``, ``execution`` and the shift knobs."""
-        if self.execution == "feedback":
-            if self.shift != "policy" or self.sample_shift or self.policy_candidates:
-                raise ValueError(
-                    "execution='feedback' plans offsets around the policy's mean: it needs "
-                    "shift='policy', sample_shift=False and policy_candidates=0"
-                )
-            return FeedbackShift()
-        if self.shift == "policy":
-            return PolicyShift(sample=self.sample_shift, policy_candidates=self.policy_candidates)
-        if self.shift == "previous":
-            return PreviousMeanShift(fill=self.previous_fill)
-        return ZeroShift()
-
-    def make_proposal(self, generator: torch.Generator | None = None) -> GaussianProposal:
-        """:class:`GaussianProposal` (or :class:`ColoredNoiseProposal` with ``noise_beta > 0``)
-        drawing from ``generator``."""
-        kwargs = dict(
-            action_std=self.action_std,
-            std_source=self.std_source,
-            covariance_step=self.covariance_step,
-            generator=generator,
-        )
-        if self.noise_beta == 0:
-            return GaussianProposal(**kwargs)
-        return ColoredNoiseProposal(beta=self.noise_beta, **kwargs)
-
-    def make_population(self) -> PopulationDecay | None:
-        """:class:`PopulationDecay` of ``population_decay``, ``None`` at ``1``."""
-        rate = self.population_decay
-        return None if rate == 1 else PopulationDecay(rate=rate)
-
-    def make_elite_carry(self) -> EliteCarryOver | None:
-        """:class:`EliteCarryOver` of ``elite_carry_fraction``, ``None`` at ``0``."""
-        if self.elite_carry_fraction == 0:
-            return None
-        return EliteCarryOver(
-            fraction=self.elite_carry_fraction, across_rounds=self.elite_carry_across_rounds
-        )
-
-    def make_early_stop(self) -> MeanChangeStop | None:
-        """:class:`MeanChangeStop` of ``early_stop_tolerance``, ``None`` without one."""
-        tolerance = self.early_stop_tolerance
-        return None if tolerance is None else MeanChangeStop(tolerance=tolerance)
-
-    def make_iterations(self) -> DMDIterations:
-        """The iteration budget: ``optim_steps`` and the three cost-aware options above.
+        """The ``shift`` section's shift object.
 
         Examples:
-            >>> DMDMPCPlannerConfig(optim_steps=3, early_stop_tolerance=0.1).make_iterations()
-            DMDIterations(steps=3, population=None, elite_carry=None, early_stop=MeanChangeStop(tolerance=0.1))
-        """
-        return DMDIterations(
-            steps=self.optim_steps,
-            population=self.make_population(),
-            elite_carry=self.make_elite_carry(),
-            early_stop=self.make_early_stop(),
-        )
-
-    def make_tail(self) -> PolicyTail | None:
-        """:class:`PolicyTail` of ``policy_tail_steps``, ``None`` at ``0``.
-
-        Examples:
-            >>> DMDMPCPlannerConfig(policy_tail_steps=10).make_tail()
-            PolicyTail(steps=10, sample=False)
-            >>> DMDMPCPlannerConfig(policy_tail_steps=-1).make_tail()
+            >>> DMDMPCPlannerConfig(shift={"name": "policy", "sample": True}).make_shift()
+            PolicyShift(sample=True, policy_candidates=0)
+            >>> DMDMPCPlannerConfig(shift={"name": "feedback", "sample": True})
             Traceback (most recent call last):
             ...
-            ValueError: policy_tail_steps must be an integer >= 0; got -1
+            ValueError: unknown planner setting shift.sample for FeedbackShift; valid settings of shift: none
         """
-        steps = self.policy_tail_steps
-        return None if steps == 0 else PolicyTail(steps=steps)
+        cls, kwargs = _named("shift", self.shift)
+        return _build("shift", cls, kwargs)
+
+    def make_proposal(self, generator: torch.Generator | None = None) -> GaussianProposal:
+        """The ``proposal`` section's proposal, drawing from ``generator``."""
+        cls, kwargs = _named("proposal", self.proposal)
+        return _build("proposal", cls, kwargs, generator=generator)
+
+    def make_iterations(self) -> DMDIterations:
+        """The ``iterations`` section's :class:`DMDIterations`, each option's object built.
+
+        Examples:
+            >>> DMDMPCPlannerConfig(iterations={"steps": 3, "early_stop": {"tolerance": 0.1}}
+            ...     ).make_iterations()
+            DMDIterations(steps=3, population=None, elite_carry=None, early_stop=MeanChangeStop(tolerance=0.1))
+        """
+        kwargs = _keys("iterations", _section("iterations", self.iterations))
+        for name, cls in _ITERATION_PARTS.items():
+            part = _section(f"iterations.{name}", kwargs.get(name), nullable=True)
+            if part is not None:
+                kwargs[name] = _build(f"iterations.{name}", cls, _given(part))
+        return _build("iterations", DMDIterations, kwargs)
+
+    def make_tail(self) -> PolicyTail | None:
+        """The ``tail`` section's :class:`PolicyTail` (null: none).
+
+        Examples:
+            >>> DMDMPCPlannerConfig(tail={"steps": 10}).make_tail()
+            PolicyTail(steps=10, sample=False)
+            >>> DMDMPCPlannerConfig(tail={"steps": 0}).make_tail()
+            Traceback (most recent call last):
+            ...
+            ValueError: planner setting tail: steps must be an integer >= 1; got 0
+        """
+        tail = _section("tail", self.tail, nullable=True)
+        return None if tail is None else _build("tail", PolicyTail, _keys("tail", tail))
+
+    def _value_settings(self) -> dict | None:
+        value = _section("value", self.value, nullable=True)
+        if value is None:
+            return None
+        from torchrl_demorl.objectives.value import check_num_samples
+
+        value = _keys("value", value)
+        try:
+            check_bool("target", value.get("target", False))
+            check_num_samples(value.get("num_samples", 1))
+        except ValueError as err:
+            raise ValueError(f"planner setting value: {err}") from None
+        return value
 
     def make_value(self, loss):
-        """The terminal value ``V(x_H)`` of a TorchRL ``SACLoss``: :class:`SoftStateValue` on
-        ``terminal_value_critic``'s critics with ``terminal_value_samples`` actions per state.
+        """The terminal value ``V(x_H)`` of a TorchRL ``SACLoss``: :class:`SoftStateValue` with the
+        ``value`` section's settings (``None`` where it is null).
 
         Examples:
             >>> from torchrl.data import Bounded
             >>> from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
             >>> actor, qvalue = make_sac_modules(3, Bounded(-2.0, 2.0, shape=(1,)), hidden_sizes=(8,))
             >>> loss, _ = make_sac_loss(actor, qvalue)
-            >>> cfg = DMDMPCPlannerConfig(terminal_value_critic="target", terminal_value_samples=4)
+            >>> cfg = DMDMPCPlannerConfig(value={"target": True, "num_samples": 4})
             >>> cfg.make_value(loss).num_samples
             4
-            >>> DMDMPCPlannerConfig(terminal_value_critic="polyak").make_value(loss)
-            Traceback (most recent call last):
-            ...
-            ValueError: unknown terminal_value_critic 'polyak'; valid choices: 'online', 'target'
+            >>> DMDMPCPlannerConfig(value=None).make_value(loss) is None
+            True
         """
         from torchrl_demorl.objectives import SoftStateValue
 
-        return SoftStateValue.from_sac_loss(
-            loss,
-            target=self.terminal_value_critic == "target",
-            num_samples=self.terminal_value_samples,
-        )
+        value = self._value_settings()
+        return None if value is None else SoftStateValue.from_sac_loss(loss, **value)
 
     def make_stepper(self, env) -> ModelStepper:
         """The stepper of ``env``: :class:`EnsembleStepper` (``scoring``) where it has ``step_tensors``."""
-        cap = self.max_batch_elements
+        stepper = _keys("stepper", _section("stepper", self.stepper))
+        scoring, cap = stepper.get("scoring"), stepper.get("max_batch_elements")
         tensors = callable(getattr(env, "step_tensors", None))
-        if self.scoring is None:
+        if scoring is None:
             return (EnsembleStepper if tensors else EnvStepper)(env, max_batch_elements=cap)
-        if not tensors and self.scoring == "sample":  # env.step: the model's own sampling
+        if not tensors and scoring == "sample":  # env.step: the model's own sampling
             return EnvStepper(env, max_batch_elements=cap)
-        return EnsembleStepper(env, scoring=self.scoring, max_batch_elements=cap)
+        return EnsembleStepper(env, scoring=scoring, max_batch_elements=cap)
 
     def make(
         self,
@@ -291,13 +387,14 @@ class DMDMPCPlannerConfig:
         generator: torch.Generator | None = None,
         device: torch.device | str | None = None,
     ) -> DMDMPCPlanner:
-        """The :class:`DMDMPCPlanner` on ``env`` with ``policy`` and (``terminal_value``) ``value``."""
+        """The :class:`DMDMPCPlanner` on ``env`` with ``policy`` and ``value`` (unless the ``value``
+        section is null), each section's object built; ``generator`` goes to the proposal."""
         return DMDMPCPlanner(
             env=env,
             horizon=horizon,
             alpha=self.alpha,
             policy=policy,
-            value=value if self.terminal_value else None,
+            value=value if self.value is not None else None,
             num_candidates=self.num_candidates,
             utility=self.make_utility(),
             shift=self.make_shift(),
@@ -309,66 +406,3 @@ class DMDMPCPlannerConfig:
             never_worse=self.never_worse,
             device=device,
         )
-
-
-def _positive_or_none(name: str, value) -> None:
-    if value is not None:
-        check_range(name, value, 0.0, math.inf, open_low=True, open_high=True)
-
-
-def _int_or_none(name: str, value) -> None:
-    if value is not None:
-        check_int(name, value, 1)
-
-
-def _choice(*choices):
-    return lambda name, value: check_choice(name, value, choices)
-
-
-def _int_from(minimum: int):
-    return lambda name, value: check_int(name, value, minimum)
-
-
-def _range(low: float, high: float, **open_ends):
-    return lambda name, value: check_range(name, value, low, high, **open_ends)
-
-
-# Each setting's check, the one place its valid values are written: bools are refused where
-# a number is meant (``True == 1`` would silently mean "no decay"), and every setting is
-# checked, even one the others leave unused.
-_SETTING_CHECKS = {
-    "alpha": _range(0.0, 1.0),
-    "num_candidates": _int_from(0),
-    "optim_steps": _int_from(1),
-    "gamma": _range(0.0, 1.0, open_low=True),
-    "utility": _choice("cem", "mppi"),
-    "elite_fraction": _range(0.0, 1.0, open_low=True),
-    "weighting": _choice("return", "uniform"),
-    "temperature": _range(0.0, math.inf, open_low=True, open_high=True),
-    "shift": _choice("policy", "previous", "zero"),
-    "sample_shift": check_bool,
-    "policy_candidates": _int_from(0),
-    "previous_fill": _choice("repeat", "zero"),
-    "execution": _choice("open_loop", "feedback"),
-    # a number, a list or a tensor: the proposal's own check, so it is written once
-    "action_std": lambda name, value: value is None or GaussianProposal(action_std=value),
-    "std_source": _choice("fixed", "policy"),
-    "covariance_step": _range(0.0, 1.0),
-    "noise_beta": _range(0.0, ColoredNoiseProposal.MAX_BETA),
-    "population_decay": _range(1.0, math.inf),
-    "elite_carry_fraction": _range(0.0, 1.0),
-    "elite_carry_across_rounds": check_bool,
-    "early_stop_tolerance": _positive_or_none,
-    "scoring": lambda name, value: None if value is None else check_choice(name, value, _SCORINGS),
-    "max_batch_elements": _int_or_none,
-    "never_worse": check_bool,
-    "policy_tail_steps": _int_from(0),
-    "terminal_value": check_bool,
-    "terminal_value_critic": _choice("online", "target"),
-    "terminal_value_samples": _int_from(1),
-    "max_start_states": _int_or_none,
-}
-
-
-def _check_setting(name: str, value) -> None:
-    _SETTING_CHECKS[name](name, value)

@@ -52,7 +52,28 @@ from torchrl_demorl.validation import (
     check_range,
 )
 
-__all__ = ["DMDMPCPlanner"]
+__all__ = ["DMDMPCPlanner", "check_planner_settings"]
+
+
+def check_planner_settings(*, alpha, num_candidates, gamma, never_worse, policy_candidates=0):
+    """The planner's own settings, checked in this one place (by the constructor and by
+    :class:`~.config.DMDMPCPlannerConfig`): ``(alpha, num_candidates, gamma, never_worse)``.
+
+    ``num_candidates >= 0`` with at least one candidate in all (``policy_candidates``, the
+    shift's, may be the only ones): a single candidate is a valid, if degenerate, planner.
+
+    Examples:
+        >>> check_planner_settings(alpha=1, num_candidates=0, gamma=0.99, never_worse=True)
+        Traceback (most recent call last):
+        ...
+        ValueError: num_candidates must be >= 1 (or the shift must add policy ones)
+    """
+    num_candidates = check_int("num_candidates", num_candidates, 0)
+    if num_candidates + policy_candidates == 0:
+        raise ValueError("num_candidates must be >= 1 (or the shift must add policy ones)")
+    alpha = check_range("alpha", alpha, 0.0, 1.0)
+    gamma = check_range("gamma", gamma, 0, 1, open_low=True)
+    return alpha, num_candidates, gamma, check_bool("never_worse", never_worse)
 
 
 class DMDMPCPlanner(_legacy.LegacyPlannerMethods, MPCPlannerBase):
@@ -149,25 +170,7 @@ class DMDMPCPlanner(_legacy.LegacyPlannerMethods, MPCPlannerBase):
         >>> env.rollout(4, planner).batch_size  # as the policy of a rollout
         torch.Size([4])
 
-        As the policy of a TorchRL :class:`~torchrl.collectors.Collector`, the
-        env carries the warm start: append the primer (and TorchRL's
-        ``InitTracker``, which restarts it on a new episode) and the collector
-        has nothing to warn about. Keys with a leading underscore stay out of a
-        collected batch: rename the carried mean to find it there.
-
-        >>> import warnings
-        >>> from torchrl.collectors import Collector
-        >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
-        >>> planner.set_keys(previous_mean="plan_mean")
-        >>> env = TransformedEnv(PendulumDynamicsEnv(),
-        ...     Compose(InitTracker(), planner.make_tensordict_primer()))
-        >>> with warnings.catch_warnings():
-        ...     warnings.simplefilter("error")  # quiet: any warning would raise here
-        ...     collector = Collector(env, planner, frames_per_batch=4, total_frames=4)
-        ...     batch = next(iter(collector))
-        >>> collector.shutdown()
-        >>> batch["plan_mean"].shape, batch["is_init"].flatten().tolist()
-        (torch.Size([4, 10, 1]), [True, False, False, False])
+        In a TorchRL ``Collector``: :mod:`.carried`'s example.
     """
 
     @dataclass
@@ -247,10 +250,13 @@ class DMDMPCPlanner(_legacy.LegacyPlannerMethods, MPCPlannerBase):
         stepper = make_stepper(env, stepper=stepper)  # a given one must step env itself
         iterations = DMDIterations() if iterations is None else iterations
         horizon = check_int("horizon", horizon, 1)
-        self.num_candidates = check_int("num_candidates", num_candidates, 0)
-        self.alpha = check_range("alpha", alpha, 0.0, 1.0)
-        if not 0.0 < float(gamma) <= 1.0:
-            raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
+        self.alpha, self.num_candidates, self.gamma, self.never_worse = check_planner_settings(
+            alpha=alpha,
+            num_candidates=num_candidates,
+            gamma=gamma,
+            never_worse=never_worse,
+            policy_candidates=shift.policy_candidates,
+        )
         utility = CEMEliteUtility(elite_fraction=0.1) if utility is None else utility
         if not callable(utility):
             raise ValueError(f"utility must be a callable DMDUtility; got {utility!r}")
@@ -258,13 +264,11 @@ class DMDMPCPlanner(_legacy.LegacyPlannerMethods, MPCPlannerBase):
             raise ValueError(f"iterations must be a DMDIterations or None; got {iterations!r}")
         if tail is not None and not isinstance(tail, PolicyTail):
             raise ValueError(f"tail must be a PolicyTail or None; got {tail!r}")
-        self._validate(self.num_candidates, shift, shift_arg, proposal, policy, tail)
+        self._validate(shift, shift_arg, proposal, policy, tail)
         super().__init__(env=env)
         self.policy, self.value, self.utility, self.shift = policy, value, utility, shift
         self.proposal, self.stepper, self.iterations = proposal, stepper, iterations
         self.tail = tail
-        self.gamma = float(gamma)
-        self.never_worse = check_bool("never_worse", never_worse)
         self._obs_keys = list(env.observation_spec.keys(True, True))
         self.tensor_keys = self._AcceptedKeys(action=env.action_key, reward=env.reward_key)
         for part in reversed(self._carried_parts()):  # a part built with its own keys keeps
@@ -290,10 +294,8 @@ class DMDMPCPlanner(_legacy.LegacyPlannerMethods, MPCPlannerBase):
         self.to(env.device if device is None else device)
 
     @staticmethod
-    def _validate(num_candidates: int, shift: DMDShift, shift_arg, proposal, policy, tail) -> None:
-        """The checks across arguments: candidates to score, and a policy where one is read."""
-        if num_candidates + shift.policy_candidates == 0:
-            raise ValueError("num_candidates must be >= 1 (or the shift must add policy ones)")
+    def _validate(shift: DMDShift, shift_arg, proposal, policy, tail) -> None:
+        """The check across the parts: a policy where one is read."""
         needs = [f"shift={shift_arg!r}"] if shift.uses_policy else []
         needs += ["std_source='policy'"] if proposal.uses_policy else []
         needs += [f"tail={tail!r}"] if tail is not None else []

@@ -30,7 +30,14 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl_demorl._torchrl_private import planning_done_keys
 from torchrl_demorl.validation import check_choice, check_int
 
-__all__ = ["EnsembleStepper", "EnvStepper", "ModelStepper", "Trajectory", "make_stepper"]
+__all__ = [
+    "EnsembleStepper",
+    "EnvStepper",
+    "ModelStepper",
+    "Trajectory",
+    "check_stepper_settings",
+    "make_stepper",
+]
 
 _SCORINGS = ("sample", "mean", "elite_mean")
 
@@ -51,6 +58,26 @@ class Trajectory:
     scale: torch.Tensor | None = None
 
 
+def check_stepper_settings(
+    *, scoring: str | None = None, max_batch_elements: int | None = None
+) -> int | None:
+    """The steppers' settings, checked in this one place: ``scoring`` one of ``"sample"``,
+    ``"mean"``, ``"elite_mean"`` (``None``: not given), ``max_batch_elements`` an integer
+    ``>= 1`` or ``None`` (returned as an ``int``).
+
+    Examples:
+        >>> check_stepper_settings(scoring="median")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown scoring 'median'; valid choices: 'elite_mean', 'mean', 'sample'
+    """
+    if scoring is not None:
+        check_choice("scoring", scoring, _SCORINGS)
+    if max_batch_elements is not None:
+        max_batch_elements = check_int("max_batch_elements", max_batch_elements, 1)
+    return max_batch_elements
+
+
 class ModelStepper(abc.ABC):
     """The planner's view of a model env: starts, one step, and the rollout's tensordict.
 
@@ -64,8 +91,7 @@ class ModelStepper(abc.ABC):
     """
 
     def __init__(self, env: ModelBasedEnvBase, *, max_batch_elements: int | None = None) -> None:
-        if max_batch_elements is not None:
-            max_batch_elements = check_int("max_batch_elements", max_batch_elements, 1)
+        max_batch_elements = check_stepper_settings(max_batch_elements=max_batch_elements)
         self.env = env
         self.max_batch_elements = max_batch_elements
 
@@ -215,7 +241,7 @@ class EnsembleStepper(ModelStepper):
                 f"EnsembleStepper reads one 'observation' key; the env has {obs_keys}: "
                 "use EnvStepper(env)"
             )
-        check_choice("scoring", scoring, _SCORINGS)
+        check_stepper_settings(scoring=scoring)
         super().__init__(env, max_batch_elements=max_batch_elements)
         self.scoring = scoring
 

@@ -12,15 +12,23 @@ defaults:
   - _self_
 name: mopac
 planner:
-  utility: mppi
-  temperature: 1.0        # lambda_ = 1.0
+  utility:
+    name: mppi
+    temperature: 1.0      # lambda_ = 1.0
+    elite_fraction: null  # demorl's CEM knobs, unset
+    weighting: null
   alpha: 1.0              # x_acts += 1 * u_delta
   num_candidates: 50      # repeats = 50
-  action_std: 0.5         # noise_sigma = 0.5
-  sample_shift: true      # act = policy.actions_np(obs) (stochastic) + noise
-  terminal_value: true    # valuefunc: True
-  optim_steps: 1          # one MPPI update per round
-  scoring: sample         # rollouts on the model as it propagates (no deterministic estimate)
+  proposal:
+    action_std: 0.5       # noise_sigma = 0.5
+  shift:
+    sample: true          # act = policy.actions_np(obs) (stochastic) + noise
+  value:                  # valuefunc: True
+    target: false
+  iterations:
+    steps: 1              # one MPPI update per round
+  stepper:
+    scoring: sample       # rollouts on the model as it propagates (no deterministic estimate)
   never_worse: false      # MoPAC keeps its plans whatever they score
 horizon: [0, 80, 5, 15]
 start_states: 10000
