@@ -34,17 +34,18 @@ from torchrl_demorl.robots.quadruped import QUADRUPED_ACTION_LAYOUT, QuadrupedTG
 MAX_STEPS = 1000
 
 
-def episodes(act, eval_set: str, *, record: bool = False) -> dict:
-    """``act(observation) -> action`` on the set's fixed episodes (``design.EVAL_SETS``)."""
+def episodes(act, eval_set: str, *, action_kwargs: dict, record: bool = False) -> dict:
+    """``act(observation) -> action`` on the set's fixed episodes (``design.EVAL_SETS``), with
+    the policy's action scale (``action_kwargs``, ``design.ACTION_KEYS``) and the nominal reward."""
     kwargs, seed0 = design.EVAL_SETS[eval_set]
-    env = QuadrupedTGEnv(**kwargs)
+    env = QuadrupedTGEnv(**kwargs, **action_kwargs)
     rows = {"return": [], "steps": [], "fell": [], "forward_m": [], "drift_m": []}
     trace = {"observation": [], "action": []}
     for i in range(design.EVAL_EPISODES):
         obs, info = env.reset(seed=seed0 + i)
         start = np.array([info["x"], info["y"]])
         total, steps, terminated = 0.0, 0, False
-        for steps in range(1, MAX_STEPS + 1):
+        for steps in range(1, MAX_STEPS + 1):  # noqa: B007  (read after the loop)
             action = act(obs)
             if record:
                 trace["observation"].append(obs)
@@ -85,49 +86,72 @@ def actor_policy(actor):
     return act
 
 
-def score(run_dir: Path | None, *, record: str | None = None) -> dict:
-    """Every evaluation set for a run's final actor (``run_dir``) or the generator alone
-    (``None``); cached as ``walking.json`` beside the checkpoint (or in ``runs/``)."""
+def score(run_dir: Path | None, *, sets=tuple(design.EVAL_SETS), record: str | None = None) -> dict:
+    """Evaluation ``sets`` for a run's final actor (``run_dir``) or the generator alone
+    (``None``); cached per set as ``walking.json`` beside the checkpoint (or in ``runs/``)."""
     if run_dir is None:
-        cache, act, stamp = ROOT / "runs" / "quadruped_generator.json", generator_alone, 0.0
+        cache, stamp = ROOT / "runs" / "quadruped_generator.json", 0.0
     else:
-        from utils import load_trained_actor
-
-        ckpt_path = run_dir / "checkpoint.pt"
-        cache, stamp = run_dir / "walking.json", ckpt_path.stat().st_mtime
-        actor, _, ckpt = load_trained_actor(run_dir)
-        act = actor_policy(actor)
+        cache, stamp = run_dir / "walking.json", (run_dir / "checkpoint.pt").stat().st_mtime
+    result = {}
     if cache.exists() and cache.stat().st_mtime >= stamp:
         result = json.loads(cache.read_text())
-        if record is None or "trace" in result.get(record, {}):
-            return result
-    result = {name: episodes(act, name, record=name == record) for name in design.EVAL_SETS}
+    missing = [n for n in sets if n not in result or (n == record and "trace" not in result[n])]
+    if not missing:
+        return result
+    action_kwargs, act = {}, generator_alone
     if run_dir is not None:
+        from utils import load_trained_actor
+
+        actor, cfg, ckpt = load_trained_actor(run_dir)
+        act = actor_policy(actor)
+        env_kwargs = dict(cfg.task.get("env_kwargs") or {})
+        action_kwargs = {k: env_kwargs[k] for k in design.ACTION_KEYS if k in env_kwargs}
         result["env_steps"] = int(ckpt["progress"]["env_steps"])
+    for name in missing:
+        result[name] = episodes(act, name, action_kwargs=action_kwargs, record=name == record)
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(result))
     return result
+
+
+def candidate_kwargs(candidate: str) -> dict:
+    """Env keyword arguments of a stage 1 candidate (``flat``) or stage 2's
+    (``<variant>-<terrain>``, e.g. ``half-flat``)."""
+    if candidate in design.CANDIDATES:
+        return design.CANDIDATES[candidate]
+    variant, _, terrain = candidate.rpartition("-")
+    return design.stage2_candidate(terrain, variant)
+
+
+def stage2_names(chosen: str) -> list[str]:
+    return [f"{variant}-{chosen}" for variant in design.STAGE2]
 
 
 def sweep(root: str, candidate: str, seeds: list[int], total_steps: int) -> None:
     overrides = [
         *design.RUN_OVERRIDES,
         f"task.total_steps={total_steps}",
-        *env_overrides(design.CANDIDATES[candidate]),
+        *env_overrides(candidate_kwargs(candidate)),
     ]
     recipe_sweep(root, seeds=seeds, overrides=overrides, sub=candidate)
 
 
 def diagnose(args: argparse.Namespace) -> None:
     d = design.DIAGNOSTIC
-    for candidate in design.CANDIDATES:
-        sweep(args.root, candidate, d["seeds"], d["total_steps"])
+    if args.stage == 1:
+        for candidate in design.CANDIDATES:
+            sweep(args.root, candidate, d["seeds"], d["total_steps"])
+    else:
+        chosen = stage1(Path(args.root))["chosen"]
+        for candidate in stage2_names(chosen):
+            sweep(args.root, candidate, d["seeds"], design.STAGE2_STEPS)
 
 
 def summary(result: dict, generator: dict) -> dict:
     """Per set: mean return, its gain over the generator and their ratio, falls, distances."""
     out = {}
-    for name in design.EVAL_SETS:
+    for name in [n for n in design.EVAL_SETS if n in result]:
         r, g = result[name], generator[name]
         out[name] = {
             "return": float(np.mean(r["return"])),
@@ -140,25 +164,54 @@ def summary(result: dict, generator: dict) -> dict:
     return out
 
 
-def choose(args: argparse.Namespace) -> None:
-    root, generator = Path(args.root), score(None)
-    gains, falls, rows = {}, {}, {}
-    for candidate in design.CANDIDATES:
-        runs = [
-            summary(score(root / candidate / f"seed{s}"), generator)
-            for s in design.DIAGNOSTIC["seeds"]
-        ]
-        rows[candidate] = runs
-        gains[candidate] = float(
-            np.mean([(r["flat"]["gain"] + r["slopes"]["gain"]) / 2 for r in runs])
-        )
-        falls[candidate] = int(sum(r["flat"]["falls"] for r in runs))
-        for seed, r in zip(design.DIAGNOSTIC["seeds"], runs):
-            print(candidate, seed, json.dumps(r))
+def diagnostic_figures(root: Path, candidate: str, generator: dict) -> dict:
+    """A candidate's diagnostic seeds: per-seed summaries, the rule's gain, falls on flat."""
+    seeds = design.DIAGNOSTIC["seeds"]
+    rule_sets = ("flat", "slopes")
+    runs = [summary(score(root / candidate / f"seed{s}", sets=rule_sets), generator) for s in seeds]
+    for seed, r in zip(seeds, runs):
+        print(candidate, seed, json.dumps(r))
+    return {
+        "runs": runs,
+        "gain": float(np.mean([(r["flat"]["gain"] + r["slopes"]["gain"]) / 2 for r in runs])),
+        "flat_falls": int(sum(r["flat"]["falls"] for r in runs)),
+        "flat_ratio": float(np.mean([r["flat"]["ratio"] for r in runs])),
+    }
+
+
+def stage1(root: Path) -> dict:
+    generator = score(None)
+    figures = {c: diagnostic_figures(root, c, generator) for c in design.CANDIDATES}
+    gains = {c: f["gain"] for c, f in figures.items()}
+    falls = {c: f["flat_falls"] for c, f in figures.items()}
     chosen = design.choose(gains, falls)
-    print(f"gains over the generator {gains}, falls on flat {falls}: chosen {chosen!r}")
-    print(json.dumps({"gains": gains, "flat_falls": falls, "chosen": chosen, "runs": rows,
-                      "generator": summary(generator, generator), **provenance()}))  # fmt: skip
+    print(
+        f"stage 1: gains over the generator {gains}, falls on flat {falls}: chosen {chosen!r} "
+        f"(flat ratio {figures[chosen]['flat_ratio']:.2f}; stage 2 runs below "
+        f"{design.TARGET_RATIO})"
+    )
+    return {"figures": figures, "chosen": chosen, "generator": summary(generator, generator)}
+
+
+def choose(args: argparse.Namespace) -> None:
+    root = Path(args.root)
+    result = stage1(root)
+    chosen = stage1_choice = result["chosen"]
+    seeds, generator = design.DIAGNOSTIC["seeds"], score(None)
+    for s2 in stage2_names(stage1_choice):
+        if not all((root / s2 / f"seed{s}" / "checkpoint.pt").exists() for s in seeds):
+            continue
+        best, f2 = result["figures"][chosen], diagnostic_figures(root, s2, generator)
+        result["figures"][s2] = f2
+        if f2["flat_falls"] == 0 and f2["gain"] > best["gain"]:
+            chosen = s2
+        print(
+            f"stage 2: {s2} gain {f2['gain']:.1f} (best so far {chosen!r}), falls on flat "
+            f"{f2['flat_falls']}, flat ratio {f2['flat_ratio']:.2f}"
+        )
+    result["chosen"] = chosen
+    print(f"chosen: {chosen!r} {candidate_kwargs(chosen)}")
+    print(json.dumps({**result, **provenance()}))
 
 
 def compare(args: argparse.Namespace) -> None:
@@ -286,10 +339,17 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     for name in ("diagnose", "choose"):
         sub.add_parser(name).add_argument("--root", default="runs/quad_diag")
+    sub.choices["diagnose"].add_argument("--stage", type=int, choices=(1, 2), default=1)
     for name in ("compare", "report"):
         p_cmd = sub.add_parser(name)
         p_cmd.add_argument("--root", default="runs/quad")
-        p_cmd.add_argument("--candidate", choices=sorted(design.CANDIDATES), required=True)
+        p_cmd.add_argument(
+            "--candidate",
+            choices=sorted(
+                [*design.CANDIDATES, *(n for c in design.CANDIDATES for n in stage2_names(c))]
+            ),
+            required=True,
+        )
     sub.choices["report"].add_argument("--out", default="benchmarks/results/quadruped")
     args = parser.parse_args()
     {"diagnose": diagnose, "choose": choose, "compare": compare, "report": report}[args.command](

@@ -89,9 +89,72 @@ def choose(gains: dict[str, float], flat_falls: dict[str, int]) -> str:
     return "flat" if "flat" in ok and gains["flat"] >= gains[best] - TIE else best
 
 
-#: The comparison on the chosen candidate: 5 paired seeds at 30 episodes (the paper's bound is
-#: < 60), against the generator alone on every evaluation set.
-COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 30_000}
+#: The comparison on the chosen candidate: 5 paired seeds at 20 episodes (the paper's bound is
+#: < 60), against the generator alone on every evaluation set. (30 episodes until 06:09 UTC,
+#: before any comparison run: stage 1 ran at 8-15 interactions/s per run, two side by side,
+#: so 5 seeds x 30,000 would take ~100 min beside stage 2; 20,000 takes ~60.)
+COMPARISON = {"seeds": [0, 1, 2, 3, 4], "total_steps": 20_000}
+
+# --- Budgets cut at 06:31 UTC, stage 1's slopes runs at 9,250 of 15,000, before any stage 2 or
+# comparison run: beside the other work on this machine two runs make ~12 interactions/s each
+# (21 when alone), so stage 2 (4 runs) and the comparison at the budgets above would end after
+# this session. Stage 2 runs 10,000 interactions (scored against stage 1's choice at 15,000:
+# conservative for stage 2), the comparison 15 episodes. Flat stage 1 at 15,000: -128 and
+# -232 on the recipe's evaluation (the generator alone: 160).
+STAGE2_STEPS = 10_000
+COMPARISON["total_steps"] = 15_000
 #: The issue's target, read on ``flat``: the actor's return >= 1.3x the generator's, with 0
 #: falls in the 10 episodes; met if it holds on 4 of 5 seeds.
 TARGET_RATIO = 1.3
+
+
+# --- Stage 2, written at 06:05 UTC while stage 1's flat runs were at 7,000 of 15,000 -------
+# Their evaluations at 5,000 interactions scored -138 and -51 (the generator alone: 160).
+# Uniform random modulations at the v0 scale (shifts up to 4 cm, the step length +-4 cm
+# around 6 cm) make the robot fall within ~250 steps, so the first 2,000 interactions and
+# early SAC's wide actions are mostly falls. The field's answer for a policy-modulated
+# generator (Iscen et al., PMTG, CoRL 2018) is a residual bounded well inside the gait: at half
+# the scale (shifts up to 2 / 2 / 1.5 cm, the step length +-2 cm), measured before this was
+# written, uniform random modulations fall in 0 of 3 episodes (returns -190 to -134) and the
+# best constant modulation (x shift -1, step length +1) still earns 322, 2.0x the generator.
+# Stage 2 runs only if stage 1's choice does not reach TARGET_RATIO on ``flat`` (the mean of
+# its diagnostic seeds); its candidates are stage 1's choice with each of ``STAGE2``'s
+# variants (below), same seeds and budget; the one with the highest rule score (gain over the
+# generator, mean of flat and slopes), with 0 falls on flat, replaces stage 1's choice if it
+# scores higher.
+HALF_SCALE = {"max_shift": [0.02, 0.02, 0.015], "max_step_length_change": 0.02}
+
+# --- Stage 2's second candidate, written at 06:09 UTC, stage 1's flat runs at 10,000 -------
+# Their evaluations at 10,000 interactions: -69 and -174. Their logs show the other known cause:
+# the reward is ~0.16 per step (m/s), 10-50x MuJoCo locomotion's, so SAC's entropy bonus
+# (alpha starts at 1, |A| = 16) outweighs it for the first ~8,000 interactions (alpha 0.31 at
+# 3,750, 0.04 at 7,750) and the critic's targets are mostly entropy (actor loss -133). The
+# field's answer is a reward scale (Haarnoja et al. 2018 tune it per task). Stage 2's second
+# candidate is the first at 10x every reward weight. Candidates are scored on the nominal
+# reward (``EVAL_SETS`` keep the weights at their defaults; only the action's scale, part of
+# the policy's parametrisation, follows the candidate: ``ACTION_KEYS``).
+REWARD_X10 = {
+    "forward_weight": 10.0,
+    "drift_weight": 5.0,
+    "energy_weight": 0.01,
+    "tilt_weight": 10.0,
+}
+ACTION_KEYS = ("max_shift", "max_step_length_change")
+STAGE2 = {"half": HALF_SCALE, "half_r10": {**HALF_SCALE, **REWARD_X10}}
+
+# --- Stage 2's second candidate replaced at 06:33 UTC, before any stage 2 run ---------------
+# Stage 1's flat actors, scored on the fixed sets: they fall in 8 and 1 of 10 flat episodes
+# and walk 0.5 / -0.3 m (the generator: 0 falls, 4.7 m). With no alive bonus, every step of a
+# poor gait earns less than 0 (uniform random modulations: -0.45 per step, of which -0.20 is
+# the energy term), so ending the episode by falling is what the return rewards: a defect of
+# the task. The locomotion field's answer is a reward for staying up (gymnasium's Hopper, Ant
+# and Humanoid: ``healthy_reward``); 0.5 per step keeps even random modulations' steps
+# positive. It replaces the 10x reward candidate, which leaves that incentive in place (10x a
+# negative step is still negative); both cannot run in this session. Still scored on the
+# nominal reward (no bonus).
+STAGE2 = {"half": HALF_SCALE, "half_alive": {**HALF_SCALE, "alive_bonus": 0.5}}
+
+
+def stage2_candidate(chosen: str, variant: str) -> dict:
+    """A stage 2 candidate's env keyword arguments: stage 1's choice with ``STAGE2[variant]``."""
+    return {**CANDIDATES[chosen], **STAGE2[variant]}

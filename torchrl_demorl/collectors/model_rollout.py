@@ -22,6 +22,7 @@ from torchrl_demorl.collectors.stored_data import (
     TransitionLabels,
 )
 from torchrl_demorl.data.mixed import TRANSITION_KEYS
+from torchrl_demorl.evaluation import gain_summary, state_shift, true_gain_of_round
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import check_finite, check_int, check_keys, key_name
 
@@ -41,15 +42,18 @@ class ModelRolloutCollector(BaseCollector):
     for ``horizon`` steps, and returns the transitions up to and including the
     first predicted ``done`` of each trajectory, flattened to ``[N]`` and
     restricted to :data:`~torchrl_demorl.data.TRANSITION_KEYS`. Horizon and
-    number of start states follow truncated-linear schedules over epochs
-    (:meth:`set_epoch`); the planner's horizon is set from the schedule.
+    number of start states follow truncated-linear schedules over epochs, which
+    the collector owns (:attr:`horizon_schedule`, :attr:`start_schedule`);
+    :meth:`set_epoch` moves them and is the one place that writes the planner's
+    horizon.
 
     It is a TorchRL collector (:class:`~torchrl.collectors.BaseCollector`): an
     iterator (``for batch in collector``, ``total_batches`` of them, endless by
     default), with ``update_policy_weights_`` (weights copied in place into the
-    policy: the planner's, else the collector's), ``set_seed`` (the model env's
-    generator), ``state_dict``/``load_state_dict`` (epoch and batches made) and
-    ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
+    policy: the planner's, else the collector's), ``next()`` (one batch at a time, as
+    :class:`~torchrl_demorl.model_based.ModelBasedImagination` draws them), ``set_seed``
+    (the model env's generator), ``state_dict``/``load_state_dict`` (epoch and batches
+    made) and ``shutdown``, so code written for TorchRL's collectors and trainers takes it.
     :attr:`last_stats` holds the statistics of the last batch (planner
     improvement, sizes, terminal share, and ``state_shift``: the standardised mean
     difference of the stored states from the round's real start states,
@@ -73,13 +77,19 @@ class ModelRolloutCollector(BaseCollector):
 
     Args:
         model_env: the model env (e.g. :class:`~torchrl_demorl.envs.EnsembleModelEnv`).
-        real_buffer: ``D_ENV``, sampled for start states.
+        real_buffer: ``D_ENV``, sampled for start states (``None``: set
+            :attr:`real_buffer` before the first batch).
 
     Keyword Args:
-        planner: the DMD-MPC planner (must plan on ``model_env``), or ``None``.
+        planner: the DMD-MPC planner (must plan on ``model_env``), or ``None``; built
+            at any horizon: :meth:`set_epoch` sets it from ``horizon``.
         policy: the policy rolled out when ``planner`` is ``None``.
-        num_start_states: number or ``[epoch_a, epoch_b, y_a, y_b]``.
-        horizon: number or ``[epoch_a, epoch_b, y_a, y_b]``.
+        num_start_states: start states per batch: a number, ``[epoch_a, epoch_b, y_a,
+            y_b]`` or an integer :class:`~torchrl_demorl.schedules.TruncatedLinearSchedule`
+            (e.g. one capped by a compute budget, ``schedule.capped(500)``); >= 1 at every
+            epoch.
+        horizon: ``H``, a number, ``[epoch_a, epoch_b, y_a, y_b]`` or an integer
+            schedule; >= 1 at every epoch.
         total_batches: stop after this many batches (``None``: endless).
         true_gain: optional real-simulator replay for the true-gain statistics
             (needs a planner with a policy).
@@ -118,6 +128,12 @@ class ModelRolloutCollector(BaseCollector):
         [torch.Size([8])]
         >>> collector.set_epoch(5); collector.horizon
         3
+        >>> from torchrl_demorl.schedules import TruncatedLinearSchedule
+        >>> starts = TruncatedLinearSchedule(0, 10, 8, 800, integer=True).capped(16)
+        >>> capped = ModelRolloutCollector(PendulumDynamicsEnv(), real, policy=policy,
+        ...     num_start_states=starts)
+        >>> capped.set_epoch(10); capped.next().batch_size  # 16 start states x horizon 1
+        torch.Size([16])
     """
 
     def __init__(
@@ -171,11 +187,11 @@ class ModelRolloutCollector(BaseCollector):
         self.real_buffer = real_buffer
         self.planner = planner
         self.policy = policy
-        self.start_schedule = TruncatedLinearSchedule.from_spec(num_start_states, integer=True)
-        self.horizon_schedule = TruncatedLinearSchedule.from_spec(horizon, integer=True)
+        self._start_schedule = TruncatedLinearSchedule.from_spec(num_start_states, integer=True)
+        self._horizon_schedule = TruncatedLinearSchedule.from_spec(horizon, integer=True)
         for name, sched in (
-            ("num_start_states", self.start_schedule),
-            ("horizon", self.horizon_schedule),
+            ("num_start_states", self._start_schedule),
+            ("horizon", self._horizon_schedule),
         ):
             if sched.bounds[0] < 1:
                 raise ValueError(f"{name} must be >= 1 at every epoch, got {sched!r}")
@@ -230,8 +246,18 @@ class ModelRolloutCollector(BaseCollector):
             store_steps = check_int("store_steps", store_steps, 1)
         self.labels, self.stored_actions, self.store_steps = labels, stored_actions, store_steps
 
+    @property
+    def horizon_schedule(self) -> TruncatedLinearSchedule:
+        """The horizon's schedule (``horizon=``); read-only: :meth:`set_epoch` follows it."""
+        return self._horizon_schedule
+
+    @property
+    def start_schedule(self) -> TruncatedLinearSchedule:
+        """The start states' schedule (``num_start_states=``); read-only."""
+        return self._start_schedule
+
     def set_epoch(self, epoch: int) -> None:
-        """Move the schedules to ``epoch``."""
+        """Move the schedules to ``epoch``: the horizon, the start states, the planner's horizon."""
         self.epoch = epoch
         self.horizon = self.horizon_schedule(epoch)
         self.num_start_states = self.start_schedule(epoch)
@@ -242,8 +268,21 @@ class ModelRolloutCollector(BaseCollector):
     def iterator(self) -> Iterator[TensorDictBase]:
         """``total_batches`` batches (endless if ``None``), counted across calls."""
         while self.total_batches is None or self.batches < self.total_batches:
-            yield self.next_batch()
-            self.batches += 1
+            batch = self.next_batch()
+            self.batches += 1  # counted once made: a state_dict() between batches says so
+            yield batch
+
+    def next(self) -> TensorDictBase | None:
+        """The next batch (``None`` once ``total_batches`` are made): TorchRL's ``next()``.
+
+        A batch that raises (non-finite data, no start states) ends TorchRL's generator;
+        the next call starts a fresh one, so the collector stays usable after the error.
+        """
+        try:
+            return super().next()
+        except Exception:
+            self._iterator = None
+            raise
 
     def __len__(self) -> int:
         if self.total_batches is None:
@@ -327,8 +366,8 @@ class ModelRolloutCollector(BaseCollector):
         if self.real_buffer is None:
             raise RuntimeError(
                 "this ModelRolloutCollector has no real buffer (real_buffer=None) to draw start "
-                "states from: set collector.real_buffer to D_ENV (ModelBasedImagination: call "
-                "fit(d_env) or sample_start_states_from(d_env) before imagine)"
+                "states from: build it with ModelRolloutCollector(model_env, d_env, ...) or set "
+                "collector.real_buffer to D_ENV"
             )
         if len(self.real_buffer) == 0:
             raise RuntimeError("the real buffer is empty: no start states to imagine from")
@@ -387,8 +426,6 @@ class ModelRolloutCollector(BaseCollector):
             if batch.batch_size.numel()
             else math.nan
         )
-        from torchrl_demorl.evaluation import state_shift  # lazy: evaluation imports collectors
-
         obs_dim = real_start["observation"].shape[-1]
         stats["state_shift"] = state_shift(  # of the stored states from the real starts
             batch.get("observation").reshape(-1, obs_dim),
@@ -432,8 +469,6 @@ class ModelRolloutCollector(BaseCollector):
         return batch.select(*TRANSITION_KEYS), stats
 
     def _true_gain(self, start: TensorDictBase, plan_stats: TensorDictBase) -> dict[str, float]:
-        from torchrl_demorl.evaluation import gain_summary, true_gain_of_round
-
         k = min(self.true_gain_states, start.shape[0])
         # measurement only: the replay's random draws (a sampled policy, the soft value) must not
         # shift torch's global stream, so that a run with and without true_gain is the same run
