@@ -14,6 +14,7 @@ beside the bare ``baddbmm`` forward of the same shapes (``planner_latency.py``).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -26,7 +27,9 @@ from planner_gain_setup import (
     load_task,
     make_loss,
     make_planner,
+    merged,
     preset_planner_settings,
+    same_planner,
 )
 from planner_latency import budget_timing, online_latencies
 from provenance import ROOT, provenance
@@ -56,38 +59,63 @@ BUDGET_RULE = (
     "difference, or >= 90 % of the reference's; of those, the fewest model steps per start "
     "state (largest over cells), fewer than the reference's"
 )
+
+
 # The sweep's grid, fixed with the rule before the sweep (commit dd2f7bd), each entry on top
 # of the `demorl` preset's planner block (N = 100 candidates, 5 iterations, H = 5: 2,500 model
 # steps per start state). Single knobs, then combinations in iCEM's spirit (Pinneri et al.,
 # CoRL 2020: colored noise beta 2-4, population decay 1.25, 30 % of the elites kept, fewer
 # candidates and iterations).
-ICEM = dict(noise_beta=2.0, population_decay=1.25, elite_carry_fraction=0.3)
+def _n(m: int) -> dict:  # the grid's knobs, each a planner section's (planner_gain_setup.merged)
+    return {"num_candidates": m}
+
+
+def _steps(k: int) -> dict:
+    return {"iterations": {"steps": k}}
+
+
+def _decay(rate: float) -> dict:
+    return {"iterations": {"population": {"rate": rate}}}
+
+
+def _carry(fraction: float) -> dict:
+    return {"iterations": {"elite_carry": {"fraction": fraction}}}
+
+
+def _stop(tolerance: float) -> dict:
+    return {"iterations": {"early_stop": {"tolerance": tolerance}}}
+
+
+def _with(*deltas: dict) -> dict:
+    return functools.reduce(merged, deltas, {})
+
+
+BETA2 = {"proposal": {"name": "colored_noise", "beta": 2.0}}
+ICEM = _with(BETA2, _decay(1.25), _carry(0.3))
 BUDGET_GRID: dict[str, dict] = {
     "reference": {},
-    "n50": dict(num_candidates=50),
-    "n25": dict(num_candidates=25),
-    "iter3": dict(optim_steps=3),
-    "iter2": dict(optim_steps=2),
-    "iter1": dict(optim_steps=1),
-    "beta2": dict(noise_beta=2.0),
-    "decay1.25": dict(population_decay=1.25),
-    "decay2": dict(population_decay=2.0),
-    "carry0.3": dict(elite_carry_fraction=0.3),
-    "stop0.1": dict(early_stop_tolerance=0.1),
-    "n50_iter3": dict(num_candidates=50, optim_steps=3),
-    "n25_iter3": dict(num_candidates=25, optim_steps=3),
-    "n50_iter2": dict(num_candidates=50, optim_steps=2),
-    "icem": dict(ICEM),
-    "icem_decay2": dict(ICEM, population_decay=2.0),
-    "icem_n50": dict(num_candidates=50, **ICEM),
-    "icem_n50_iter3": dict(num_candidates=50, optim_steps=3, **ICEM),
-    "icem_n25": dict(num_candidates=25, **ICEM),
-    "icem_n25_iter3": dict(num_candidates=25, optim_steps=3, **ICEM),
-    "beta2_carry_n25_iter3": dict(
-        num_candidates=25, optim_steps=3, noise_beta=2.0, elite_carry_fraction=0.3
-    ),
-    "beta2_n50_iter2": dict(num_candidates=50, optim_steps=2, noise_beta=2.0),
-    "icem_decay2_stop0.1": dict(ICEM, population_decay=2.0, early_stop_tolerance=0.1),
+    "n50": _n(50),
+    "n25": _n(25),
+    "iter3": _steps(3),
+    "iter2": _steps(2),
+    "iter1": _steps(1),
+    "beta2": BETA2,
+    "decay1.25": _decay(1.25),
+    "decay2": _decay(2.0),
+    "carry0.3": _carry(0.3),
+    "stop0.1": _stop(0.1),
+    "n50_iter3": _with(_n(50), _steps(3)),
+    "n25_iter3": _with(_n(25), _steps(3)),
+    "n50_iter2": _with(_n(50), _steps(2)),
+    "icem": ICEM,
+    "icem_decay2": _with(ICEM, _decay(2.0)),
+    "icem_n50": _with(_n(50), ICEM),
+    "icem_n50_iter3": _with(_n(50), _steps(3), ICEM),
+    "icem_n25": _with(_n(25), ICEM),
+    "icem_n25_iter3": _with(_n(25), _steps(3), ICEM),
+    "beta2_carry_n25_iter3": _with(_n(25), _steps(3), BETA2, _carry(0.3)),
+    "beta2_n50_iter2": _with(_n(50), _steps(2), BETA2),
+    "icem_decay2_stop0.1": _with(ICEM, _decay(2.0), _stop(0.1)),
 }
 
 # Added AFTER the sweep (commit dd2f7bd fixed BUDGET_GRID and the rule; the sweep found no
@@ -95,19 +123,19 @@ BUDGET_GRID: dict[str, dict] = {
 # cost, so these combine it with fewer candidates / iterations. Exploratory only: `--budget
 # --budget-posthoc` runs them; the rule never freezes them (choose_budget_variant skips them).
 BUDGET_POSTHOC: dict[str, dict] = {
-    "beta2_n50": dict(num_candidates=50, noise_beta=2.0),
-    "beta2_iter3": dict(optim_steps=3, noise_beta=2.0),
-    "beta2_n50_iter3": dict(num_candidates=50, optim_steps=3, noise_beta=2.0),
+    "beta2_n50": _with(_n(50), BETA2),
+    "beta2_iter3": _with(_steps(3), BETA2),
+    "beta2_n50_iter3": _with(_n(50), _steps(3), BETA2),
 }
 
 # Every named variant: the grids above and the online sweep's own four; each written once.
 BUDGET_VARIANTS: dict[str, dict] = {
     **BUDGET_GRID,
     **BUDGET_POSTHOC,
-    "beta2_n25": dict(num_candidates=25, noise_beta=2.0),
-    "beta2_decay2": dict(noise_beta=2.0, population_decay=2.0),
-    "beta2_n50_decay2": dict(num_candidates=50, noise_beta=2.0, population_decay=2.0),
-    "beta2_n25_decay2": dict(num_candidates=25, noise_beta=2.0, population_decay=2.0),
+    "beta2_n25": _with(_n(25), BETA2),
+    "beta2_decay2": _with(BETA2, _decay(2.0)),
+    "beta2_n50_decay2": _with(_n(50), BETA2, _decay(2.0)),
+    "beta2_n25_decay2": _with(_n(25), BETA2, _decay(2.0)),
 }
 
 # The confirmation, written after the seed-0 sweep and committed before its run: the cheapest
@@ -230,9 +258,10 @@ def run_budget_cell(
     cell = json.loads(path.read_text()) if path.exists() else {}
     base = preset_planner_settings("demorl")
     for name, delta in grid.items():
-        settings = {**base, **delta}
+        settings = merged(base, delta)
         cached = cell.get(name, {})
-        if cached.get("settings") == settings and cached.get("horizon", 5) == horizon:
+        same = "settings" in cached and same_planner(cached["settings"], settings)
+        if same and cached.get("horizon", 5) == horizon:
             continue
         planner = make_planner(model_env, loss, settings, horizon=horizon, seed=seed)
         torch.manual_seed(seed)
@@ -452,7 +481,7 @@ def run_budget(args) -> None:
             env_id, observations.shape[-1], model_env.action_spec, "untrained", args.seed
         )
         if online:
-            variants = {name: {**base, **delta} for name, delta in grid.items()}
+            variants = {name: merged(base, delta) for name, delta in grid.items()}
             latency = online_latencies(
                 model_env, loss, observations[0], variants, horizon=horizon, seed=args.seed
             )
@@ -460,7 +489,7 @@ def run_budget(args) -> None:
             timed = {"reference": base}
             for name in [chosen, *(args.budget_time_variants or [])]:
                 if name is not None:
-                    timed[name] = {**base, **known[name]}
+                    timed[name] = merged(base, known[name])
             timing = budget_timing(
                 model_env, loss, observations, timed, horizon=horizon, seed=args.seed
             )

@@ -30,6 +30,7 @@ both share (the fitted model, the actors, the planner from a preset) is in
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import time
@@ -40,9 +41,11 @@ import yaml
 from planner_budget import BUDGET_RESULTS, run_budget
 from planner_gain_setup import (
     MODEL_EPOCHS,
+    dotted,
     load_task,
     make_loss,
     make_planner,
+    merged,
     preset_planner_settings,
     train_policies,
 )
@@ -50,23 +53,24 @@ from provenance import provenance
 
 from torchrl_demorl.evaluation import measure_planner_gain
 from torchrl_demorl.objectives import SoftStateValue
+from torchrl_demorl.planners._legacy import FLAT_PLANNER_KEYS, flat_planner_keys
 
-# Settings compared by the diagnostic (each on top of the `demorl` preset's).
+# Settings compared by the diagnostic (each on top of the `demorl` preset's whole planner block,
+# section by section: planner_gain_setup.merged).
+FEEDBACK = {"shift": {"name": "feedback"}}  # plans as offsets around the policy's mean
 DIAGNOSTIC = {
-    "sampled_scores": dict(scoring="sample"),
-    "shared_elite": dict(scoring="mean"),
-    "elite_mean": dict(scoring="elite_mean"),
-    "alpha1": dict(alpha=1.0),
-    "alpha1_iter3": dict(alpha=1.0, optim_steps=3),
-    "alpha1_iter5": dict(alpha=1.0, optim_steps=5),
-    "std0.15": dict(action_std=0.15),
-    "std0.5": dict(action_std=0.5),
-    "mean_shift": dict(sample_shift=False),
-    "feedback": dict(execution="feedback", sample_shift=False),
-    "feedback_alpha1_iter3": dict(
-        execution="feedback", sample_shift=False, alpha=1.0, optim_steps=3
-    ),
-    "no_value": dict(terminal_value=False),
+    "sampled_scores": {"stepper": {"scoring": "sample"}},
+    "shared_elite": {"stepper": {"scoring": "mean"}},
+    "elite_mean": {"stepper": {"scoring": "elite_mean"}},
+    "alpha1": {"alpha": 1.0},
+    "alpha1_iter3": {"alpha": 1.0, "iterations": {"steps": 3}},
+    "alpha1_iter5": {"alpha": 1.0, "iterations": {"steps": 5}},
+    "std0.15": {"proposal": {"action_std": 0.15}},
+    "std0.5": {"proposal": {"action_std": 0.5}},
+    "mean_shift": {"shift": {"sample": False}},
+    "feedback": FEEDBACK,
+    "feedback_alpha1_iter3": {**FEEDBACK, "alpha": 1.0, "iterations": {"steps": 3}},
+    "no_value": {"value": None},
 }
 
 
@@ -103,8 +107,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--grid",
         nargs="+",
         metavar="KEY=V1,V2",
-        help="product of planner settings on top of the demorl preset's, e.g. "
-        "alpha=0.5,1.0 optim_steps=1,5 (replaces --variants)",
+        help="product of planner settings on top of the demorl preset's (dotted keys of its "
+        "sections), e.g. alpha=0.5,1.0 iterations.steps=1,5 (replaces --variants)",
     )
     parser.add_argument(
         "--tail-steps",
@@ -163,10 +167,16 @@ def main() -> None:
             key, _, vals = item.partition("=")
             keys.append(key)
             values.append([yaml.safe_load(v) for v in vals.split(",")])
+            if flat_planner_keys({key: values[-1][0]}):  # the results READMEs' older commands
+                raise SystemExit(
+                    f"--grid {key}: 0.2's flat planner key; write the dotted key of its section, "
+                    f"{FLAT_PLANNER_KEYS[key]} (the READMEs' commands ran at their recorded commit)"
+                )
         base = preset_planner_settings("demorl")
         for combo in itertools.product(*values):
-            delta = dict(zip(keys, combo))
-            variants[" ".join(f"{k}={v}" for k, v in delta.items())] = {**base, **delta}
+            name = " ".join(f"{k}={v}" for k, v in zip(keys, combo))
+            deltas = (dotted(k, v) for k, v in zip(keys, combo))
+            variants[name] = functools.reduce(merged, deltas, base)
         args.variants = []
     for name in args.variants:
         if name == "presets":
@@ -178,9 +188,11 @@ def main() -> None:
         for n in names:
             base = preset_planner_settings("demorl")
             variants[n] = (
-                {**base, **DIAGNOSTIC[n]} if n in DIAGNOSTIC else (preset_planner_settings(n))
+                merged(base, DIAGNOSTIC[n]) if n in DIAGNOSTIC else preset_planner_settings(n)
             )
-        variants.setdefault("policy (alpha=0)", {**preset_planner_settings("demorl"), "alpha": 0.0})
+        variants.setdefault(
+            "policy (alpha=0)", merged(preset_planner_settings("demorl"), {"alpha": 0.0})
+        )
 
     results = []
     for env_id in args.tasks:

@@ -21,7 +21,7 @@ from torchrl_demorl.data import random_transitions
 from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.evaluation import SimulatorReplay
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelTrainer
-from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
+from torchrl_demorl.objectives import make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import DMDMPCPlanner, DMDMPCPlannerConfig
 
 RESULTS = ROOT / "benchmarks" / "results" / "planner_gain"
@@ -36,30 +36,6 @@ TASK_OF_ENV = {  # recipe task names, for --train-policies
 MODEL_EPOCHS = 40  # fixed: the fit is the same on every run
 
 
-PLANNER_KEYS = (
-    "utility",
-    "elite_fraction",
-    "weighting",
-    "temperature",
-    "alpha",
-    "num_candidates",
-    "action_std",
-    "std_source",
-    "optim_steps",
-    "sample_shift",
-    "terminal_value",
-    "scoring",
-    "execution",
-    "never_worse",
-    "noise_beta",
-    "population_decay",
-    "elite_carry_fraction",
-    "elite_carry_across_rounds",
-    "early_stop_tolerance",
-    "policy_tail_steps",
-)
-
-
 def compose_recipe_config(overrides: list[str]):
     """The recipe's config as Hydra composes it (``recipes/config``, ``overrides``)."""
     from hydra import compose, initialize_config_dir
@@ -69,20 +45,75 @@ def compose_recipe_config(overrides: list[str]):
 
 
 def preset_planner_settings(name: str, *overrides: str) -> dict:
-    """The planner block of preset ``name`` as the recipe composes it (:class:`DMDMPCPlannerConfig` keys).
+    """The whole planner block of preset ``name`` as the recipe composes it (a
+    :class:`DMDMPCPlannerConfig`'s sections, every setting the recipe's planner reads).
 
     ``overrides`` are further Hydra overrides, e.g. ``"preset.planner.num_candidates=50"``.
     """
     cfg = compose_recipe_config([f"preset={name}", *overrides])
-    planner = OmegaConf.to_container(cfg.preset.planner, resolve=True)
-    return {k: planner[k] for k in PLANNER_KEYS if k in planner}
+    return OmegaConf.to_container(cfg.preset.planner, resolve=True)
+
+
+def merged(base: dict, delta: dict) -> dict:
+    """``base`` planner settings with ``delta`` on top, section by section: a section of
+    ``delta`` updates the base's keys, or replaces the section where it names another class
+    (``proposal: {name: colored_noise, ...}``) or the base's is null.
+
+    Examples:
+        >>> base = {"alpha": 0.5, "iterations": {"steps": 5, "population": None}}
+        >>> merged(base, {"iterations": {"steps": 3}})
+        {'alpha': 0.5, 'iterations': {'steps': 3, 'population': None}}
+        >>> merged({"shift": {"name": "policy", "sample": True}}, {"shift": {"name": "feedback"}})
+        {'shift': {'name': 'feedback'}}
+    """
+    out = dict(base)
+    for key, value in delta.items():
+        old = out.get(key)
+        renamed = (
+            isinstance(value, dict) and "name" in value and value["name"] != (old or {}).get("name")
+        )
+        if isinstance(value, dict) and isinstance(old, dict) and not renamed:
+            out[key] = merged(old, value)
+        else:
+            out[key] = value
+    return out
+
+
+def dotted(key: str, value) -> dict:
+    """``"iterations.steps", 3`` -> ``{"iterations": {"steps": 3}}`` (a ``--grid`` key)."""
+    for part in reversed(key.split(".")):
+        value = {part: value}
+    return value
+
+
+def same_planner(a: dict, b: dict) -> bool:
+    """Whether two planner settings build the same planner (the same objects, as their reprs
+    and the planner's own numbers say): 0.2's flat settings (a cached result's) regrouped, and
+    ``max_batch_elements`` and ``max_start_states`` ignored (a cap on a model pass changes no
+    result; the start states are the benchmark's)."""
+    import warnings
+
+    def built(settings) -> tuple:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            config = DMDMPCPlannerConfig.from_config(settings)
+        value = config.value and {"target": False, "num_samples": 1, **config.value}
+        parts = (config.make_utility(), config.make_shift(), config.make_proposal())
+        parts += (config.make_iterations(), config.make_tail())
+        numbers = (config.alpha, config.num_candidates, config.gamma, config.never_worse)
+        return (*numbers, *map(repr, parts), value, config.stepper.get("scoring"))
+
+    return built(a) == built(b)
 
 
 def make_planner(model_env, loss, settings: dict, *, horizon: int, seed: int) -> DMDMPCPlanner:
-    return DMDMPCPlannerConfig.from_config(settings).make(
+    """The planner of ``settings`` (a whole planner block) on ``model_env``: the policy and the
+    terminal value (:meth:`DMDMPCPlannerConfig.make_value`, as the block says) from ``loss``."""
+    config = DMDMPCPlannerConfig.from_config(settings)
+    return config.make(
         model_env,
         loss.actor_network,
-        SoftStateValue.from_sac_loss(loss),  # used with terminal_value
+        config.make_value(loss),
         horizon=horizon,
         generator=torch.Generator().manual_seed(seed),
     )

@@ -110,13 +110,30 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
 def test_the_config_builds_each_option_from_plain_values():
     config = DMDMPCPlannerConfig.from_config(
         {
-            "shift": "zero",
-            "noise_beta": 2.5,
-            "population_decay": 1.25,
-            "elite_carry_fraction": 0.3,
-            "elite_carry_across_rounds": False,
-            "early_stop_tolerance": 0.01,
+            "shift": {"name": "zero"},
+            "proposal": {"name": "colored_noise", "beta": 2.5},
+            "iterations": {
+                "steps": 1,
+                "population": {"rate": 1.25},
+                "elite_carry": {"fraction": 0.3, "across_rounds": False},
+                "early_stop": {"tolerance": 0.01},
+            },
         }
+    )
+    flat = {  # 0.2's flat keys: the same objects, with a DeprecationWarning each
+        "shift": "zero",
+        "noise_beta": 2.5,
+        "population_decay": 1.25,
+        "elite_carry_fraction": 0.3,
+        "elite_carry_across_rounds": False,
+        "early_stop_tolerance": 0.01,
+    }
+    with pytest.warns(DeprecationWarning, match="Use iterations.population.rate"):
+        old = DMDMPCPlannerConfig.from_config(flat)
+    assert (old.shift, old.proposal, old.iterations) == (
+        config.shift,
+        {**config.proposal, "action_std": None, "std_source": "fixed", "covariance_step": 0.0},
+        config.iterations,
     )
     built = config.make(PendulumDynamicsEnv(), horizon=H)
     assert isinstance(built.proposal, ColoredNoiseProposal) and built.proposal.beta == 2.5
