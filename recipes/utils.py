@@ -178,7 +178,7 @@ def make_model_based(
         if p.planner.max_start_states is not None:  # a compute budget on the planner's rounds
             start_states = start_states.capped(p.planner.max_start_states)
         planner_config = DMDMPCPlannerConfig.from_config(p.planner, gamma=cfg.sac.gamma)
-        # used with planner.terminal_value: terminal_value_critic's critics, _samples actions
+        # the value section's SoftStateValue (None where it is null): its critics and samples
         value = planner_config.make_value(loss)
         # built at the first epoch's horizon; the collector's set_epoch moves it from then on
         planner = planner_config.make(model_env, actor, value, horizon=horizon(0), device=device)
