@@ -158,3 +158,19 @@ STAGE2 = {"half": HALF_SCALE, "half_alive": {**HALF_SCALE, "alive_bonus": 0.5}}
 def stage2_candidate(chosen: str, variant: str) -> dict:
     """A stage 2 candidate's env keyword arguments: stage 1's choice with ``STAGE2[variant]``."""
     return {**CANDIDATES[chosen], **STAGE2[variant]}
+
+
+# --- The rule's result and a gap in it, written at 07:10 UTC before the comparison's runs ----
+# `python benchmarks/quadruped.py choose --root runs/quad_diag` (runs/quad_choose.log), gain
+# over the generator (mean of flat and slopes) and falls on flat over both seeds:
+#   stage 1: flat -323.5 (9 falls), slopes -302.6 (13 falls): slopes;
+#   stage 2: half-slopes -42.2 (1 fall; seed 100: 1.30x the generator on flat, 0 falls),
+#            half_alive-slopes -265.8 (8 falls).
+# Read literally, stage 2's rule keeps `slopes`: it lets a stage 2 candidate replace stage 1's
+# choice only with 0 falls on flat, a condition written assuming stage 1's choice would have
+# none (it has 13). Stage 1's own rule, applied to all three ("among those with no fall on
+# flat", all of them when none has), chooses `half-slopes`, by 260 of return. A comparison on
+# `slopes` was started by the script at 07:04 and stopped at 4,500 interactions
+# (runs/quad_aborted_slopes, not scored). The comparison runs on `half-slopes`; both readings
+# are reported.
+CHOSEN = "half-slopes"
