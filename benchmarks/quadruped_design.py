@@ -160,7 +160,7 @@ def stage2_candidate(chosen: str, variant: str) -> dict:
     return {**CANDIDATES[chosen], **STAGE2[variant]}
 
 
-# --- The rule's result and a gap in it, written at 07:10 UTC before the comparison's runs ----
+# --- The rule's result and a gap in it, written at 07:08 UTC before the comparison's runs ----
 # `python benchmarks/quadruped.py choose --root runs/quad_diag` (runs/quad_choose.log), gain
 # over the generator (mean of flat and slopes) and falls on flat over both seeds:
 #   stage 1: flat -323.5 (9 falls), slopes -302.6 (13 falls): slopes;
