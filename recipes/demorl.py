@@ -42,7 +42,7 @@ from run_files import (
     truncate_logs,
     write_eval_csv,
 )
-from schema import ConfigError, check_config
+from schema import ConfigError, check_config, check_planner_override_keys
 from torchrl import timeit
 from torchrl.checkpoint import StopOnSignal
 from torchrl.collectors import Collector
@@ -223,4 +223,5 @@ def log_episodes(log, data) -> None:
 
 if __name__ == "__main__":
     check_run_dir_argument(sys.argv[1:])  # before Hydra makes it
+    check_planner_override_keys(sys.argv[1:])  # 0.2's flat planner keys: the new ones named
     main()

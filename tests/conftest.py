@@ -8,6 +8,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One worker per core (make test: pytest -n auto): a worker with torch's default of one
+    # thread per core would fight the others for every core.
+    torch.set_num_threads(1)
+
 
 @pytest.fixture(params=["cpu", "cuda"])
 def device(request) -> torch.device:
@@ -42,11 +47,11 @@ def pendulum_start_states():
 def make_pendulum_planner(make_generator):
     """``make_pendulum_planner(**overrides)``: a small DMD-MPC planner on the known pendulum."""
     from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-    from torchrl_demorl.planners import DMDMPCPlanner
+    from torchrl_demorl.planners import DMDMPCPlanner, GaussianProposal
 
     def make(**overrides):
         kwargs = dict(env=PendulumDynamicsEnv(), horizon=5, alpha=1.0, shift="zero")
-        kwargs.update(num_candidates=16, generator=make_generator(0))
+        kwargs.update(num_candidates=16, proposal=GaussianProposal(generator=make_generator(0)))
         return DMDMPCPlanner(**{**kwargs, **overrides})
 
     return make

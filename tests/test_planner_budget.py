@@ -60,9 +60,10 @@ def planner(
         "shift": "zero",
         "num_candidates": M,
         "utility": CEMEliteUtility(elite_fraction=0.1),  # 4 elites of 40
-        "proposal": PROPOSALS[proposal](covariance_step=covariance_step),
+        "proposal": PROPOSALS[proposal](
+            covariance_step=covariance_step, generator=make_generator(seed)
+        ),
         "stepper": _CountingStepper(env),
-        "generator": make_generator(seed),
         **kwargs,
     }
     return DMDMPCPlanner(env=env, **kwargs)
@@ -72,7 +73,7 @@ def planner(
 def test_the_config_defaults_build_no_option_and_the_same_plan(
     make_generator, pendulum_start_states
 ):
-    config = DMDMPCPlannerConfig(num_candidates=24, optim_steps=3, shift="zero")
+    config = DMDMPCPlannerConfig(num_candidates=24, iterations={"steps": 3}, shift={"name": "zero"})
     by_config = config.make(PendulumDynamicsEnv(), horizon=H, generator=make_generator(2))
     its = by_config.iterations
     assert (its.population, its.elite_carry, its.early_stop) == (None,) * 3
@@ -84,7 +85,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         shift="zero",
         num_candidates=24,
         iterations=DMDIterations(steps=3),
-        generator=make_generator(2),
+        proposal=GaussianProposal(generator=make_generator(2)),
     )
     # the options at their neutral values change nothing either
     neutral = DMDMPCPlanner(
@@ -96,7 +97,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         iterations=DMDIterations(
             steps=3, population=PopulationDecay(rate=1.0), elite_carry=EliteCarryOver(fraction=0.0)
         ),
-        generator=make_generator(2),
+        proposal=GaussianProposal(generator=make_generator(2)),
     )
     td = pendulum_start_states(4)
     ref, stats = plain.plan_rollout(td.clone(), return_stats=True)
@@ -109,13 +110,30 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
 def test_the_config_builds_each_option_from_plain_values():
     config = DMDMPCPlannerConfig.from_config(
         {
-            "shift": "zero",
-            "noise_beta": 2.5,
-            "population_decay": 1.25,
-            "elite_carry_fraction": 0.3,
-            "elite_carry_across_rounds": False,
-            "early_stop_tolerance": 0.01,
+            "shift": {"name": "zero"},
+            "proposal": {"name": "colored_noise", "beta": 2.5},
+            "iterations": {
+                "steps": 1,
+                "population": {"rate": 1.25},
+                "elite_carry": {"fraction": 0.3, "across_rounds": False},
+                "early_stop": {"tolerance": 0.01},
+            },
         }
+    )
+    flat = {  # 0.2's flat keys: the same objects, with a DeprecationWarning each
+        "shift": "zero",
+        "noise_beta": 2.5,
+        "population_decay": 1.25,
+        "elite_carry_fraction": 0.3,
+        "elite_carry_across_rounds": False,
+        "early_stop_tolerance": 0.01,
+    }
+    with pytest.warns(DeprecationWarning, match="Use iterations.population.rate"):
+        old = DMDMPCPlannerConfig.from_config(flat)
+    assert (old.shift, old.proposal, old.iterations) == (
+        config.shift,
+        {**config.proposal, "action_std": None, "std_source": "fixed", "covariance_step": 0.0},
+        config.iterations,
     )
     built = config.make(PendulumDynamicsEnv(), horizon=H)
     assert isinstance(built.proposal, ColoredNoiseProposal) and built.proposal.beta == 2.5
@@ -124,10 +142,10 @@ def test_the_config_builds_each_option_from_plain_values():
     assert repr(built.iterations.early_stop) == "MeanChangeStop(tolerance=0.01)"
     with pytest.raises(ValueError, match="unknown planner setting 'elite_fraction_carry'"):
         DMDMPCPlannerConfig.from_config({"elite_fraction_carry": 0.3})
-    with pytest.raises(ValueError, match=r"population_decay must lie in \[1.0, inf\]"):
-        DMDMPCPlannerConfig(population_decay=0.8).make(PendulumDynamicsEnv(), horizon=H)
-    with pytest.raises(ValueError, match=r"early_stop_tolerance must lie in \(0.0, inf\); got 0.0"):
-        DMDMPCPlannerConfig(early_stop_tolerance=0.0).make(PendulumDynamicsEnv(), horizon=H)
+    with pytest.raises(ValueError, match=r"population decay rate must lie in \[1.0, inf\]"):
+        DMDMPCPlannerConfig(iterations={"steps": 2, "population": {"rate": 0.8}})
+    with pytest.raises(ValueError, match=r"early stop tolerance must be > 0 \(None: no early"):
+        DMDMPCPlannerConfig(iterations={"steps": 2, "early_stop": {"tolerance": 0.0}})
     with pytest.raises(ValueError, match="elite_carry must be a EliteCarryOver or None"):
         DMDIterations(elite_carry=0.3)
 
@@ -192,6 +210,7 @@ def test_elites_carried_into_the_next_round_join_its_candidates(
     first = planner(make_generator, optim_steps=2, elite_carry=carry)
     td = pendulum_start_states(6)
     first.plan_rollout(td, return_stats=True)
+    td.update(td.pop("next"))  # as step_mdp: the elites written under "next" to the root
     key = first.tensor_keys.carried_elites
     assert td[key].shape == (6, 2, H, 1)  # ceil(0.5 * 4) elites, shifted by one step
     with_carried = planner(make_generator, seed=5, optim_steps=1, elite_carry=carry)
@@ -278,17 +297,19 @@ def test_the_options_on_every_device(device):
     model = WorldModel(ens, observation_dim=3, action_dim=1, generator=generator)
     env = EnsembleModelEnv(model, action_spec=Bounded(-2.0, 2.0, shape=(1,), device=device))
     config = DMDMPCPlannerConfig(
-        shift="previous",
+        shift={"name": "previous"},
         num_candidates=20,
-        optim_steps=3,
-        noise_beta=2.0,
-        population_decay=2.0,
-        elite_carry_fraction=0.5,
-        early_stop_tolerance=1e-6,
+        proposal={"name": "colored_noise", "beta": 2.0},
+        iterations={
+            "steps": 3,
+            "population": {"rate": 2.0},
+            "elite_carry": {"fraction": 0.5},
+            "early_stop": {"tolerance": 1e-6},
+        },
     )
     p = config.make(env, horizon=4, generator=torch.Generator(device=device).manual_seed(1))
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
     data, stats = p.plan_rollout(start, return_stats=True)
     assert data["action"].device == device and stats["model_steps"].device == device
-    assert start[p.tensor_keys.carried_elites].device == device
+    assert start["next", p.tensor_keys.carried_elites].device == device
     assert p(start)["action"].shape == (5, 1)
