@@ -54,9 +54,9 @@ from torchrl_demorl.objectives import (
     make_sac_modules,
     make_sac_optimizers,
 )
-from torchrl_demorl.robots import LEG2R_LINK_ID, LEG2R_V1_ID, LEG2R_V1_KWARGS, Leg2REnv
+from torchrl_demorl.robots import LEG2R_LINK_V1_ID, LEG2R_V1_ID, LEG2R_V1_KWARGS
 from torchrl_demorl.robots.leg2r import LEG2R_OBS_LAYOUT, LEG2R_TRACKING_LAYOUT
-from torchrl_demorl.robots.link import start_server_process
+from torchrl_demorl.robots.link import link_task_kwargs, start_server_process
 
 torch.set_num_threads(1)  # small networks: one thread is fastest
 NOTEBOOK_START = time.perf_counter()
@@ -277,43 +277,47 @@ plt.show()
 # e-stop and a reset routine; a template for a real motor driver). Run it on its own with
 # `python -m torchrl_demorl.robots.link.server --port 5600`; here `start_server_process`
 # starts one on 127.0.0.1 in a subprocess. On the learner's side, `RobotLinkEnv` is a
-# gymnasium env whose every step is a round trip to the robot (`torchrl_demorl/Leg2RLink-v0`),
-# so TorchRL's `GymEnv` wraps it as any other env.
-#
-# The link still serves the first version of the task, Leg2R-v0: the policy at 500 Hz,
-# the 12-entry observation of `LEG2R_OBS_LAYOUT`, 3 N·m actions, so its PD controller is
-# `Leg2REnv().pd_action` (v0's defaults and gains). Training through the link at v1's
-# 100 Hz with v1's observation is not done yet. The PD controller, 100 steps through the
-# link:
+# gymnasium env whose every step is a round trip to the robot (`torchrl_demorl/Leg2RLink-v1`:
+# this task behind the link, the server's 500 Hz torque loop holding each command for 5
+# ticks, the same 18 observations), so TorchRL's `GymEnv` wraps it as any other env and the
+# actor trained above drives the robot unchanged. The PD reference and the SAC actor, one
+# reset and 200 steps each through the link:
 
 # %%
-v0_leg = Leg2REnv()  # Leg2R-v0: the link's physics, for its PD controller
-v0_pd = TensorDictModule(
-    lambda o: torch.as_tensor(v0_leg.pd_action(o.numpy())),
-    in_keys=["observation"],
-    out_keys=["action"],
-)
-# watchdog, staleness bound and timeouts loose enough for a busy machine; the server stops
-# by itself if this notebook dies before stopping it
+# the server runs this task's model (`link_task_kwargs("v1")`: Leg2R-v1, its watchdog and
+# staleness bound); the watchdog and timeouts are loosened for a busy machine, and the server
+# stops by itself if this notebook dies before stopping it
+server_kwargs = {**link_task_kwargs("v1"), "watchdog": 0.1, "max_age": 0.5}
 server = start_server_process(
-    watchdog=0.1, max_age=0.5, idle_exit=30.0, max_duration=300.0, ready_timeout=300.0
+    **server_kwargs, idle_exit=30.0, max_duration=300.0, ready_timeout=300.0
 )
+link_rollouts = {}
 try:
     link_env = GymEnv(
-        LEG2R_LINK_ID, port=server.port, timeout=5.0, reset_timeout=30.0, max_episode_steps=1000
+        LEG2R_LINK_V1_ID,
+        port=server.port,
+        max_age=0.5,
+        timeout=5.0,
+        reset_timeout=30.0,
+        max_episode_steps=1000,
     )
-    link_rollout = link_env.rollout(100, v0_pd)  # reset (the robot's reset routine), 100 steps
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for name, policy in (("PD", pd_policy), ("SAC", actor)):
+            # reset (the robot's reset routine), then 200 steps at the policy's 100 Hz
+            link_rollouts[name] = link_env.rollout(200, policy).to(torch.float32)
     latency = link_env._env.unwrapped.latency_stats()  # the RobotLinkEnv under GymEnv
     link_env.close()  # latches the robot's e-stop
 finally:
     robot_counters = server.stop()
 
-link_obs = link_rollout["next", "observation"].numpy()
-link_error = 100 * np.linalg.norm(link_obs[:, 4:6] - link_obs[:, 8:10], axis=-1)
-# the error over the last 50 steps: the first ones still carry the reset's transient
-print(f"{len(link_obs)} steps through the link: foot error {link_error[50:].mean():.2f} cm")
-print("round trips (ms):", {k: round(v, 2) for k, v in latency.items()})
-shown = ("ticks", "overruns", "watchdog_trips", "accepted", "stale", "resets", "estops")
+link_errors = {}  # cm, over the last 100 steps: the first ones carry the reset's transient
+for name, rollout in link_rollouts.items():
+    link_obs = rollout["next", "observation"].numpy()
+    foot_error = np.linalg.norm(link_obs[:, 4:6] - link_obs[:, 8:10], axis=-1)
+    link_errors[name] = 100 * foot_error[100:].mean()
+    print(f"{name}, {len(link_obs)} steps through the link: foot error {link_errors[name]:.2f} cm")
+print("round trips:", {k: v if isinstance(v, dict) else round(v, 2) for k, v in latency.items()})
+shown = ("ticks", "overruns", "late_commands", "watchdog_trips", "accepted", "stale", "resets")
 print("robot counters:", {k: robot_counters[k] for k in shown})
 print(f"notebook ran in {time.perf_counter() - NOTEBOOK_START:.1f} s")
 
@@ -331,6 +335,8 @@ assert steps == BUDGET["total_steps"]
 assert updates == BUDGET["utd_ratio"] * (
     steps - BUDGET["random_steps"] + BUDGET["frames_per_batch"]
 )
-assert latency["count"] == 100 and link_obs.shape == (100, 12)
+assert all(r["next", "observation"].shape == (200, 18) for r in link_rollouts.values())
+assert latency["count"] == 400  # every link step a round trip the robot answered
+assert link_errors["PD"] < 1.0, "the PD reference should track through the link"
 if not ON_CI:
     assert curve[-1][2] < 1.5, f"SAC should track at the full budget: {curve[-1][2]:.2f} cm"
