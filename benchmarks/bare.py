@@ -13,10 +13,18 @@ import torch.nn.functional as F
 from torchrl_demorl.models import ProbabilisticEnsemble
 
 
-def make_bare_forward(ensemble: ProbabilisticEnsemble, layout: torch.Tensor, *, sample: bool):
-    """A no-argument function running the elites' MLP on ``layout`` (``[E, n, in]``)."""
-    weights = [w[ensemble.elites].detach() for w in ensemble.weights]
-    biases = [b[ensemble.elites].detach() for b in ensemble.biases]
+def make_bare_forward(
+    ensemble: ProbabilisticEnsemble,
+    layout: torch.Tensor,
+    *,
+    sample: bool,
+    members: torch.Tensor | None = None,
+):
+    """A no-argument function running the elites' MLP on ``layout`` (``[E, n, in]``), or that
+    of ``members`` (``layout``'s first dimension theirs)."""
+    members = ensemble.elites if members is None else members
+    weights = [w[members].detach() for w in ensemble.weights]
+    biases = [b[members].detach() for b in ensemble.biases]
 
     @torch.no_grad()
     def forward() -> torch.Tensor:

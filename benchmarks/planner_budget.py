@@ -2,6 +2,7 @@
 
     python benchmarks/planner_gain.py --budget --tasks HalfCheetah-v5 InvertedPendulum-v5 Hopper-v5
     python benchmarks/planner_gain.py --budget --budget-online      # H = 15, online latency
+    python benchmarks/planner_gain.py --budget-online-profile       # where its time goes
 
 Every variant of :data:`BUDGET_GRID` (cost-aware settings on top of the ``demorl`` planner,
 named in :data:`BUDGET_VARIANTS`) on every task x actor cell, its true gain against the
@@ -10,6 +11,7 @@ with the reference on the same start states (paired); a Pareto table, a figure a
 ``benchmarks/results/planner_budget/`` (cells cached per variant: a rerun skips what is done),
 the variant :data:`BUDGET_RULE` picks, and the seconds per start state at one and two threads
 beside the bare ``baddbmm`` forward of the same shapes (``planner_latency.py``).
+``--budget-online-profile``: :func:`run_online_profile`.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from planner_gain_setup import (
     preset_planner_settings,
     same_planner,
 )
-from planner_latency import budget_timing, online_latencies
+from planner_latency import budget_timing, online_latencies, online_profile
 from provenance import ROOT, provenance
 from tensordict import TensorDict
 
@@ -514,3 +516,32 @@ def run_budget(args) -> None:
     }
     _write_json(out_dir / "planner_budget.json", summary)
     print(json.dumps({k: summary[k] for k in ("chosen", "target_met_by", "commit")}))
+
+
+def run_online_profile(args) -> list[dict]:
+    """``--budget-online-profile``: where an online plan's time goes (issue 20 item 4).
+
+    On the first of ``--tasks``, its fitted model and untrained actor, from the state the
+    online latencies plan from (``--budget-online``), at H = 15: the reference planner and
+    ``n25`` (or ``--budget-variants``) through :func:`planner_latency.online_profile`, one
+    JSON line per variant, eager and with compiled layers.
+    """
+    names = args.budget_variants or ["reference", "n25"]
+    unknown = sorted(set(names) - set(BUDGET_VARIANTS))
+    if unknown:
+        raise SystemExit(f"unknown --budget-variants {unknown}; allowed: {sorted(BUDGET_VARIANTS)}")
+    env_id = args.tasks[0]
+    model_env, observations, _, note = load_task(env_id, args, epochs=MODEL_EPOCHS)
+    print(note, flush=True)
+    loss = make_loss(env_id, observations.shape[-1], model_env.action_spec, "untrained", args.seed)
+    base = preset_planner_settings("demorl")
+    variants = {name: merged(base, BUDGET_VARIANTS[name]) for name in names}
+    return online_profile(
+        model_env,
+        loss,
+        observations[0],
+        variants,
+        horizon=BUDGET_ONLINE_HORIZON,
+        seed=args.seed,
+        repeats=args.profile_repeats,
+    )

@@ -22,7 +22,8 @@ model's predicted gain and the sign agreement of the two.
 Prints one JSON line per result, then all of them as one JSON line last.
 
 ``--budget`` (issue 20): cost-aware variants of the ``demorl`` planner, their true gain
-against the counted model steps (``planner_budget.py``, its grid, rule and outputs). The setup
+against the counted model steps (``planner_budget.py``, its grid, rule and outputs);
+``--budget-online-profile``: where an online plan's time goes. The setup
 both share (the fitted model, the actors, the planner from a preset) is in
 ``planner_gain_setup.py``.
 """
@@ -38,7 +39,7 @@ from pathlib import Path
 
 import torch
 import yaml
-from planner_budget import BUDGET_RESULTS, run_budget
+from planner_budget import BUDGET_RESULTS, run_budget, run_online_profile
 from planner_gain_setup import (
     MODEL_EPOCHS,
     dotted,
@@ -148,6 +149,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         action="store_true",
         help="BUDGET_ONLINE_GRID at H = 15 (online MPC, issue 20 item 4) and its latencies",
     )
+    parser.add_argument(
+        "--budget-online-profile",
+        action="store_true",
+        help="where an online plan's time goes (first task, H = 15, one thread): its latency "
+        "against its sequential model steps, one step against its bare forward",
+    )
+    parser.add_argument("--profile-repeats", type=int, default=30)
     return parser.parse_args(argv)
 
 
@@ -155,6 +163,9 @@ def main() -> None:
     args = parse_args()
     if args.train_policies:
         train_policies(args.tasks)
+        return
+    if args.budget_online_profile:
+        run_online_profile(args)
         return
     if args.budget:
         run_budget(args)

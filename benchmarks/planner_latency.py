@@ -4,10 +4,13 @@
 :func:`online_latencies`: one online plan (one state, one thread, as ``act_with_planner``).
 Each beside :func:`bare.make_bare_forward` (the elites' MLP as plain ``torch.baddbmm``) on as
 many inputs as the plan's model steps: a ``ratio_to_bare`` near 1 is compute-bound.
+:func:`online_profile`: an online plan against its chain of sequential model steps, one model
+step against its bare forward.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import statistics
@@ -146,5 +149,70 @@ def online_latencies(
         }
         out.append(row)
         print(json.dumps(row), flush=True)
+    torch.set_num_threads(threads_before)
+    return out
+
+
+def _median_ms(fn, repeats: int) -> float:
+    """Median ms of ``fn()`` over ``repeats`` calls after 5 warm-ups."""
+    for _ in range(5):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times)
+
+
+@torch.no_grad()
+def online_profile(
+    model_env, loss, observation, variants: dict[str, dict], *, horizon, seed, repeats=30
+) -> list[dict]:
+    """Where an online plan's time goes: per variant, eager and then with the model's layers
+    under ``torch.compile`` (:meth:`ProbabilisticEnsemble.compile_layers`, left on afterwards).
+
+    One thread. The plan's median latency (:func:`online_latency_ms`); the median of one model
+    step (``EnsembleModelEnv.step_tensors``, every candidate on one elite, as a planner's
+    candidates of one state) on the candidates' batch, and of its bare forward
+    (:func:`bare.make_bare_forward` on that one elite); and the model steps a plan makes one
+    after another (``iterations x H`` for the candidates, plus the policy's and the plan's
+    rollouts), times the step's cost.
+    """
+    ensemble = model_env.world_model.ensemble
+    act_dim = model_env.action_spec.shape[-1]
+    fan_in = ensemble.weights[0].shape[-2]
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = []
+    for compiled in (False, True):
+        if compiled:
+            ensemble.compile_layers()
+        for name, settings in variants.items():
+            m = settings["num_candidates"]
+            plan_ms = online_latency_ms(
+                model_env, loss, settings, observation, horizon=horizon, seed=seed, repeats=repeats
+            )
+            x, a = observation.expand(m, -1).clone(), torch.zeros(m, act_dim)
+            member = torch.zeros(m, dtype=torch.long)
+            step = functools.partial(model_env.step_tensors, x, a, member=member, scoring="mean")
+            step_ms = _median_ms(step, 20 * repeats)
+            bare = make_bare_forward(
+                ensemble, torch.randn(1, m, fan_in), sample=False, members=ensemble.elites[:1]
+            )
+            bare_ms = _median_ms(bare, 20 * repeats)
+            sequential = settings["iterations"]["steps"] * horizon + 2 * horizon
+            row = {
+                "variant": name,
+                "compiled_layers": compiled,
+                "online_latency_ms": round(plan_ms, 2),
+                "sequential_model_steps": sequential,
+                "model_step_ms": round(step_ms, 4),
+                "bare_forward_ms": round(bare_ms, 4),
+                "sequential_steps_x_model_step_ms": round(sequential * step_ms, 2),
+                "load_average_1min": os.getloadavg()[0],
+            }
+            out.append(row)
+            print(json.dumps(row), flush=True)
     torch.set_num_threads(threads_before)
     return out

@@ -568,6 +568,30 @@ def test_online_latencies_report_the_bare_forward_limit(tmp_path):
     assert all(r["online_latency_ms"] > 0 and r["bare_ms"] > 0 for r in rows)
 
 
+def test_online_profile_counts_the_sequential_model_steps(monkeypatch):
+    """--budget-online-profile: per variant, eager then with compiled layers (not compiled here:
+    torch.compile is not what is tested), the plan's chain of iterations x H + 2 H model steps."""
+    bm = _budget_module()
+    ens = ProbabilisticEnsemble(5, 5, num_members=3, num_elites=2, hidden_features=8)
+    monkeypatch.setattr(ProbabilisticEnsemble, "compile_layers", lambda self, **kwargs: self)
+    world_model = WorldModel(ens, observation_dim=4, action_dim=1)
+    model_env = EnsembleModelEnv(world_model, action_spec=Bounded(-3.0, 3.0, shape=(1,)))
+    loss = bm.make_loss("InvertedPendulum-v5", 4, model_env.action_spec, "untrained", 0)
+    settings = bm.preset_planner_settings("demorl")
+    variants = {"reference": settings, "iter1": bm.merged(settings, bm.BUDGET_VARIANTS["iter1"])}
+    rows = bm.online_profile(
+        model_env, loss, torch.zeros(4), variants, horizon=3, seed=0, repeats=2
+    )
+    assert [(r["variant"], r["compiled_layers"]) for r in rows] == [
+        ("reference", False),
+        ("iter1", False),
+        ("reference", True),
+        ("iter1", True),
+    ]
+    assert [r["sequential_model_steps"] for r in rows[:2]] == [5 * 3 + 2 * 3, 1 * 3 + 2 * 3]
+    assert all(r["model_step_ms"] > 0 and r["bare_forward_ms"] > 0 for r in rows)
+
+
 def test_simulator_replay_continues_leg2r_from_any_observation():
     # Leg2R's physics state includes the path's clock: a replay from a stored observation
     # (no simulator state kept) must step exactly as the env that made it
