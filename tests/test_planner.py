@@ -28,6 +28,8 @@ from torchrl_demorl.planners import (
     PolicyShift,
 )
 
+from helpers import generator, pendulum_start_states
+
 # a double integrator: small, exactly solvable, and its LQR action is well inside the bound
 A = torch.tensor([[1.0, 0.1], [0.0, 1.0]])
 B = torch.tensor([[0.005], [0.1]])
@@ -98,16 +100,6 @@ def tanh_actor(seed=0):
     )
 
 
-def pendulum_starts(n, seed=0, device=None):
-    env = PendulumDynamicsEnv(device=device)
-    env.set_seed(seed)
-    return env.reset(TensorDict({}, [n], device=device)).select("observation")
-
-
-def gen(seed=0, device="cpu"):
-    return torch.Generator(device=device).manual_seed(seed)
-
-
 # ---------------------------------------------------------------- analytic envs
 @pytest.mark.parametrize("make", [PendulumDynamicsEnv, lq_env])
 def test_analytic_env_specs(make):
@@ -155,7 +147,7 @@ def test_lq_env_dynamics():
 
 # ---------------------------------------------------------------- utilities
 def test_cem_utility_weights():
-    returns = torch.randn(4, 3, 50, generator=gen(0), dtype=torch.float64)
+    returns = torch.randn(4, 3, 50, generator=generator(0), dtype=torch.float64)
     for weighting in ("return", "uniform"):
         w = CEMEliteUtility(elite_fraction=0.1, weighting=weighting)(returns)
         torch.testing.assert_close(w.sum(-1), torch.ones(4, 3, dtype=torch.float64))
@@ -204,9 +196,9 @@ def test_alpha_zero_is_the_policy(deterministic_policy):
         alpha=0.0,
         num_candidates=16,
         gamma=0.9,
-        proposal=GaussianProposal(generator=gen()),
+        proposal=GaussianProposal(generator=generator()),
     )
-    start = pendulum_starts(5)
+    start = pendulum_start_states(5)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         expected_action = policy(start.clone())["action"]
         own = env.rollout(8, policy, auto_reset=False, tensordict=env.reset(start.clone()))
@@ -237,13 +229,13 @@ def test_previous_shift_alpha_one_is_textbook_cem():
             alpha=1.0,
             shift="previous",
             num_candidates=M,
-            proposal=GaussianProposal(action_std=std, generator=gen(7)),
+            proposal=GaussianProposal(action_std=std, generator=generator(7)),
             gamma=gamma,
             utility=CEMEliteUtility(elite_fraction=0.1, weighting="uniform"),
         )
 
     planner = make()
-    hand_gen = gen(7)
+    hand_gen = generator(7)
     mean = torch.zeros(N, H, 1)
     td = TensorDict({"observation": x0}, [N])
     is_init = torch.tensor([[False], [True], [False]])
@@ -271,22 +263,22 @@ def test_previous_shift_alpha_one_is_textbook_cem():
 
 def test_previous_shift_state_resets(device):
     planner = _planner(policy=None, shift="previous", device=device)
-    td = pendulum_starts(3, device=device)
+    td = pendulum_start_states(3, device=device)
     planner(td)  # the previous mean travels in the tensordict, not on the planner
     td.update(td.pop("next"))  # as step_mdp: from under "next" to the root
     assert td[planner.tensor_keys.previous_mean].shape == (3, 6, 1)
     a = _planner(policy=None, shift="previous", device=device)
-    fresh = a(pendulum_starts(2, device=device))["action"]
+    fresh = a(pendulum_start_states(2, device=device))["action"]
     # new start states (no carried mean) restart from the zero prior: a fresh planner's first round
-    planner.proposal.generator = gen(5, device)
-    torch.testing.assert_close(planner(pendulum_starts(2, device=device))["action"], fresh)
+    planner.proposal.generator = generator(5, device)
+    torch.testing.assert_close(planner(pendulum_start_states(2, device=device))["action"], fresh)
     # the carried mean is used, and "is_init" forgets it
     first = _planner(policy=None, shift="previous", device=device)(
-        pendulum_starts(3, device=device)
+        pendulum_start_states(3, device=device)
     )["action"]
-    planner.proposal.generator = gen(5, device)
+    planner.proposal.generator = generator(5, device)
     assert not torch.equal(planner(td.clone())["action"], first)
-    planner.proposal.generator = gen(5, device)
+    planner.proposal.generator = generator(5, device)
     reset = td.clone().set("is_init", torch.ones(3, 1, dtype=torch.bool, device=device))
     torch.testing.assert_close(planner(reset)["action"], first)
 
@@ -301,11 +293,11 @@ def test_mppi_tiny_temperature_picks_the_best_candidate():
         alpha=1.0,
         shift="zero",
         num_candidates=M,
-        proposal=GaussianProposal(action_std=std, generator=gen(3)),
+        proposal=GaussianProposal(action_std=std, generator=generator(3)),
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
     )
-    samples = std * torch.randn(N, M, H, 1, generator=gen(3))
+    samples = std * torch.randn(N, M, H, 1, generator=generator(3))
     best = lq_returns_by_hand(x0, samples, gamma).argmax(-1)
     planned = planner.plan_rollout(TensorDict({"observation": x0}, [N]))["action"]
     torch.testing.assert_close(planned, samples[torch.arange(N), best])
@@ -324,7 +316,7 @@ def test_policy_shift_dmd_step():
         horizon=H,
         alpha=alpha,
         num_candidates=M,
-        proposal=GaussianProposal(action_std=std, generator=gen(11)),
+        proposal=GaussianProposal(action_std=std, generator=generator(11)),
         gamma=gamma,
         utility=MPPIUtility(temperature=1e-7),
         never_worse=False,  # the DMD step itself, not the selection
@@ -334,7 +326,7 @@ def test_policy_shift_dmd_step():
         nominal.append(-x @ gain.T)
         x = x @ A.T + nominal[-1] @ B.T
     nominal = torch.stack(nominal, 1)  # [N, H, 1]
-    samples = nominal[:, None] + std * torch.randn(N, M, H, 1, generator=gen(11))
+    samples = nominal[:, None] + std * torch.randn(N, M, H, 1, generator=generator(11))
     best = samples[torch.arange(N), lq_returns_by_hand(x0, samples, gamma).argmax(-1)]
     data, stats = planner.plan_rollout(TensorDict({"observation": x0}, [N]), return_stats=True)
     torch.testing.assert_close(data["action"], (1 - alpha) * nominal + alpha * best)
@@ -361,7 +353,7 @@ def test_lqr_first_action_within_5_percent():
         value=TensorDictModule(QuadraticValue(QF), ["observation"], ["state_value"]),
         num_candidates=500,
         iterations=DMDIterations(steps=10),
-        proposal=GaussianProposal(covariance_step=0.5, action_std=2.0, generator=gen()),
+        proposal=GaussianProposal(covariance_step=0.5, action_std=2.0, generator=generator()),
     )
     u = planner(TensorDict({"observation": x0}, [4]))["action"]
     rel_err = ((u - u_lqr).abs() / u_lqr.abs()).max().item()
@@ -382,9 +374,9 @@ def test_good_policy_and_value_are_improved(device):
         alpha=1.0,
         iterations=DMDIterations(steps=3),
         num_candidates=100,
-        proposal=GaussianProposal(generator=gen(device=device)),
+        proposal=GaussianProposal(generator=generator(device=device)),
     )
-    start = pendulum_starts(64, device=device)
+    start = pendulum_start_states(64, device=device)
     data, stats = planner.plan_rollout(start, return_stats=True)
     # policy_return is the score of the policy's own closed-loop rollout
     own = env.rollout(15, policy, auto_reset=False, tensordict=env.reset(start.clone()))
@@ -428,7 +420,7 @@ def _pendulum_online(episodes):
         iterations=DMDIterations(steps=K),
         alpha=1.0,
         shift="previous",
-        proposal=GaussianProposal(generator=gen()),
+        proposal=GaussianProposal(generator=generator()),
     )
     cem = CEMPlanner(model, planning_horizon=H, optim_steps=K, num_candidates=M, top_k=M // 10)
     dmd_return = _pendulum_returns(dmd, episodes)
@@ -587,7 +579,7 @@ def _planner(
             action_std=action_std,
             std_source=std_source,
             covariance_step=covariance_step,
-            generator=kwargs.pop("generator", gen(5, device)),
+            generator=kwargs.pop("generator", generator(5, device)),
         ),
         stepper=EnvStepper(env, max_batch_elements=max_batch_elements),
         value=TensorDictModule(PendulumValue(), ["observation"], ["state_value"]),
@@ -601,7 +593,7 @@ def _planner(
 @pytest.mark.parametrize("max_batch_elements", [1, 20, 45, 1000])
 @pytest.mark.parametrize("num_policy_candidates", [0, 4])
 def test_chunking_gives_identical_results(max_batch_elements, num_policy_candidates, device):
-    start = pendulum_starts(7, device=device)
+    start = pendulum_start_states(7, device=device)
     kwargs = dict(num_policy_candidates=num_policy_candidates, device=device)
     ref_data, ref_stats = _planner(**kwargs).plan_rollout(start, return_stats=True)
     data, stats = _planner(max_batch_elements=max_batch_elements, **kwargs).plan_rollout(
@@ -614,14 +606,14 @@ def test_chunking_gives_identical_results(max_batch_elements, num_policy_candida
     action = _planner(max_batch_elements=max_batch_elements, **kwargs)(start.clone())["action"]
     assert torch.equal(action, ref_action)
     # and the comparison can fail: another seed gives another plan
-    other = _planner(generator=gen(6, device), **kwargs).plan_rollout(start)["action"]
+    other = _planner(generator=generator(6, device), **kwargs).plan_rollout(start)["action"]
     assert not torch.equal(other, ref_data["action"])
 
 
 @pytest.mark.parametrize("batch_size", [(), (1,), (5,), (2, 3)])
 def test_any_batch_shape(batch_size, device):
     n = math.prod(batch_size)
-    flat = pendulum_starts(n, device=device)
+    flat = pendulum_start_states(n, device=device)
     td = flat.reshape(batch_size)
     action = _planner(device=device)(td.clone())["action"]
     assert action.shape == (*batch_size, 1)
@@ -642,21 +634,21 @@ def test_policy_std_source_and_policy_candidates():
             return 0.1 * obs[..., :1], torch.full_like(obs[..., :1], 0.3)
 
     policy = TensorDictModule(PolicyWithScale(), ["observation"], ["action", "scale"])
-    start = pendulum_starts(3)
+    start = pendulum_start_states(3)
     planner = DMDMPCPlanner(
         env=env,
         policy=policy,
         horizon=4,
         alpha=1.0,
         num_candidates=1,
-        proposal=GaussianProposal(std_source="policy", action_std=2.0, generator=gen(1)),
+        proposal=GaussianProposal(std_source="policy", action_std=2.0, generator=generator(1)),
         utility=CEMEliteUtility(elite_fraction=1.0),
         never_worse=False,  # the DMD step itself, not the selection
     )
     data = planner.plan_rollout(start)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         nominal = env.rollout(4, policy, auto_reset=False, tensordict=env.reset(start.clone()))
-    noise = torch.randn(3, 1, 4, 1, generator=gen(1))[:, 0]
+    noise = torch.randn(3, 1, 4, 1, generator=generator(1))[:, 0]
     expected = (nominal["action"] + 0.6 * noise).clamp(-2, 2)  # std = 2.0 x policy scale 0.3
     torch.testing.assert_close(data["action"], expected)
 
@@ -686,16 +678,18 @@ def test_policy_std_source_and_policy_candidates():
 
 def test_horizon_can_change_between_rounds():
     planner = _planner(shift="previous", policy=None)
-    start = pendulum_starts(3)
+    start = pendulum_start_states(3)
     assert planner.plan_rollout(start).batch_size == (3, 6)
     start.update(start.pop("next"))  # the carried mean of horizon 6, as step_mdp leaves it
     planner.horizon = 9  # e.g. by the horizon schedule
     # the carried mean of horizon 6 is forgotten: the same round as a fresh planner's
     fresh = _planner(shift="previous", policy=None)
     fresh.horizon = 9
-    planner.proposal.generator, fresh.proposal.generator = gen(5), gen(5)
+    planner.proposal.generator, fresh.proposal.generator = generator(5), generator(5)
     data, stats = planner.plan_rollout(start, return_stats=True)
-    torch.testing.assert_close(data["action"], fresh.plan_rollout(pendulum_starts(3))["action"])
+    torch.testing.assert_close(
+        data["action"], fresh.plan_rollout(pendulum_start_states(3))["action"]
+    )
     key = planner.tensor_keys.previous_mean
     assert data.batch_size == (3, 9) and start["next", key].shape == (3, 9, 1)
     per_step = _planner(action_std=torch.linspace(0.5, 1.0, 6).unsqueeze(-1))
@@ -711,7 +705,7 @@ def test_set_keys():
     with pytest.raises(ValueError, match="accepted"):
         planner.set_keys(bogus="x")
     planner.value = TensorDictModule(PendulumValue(), ["observation"], ["v"])
-    assert planner(pendulum_starts(2))["action"].shape == (2, 1)
+    assert planner(pendulum_start_states(2))["action"].shape == (2, 1)
     planner.set_keys(state_value=None)
     assert planner.tensor_keys.state_value == "state_value"
 
@@ -787,12 +781,12 @@ def test_acting_keeps_never_worse_online_and_explores_with_the_policys_noise():
     # act_with_planner: the planner as the behaviour policy takes the policy's first action
     # where its plan scores below the policy's own rollout (as plan_rollout keeps data), and
     # explores with the policy's sampling noise only under ExplorationType.RANDOM
-    actor, env, starts = tanh_actor(0), PendulumDynamicsEnv(), pendulum_starts(64)
+    actor, env, starts = tanh_actor(0), PendulumDynamicsEnv(), pendulum_start_states(64)
 
     def planner(never_worse=True):
         return DMDMPCPlanner(
             env=env, policy=actor, horizon=5, num_candidates=4, alpha=1.0,
-            never_worse=never_worse, proposal=GaussianProposal(action_std=2.0, generator=gen(0)),
+            never_worse=never_worse, proposal=GaussianProposal(action_std=2.0, generator=generator(0)),
         )  # fmt: skip
 
     data, stats = planner().plan_rollout(starts.clone(), return_stats=True)

@@ -14,11 +14,12 @@ from torchrl_demorl.planners import (
     DMDMPCPlanner,
     DMDMPCPlannerConfig,
     EliteCarryOver,
-    EnvStepper,
     GaussianProposal,
     MeanChangeStop,
     PopulationDecay,
 )
+
+from helpers import CountingStepper, ensemble_env, generator, pendulum_start_states
 
 H, M = 5, 40
 
@@ -28,18 +29,7 @@ PROPOSALS = {
 }
 
 
-class _CountingStepper(EnvStepper):
-    """Counts the model transitions it steps."""
-
-    steps = 0
-
-    def step(self, state, action, h):
-        self.steps += state.numel()
-        return super().step(state, action, h)
-
-
 def planner(
-    make_generator,
     proposal="gaussian",
     *,
     seed=1,
@@ -60,21 +50,17 @@ def planner(
         "shift": "zero",
         "num_candidates": M,
         "utility": CEMEliteUtility(elite_fraction=0.1),  # 4 elites of 40
-        "proposal": PROPOSALS[proposal](
-            covariance_step=covariance_step, generator=make_generator(seed)
-        ),
-        "stepper": _CountingStepper(env),
+        "proposal": PROPOSALS[proposal](covariance_step=covariance_step, generator=generator(seed)),
+        "stepper": CountingStepper(env),
         **kwargs,
     }
     return DMDMPCPlanner(env=env, **kwargs)
 
 
 # ---------------------------------------------------------------- off by default
-def test_the_config_defaults_build_no_option_and_the_same_plan(
-    make_generator, pendulum_start_states
-):
+def test_the_config_defaults_build_no_option_and_the_same_plan():
     config = DMDMPCPlannerConfig(num_candidates=24, iterations={"steps": 3}, shift={"name": "zero"})
-    by_config = config.make(PendulumDynamicsEnv(), horizon=H, generator=make_generator(2))
+    by_config = config.make(PendulumDynamicsEnv(), horizon=H, generator=generator(2))
     its = by_config.iterations
     assert (its.population, its.elite_carry, its.early_stop) == (None,) * 3
     assert type(by_config.proposal) is GaussianProposal
@@ -85,7 +71,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         shift="zero",
         num_candidates=24,
         iterations=DMDIterations(steps=3),
-        proposal=GaussianProposal(generator=make_generator(2)),
+        proposal=GaussianProposal(generator=generator(2)),
     )
     # the options at their neutral values change nothing either
     neutral = DMDMPCPlanner(
@@ -97,7 +83,7 @@ def test_the_config_defaults_build_no_option_and_the_same_plan(
         iterations=DMDIterations(
             steps=3, population=PopulationDecay(rate=1.0), elite_carry=EliteCarryOver(fraction=0.0)
         ),
-        proposal=GaussianProposal(generator=make_generator(2)),
+        proposal=GaussianProposal(generator=generator(2)),
     )
     td = pendulum_start_states(4)
     ref, stats = plain.plan_rollout(td.clone(), return_stats=True)
@@ -152,11 +138,9 @@ def test_the_config_builds_each_option_from_plain_values():
 
 # ---------------------------------------------------------------- population decay
 @pytest.mark.parametrize("proposal", PROPOSALS)
-def test_population_decay_spends_fewer_model_steps_and_reports_them(
-    make_generator, pendulum_start_states, proposal
-):
-    full = planner(make_generator, proposal, optim_steps=4)
-    decayed = planner(make_generator, proposal, optim_steps=4, population=PopulationDecay(rate=2.0))
+def test_population_decay_spends_fewer_model_steps_and_reports_them(proposal):
+    full = planner(proposal, optim_steps=4)
+    decayed = planner(proposal, optim_steps=4, population=PopulationDecay(rate=2.0))
     td = pendulum_start_states(3)
     _, full_stats = full.plan_rollout(td.clone(), return_stats=True)
     _, stats = decayed.plan_rollout(td.clone(), return_stats=True)
@@ -170,14 +154,10 @@ def test_population_decay_spends_fewer_model_steps_and_reports_them(
 
 # ---------------------------------------------------------------- elite carry-over
 @pytest.mark.parametrize("proposal", PROPOSALS)
-def test_carried_elites_never_give_a_worse_best_candidate_on_the_same_samples(
-    make_generator, pendulum_start_states, proposal
-):
+def test_carried_elites_never_give_a_worse_best_candidate_on_the_same_samples(proposal):
     td = pendulum_start_states(8)
-    without = planner(make_generator, proposal, optim_steps=2)
-    carry = planner(
-        make_generator, proposal, optim_steps=2, elite_carry=EliteCarryOver(fraction=0.5)
-    )
+    without = planner(proposal, optim_steps=2)
+    carry = planner(proposal, optim_steps=2, elite_carry=EliteCarryOver(fraction=0.5))
     _, ref = without.plan_rollout(td.clone(), return_stats=True)
     _, stats = carry.plan_rollout(td.clone(), return_stats=True)
     # the second iteration samples the same 40 as without, plus ceil(0.5 * 4) = 2 carried
@@ -185,15 +165,13 @@ def test_carried_elites_never_give_a_worse_best_candidate_on_the_same_samples(
     assert (stats["best_candidate_score"] >= ref["best_candidate_score"]).all()
 
 
-def test_with_carried_elites_the_best_candidate_only_improves_with_iterations(
-    make_generator, pendulum_start_states
-):
+def test_with_carried_elites_the_best_candidate_only_improves_with_iterations():
     """Iteration k+1 evaluates iteration k's best again (the model is deterministic)."""
     td = pendulum_start_states(8)
 
     def best(steps, carry):
         elite_carry = EliteCarryOver(fraction=0.25) if carry else None
-        p = planner(make_generator, optim_steps=steps, elite_carry=elite_carry, covariance_step=0.5)
+        p = planner(optim_steps=steps, elite_carry=elite_carry, covariance_step=0.5)
         return p.plan_rollout(td.clone(), return_stats=True)[1]["best_candidate_score"]
 
     with_carry = torch.stack([best(k, True) for k in range(1, 6)])
@@ -203,19 +181,17 @@ def test_with_carried_elites_the_best_candidate_only_improves_with_iterations(
     assert (without.diff(dim=0) < 0).any()
 
 
-def test_elites_carried_into_the_next_round_join_its_candidates(
-    make_generator, pendulum_start_states
-):
+def test_elites_carried_into_the_next_round_join_its_candidates():
     carry = EliteCarryOver(fraction=0.5)
-    first = planner(make_generator, optim_steps=2, elite_carry=carry)
+    first = planner(optim_steps=2, elite_carry=carry)
     td = pendulum_start_states(6)
     first.plan_rollout(td, return_stats=True)
     td.update(td.pop("next"))  # as step_mdp: the elites written under "next" to the root
     key = first.tensor_keys.carried_elites
     assert td[key].shape == (6, 2, H, 1)  # ceil(0.5 * 4) elites, shifted by one step
-    with_carried = planner(make_generator, seed=5, optim_steps=1, elite_carry=carry)
+    with_carried = planner(seed=5, optim_steps=1, elite_carry=carry)
     _, stats = with_carried.plan_rollout(td.clone(), return_stats=True)
-    fresh = planner(make_generator, seed=5, optim_steps=1, elite_carry=carry)
+    fresh = planner(seed=5, optim_steps=1, elite_carry=carry)
     _, ref = fresh.plan_rollout(td.exclude(key), return_stats=True)
     assert stats["model_steps"].tolist() == [(40 + 2) * H] * 6
     assert ref["model_steps"].tolist() == [40 * H] * 6
@@ -224,12 +200,12 @@ def test_elites_carried_into_the_next_round_join_its_candidates(
     reset = td.clone().set("is_init", torch.ones(6, 1, dtype=torch.bool))
     as_prior = td.clone().set(key, torch.zeros_like(td[key]))
     plans = [
-        planner(make_generator, seed=5, optim_steps=1, elite_carry=carry).plan_rollout(t)["action"]
+        planner(seed=5, optim_steps=1, elite_carry=carry).plan_rollout(t)["action"]
         for t in (reset, as_prior)
     ]
     assert torch.equal(*plans)
     # online: the primer carries them from step to step of the env
-    online = planner(make_generator, optim_steps=2, elite_carry=carry)
+    online = planner(optim_steps=2, elite_carry=carry)
     env = PendulumDynamicsEnv().append_transform(online.make_tensordict_primer())
     rollout = env.rollout(4, online)
     assert rollout[key].shape == (4, 2, H, 1) and rollout[key][1:].abs().sum() > 0
@@ -237,23 +213,19 @@ def test_elites_carried_into_the_next_round_join_its_candidates(
 
 # ---------------------------------------------------------------- early stop
 @pytest.mark.parametrize("proposal", PROPOSALS)
-def test_early_stop_ends_a_converged_round_and_not_an_unconverged_one(
-    make_generator, pendulum_start_states, proposal
-):
+def test_early_stop_ends_a_converged_round_and_not_an_unconverged_one(proposal):
     td = pendulum_start_states(3)
     stop = MeanChangeStop(tolerance=0.02)
     # the variance collapses onto the elites (covariance_step=1): the mean converges
-    converging = planner(
-        make_generator, proposal, optim_steps=30, covariance_step=1.0, early_stop=stop
-    )
+    converging = planner(proposal, optim_steps=30, covariance_step=1.0, early_stop=stop)
     data, stats = converging.plan_rollout(td.clone(), return_stats=True)
     ran = stats["iterations"][0].item()
     assert 1 < ran < 30 and stats["model_steps"].tolist() == [ran * M * H] * 3
     # ... and the plan is the one of exactly that many iterations
-    exact = planner(make_generator, proposal, optim_steps=ran, covariance_step=1.0)
+    exact = planner(proposal, optim_steps=ran, covariance_step=1.0)
     assert torch.equal(exact.plan_rollout(td.clone())["action"], data["action"])
     # a fixed wide proposal keeps moving the mean: every iteration runs
-    wandering = planner(make_generator, proposal, optim_steps=30, early_stop=stop)
+    wandering = planner(proposal, optim_steps=30, early_stop=stop)
     assert (
         wandering.plan_rollout(td.clone(), return_stats=True)[1]["iterations"].tolist() == [30] * 3
     )
@@ -261,11 +233,8 @@ def test_early_stop_ends_a_converged_round_and_not_an_unconverged_one(
 
 # ---------------------------------------------------------------- all together
 @pytest.mark.parametrize("proposal", PROPOSALS)
-def test_the_options_compose_and_the_count_matches_the_stepper(
-    make_generator, pendulum_start_states, proposal
-):
+def test_the_options_compose_and_the_count_matches_the_stepper(proposal):
     p = planner(
-        make_generator,
         proposal,
         optim_steps=6,
         covariance_step=1.0,
@@ -284,18 +253,8 @@ def test_the_options_compose_and_the_count_matches_the_stepper(
 
 def test_the_options_on_every_device(device):
     from tensordict import TensorDict
-    from torchrl.data import Bounded
 
-    from torchrl_demorl.envs import EnsembleModelEnv
-    from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
-
-    torch.manual_seed(0)
-    ens = ProbabilisticEnsemble(
-        4, 4, num_members=4, num_elites=3, hidden_features=16, device=device
-    )
-    generator = torch.Generator(device=device).manual_seed(0)
-    model = WorldModel(ens, observation_dim=3, action_dim=1, generator=generator)
-    env = EnsembleModelEnv(model, action_spec=Bounded(-2.0, 2.0, shape=(1,), device=device))
+    env = ensemble_env(device, sample=True, hidden_features=16)
     config = DMDMPCPlannerConfig(
         shift={"name": "previous"},
         num_candidates=20,
@@ -307,7 +266,7 @@ def test_the_options_on_every_device(device):
             "early_stop": {"tolerance": 1e-6},
         },
     )
-    p = config.make(env, horizon=4, generator=torch.Generator(device=device).manual_seed(1))
+    p = config.make(env, horizon=4, generator=generator(1, device))
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
     data, stats = p.plan_rollout(start, return_stats=True)
     assert data["action"].device == device and stats["model_steps"].device == device

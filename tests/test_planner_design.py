@@ -10,12 +10,9 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
-from torchrl.data import Bounded
 from torchrl.envs import GymEnv, InitTracker, SerialEnv, TransformedEnv, check_env_specs
 
-from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
-from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.planners import (
     ColoredNoiseProposal,
@@ -29,32 +26,16 @@ from torchrl_demorl.planners import (
 )
 from torchrl_demorl.validation import NonFiniteError
 
+from helpers import (
+    CountingStepper,
+    damping_policy,
+    dmd_planner,
+    ensemble_env,
+    generator,
+    pendulum_start_states,
+)
+
 PRESETS = "recipes/config/preset"
-
-
-def gen(seed=0, device="cpu"):
-    return torch.Generator(device=device).manual_seed(seed)
-
-
-def starts(n, seed=0):
-    env = PendulumDynamicsEnv()
-    env.set_seed(seed)
-    return env.reset(TensorDict({}, [n])).select("observation")
-
-
-def damping_policy():
-    return TensorDictModule(
-        lambda obs: (-0.3 * obs[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
-    )
-
-
-def ensemble_env(device="cpu", sample=True):
-    torch.manual_seed(0)
-    ens = ProbabilisticEnsemble(
-        4, 4, num_members=4, num_elites=3, hidden_features=16, device=device
-    )
-    wm = WorldModel(ens, observation_dim=3, action_dim=1, sample=sample, generator=gen(0, device))
-    return EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(1,), device=device))
 
 
 def preset_block(name):
@@ -71,26 +52,26 @@ def test_one_planner_serves_interleaved_batches_as_separate_planners_do():
         env=PendulumDynamicsEnv(), horizon=6, alpha=1.0, shift="previous", num_candidates=32
     )
     shared = DMDMPCPlanner(**make)
-    a, b = starts(2, seed=1), starts(3, seed=2)
+    a, b = pendulum_start_states(2, seed=1), pendulum_start_states(3, seed=2)
     out = {}
     for round_, (name, td) in enumerate([("a1", a), ("b1", b), ("a2", a), ("b2", b)]):
-        shared.proposal.generator = gen(round_)
+        shared.proposal.generator = generator(round_)
         out[name] = shared(td)["action"]
         td.update(td.pop("next"))  # as step_mdp: the mean written under "next" to the root
     alone_a, alone_b = DMDMPCPlanner(**make), DMDMPCPlanner(**make)
-    a, b = starts(2, seed=1), starts(3, seed=2)
+    a, b = pendulum_start_states(2, seed=1), pendulum_start_states(3, seed=2)
     for round_, planner, td, name in [(0, alone_a, a, "a1"), (2, alone_a, a, "a2")]:
-        planner.proposal.generator = gen(round_)
+        planner.proposal.generator = generator(round_)
         assert torch.equal(planner(td)["action"], out[name])
         td.update(td.pop("next"))
     for round_, planner, td, name in [(1, alone_b, b, "b1"), (3, alone_b, b, "b2")]:
-        planner.proposal.generator = gen(round_)
+        planner.proposal.generator = generator(round_)
         assert torch.equal(planner(td)["action"], out[name])
         td.update(td.pop("next"))
     # and the carried mean matters: without it the second round is another plan
     fresh = DMDMPCPlanner(**make)
-    fresh.proposal.generator = gen(2)
-    assert not torch.equal(fresh(starts(2, seed=1))["action"], out["a2"])
+    fresh.proposal.generator = generator(2)
+    assert not torch.equal(fresh(pendulum_start_states(2, seed=1))["action"], out["a2"])
 
 
 class _RecordingShift(PreviousMeanShift):
@@ -131,12 +112,12 @@ def test_primer_carries_the_warm_start_through_a_collector_of_parallel_envs():
 def test_config_from_a_preset_block_builds_the_planner_of_those_values(preset):
     block = preset_block(preset).planner
     config = DMDMPCPlannerConfig.from_config(block, gamma=0.99)
-    env = ensemble_env()
+    env = ensemble_env(sample=True, hidden_features=16)
     torch.manual_seed(1)
     actor, qvalue = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
     loss, _ = make_sac_loss(actor, qvalue)
     value = SoftStateValue.from_sac_loss(loss)
-    planner = config.make(env, actor, value, horizon=3, generator=gen(3))
+    planner = config.make(env, actor, value, horizon=3, generator=generator(3))
     assert planner.num_candidates == block.num_candidates and planner.alpha == block.alpha
     assert planner.stepper.scoring == block.stepper.scoring
     assert planner.shift.sample is block.shift.sample
@@ -157,7 +138,7 @@ def test_config_equals_the_planner_built_by_hand():
         iterations={"steps": 2},
         proposal={"name": "gaussian", "action_std": 0.7, "covariance_step": 0.2},
     )
-    by_config = config.make(env, damping_policy(), horizon=5, generator=gen(4))
+    by_config = config.make(env, damping_policy(), horizon=5, generator=generator(4))
     by_hand = DMDMPCPlanner(
         env=env,
         policy=damping_policy(),
@@ -165,9 +146,9 @@ def test_config_equals_the_planner_built_by_hand():
         alpha=0.5,
         num_candidates=24,
         iterations=DMDIterations(steps=2),
-        proposal=GaussianProposal(action_std=0.7, covariance_step=0.2, generator=gen(4)),
+        proposal=GaussianProposal(action_std=0.7, covariance_step=0.2, generator=generator(4)),
     )
-    td = starts(6)
+    td = pendulum_start_states(6)
     assert torch.equal(by_config.plan_rollout(td)["action"], by_hand.plan_rollout(td)["action"])
 
 
@@ -176,33 +157,31 @@ def test_a_policy_writing_another_key_gets_one_clear_error():
     act_policy = TensorDictModule(lambda o: o[..., :1], ["observation"], ["act"])
     planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), policy=act_policy, horizon=3, alpha=0.5)
     with pytest.raises(KeyError, match=r"policy's output lacks 'action'.*set_keys\(action="):
-        planner(starts(2))
+        planner(pendulum_start_states(2))
 
 
-def test_a_value_writing_another_key_gets_one_clear_error(
-    make_pendulum_planner, pendulum_start_states
-):
+def test_a_value_writing_another_key_gets_one_clear_error():
     value = TensorDictModule(lambda o: o[..., :1], ["observation"], ["v"])
-    planner = make_pendulum_planner(value=value)
+    planner = dmd_planner(value=value)
     with pytest.raises(KeyError, match=r"value module's output lacks 'state_value'.*set_keys"):
         planner(pendulum_start_states(2))
     planner.set_keys(state_value="v")  # the fix the message names
     assert planner(pendulum_start_states(2))["action"].shape == (2, 1)
 
 
-def test_numpy_integer_horizon_is_an_integer(make_pendulum_planner, pendulum_start_states):
-    planner = make_pendulum_planner(horizon=np.int64(3))
+def test_numpy_integer_horizon_is_an_integer():
+    planner = dmd_planner(horizon=np.int64(3))
     assert planner.horizon == 3 and type(planner.horizon) is int
     assert planner.plan_rollout(pendulum_start_states(2)).batch_size == (2, 3)
     with pytest.raises(ValueError, match="horizon must be an integer >= 1; got 2.5"):
         planner.horizon = 2.5
 
 
-def test_a_non_finite_plan_raises_non_finite_error(make_pendulum_planner, pendulum_start_states):
+def test_a_non_finite_plan_raises_non_finite_error():
     nan_policy = TensorDictModule(
         lambda o: torch.full_like(o[..., :1], float("nan")), ["observation"], ["action"]
     )
-    planner = make_pendulum_planner(policy=nan_policy, shift="policy", alpha=0.0)
+    planner = dmd_planner(policy=nan_policy, shift="policy", alpha=0.0)
     with pytest.raises(NonFiniteError, match="non-finite action sequence"):
         planner(pendulum_start_states(2))
 
@@ -210,28 +189,30 @@ def test_a_non_finite_plan_raises_non_finite_error(make_pendulum_planner, pendul
 # ---------------------------------------------------------------- proposals
 def test_colored_noise_with_beta_zero_is_the_gaussian_proposal():
     kwargs = dict(env=PendulumDynamicsEnv(), horizon=6, alpha=1.0, shift="zero", num_candidates=32)
-    white = DMDMPCPlanner(proposal=GaussianProposal(action_std=1.0, generator=gen(2)), **kwargs)
-    beta0 = DMDMPCPlanner(
-        proposal=ColoredNoiseProposal(beta=0.0, action_std=1.0, generator=gen(2)), **kwargs
+    white = DMDMPCPlanner(
+        proposal=GaussianProposal(action_std=1.0, generator=generator(2)), **kwargs
     )
-    td = starts(4)
+    beta0 = DMDMPCPlanner(
+        proposal=ColoredNoiseProposal(beta=0.0, action_std=1.0, generator=generator(2)), **kwargs
+    )
+    td = pendulum_start_states(4)
     assert torch.equal(white(td.clone())["action"], beta0(td.clone())["action"])
 
 
 def test_colored_noise_is_correlated_along_the_horizon_with_unit_variance():
-    eps = ColoredNoiseProposal(beta=2.0, generator=gen()).noise(
+    eps = ColoredNoiseProposal(beta=2.0, generator=generator()).noise(
         (400, 8, 16, 1), like=torch.zeros(1)
     )
     lag1 = (eps[:, :, 1:] * eps[:, :, :-1]).mean() / eps.pow(2).mean()
     assert lag1 > 0.6  # white noise: ~0
     assert 0.8 < eps.var().item() < 1.6  # the colorednoise package's scale (DC term on top)
-    white = GaussianProposal(generator=gen()).noise((400, 8, 16, 1), like=torch.zeros(1))
+    white = GaussianProposal(generator=generator()).noise((400, 8, 16, 1), like=torch.zeros(1))
     assert abs(((white[:, :, 1:] * white[:, :, :-1]).mean() / white.pow(2).mean()).item()) < 0.05
 
 
 # ---------------------------------------------------------------- devices
 def test_planner_on_every_device(device):
-    env = ensemble_env(device)
+    env = ensemble_env(device, sample=True, hidden_features=16)
     actor, qvalue = make_sac_modules(3, env.action_spec, hidden_sizes=(16,), device=device)
     loss, _ = make_sac_loss(actor, qvalue)
     planner = DMDMPCPlanner(
@@ -242,7 +223,7 @@ def test_planner_on_every_device(device):
         alpha=1.0,
         num_candidates=16,
         iterations=DMDIterations(steps=2),
-        proposal=GaussianProposal(generator=gen(0, device)),
+        proposal=GaussianProposal(generator=generator(0, device)),
     )
     start = TensorDict({"observation": torch.randn(5, 3, device=device)}, [5], device=device)
     data, stats = planner.plan_rollout(start, return_stats=True)
@@ -253,7 +234,7 @@ def test_planner_on_every_device(device):
 
 def test_env_stepper_on_every_device(device):
     """The adapter for any ModelBasedEnvBase: the ensemble env through env.step."""
-    env = ensemble_env(device, sample=False)
+    env = ensemble_env(device, hidden_features=16)
     planner = DMDMPCPlanner(
         env=env,
         policy=damping_policy(),
@@ -261,7 +242,7 @@ def test_env_stepper_on_every_device(device):
         alpha=1.0,
         num_candidates=8,
         stepper=EnvStepper(env),
-        proposal=GaussianProposal(generator=gen(0, device)),
+        proposal=GaussianProposal(generator=generator(0, device)),
     )
     start = TensorDict({"observation": torch.randn(4, 3, device=device)}, [4], device=device)
     data = planner.plan_rollout(start)
@@ -272,18 +253,8 @@ def test_env_stepper_on_every_device(device):
             horizon=3,
             alpha=1.0,
             shift="zero",
-            stepper=EnsembleStepper(ensemble_env(device)),
+            stepper=EnsembleStepper(ensemble_env(device, sample=True, hidden_features=16)),
         )
-
-
-class _CountingStepper(EnvStepper):
-    """Counts the model transitions it steps."""
-
-    steps = 0
-
-    def step(self, state, action, h):
-        self.steps += state.numel()
-        return super().step(state, action, h)
 
 
 class _DecayThenStop(GaussianProposal):
@@ -302,7 +273,7 @@ class _DecayThenStop(GaussianProposal):
 
 def _counted_round(proposal, optim_steps):
     env = PendulumDynamicsEnv()
-    stepper = _CountingStepper(env)
+    stepper = CountingStepper(env)
     planner = DMDMPCPlanner(
         env=env,
         horizon=5,
@@ -313,8 +284,8 @@ def _counted_round(proposal, optim_steps):
         proposal=proposal,
         stepper=stepper,
     )
-    proposal.generator = gen(1)
-    return planner(starts(3))["action"], stepper.steps
+    proposal.generator = generator(1)
+    return planner(pendulum_start_states(3))["action"], stepper.steps
 
 
 def test_a_proposal_can_shrink_the_population_or_stop_early():

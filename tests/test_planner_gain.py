@@ -36,22 +36,7 @@ from torchrl_demorl.planners import (
     ZeroShift,
 )
 
-
-def damping_policy():
-    """A poor Pendulum controller: plenty of room for the planner to improve on it."""
-    return TensorDictModule(
-        lambda obs: (-0.3 * obs[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
-    )
-
-
-def pendulum_starts(n, seed=0):
-    env = PendulumDynamicsEnv()
-    env.set_seed(seed)
-    return env.reset(TensorDict({}, [n]))["observation"]
-
-
-def gen(seed=0):
-    return torch.Generator().manual_seed(seed)
+from helpers import damping_policy, ensemble_env, generator, pendulum_start_states
 
 
 # ------------------------------------------------------------------ true gain
@@ -76,9 +61,9 @@ def test_true_gain_equals_predicted_gain_when_the_model_is_the_truth(execution):
         iterations=DMDIterations(steps=2),
         num_candidates=64,
         shift=FeedbackShift() if execution == "feedback" else "policy",
-        proposal=GaussianProposal(generator=gen()),
+        proposal=GaussianProposal(generator=generator()),
     )
-    obs = pendulum_starts(40)
+    obs = pendulum_start_states(40)["observation"]
     per_state, summary = measure_planner_gain(planner, obs, SimulatorReplay("Pendulum-v1"))
     for predicted, true in [
         ("predicted_gain", "true_gain"),
@@ -98,10 +83,10 @@ def test_alpha_zero_has_no_true_gain():
         policy=damping_policy(),
         horizon=8,
         alpha=0.0,
-        proposal=GaussianProposal(generator=gen()),
+        proposal=GaussianProposal(generator=generator()),
     )
     per_state, summary = measure_planner_gain(
-        planner, pendulum_starts(10), SimulatorReplay("Pendulum-v1")
+        planner, pendulum_start_states(10)["observation"], SimulatorReplay("Pendulum-v1")
     )
     assert summary["plan_used_fraction"] == 0.0
     assert torch.equal(per_state["true_data_gain"], torch.zeros(10))
@@ -156,11 +141,11 @@ class WorstCandidates(DMDUtility):
 def test_never_worse_keeps_the_policy_rollout_where_the_plan_loses():
     env = PendulumDynamicsEnv()
     policy = damping_policy()
-    start = TensorDict({"observation": pendulum_starts(16)}, [16])
+    start = TensorDict({"observation": pendulum_start_states(16)["observation"]}, [16])
     kwargs = dict(env=env, policy=policy, horizon=6, alpha=1.0, utility=WorstCandidates())
-    data, stats = DMDMPCPlanner(**kwargs, proposal=GaussianProposal(generator=gen())).plan_rollout(
-        start, return_stats=True
-    )
+    data, stats = DMDMPCPlanner(
+        **kwargs, proposal=GaussianProposal(generator=generator())
+    ).plan_rollout(start, return_stats=True)
     own = env.rollout(6, policy, auto_reset=False, tensordict=env.reset(start.clone()))
     assert not stats["used_plan"].any()  # the worst candidate never beats the policy
     torch.testing.assert_close(data["action"], own["action"])
@@ -168,25 +153,14 @@ def test_never_worse_keeps_the_policy_rollout_where_the_plan_loses():
     assert torch.equal(stats["improvement"], torch.zeros(16))
     # without the rule the data is the (worse) plan: the rule is what made the difference
     raw, raw_stats = DMDMPCPlanner(
-        **kwargs, never_worse=False, proposal=GaussianProposal(generator=gen())
+        **kwargs, never_worse=False, proposal=GaussianProposal(generator=generator())
     ).plan_rollout(start, return_stats=True)
     assert (raw_stats["improvement"] < 0).all()
     assert not torch.allclose(raw["action"], own["action"])
 
 
-def _ensemble_env(*, sample=True, seed=0, obs_dim=3, act_dim=1):
-    torch.manual_seed(seed)
-    ens = ProbabilisticEnsemble(
-        obs_dim + act_dim, obs_dim + 1, num_members=4, num_elites=3, hidden_features=32
-    )
-    wm = WorldModel(
-        ens, observation_dim=obs_dim, action_dim=act_dim, sample=sample, generator=gen(seed)
-    )
-    return EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(act_dim,)))
-
-
 def test_collector_improvement_is_never_negative():
-    env = _ensemble_env()
+    env = ensemble_env(sample=True)
     actor, qvalue = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
     loss, _ = make_sac_loss(actor, qvalue)
     planner = DMDMPCPlanner(
@@ -218,7 +192,7 @@ def _true_gain_collector(**kwargs):
         horizon=5,
         alpha=1.0,
         num_candidates=32,
-        proposal=GaussianProposal(generator=gen()),
+        proposal=GaussianProposal(generator=generator()),
     )
     real = make_transition_buffer(500)
     real.extend(random_transitions("Pendulum-v1", 200))
@@ -273,7 +247,7 @@ def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
     loss, _ = make_sac_loss(actor, qvalue)
     outs = []
     for tensor_path in (True, False):
-        env = _ensemble_env(sample=False)  # the env path cannot share noise across rollouts
+        env = ensemble_env(sample=False)  # the env path cannot share noise across rollouts
         planner = DMDMPCPlanner(
             env=env,
             policy=actor,
@@ -282,7 +256,7 @@ def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
             alpha=0.6,
             num_candidates=12 - num_policy_candidates,  # the policy's candidates come on top
             iterations=DMDIterations(steps=2),
-            proposal=GaussianProposal(covariance_step=0.3, generator=gen(4)),
+            proposal=GaussianProposal(covariance_step=0.3, generator=generator(4)),
             shift=PolicyShift(policy_candidates=num_policy_candidates),
             stepper=EnsembleStepper(env, scoring="sample") if tensor_path else EnvStepper(env),
         )
@@ -309,7 +283,7 @@ def test_tensor_path_equals_the_env_step_path(num_policy_candidates):
 
 
 def test_tensor_path_alpha_zero_is_the_policy_rollout():
-    env = _ensemble_env(sample=False)
+    env = ensemble_env(sample=False)
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
     start = TensorDict({"observation": torch.randn(6, 3)}, [6])
     planner = DMDMPCPlanner(env=env, policy=actor, horizon=4, alpha=0.0)
@@ -324,7 +298,7 @@ def test_tensor_path_alpha_zero_is_the_policy_rollout():
 
 def test_shared_elite_scoring_is_deterministic_given_the_members():
     """`scoring="mean"`: all candidates of a start state on its elite, mean predictions."""
-    env = _ensemble_env(sample=True)
+    env = ensemble_env(sample=True)
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16, 16))
     start = TensorDict({"observation": torch.randn(5, 3)}, [5])
     planner = DMDMPCPlanner(
@@ -333,7 +307,7 @@ def test_shared_elite_scoring_is_deterministic_given_the_members():
         horizon=4,
         alpha=1.0,
         num_candidates=20,
-        proposal=GaussianProposal(generator=gen(0)),
+        proposal=GaussianProposal(generator=generator(0)),
     )
     assert planner.stepper.scoring == "mean"
     # candidate returns with the same noise must not depend on the model's sampling noise:
@@ -351,7 +325,7 @@ def test_shared_elite_scoring_is_deterministic_given_the_members():
 
 def test_feedback_alpha_zero_is_the_policy_and_needs_the_policy_shift():
     env = PendulumDynamicsEnv()
-    start = TensorDict({"observation": pendulum_starts(4)}, [4])
+    start = TensorDict({"observation": pendulum_start_states(4)["observation"]}, [4])
     own = env.rollout(5, damping_policy(), auto_reset=False, tensordict=env.reset(start.clone()))
     planner = DMDMPCPlanner(
         env=env, policy=damping_policy(), horizon=5, alpha=0.0, shift=FeedbackShift()
@@ -379,7 +353,7 @@ def test_shift_objects():
     planner = DMDMPCPlanner(
         env=env, horizon=3, alpha=1.0, shift=PreviousMeanShift(fill="zero"), num_candidates=8
     )
-    td = TensorDict({"observation": pendulum_starts(2)}, [2])
+    td = TensorDict({"observation": pendulum_start_states(2)["observation"]}, [2])
     planner(td)  # the previous mean travels in the tensordict, written under "next"
     assert td["next", planner.tensor_keys.previous_mean].shape == (2, 3, 1)
 
@@ -388,7 +362,9 @@ def test_shift_objects():
             return torch.full_like(zeros, 1.5)
 
     planner = DMDMPCPlanner(env=env, horizon=3, alpha=0.0, shift=ConstantShift(), num_candidates=8)
-    action = planner(TensorDict({"observation": pendulum_starts(2)}, [2]))["action"]
+    action = planner(TensorDict({"observation": pendulum_start_states(2)["observation"]}, [2]))[
+        "action"
+    ]
     assert torch.equal(action, torch.full((2, 1), 1.5))  # alpha 0: the prior itself
     with pytest.raises(ValueError, match="std_source=.policy. needs a policy"):
         DMDMPCPlanner(
@@ -402,7 +378,7 @@ def test_shift_objects():
 
 def test_non_finite_start_state_is_refused():
     planner = DMDMPCPlanner(env=PendulumDynamicsEnv(), horizon=3, alpha=1.0, shift="zero")
-    obs = pendulum_starts(3)
+    obs = pendulum_start_states(3)["observation"]
     obs[1, 2] = float("nan")
     with pytest.raises(ValueError, match="non-finite start states"):
         planner(TensorDict({"observation": obs}, [3]))
@@ -410,7 +386,7 @@ def test_non_finite_start_state_is_refused():
 
 @pytest.mark.parametrize("n", [3, 40])  # fewer inputs than elites, and the one-elite shortcut
 def test_one_elite_for_all_inputs_is_that_elites_prediction(n):
-    env = _ensemble_env(sample=False)
+    env = ensemble_env(sample=False)
     wm = env.world_model
     obs, act = torch.randn(n, 3), torch.rand(n, 1)
     slot = torch.full((n,), 2, dtype=torch.long)
@@ -441,7 +417,7 @@ def _budget_module():
 def test_budget_rule_and_pareto_front():
     """The rule of the budget sweep: fewest model steps among the variants good on every cell."""
     bm = _budget_module()
-    g = torch.Generator().manual_seed(0)
+    g = generator(0)
     ref = torch.randn(100, generator=g) + 2.0
 
     def row(steps, gain):

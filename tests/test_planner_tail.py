@@ -17,9 +17,7 @@ from torchrl_demorl.planners import (
     PolicyTail,
 )
 
-
-def gen(seed=0, device="cpu"):
-    return torch.Generator(device=device).manual_seed(seed)
+from helpers import damping_policy, ensemble_env, generator
 
 
 def double_integrator(device="cpu"):
@@ -68,7 +66,7 @@ def planner(env, policy, *, tail, horizon=2, value=None, device="cpu"):
         num_candidates=200,
         iterations=DMDIterations(steps=4),
         tail=tail,
-        proposal=GaussianProposal(generator=gen(0, device)),
+        proposal=GaussianProposal(generator=generator(0, device)),
     )
 
 
@@ -93,14 +91,12 @@ def test_the_tail_makes_the_plan_leave_the_policy_better_off():
 def test_the_tail_score_is_the_plan_then_policy_return_with_the_value_at_its_end():
     """plan_return = H planned rewards + K policy rewards + gamma^(H+K) V, on a deterministic env."""
     env = PendulumDynamicsEnv()
-    policy = TensorDictModule(
-        lambda obs: (-0.5 * obs[..., 2:]).clamp(-2, 2), ["observation"], ["action"]
-    )
+    policy = damping_policy(0.5)
     value = TensorDictModule(lambda obs: obs[..., :1] * 3.0, ["observation"], ["state_value"])
     horizon, steps, gamma = 3, 4, 0.9
     tail_planner = DMDMPCPlanner(
         env=env, policy=policy, value=value, horizon=horizon, alpha=1.0, num_candidates=8,
-        tail=PolicyTail(steps=steps), gamma=gamma, never_worse=False, proposal=GaussianProposal(generator=gen(1)),
+        tail=PolicyTail(steps=steps), gamma=gamma, never_worse=False, proposal=GaussianProposal(generator=generator(1)),
     )  # fmt: skip
     start = torch.tensor([[0.5, 0.8, -0.3], [-0.9, 0.1, 1.0]])
     data, stats = tail_planner.plan_rollout(
@@ -124,9 +120,7 @@ def test_the_tail_score_is_the_plan_then_policy_return_with_the_value_at_its_end
 
 def test_the_tail_counts_its_model_steps_and_reads_the_noise_of_its_steps(device):
     """On a sampling ensemble (step noise drawn per step) the tail runs on every device."""
-    from tests.test_planner_design import ensemble_env
-
-    env = ensemble_env(device, sample=True)
+    env = ensemble_env(device, sample=True, hidden_features=16)
     actor, qvalue = make_sac_modules(3, env.action_spec, hidden_sizes=(16,), device=device)
     loss, _ = make_sac_loss(actor, qvalue)
     tail_planner = planner(

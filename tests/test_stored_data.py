@@ -6,7 +6,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_demorl.collectors import (
@@ -31,51 +30,32 @@ from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel, WorldModelT
 from torchrl_demorl.objectives import make_sac_modules
 from torchrl_demorl.planners import DMDIterations, DMDMPCPlanner, GaussianProposal
 
+from helpers import (
+    damping_policy,
+    dmd_planner,
+    ensemble_env,
+    generator,
+    transition_buffer,
+)
+
 LABEL_NAMES = ("selecting", "independent", "elite_mean", "pessimistic")
 
 
-def _env(*, sample=False, num_elites=3, termination_fn=None, seed=0):
-    torch.manual_seed(seed)
-    ens = ProbabilisticEnsemble(4, 4, num_members=4, num_elites=num_elites, hidden_features=32)
-    wm = WorldModel(
-        ens,
-        observation_dim=3,
-        action_dim=1,
-        sample=sample,
-        termination_fn=termination_fn,
-        generator=torch.Generator().manual_seed(seed),
-    )
-    return EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(1,)))
-
-
-def _damping():
-    return TensorDictModule(
-        lambda o: (-0.5 * o[..., 2:]).clamp(-2, 2), in_keys=["observation"], out_keys=["action"]
-    )
-
-
 def _planner(env, policy=None, seed=0, **kwargs):
-    kwargs = {"horizon": 4, "alpha": 1.0, "num_candidates": 16, **kwargs}
-    return DMDMPCPlanner(
-        env=env,
-        policy=_damping() if policy is None else policy,
-        proposal=GaussianProposal(generator=torch.Generator(env.device).manual_seed(seed)),
-        **kwargs,
-    )
+    """This file's planner: 4 steps on ``env``, shifted by a damping policy unless given one."""
+    policy = damping_policy(0.5) if policy is None else policy
+    kwargs = {"horizon": 4, "shift": "policy", **kwargs}
+    return dmd_planner(env=env, policy=policy, seed=seed, **kwargs)
 
 
 def _real(n=64, seed=0):
-    buffer = make_transition_buffer(200)
-    obs = torch.randn(n, 3, generator=torch.Generator().manual_seed(seed))
-    buffer.extend(TensorDict({"observation": obs}, [n]))
-    return buffer
+    obs = torch.randn(n, 3, generator=generator(seed))
+    return transition_buffer(TensorDict({"observation": obs}, [n]), capacity=200)
 
 
 def _planned_batch(env, n=24, seed=0, policy=None):
     """A flat batch of planned transitions with the elite each ran on (as the collector keeps)."""
-    start = TensorDict(
-        {"observation": torch.randn(n, 3, generator=torch.Generator().manual_seed(seed))}, [n]
-    )
+    start = TensorDict({"observation": torch.randn(n, 3, generator=generator(seed))}, [n])
     rollout = _planner(env, policy=policy, seed=seed).plan_rollout(start)
     keys = [*TRANSITION_KEYS, env.member_key]
     return rollout.select(*keys)[rollout["valid"]]
@@ -93,14 +73,14 @@ def _elite_means(env, obs, action):
 
 # ---------------------------------------------------------------------------- labels
 def test_selecting_elite_is_the_identity():
-    env = _env()
+    env = ensemble_env()
     batch = _planned_batch(env)
     assert SelectingElite().relabel(env, batch) is batch
 
 
 @pytest.mark.parametrize("sample", [False, True])
 def test_independent_elite_labels_with_another_elite_for_every_transition(sample):
-    env = _env(sample=sample)
+    env = ensemble_env(sample=sample)
     batch = _planned_batch(env, n=60)
     out = IndependentElite().relabel(env, batch)
     selecting, labelling = batch[env.member_key], out[env.member_key]
@@ -119,7 +99,7 @@ def test_independent_elite_labels_with_another_elite_for_every_transition(sample
 
 
 def test_independent_elite_with_one_elite_keeps_it():
-    env = _env(num_elites=1)
+    env = ensemble_env(num_elites=1)
     batch = _planned_batch(env)
     out = IndependentElite().relabel(env, batch)
     assert (out[env.member_key] == 0).all()
@@ -130,7 +110,7 @@ def test_elite_mean_labels_are_the_mean_of_the_per_elite_means_terminations_reco
     def terminates(obs, action, next_obs):
         return next_obs[..., :1] > 0
 
-    env = _env(sample=True, termination_fn=terminates)
+    env = ensemble_env(sample=True, termination_fn=terminates)
     batch = _planned_batch(env, n=40)
     out = EliteMean().relabel(env, batch)
     nxt, rew = _elite_means(env, batch["observation"], batch["action"])
@@ -143,7 +123,7 @@ def test_elite_mean_labels_are_the_mean_of_the_per_elite_means_terminations_reco
 
 
 def test_pessimistic_reward_is_below_the_elite_mean_equal_iff_the_elites_agree():
-    env = _env()
+    env = ensemble_env()
     batch = _planned_batch(env, n=40)
     mean = EliteMean().relabel(env, batch)
     low = Pessimistic(penalty=2.0).relabel(env, batch)
@@ -168,7 +148,7 @@ def test_pessimistic_reward_is_below_the_elite_mean_equal_iff_the_elites_agree()
 
 
 def test_relabelling_is_one_batched_model_call(monkeypatch):
-    env = _env()
+    env = ensemble_env()
     batch = _planned_batch(env, n=30)
     calls = []
     forward = env.world_model.ensemble.forward
@@ -195,7 +175,7 @@ def test_factories_name_the_valid_choices():
         Pessimistic(penalty=-1.0)
     assert isinstance(make_stored_actions("plan"), PlannedActions)
     assert isinstance(make_stored_actions("plan_with_policy_noise"), PolicyNoiseActions)
-    actor = _damping()
+    actor = damping_policy(0.5)
     made = make_stored_actions("policy_at_planned_states", policy=actor)
     assert isinstance(made, PolicyActionsAtPlannedStates) and made.policy is actor
     with pytest.raises(ValueError, match="'plan', 'plan_and_policy', 'plan_with_policy_noise'"):
@@ -210,7 +190,7 @@ def _collect(env, *, seed=0, planner=True, **kwargs):
         env,
         _real(seed=seed),
         planner=_planner(env, policy=actor, seed=seed) if planner else None,
-        policy=(actor or _damping()) if not planner else None,
+        policy=(actor or damping_policy(0.5)) if not planner else None,
         num_start_states=32,
         horizon=4,
         **kwargs,
@@ -220,10 +200,10 @@ def _collect(env, *, seed=0, planner=True, **kwargs):
 
 @pytest.mark.parametrize("sample", [False, True])
 def test_default_collector_output_is_bitwise_todays(sample):
-    env = _env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0)
+    env = ensemble_env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0)
     batch, stats = _collect(env)
     # today's code: the plan's rollout, cut after the first done, TRANSITION_KEYS only
-    env2 = _env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0)
+    env2 = ensemble_env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0)
     torch.manual_seed(0)
     start = _real(seed=0).sample(32).select("observation")
     rollout = _planner(env2, seed=0).plan_rollout(start)
@@ -232,7 +212,7 @@ def test_default_collector_output_is_bitwise_todays(sample):
     for key in TRANSITION_KEYS:
         assert torch.equal(batch[key], today[key]), key
     explicit, _ = _collect(
-        _env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0),
+        ensemble_env(sample=sample, termination_fn=lambda o, a, n: n[..., :1] > 1.0),
         labels=SelectingElite(),
         stored_actions=PlannedActions(),
         store_steps=None,
@@ -247,8 +227,8 @@ def test_default_collector_output_is_bitwise_todays(sample):
 
 @pytest.mark.parametrize("k", [1, 2])
 def test_store_steps_keeps_only_the_first_k_planned_steps(k):
-    batch_all, _ = _collect(_env())
-    batch_k, stats = _collect(_env(), store_steps=k)
+    batch_all, _ = _collect(ensemble_env())
+    batch_k, stats = _collect(ensemble_env(), store_steps=k)
     # no termination: every trajectory has all 4 steps; the first k of each are kept, in order
     assert batch_all.shape[0] == 32 * 4 and batch_k.shape[0] == 32 * k
     by_state = batch_all.reshape(32, 4)[:, :k].reshape(-1)
@@ -257,7 +237,7 @@ def test_store_steps_keeps_only_the_first_k_planned_steps(k):
 
 
 def test_store_steps_sizes_d_mpc_and_is_passed_through():
-    env = _env()
+    env = ensemble_env()
     collector = ModelRolloutCollector(
         env, _real(), planner=_planner(env), horizon=4, num_start_states=8, store_steps=1,
         labels=EliteMean(),
@@ -280,8 +260,8 @@ def test_store_steps_sizes_d_mpc_and_is_passed_through():
 
 @pytest.mark.parametrize("planner", [True, False])
 def test_relabel_reward_shift_is_labels_minus_the_selecting_elite(planner):
-    selecting, _ = _collect(_env(), planner=planner)
-    relabelled, stats = _collect(_env(), planner=planner, labels=EliteMean())
+    selecting, _ = _collect(ensemble_env(), planner=planner)
+    relabelled, stats = _collect(ensemble_env(), planner=planner, labels=EliteMean())
     # the same plans (the relabelling draws nothing), other labels at the same (s, a)
     assert torch.equal(relabelled["observation"], selecting["observation"])
     assert torch.equal(relabelled["action"], selecting["action"])
@@ -291,7 +271,7 @@ def test_relabel_reward_shift_is_labels_minus_the_selecting_elite(planner):
 
 
 def test_policy_noise_actions_vary_around_the_plan_in_bounds_and_are_relabelled():
-    env = _env()  # mean predictions: a fresh model step is deterministic given the elite
+    env = ensemble_env()  # mean predictions: a fresh model step is deterministic given the elite
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
     with torch.no_grad():  # a wide policy, so that clipping at the bounds is exercised
         last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
@@ -310,13 +290,13 @@ def test_policy_noise_actions_vary_around_the_plan_in_bounds_and_are_relabelled(
     torch.testing.assert_close(out["next", "reward"], rew)
     assert torch.equal(out["next", "terminated"], term)
     # the noise is the policy's own: a deterministic policy adds none
-    same = PolicyNoiseActions(policy=_damping()).resample(env, batch)
+    same = PolicyNoiseActions(policy=damping_policy(0.5)).resample(env, batch)
     assert torch.equal(same["action"], batch["action"])
 
 
 def test_policy_actions_at_planned_states_keep_the_states_and_take_the_policys_samples():
     """The plan's states, the policy's sampled actions there, one model step as the label."""
-    env = _env()
+    env = ensemble_env()
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
     with torch.no_grad():  # a nearly deterministic policy: its samples are its mean
         last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
@@ -335,12 +315,12 @@ def test_policy_actions_at_planned_states_keep_the_states_and_take_the_policys_s
     torch.testing.assert_close(out["next", "observation"], nxt)
     torch.testing.assert_close(out["next", "reward"], rew)
     # in the collector: the planned states, relabelled at the policy's actions
-    stored, _ = _collect(_env(), actor=actor, stored_actions=PolicyActionsAtPlannedStates())
-    planned, _ = _collect(_env(), actor=actor)
+    stored, _ = _collect(ensemble_env(), actor=actor, stored_actions=PolicyActionsAtPlannedStates())
+    planned, _ = _collect(ensemble_env(), actor=actor)
     assert torch.equal(stored["observation"], planned["observation"])
     assert not torch.equal(stored["next", "reward"], planned["next", "reward"])
     # both: the planned transitions as they were, then the policy's at the same states
-    both, _ = _collect(_env(), actor=actor, stored_actions=PlanAndPolicyActions())
+    both, _ = _collect(ensemble_env(), actor=actor, stored_actions=PlanAndPolicyActions())
     n = planned.shape[0]
     assert both.shape == (2 * n,)
     assert (both[:n] == planned).all()
@@ -352,10 +332,10 @@ def test_policy_actions_at_planned_states_keep_the_states_and_take_the_policys_s
 
 def test_two_policy_actions_replace_the_planned_one_by_a_second_policy_sample():
     """The control of PlanAndPolicyActions: same states and layout, no planned action."""
-    env = _env()
+    env = ensemble_env()
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
-    planned, _ = _collect(_env(), actor=actor)
-    twice, _ = _collect(_env(), actor=actor, stored_actions=TwoPolicyActions())
+    planned, _ = _collect(ensemble_env(), actor=actor)
+    twice, _ = _collect(ensemble_env(), actor=actor, stored_actions=TwoPolicyActions())
     n = planned.shape[0]
     assert twice.shape == (2 * n,)
     assert torch.equal(twice[:n]["observation"], planned["observation"])
@@ -380,9 +360,9 @@ def test_two_policy_actions_replace_the_planned_one_by_a_second_policy_sample():
 
 
 def test_policy_noise_actions_in_the_collector_then_relabelled():
-    env = _env()
+    env = ensemble_env()
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,))
-    plan, _ = _collect(_env(), actor=actor)
+    plan, _ = _collect(ensemble_env(), actor=actor)
     noisy, stats = _collect(
         env, actor=actor, stored_actions=PolicyNoiseActions(), labels=EliteMean()
     )
@@ -397,24 +377,30 @@ def test_policy_noise_actions_in_the_collector_then_relabelled():
 
 
 def test_meaningless_combinations_are_refused_naming_the_valid_choices():
-    env = _env()
+    env = ensemble_env()
     with pytest.raises(ValueError, match="no planner.*valid choices without a planner"):
-        ModelRolloutCollector(env, _real(), policy=_damping(), stored_actions=PolicyNoiseActions())
+        ModelRolloutCollector(
+            env, _real(), policy=damping_policy(0.5), stored_actions=PolicyNoiseActions()
+        )
     no_policy = DMDMPCPlanner(env=env, horizon=3, alpha=1.0, shift="zero")
     with pytest.raises(ValueError, match="needs a policy.*PlannedActions"):
         ModelRolloutCollector(env, _real(), planner=no_policy, stored_actions=PolicyNoiseActions())
     ModelRolloutCollector(  # a policy given to the collector is enough
-        env, _real(), planner=no_policy, policy=_damping(), stored_actions=PolicyNoiseActions()
+        env,
+        _real(),
+        planner=no_policy,
+        policy=damping_policy(0.5),
+        stored_actions=PolicyNoiseActions(),
     )
     analytic = PendulumDynamicsEnv()
     with pytest.raises(ValueError, match="EnsembleModelEnv.*SelectingElite"):
-        ModelRolloutCollector(analytic, _real(), policy=_damping(), labels=EliteMean())
+        ModelRolloutCollector(analytic, _real(), policy=damping_policy(0.5), labels=EliteMean())
     with pytest.raises(TypeError, match="labels must be a TransitionLabels"):
-        ModelRolloutCollector(env, _real(), policy=_damping(), labels="independent")
+        ModelRolloutCollector(env, _real(), policy=damping_policy(0.5), labels="independent")
     with pytest.raises(TypeError, match="stored_actions must be a StoredActions"):
-        ModelRolloutCollector(env, _real(), policy=_damping(), stored_actions="plan")
+        ModelRolloutCollector(env, _real(), policy=damping_policy(0.5), stored_actions="plan")
     with pytest.raises(ValueError, match="store_steps must be an integer >= 1"):
-        ModelRolloutCollector(env, _real(), policy=_damping(), store_steps=0)
+        ModelRolloutCollector(env, _real(), policy=damping_policy(0.5), store_steps=0)
 
 
 # ---------------------------------------------------------------------------- real dynamics
@@ -434,11 +420,9 @@ def fitted_pendulum():
         observation_dim=3,
         action_dim=1,
         termination_fn="Pendulum-v1",
-        generator=torch.Generator().manual_seed(0),
+        generator=generator(0),
     )
-    trainer = WorldModelTrainer(
-        wm, max_epochs=25, batch_size=64, generator=torch.Generator().manual_seed(0)
-    )
+    trainer = WorldModelTrainer(wm, max_epochs=25, batch_size=64, generator=generator(0))
     trainer.fit(d_env)
     return true, EnsembleModelEnv.from_env(true, wm), d_env
 
@@ -450,12 +434,12 @@ def test_relabelled_plans_are_not_more_biased_than_the_selecting_elite_on_pendul
     torch.manual_seed(0)
     planner = DMDMPCPlanner(
         env=model_env,
-        policy=_damping(),
+        policy=damping_policy(0.5),
         horizon=5,
         alpha=1.0,
         num_candidates=64,
         iterations=DMDIterations(steps=2),
-        proposal=GaussianProposal(generator=torch.Generator().manual_seed(0)),
+        proposal=GaussianProposal(generator=generator(0)),
     )
     rollout = planner.plan_rollout(d_env.sample(500).select("observation"))
     batch = rollout.select(*TRANSITION_KEYS, model_env.member_key)[rollout["valid"]]
@@ -471,14 +455,7 @@ def test_relabelled_plans_are_not_more_biased_than_the_selecting_elite_on_pendul
 
 
 def test_every_option_runs_on_the_model_device(device):
-    torch.manual_seed(0)
-    ens = ProbabilisticEnsemble(
-        4, 4, num_members=4, num_elites=3, hidden_features=16, device=device
-    )
-    wm = WorldModel(
-        ens, observation_dim=3, action_dim=1, generator=torch.Generator(device).manual_seed(0)
-    )
-    env = EnsembleModelEnv(wm, action_spec=Bounded(-2.0, 2.0, shape=(1,)))
+    env = ensemble_env(device, sample=True, hidden_features=16)
     actor, _ = make_sac_modules(3, env.action_spec, hidden_sizes=(16,), device=device)
     for labels in (SelectingElite(), IndependentElite(), EliteMean(), Pessimistic(penalty=0.5)):
         batch, stats = _collect(
@@ -514,16 +491,16 @@ def test_state_shift_is_zero_where_rollouts_stay_and_grows_as_they_move_away():
 def test_branch_steps_plan_from_the_policys_own_model_states():
     """The planner starts from the real states and the policy's k-step model rollout from
     them; with one stored step the stored states are those, not the plans' own."""
-    actor, _ = make_sac_modules(3, _env().action_spec, hidden_sizes=(16,))
+    actor, _ = make_sac_modules(3, ensemble_env().action_spec, hidden_sizes=(16,))
     torch.manual_seed(0)
-    env = _env()
+    env = ensemble_env()
     plain = ModelRolloutCollector(
         env, _real(), planner=_planner(env, policy=actor), num_start_states=16,
         horizon=4, store_steps=1,
     )  # fmt: skip
     base = plain.next_batch()
     torch.manual_seed(0)
-    env = _env()
+    env = ensemble_env()
     branched = ModelRolloutCollector(
         env, _real(), planner=_planner(env, policy=actor), num_start_states=16,
         horizon=4, store_steps=1, branch_steps=3,
@@ -534,8 +511,8 @@ def test_branch_steps_plan_from_the_policys_own_model_states():
     assert torch.equal(batch["observation"][:16], base["observation"])  # the real ones first
     assert not torch.equal(batch["observation"][16:32], batch["observation"][:16])
     with pytest.raises(ValueError, match="branch_steps=2 .* needs a planner with a policy"):
-        ModelRolloutCollector(_env(), _real(), policy=_damping(), branch_steps=2)
-    env = _env()
+        ModelRolloutCollector(ensemble_env(), _real(), policy=damping_policy(0.5), branch_steps=2)
+    env = ensemble_env()
     collector = ModelRolloutCollector(
         env, _real(), planner=_planner(env, policy=actor), horizon=4, num_start_states=8,
         store_steps=1, branch_steps=3,
