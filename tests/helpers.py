@@ -9,6 +9,8 @@ works under ``pytest -n auto`` too.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
@@ -19,6 +21,8 @@ from torchrl_demorl.envs import EnsembleModelEnv
 from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
 from torchrl_demorl.planners import DMDMPCPlanner, EnvStepper, GaussianProposal
+
+StepFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def generator(seed: int = 0, device: torch.device | str = "cpu") -> torch.Generator:
@@ -87,6 +91,70 @@ class CountingStepper(EnvStepper):
     def step(self, state, action, h):
         self.steps += state.numel()
         return super().step(state, action, h)
+
+
+def _drift(obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    return obs + 0.1 * act
+
+
+def fake_transitions(
+    n: int,
+    *,
+    obs_dim: int = 3,
+    act_dim: int = 1,
+    action_bound: float = 1.0,
+    seed: int | None = None,
+    dtype: torch.dtype = torch.float32,
+    observation: torch.Tensor | None = None,
+    action: torch.Tensor | None = None,
+    next_observation: StepFn | None = _drift,
+    reward: StepFn | None = None,
+    reward_shape: tuple[int, ...] = (1,),
+    terminated_probability: float = 0.0,
+    device=None,
+    **extra: torch.Tensor,
+) -> TensorDict:
+    """``n`` made-up transitions ``[n]`` in TorchRL's layout, ``extra`` keys beside them.
+
+    What is not given is drawn, from ``seed``'s generator (the global RNG when ``None``) in this
+    order: ``terminated`` (only when ``terminated_probability > 0``; else none terminate), the
+    observation (standard normal), the action (uniform in ``±action_bound``), the next
+    observation (only when ``next_observation`` is ``None``; by default a small drift
+    ``obs + 0.1 * act`` that a world model learns) and the reward (standard normal
+    ``reward_shape``, unless ``reward(obs, act)`` gives it). ``done`` equals ``terminated``.
+    """
+    g = None if seed is None else generator(seed)
+    if terminated_probability:
+        terminated = torch.rand(n, 1, generator=g) < terminated_probability
+    else:
+        terminated = torch.zeros(n, 1, dtype=torch.bool)
+    if observation is None:
+        observation = torch.randn(n, obs_dim, generator=g, dtype=dtype)
+    if action is None:
+        action = (torch.rand(n, act_dim, generator=g, dtype=dtype) * 2 - 1) * action_bound
+    if next_observation is None:
+        next_obs = torch.randn(n, obs_dim, generator=g, dtype=dtype)
+    else:
+        next_obs = next_observation(observation, action)
+    if reward is None:
+        rew = torch.randn(n, *reward_shape, generator=g, dtype=dtype)
+    else:
+        rew = reward(observation, action)
+    data = TensorDict(
+        {
+            "observation": observation,
+            "action": action,
+            "next": {
+                "observation": next_obs,
+                "reward": rew,
+                "terminated": terminated,
+                "done": terminated.clone(),
+            },
+            **extra,
+        },
+        [n],
+    )
+    return data if device is None else data.to(device)
 
 
 def transition_buffer(data: TensorDict, capacity: int = 1000) -> TensorDictReplayBuffer:

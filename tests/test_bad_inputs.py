@@ -37,7 +37,6 @@ from torchrl_demorl.data.persistent import (
     TransitionsLostError,
 )
 from torchrl_demorl.envs import EnsembleModelEnv
-from torchrl_demorl.envs.analytic import PendulumDynamicsEnv
 from torchrl_demorl.evaluation import SimulatorReplay, gain_summary
 from torchrl_demorl.evaluation.data_quality import (
     critic_overestimation,
@@ -65,7 +64,6 @@ from torchrl_demorl.objectives import (
 from torchrl_demorl.objectives.value import SoftStateValue
 from torchrl_demorl.planners import (
     CEMEliteUtility,
-    DMDMPCPlanner,
     DMDMPCPlannerConfig,
     MPPIUtility,
 )
@@ -76,6 +74,8 @@ from torchrl_demorl.robots.leg2r import Leg2REnv
 from torchrl_demorl.robots.quadruped import QuadrupedTGEnv
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 from torchrl_demorl.validation import NonFiniteError
+
+from helpers import dmd_planner, fake_transitions, transition_buffer
 
 NAN, INF = math.nan, math.inf
 ACTION_SPEC = Bounded(-1.0, 1.0, shape=(1,))
@@ -92,29 +92,6 @@ def _world_model(**kwargs) -> WorldModel:
 
 def _env(world_model: WorldModel | None = None) -> EnsembleModelEnv:
     return EnsembleModelEnv(world_model or _world_model(), action_spec=ACTION_SPEC)
-
-
-def _transitions(n: int, *, reward_shape=(1,), dtype=torch.float32) -> TensorDict:
-    obs, act = torch.randn(n, 3, dtype=dtype), torch.rand(n, 1, dtype=dtype) * 2 - 1
-    return TensorDict(
-        {
-            "observation": obs,
-            "action": act,
-            "next": {
-                "observation": obs + 0.1 * act,
-                "reward": torch.randn(n, *reward_shape, dtype=dtype),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
-    )
-
-
-def _buffer(data: TensorDict) -> object:
-    buffer = make_transition_buffer(1000)
-    buffer.extend(data)
-    return buffer
 
 
 def _policy(out_key: str = "action", scale: float = 1.0) -> TensorDictModule:
@@ -154,10 +131,10 @@ def test_world_model_finite_inputs_still_predict():
 
 # -- 2. the rollout collector refuses NaN start states and never yields non-finite data ----
 def test_collector_refuses_non_finite_start_states():
-    data = _transitions(16)
+    data = fake_transitions(16)
     data["observation"][::2] = NAN
     collector = ModelRolloutCollector(
-        _env(), _buffer(data), policy=_policy(), num_start_states=16, horizon=3
+        _env(), transition_buffer(data), policy=_policy(), num_start_states=16, horizon=3
     )
     torch.manual_seed(0)
     with pytest.raises(NonFiniteError, match="start states sampled from the real buffer"):
@@ -175,7 +152,11 @@ def test_a_diverging_model_writes_nothing_to_d_mpc():
     wm = _world_model()
     env = _env(wm)
     collector = ModelRolloutCollector(
-        env, _buffer(_transitions(64)), policy=_policy(), horizon=2, num_start_states=8
+        env,
+        transition_buffer(fake_transitions(64)),
+        policy=_policy(),
+        horizon=2,
+        num_start_states=8,
     )
     mb = ModelBasedImagination(
         WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1), collector
@@ -190,7 +171,11 @@ def test_a_diverging_model_writes_nothing_to_d_mpc():
 
 def test_collector_yields_only_finite_transitions():
     collector = ModelRolloutCollector(
-        _env(), _buffer(_transitions(32)), policy=_policy(), num_start_states=16, horizon=3
+        _env(),
+        transition_buffer(fake_transitions(32)),
+        policy=_policy(),
+        num_start_states=16,
+        horizon=3,
     )
     batch = collector.next_batch()
     assert all(
@@ -240,11 +225,14 @@ def test_utility_refuses_nan_or_all_minus_inf_returns(utility, returns, match):
 
 # -- 4. MixedReplayBuffer: a ratio that rounds to no real (or imagined) row is refused -----
 def _mixed(real_ratio: float, batch_size: int = 8) -> MixedReplayBuffer:
-    real, imagined = _transitions(50), _transitions(50)
+    real, imagined = fake_transitions(50), fake_transitions(50)
     real["observation"][:] = 1.0
     imagined["observation"][:] = 0.0
     return MixedReplayBuffer(
-        _buffer(real), _buffer(imagined), real_ratio=real_ratio, batch_size=batch_size
+        transition_buffer(real),
+        transition_buffer(imagined),
+        real_ratio=real_ratio,
+        batch_size=batch_size,
     )
 
 
@@ -284,12 +272,12 @@ def test_model_env_step_without_action_names_it():
 def test_trainer_refuses_a_reward_per_transition_of_two_values():
     trainer = WorldModelTrainer(_world_model(), max_epochs=1)
     with pytest.raises(ValueError, match=r"'reward'\) has shape \[20, 2\].*\[20\] or \[20, 1\]"):
-        trainer.fit(_transitions(20, reward_shape=(2,)))
+        trainer.fit(fake_transitions(20, reward_shape=(2,)))
 
 
 def test_mixed_buffer_refuses_buffers_with_different_reward_shapes():
-    real = _buffer(_transitions(10))
-    imagined = _buffer(_transitions(10, reward_shape=(2,)))
+    real = transition_buffer(fake_transitions(10))
+    imagined = transition_buffer(fake_transitions(10, reward_shape=(2,)))
     mixed = MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4)
     with pytest.raises(ValueError, match=r"'reward'\) differs between the real buffer"):
         mixed.sample()
@@ -297,7 +285,7 @@ def test_mixed_buffer_refuses_buffers_with_different_reward_shapes():
 
 def test_numpy_integers_are_integers():
     env = _env()
-    real = _buffer(_transitions(20))
+    real = transition_buffer(fake_transitions(20))
     collector = ModelRolloutCollector(
         env, real, policy=_policy(), horizon=np.int64(3), num_start_states=np.int64(4)
     )
@@ -311,14 +299,14 @@ def test_numpy_integers_are_integers():
 
 def test_trainer_fits_from_three_transitions_as_it_says():
     trainer = WorldModelTrainer(_world_model(), max_epochs=1, min_steps_per_epoch=1)
-    assert trainer.fit(_transitions(3))["num_transitions"] == 3
+    assert trainer.fit(fake_transitions(3))["num_transitions"] == 3
     with pytest.raises(ValueError, match="need at least 3 transitions"):
-        trainer.fit(_transitions(2))
+        trainer.fit(fake_transitions(2))
 
 
 def test_collector_refuses_a_policy_that_writes_another_key():
     with pytest.raises(KeyError, match=r"writes \['act'\].*'action'"):
-        ModelRolloutCollector(_env(), _buffer(_transitions(8)), policy=_policy("act"))
+        ModelRolloutCollector(_env(), transition_buffer(fake_transitions(8)), policy=_policy("act"))
 
 
 # -- 6. what else was tried (item 3 of the issue): one clear error each ---------------------
@@ -328,7 +316,7 @@ def _sac():
 
 
 def _sac_batch(**values) -> TensorDict:
-    td = _transitions(8)
+    td = fake_transitions(8)
     for key, value in values.items():
         td.set(tuple(key.split(".")) if "." in key else key, value)
     return td
@@ -432,7 +420,7 @@ BAD_INPUTS = {
         "max_holdout must be an integer >= 1",
     ),
     "trainer elite MSE on 0 rows": (
-        lambda: WorldModelTrainer(_world_model()).elite_mean_mse(_transitions(0)),
+        lambda: WorldModelTrainer(_world_model()).elite_mean_mse(fake_transitions(0)),
         r"0 rows",
     ),
     "trainer state without keys": (
@@ -454,7 +442,7 @@ BAD_INPUTS = {
     ),
     # ModelRolloutCollector / ModelBasedImagination
     "collector over a tensordict": (
-        lambda: ModelRolloutCollector(_env(), _transitions(5), policy=_policy()),
+        lambda: ModelRolloutCollector(_env(), fake_transitions(5), policy=_policy()),
         "real_buffer must be a torchrl ReplayBuffer",
     ),
     "collector total_batches=1.5": (
@@ -471,13 +459,16 @@ BAD_INPUTS = {
     ),
     "collector policy outside the action spec": (
         lambda: ModelRolloutCollector(
-            _env(), _buffer(_transitions(8)), policy=_policy(scale=5.0), num_start_states=8
+            _env(),
+            transition_buffer(fake_transitions(8)),
+            policy=_policy(scale=5.0),
+            num_start_states=8,
         ).next_batch(),
         r"outside the model env's action spec \[-1, 1\]",
     ),
     "collector buffer without observation": (
         lambda: ModelRolloutCollector(
-            _env(), _buffer(TensorDict({"obs": torch.zeros(5, 3)}, [5])), policy=_policy()
+            _env(), transition_buffer(TensorDict({"obs": torch.zeros(5, 3)}, [5])), policy=_policy()
         ).next_batch(),
         "lacks 'observation'",
     ),
@@ -500,13 +491,13 @@ BAD_INPUTS = {
     # MixedReplayBuffer / make_transition_buffer
     "mixed real_ratio=True": (lambda: _mixed(True), "real_ratio must lie in"),
     "mixed over a tensordict": (
-        lambda: MixedReplayBuffer(_transitions(4), None, real_ratio=0.5, batch_size=4),
+        lambda: MixedReplayBuffer(fake_transitions(4), None, real_ratio=0.5, batch_size=4),
         "real must be a torchrl ReplayBuffer",
     ),
     "mixed float64 imagined data": (
         lambda: MixedReplayBuffer(
-            _buffer(_transitions(8)),
-            _buffer(_transitions(8, dtype=torch.float64)),
+            transition_buffer(fake_transitions(8)),
+            transition_buffer(fake_transitions(8, dtype=torch.float64)),
             real_ratio=0.5,
             batch_size=4,
         ).sample(),
@@ -579,9 +570,9 @@ BAD_INPUTS = {
         lambda: _loss(_sac_batch(**{"next.terminated": torch.zeros(8, 1)})),
         "must be bool",
     ),
-    "sac batch of 0 rows": (lambda: _loss(_transitions(0)), "empty"),
+    "sac batch of 0 rows": (lambda: _loss(fake_transitions(0)), "empty"),
     "sac batch float64": (
-        lambda: _loss(_transitions(8, dtype=torch.float64)),
+        lambda: _loss(fake_transitions(8, dtype=torch.float64)),
         "float64, the networks are torch.float32",
     ),
     "sac batch observation of the wrong size": (
@@ -685,7 +676,7 @@ def test_label_errors_bad_inputs(pendulum_replay, transitions, replay, error, ma
 # -- what the fixes made work ------------------------------------------------------------------
 def test_float64_ensemble_fits_and_predicts():
     wm = WorldModel(_ensemble(dtype=torch.float64), observation_dim=3, action_dim=1)
-    WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1).fit(_transitions(20))
+    WorldModelTrainer(wm, max_epochs=1, min_steps_per_epoch=1).fit(fake_transitions(20))
     assert wm(_inputs())["next", "observation"].dtype == torch.float64
 
 
@@ -709,7 +700,7 @@ def test_soft_value_names_an_observation_of_the_wrong_size():
 # the mixed buffer's mark, the soft value, the iteration budget, the collector interface, the
 # data-quality measures. Each was silent (accepted and wrong) or obscure (a deep error). ------
 def _stored_batch(n: int = 6, **values) -> TensorDict:
-    td = _transitions(n)
+    td = fake_transitions(n)
     td.set("model_member", torch.arange(n) % 2)
     for key, value in values.items():
         td.set(tuple(key.split(".")) if "." in key else key, value)
@@ -718,7 +709,7 @@ def _stored_batch(n: int = 6, **values) -> TensorDict:
 
 def _collector(**kwargs) -> ModelRolloutCollector:
     kwargs = {"policy": _policy(), "num_start_states": 4, "horizon": 2, **kwargs}
-    return ModelRolloutCollector(_env(), _buffer(_transitions(8)), **kwargs)
+    return ModelRolloutCollector(_env(), transition_buffer(fake_transitions(8)), **kwargs)
 
 
 def _loss_only():
@@ -734,7 +725,10 @@ def _imagination(collector_kwargs: dict | None = None, **kwargs) -> ModelBasedIm
     """The component over a collector (``collector_kwargs``) on its trainer's world model."""
     world_model = _world_model()
     collector = ModelRolloutCollector(
-        _env(world_model), _buffer(_transitions(8)), policy=_policy(), **(collector_kwargs or {})
+        _env(world_model),
+        transition_buffer(fake_transitions(8)),
+        policy=_policy(),
+        **(collector_kwargs or {}),
     )
     return ModelBasedImagination(WorldModelTrainer(world_model), collector, **kwargs)
 
@@ -749,13 +743,8 @@ def _tmp_dir() -> str:
     return tempfile.mkdtemp(prefix="bad_inputs_")
 
 
-def _planner(**kwargs) -> DMDMPCPlanner:
-    kwargs = {"env": PendulumDynamicsEnv(), "horizon": 3, "alpha": 1.0, "shift": "zero", **kwargs}
-    return DMDMPCPlanner(num_candidates=8, **kwargs)
-
-
 def _plan(observation: torch.Tensor):
-    return _planner().planning(TensorDict({"observation": observation}, observation.shape[:-1]))
+    return dmd_planner().planning(TensorDict({"observation": observation}, observation.shape[:-1]))
 
 
 def _sac_update(**kwargs) -> SACUpdate:
@@ -765,7 +754,7 @@ def _sac_update(**kwargs) -> SACUpdate:
 
 
 def _mixed_marked(**kwargs) -> MixedReplayBuffer:
-    real, imagined = _buffer(_transitions(8)), _buffer(_transitions(8))
+    real, imagined = transition_buffer(fake_transitions(8)), transition_buffer(fake_transitions(8))
     return MixedReplayBuffer(real, imagined, real_ratio=0.5, batch_size=4, **kwargs)
 
 
@@ -1094,29 +1083,31 @@ RECENT_BAD_INPUTS = {
     ),
     # the data-quality measures
     "reuse statistics of a negative size (silent: negative draws)": (
-        lambda: reuse_statistics(-5, _transitions(4), updates=1, split=(1, 3)),
+        lambda: reuse_statistics(-5, fake_transitions(4), updates=1, split=(1, 3)),
         ValueError,
         r"real \(D_ENV's content or its size\) must be an integer >= 0; got -5",
     ),
     "reuse statistics of the real buffer (obscure AttributeError)": (
         lambda: reuse_statistics(
-            _buffer(_transitions(4)), _transitions(4), updates=1, split=(1, 3)
+            transition_buffer(fake_transitions(4)), fake_transitions(4), updates=1, split=(1, 3)
         ),
         TypeError,
         r"pass len\(buffer\), not the buffer",
     ),
     "reuse statistics split of 3 (obscure unpack error)": (
-        lambda: reuse_statistics(100, _transitions(4), updates=1, split=(1, 3, 4)),
+        lambda: reuse_statistics(100, fake_transitions(4), updates=1, split=(1, 3, 4)),
         ValueError,
         r"split must be the \(real, imagined\) rows of a batch",
     ),
     "reuse statistics of the imagined buffer (obscure AttributeError)": (
-        lambda: reuse_statistics(100, _buffer(_transitions(4)), updates=1, split=(1, 3)),
+        lambda: reuse_statistics(
+            100, transition_buffer(fake_transitions(4)), updates=1, split=(1, 3)
+        ),
         TypeError,
         "the imagined pool must be a tensordict of transitions",
     ),
     "newest transitions of a tensordict (obscure AttributeError)": (
-        lambda: newest_transitions(_transitions(4), 2),
+        lambda: newest_transitions(fake_transitions(4), 2),
         TypeError,
         "newest_transitions reads a TorchRL replay buffer's write cursor; got TensorDict",
     ),
@@ -1208,13 +1199,13 @@ RECENT_BAD_INPUTS = {
         "keys must name at least one entry",
     ),
     "disk log append of a batch (silent: a [capacity, 2] log)": (
-        lambda: DiskTransitionLog(_tmp_dir(), capacity=4).append(_transitions(2)),
+        lambda: DiskTransitionLog(_tmp_dir(), capacity=4).append(fake_transitions(2)),
         ValueError,
         r"append takes one transition \(batch size \[\]\); got batch size \[2\]",
     ),
     "disk log append without action (tensordict's KeyError)": (
         lambda: DiskTransitionLog(_tmp_dir(), capacity=4, keys=["observation", "action"]).append(
-            _transitions(1)[0].exclude("action")
+            fake_transitions(1)[0].exclude("action")
         ),
         KeyError,
         "the appended transition lacks 'action'",
@@ -1339,22 +1330,22 @@ RECENT_BAD_INPUTS = {
     ),
     # this stop's round (issue 21, item 3): the planner, SAC's parts, the diagnostics
     "planner proposal of a float (obscure AttributeError 'uses_policy')": (
-        lambda: _planner(proposal=0.5),
+        lambda: dmd_planner(proposal=0.5),
         TypeError,
         "proposal must be a GaussianProposal",
     ),
     "planner env None (obscure AttributeError 'done_keys')": (
-        lambda: _planner(env=None),
+        lambda: dmd_planner(env=None),
         TypeError,
         "env must be a TorchRL model env",
     ),
     "planner policy of an int (silent until a round)": (
-        lambda: _planner(policy=3),
+        lambda: dmd_planner(policy=3),
         TypeError,
         "policy must be a TensorDict module",
     ),
     "planner value of an int (silent until a round)": (
-        lambda: _planner(value=3),
+        lambda: dmd_planner(value=3),
         TypeError,
         "value must be a TensorDict module",
     ),
@@ -1364,7 +1355,7 @@ RECENT_BAD_INPUTS = {
         "generator must be a torch.Generator or None; got 3",
     ),
     "planner device 3.5 (obscure spec casting error)": (
-        lambda: _planner(device=3.5),
+        lambda: dmd_planner(device=3.5),
         ValueError,
         "device must be a torch device such as 'cpu', 'cuda' or 'cuda:1'; got 3.5",
     ),
@@ -1379,7 +1370,7 @@ RECENT_BAD_INPUTS = {
         r"DMDMPCPlanner got no start states \(batch size \[0\]\)",
     ),
     "planner start states without observation (tensordict's KeyError)": (
-        lambda: _planner().planning(TensorDict({"obs": torch.zeros(2, 3)}, [2])),
+        lambda: dmd_planner().planning(TensorDict({"obs": torch.zeros(2, 3)}, [2])),
         KeyError,
         "DMDMPCPlanner's start states lacks 'observation'; it has: 'obs'",
     ),
@@ -1461,7 +1452,9 @@ RECENT_BAD_INPUTS = {
         "policy must be a TensorDict module",
     ),
     "collector model_env None (silent until the first rollout)": (
-        lambda: ModelRolloutCollector(None, _buffer(_transitions(8)), policy=_policy()),
+        lambda: ModelRolloutCollector(
+            None, transition_buffer(fake_transitions(8)), policy=_policy()
+        ),
         TypeError,
         "model_env must be a TorchRL model env",
     ),
@@ -1501,16 +1494,18 @@ def test_recent_part_bad_input_gets_one_clear_error(name):
 
 
 def test_pool_statistics_of_an_empty_pool_has_size_zero():  # was 1 (TensorDict.numel())
-    stats = pool_statistics(_transitions(0), draws=10)
+    stats = pool_statistics(fake_transitions(0), draws=10)
     assert stats["pool_size"] == 0 and math.isnan(stats["terminal_share"])
     assert (
-        reuse_statistics(_transitions(0), _transitions(4), updates=1, split=(1, 3))["real_size"]
+        reuse_statistics(fake_transitions(0), fake_transitions(4), updates=1, split=(1, 3))[
+            "real_size"
+        ]
         == 0
     )
 
 
 def test_reuse_statistics_takes_a_numpy_size():  # was an AttributeError ('numel')
-    stats = reuse_statistics(np.int64(100), _transitions(10), updates=1, split=(1, 3))
+    stats = reuse_statistics(np.int64(100), fake_transitions(10), updates=1, split=(1, 3))
     assert stats["real_size"] == 100 and stats["real_draws_per_transition"] == 0.01
 
 

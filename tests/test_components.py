@@ -17,21 +17,19 @@ from torchrl_demorl.models import ProbabilisticEnsemble, WorldModel
 from torchrl_demorl.objectives import SoftStateValue, make_sac_loss, make_sac_modules
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
+from helpers import fake_transitions
+
 
 def transitions(n: int, value: float, obs_dim: int = 3) -> TensorDict:
-    return TensorDict(
-        {
-            "observation": torch.full((n, obs_dim), value),
-            "action": torch.zeros(n, 1),
-            "extra": torch.zeros(n),
-            "next": {
-                "observation": torch.zeros(n, obs_dim),
-                "reward": torch.zeros(n, 1),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
+    """Observations all ``value`` (which buffer a row came from), the rest zeros and an extra key."""
+    return fake_transitions(
+        n,
+        obs_dim=obs_dim,
+        observation=torch.full((n, obs_dim), value),
+        action=torch.zeros(n, 1),
+        next_observation=lambda obs, act: torch.zeros(n, obs_dim),
+        reward=lambda obs, act: torch.zeros(n, 1),
+        extra=torch.zeros(n),
     )
 
 
@@ -169,20 +167,15 @@ def test_collector_is_a_torchrl_collector_iterates_resumes_and_takes_weights():
 
 
 def _sac_batch(n: int, obs_dim: int, act_dim: int, high: float) -> TensorDict:
-    g = torch.Generator().manual_seed(3)
-    terminated = torch.rand(n, 1, generator=g) < 0.2
-    return TensorDict(
-        {
-            "observation": torch.randn(n, obs_dim, generator=g),
-            "action": (torch.rand(n, act_dim, generator=g) * 2 - 1) * high,
-            "next": {
-                "observation": torch.randn(n, obs_dim, generator=g),
-                "reward": torch.randn(n, 1, generator=g),
-                "terminated": terminated,
-                "done": terminated.clone(),
-            },
-        },
-        [n],
+    """Unrelated random transitions, a fifth of them terminal: every term of SAC's loss."""
+    return fake_transitions(
+        n,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        action_bound=high,
+        seed=3,
+        next_observation=None,
+        terminated_probability=0.2,
     )
 
 

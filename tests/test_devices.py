@@ -23,33 +23,26 @@ from torchrl_demorl.objectives import (
     make_sac_optimizers,
 )
 
+from helpers import fake_transitions, generator
+
 
 def transitions(n: int, device, seed: int = 0) -> TensorDict:
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, 3, generator=g)
-    act = torch.rand(n, 1, generator=g) * 4 - 2
-    next_obs = obs + 0.1 * act - 0.05 * obs
-    return TensorDict(
-        {
-            "observation": obs,
-            "action": act,
-            "next": {
-                "observation": next_obs,
-                "reward": -(obs**2).sum(-1, keepdim=True),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
-    ).to(device)
+    """A damped drift with a quadratic cost: a map the world model learns in a few epochs."""
+    return fake_transitions(
+        n,
+        action_bound=2.0,
+        seed=seed,
+        next_observation=lambda obs, act: obs + 0.1 * act - 0.05 * obs,
+        reward=lambda obs, act: -(obs**2).sum(-1, keepdim=True),
+        device=device,
+    )
 
 
 def world_model(device) -> WorldModel:
     ens = ProbabilisticEnsemble(
         4, 4, num_members=4, num_elites=3, hidden_features=32, device=device
     )
-    gen = torch.Generator(device=device).manual_seed(0)
-    return WorldModel(ens, observation_dim=3, action_dim=1, generator=gen)
+    return WorldModel(ens, observation_dim=3, action_dim=1, generator=generator(0, device))
 
 
 def test_world_model_fits_and_predicts_on_the_device(device):

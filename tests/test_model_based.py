@@ -24,30 +24,12 @@ from torchrl_demorl.models import (
 )
 from torchrl_demorl.schedules import TruncatedLinearSchedule
 
+from helpers import fake_transitions, transition_buffer
+
 
 def transitions(n: int, *, seed: int = 0) -> TensorDict:
-    g = torch.Generator().manual_seed(seed)
-    obs, act = torch.randn(n, 2, generator=g), torch.rand(n, 1, generator=g) * 2 - 1
-    no = torch.zeros(n, 1, dtype=torch.bool)
-    return TensorDict(
-        {
-            "observation": obs,
-            "action": act,
-            "next": {
-                "observation": obs + 0.1 * act,
-                "reward": obs[:, :1],
-                "terminated": no,
-                "done": no,
-            },
-        },
-        [n],
-    )
-
-
-def d_env(data: TensorDict):
-    rb = make_transition_buffer(1000)
-    rb.extend(data)
-    return rb
+    """A 2-d drift whose reward is the first coordinate."""
+    return fake_transitions(n, obs_dim=2, seed=seed, reward=lambda obs, act: obs[:, :1])
 
 
 def component(real=None, *, horizon=2, start_states=8, **kwargs) -> ModelBasedImagination:
@@ -59,7 +41,7 @@ def component(real=None, *, horizon=2, start_states=8, **kwargs) -> ModelBasedIm
     policy = TensorDictModule(
         lambda o: o[..., :1].tanh(), in_keys=["observation"], out_keys=["action"]
     )
-    real = d_env(transitions(64)) if real is None else real
+    real = transition_buffer(transitions(64)) if real is None else real
     collector = ModelRolloutCollector(
         env, real, policy=policy, num_start_states=start_states, horizon=horizon
     )
@@ -73,7 +55,7 @@ def component(real=None, *, horizon=2, start_states=8, **kwargs) -> ModelBasedIm
 def test_fit_refuses_non_finite_data_with_counts(key, value):
     data = transitions(64)
     data[key][[3, 7]] = value
-    mb = component(d_env(data))
+    mb = component(transition_buffer(data))
     before = {k: v.clone() for k, v in mb.world_model.state_dict().items()}
     with pytest.raises(NonFiniteError, match="in 2 of 64 transitions"):
         mb.fit()
@@ -107,7 +89,7 @@ def test_the_collector_must_have_d_env_and_be_endless():
     collector.real_buffer = None
     with pytest.raises(ValueError, match=r"no D_ENV \(real_buffer=None\)"):
         ModelBasedImagination(trainer, collector)
-    collector.real_buffer, collector.total_batches = d_env(transitions(8)), 3
+    collector.real_buffer, collector.total_batches = transition_buffer(transitions(8)), 3
     with pytest.raises(ValueError, match="total_batches=3.*total_batches=None"):
         ModelBasedImagination(trainer, collector)
     with pytest.raises(TypeError, match="collector must be a ModelRolloutCollector"):
@@ -119,7 +101,7 @@ def test_the_collector_must_have_d_env_and_be_endless():
 
 
 def test_d_mpc_retained_as_a_fifo_or_reinitialised_each_round():
-    real = d_env(transitions(64))
+    real = transition_buffer(transitions(64))
     kept = component(real, retain_epochs=2)
     kept.fit()
     sizes = [len(kept.imagine(0)) for _ in range(3)]
@@ -154,7 +136,7 @@ def test_imagine_takes_the_collectors_next_batch_and_survives_an_error():
 
 
 def test_state_dict_round_trip_keeps_d_mpc_in_write_order():
-    real = d_env(transitions(64))
+    real = transition_buffer(transitions(64))
     mb = component(real, retain_epochs=1, horizon=[0, 4, 1, 3])
     mb.fit()
     for _ in range(3):  # wraps the FIFO (capacity 8 x 3 = 24)

@@ -19,25 +19,14 @@ from torchrl_demorl.objectives import (
 )
 from torchrl_demorl.planners import DMDMPCPlannerConfig
 
+from helpers import fake_transitions
+
 OBS, ACT = 4, 2
 
 
 def _batch(n: int, *, seed: int = 3, imagined: torch.Tensor | None = None) -> TensorDict:
-    g = torch.Generator().manual_seed(seed)
-    terminated = torch.zeros(n, 1, dtype=torch.bool)
-    batch = TensorDict(
-        {
-            "observation": torch.randn(n, OBS, generator=g),
-            "action": torch.rand(n, ACT, generator=g) * 2 - 1,
-            "next": {
-                "observation": torch.randn(n, OBS, generator=g),
-                "reward": torch.randn(n, 1, generator=g),
-                "terminated": terminated,
-                "done": terminated.clone(),
-            },
-        },
-        [n],
-    )
+    """Unrelated random transitions, none terminal; ``imagined`` marks rows from D_MPC."""
+    batch = fake_transitions(n, obs_dim=OBS, act_dim=ACT, seed=seed, next_observation=None)
     if imagined is not None:
         batch.set("imagined", imagined)
     return batch
