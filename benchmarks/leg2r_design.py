@@ -147,3 +147,31 @@ COMPARISON = {
 #: The reading, fixed now: the paper's claim holds here if demorl - sac interactions to the
 #: target has its interval below 0; the issue's target is met if the best preset tracks on 4
 #: of 5 seeds at 10,000 interactions.
+
+
+# --- demorl's repair on the leg, written at 14:25 UTC on 2026-12-25 before any of its runs ----
+# The comparison's demorl critics diverged on every seed (TD loss 0.07 at 1,000 interactions,
+# ~1e10 at 10,000; the plans' model score with the critic's terminal value 1 -> 1.8e6 as the
+# horizon grew 5 -> 15) while its imagined rewards were 0.0004-0.018 a step (real: ~0.9) and
+# 95 % of every SAC batch was imagined, each imagined transition drawn 32x against 1.3x for a
+# real one. Two loops can feed the critic's own errors back into its targets: SAC bootstraps on
+# imagined next states that only the model visits, and the planner keeps the sequences whose
+# end the online critic rates highest. The field's answers, each one knob already built:
+# a larger real share of every batch (MBPO's 0.05 assumes a model that captures the reward;
+# M2AC, MOPO and the real-data anchoring of Janner et al.'s own ablation use 0.1-0.5), and the
+# planner scoring on the polyak-averaged target critic (TD-M(PC)^2, issue 18's option).
+# Two variants, so that the first isolates the real share: demorl's leg settings otherwise.
+REPAIR = {
+    "preset": "demorl",
+    "seeds": DIAGNOSTIC["seeds"],  # the diagnostic seeds, disjoint from the comparison's
+    "total_steps": 10_000,  # the comparison's budget
+    "variants": {
+        "real_half": ["preset.real_ratio=0.5"],
+        "real_half_target": ["preset.real_ratio=0.5", "preset.planner.value.target=true"],
+    },
+}
+#: The rule, fixed now: the variant with the lower mean final foot error (10 fixed episodes,
+#: the comparison's scoring) over both seeds; it repairs demorl on the leg if it tracks
+#: (<= TARGET_CM) on both seeds, and only then does a 5-seed comparison against sac run on it.
+#: Reported beside each run's last logged TD loss (``train/loss_qvalue``), to say whether the
+#: divergence stopped.
