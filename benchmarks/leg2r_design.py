@@ -158,8 +158,8 @@ COMPARISON = {
 # imagined next states that only the model visits, and the planner keeps the sequences whose
 # end the online critic rates highest. The field's answers, each one knob already built:
 # a larger real share of every batch (MBPO's 0.05 assumes a model that captures the reward;
-# M2AC, MOPO and the real-data anchoring of Janner et al.'s own ablation use 0.1-0.5), and the
-# planner scoring on the polyak-averaged target critic (TD-M(PC)^2, issue 18's option).
+# this one's imagined rewards are ~50x too small, so real data must anchor the critic), and
+# the planner scoring on the polyak-averaged target critic (TD-M(PC)^2, issue 18's option).
 # Two variants, so that the first isolates the real share: demorl's leg settings otherwise.
 REPAIR = {
     "preset": "demorl",
