@@ -5,6 +5,8 @@
     python benchmarks/leg2r.py choose --root runs/leg2r_diag       # the design rule's choice
     python benchmarks/leg2r.py compare --root runs/leg2r           # COMPARISON's runs
     python benchmarks/leg2r.py report --root runs/leg2r --out benchmarks/results/leg2r_v1
+    python benchmarks/leg2r.py repair --root runs/leg2r_repair     # REPAIR's demorl variants
+    python benchmarks/leg2r.py repair-report --root runs/leg2r_repair
 
 Everything decided before the runs is in ``benchmarks/leg2r_design.py``. Runs go through
 ``recipes/demorl.py`` (Hydra multirun, joblib, two side by side, one thread each,
@@ -290,6 +292,59 @@ def report(args: argparse.Namespace) -> None:
     print(json.dumps({**summary, **provenance()}, default=str))
 
 
+# --- demorl's repair on the leg --------------------------------------------------------------
+
+
+def repair(args: argparse.Namespace) -> None:
+    """REPAIR's variants, one multirun each over its seeds, into ``<root>/<variant>/seed<s>``."""
+    r = design.REPAIR
+    for name, overrides in r["variants"].items():
+        recipe_sweep(
+            args.root,
+            seeds=r["seeds"],
+            overrides=[f"preset={r['preset']}", "task=leg2r", f"task.total_steps={r['total_steps']}",
+                       *overrides],
+            sub=name,
+        )  # fmt: skip
+
+
+def last_logged(run_dir: Path, name: str, at: int | None = None) -> float | None:
+    """The value of the scalar ``name`` logged last (at or before ``at`` interactions)."""
+    rows = [(s, v) for s, v in read_curve(run_dir, name) if at is None or s <= at]
+    return rows[-1][1] if rows else None
+
+
+def repair_report(args: argparse.Namespace) -> None:
+    """REPAIR's rule on the finished runs: per variant and seed the final foot error, the
+    return and the TD loss at 5,000 and at the end; then the rule's choice."""
+    r, root = design.REPAIR, Path(args.root)
+    errors, rows = {}, {}
+    for name in r["variants"]:
+        dirs = [root / name / f"seed{s}" for s in r["seeds"]]
+        if not all((d / "checkpoint.pt").exists() for d in dirs):
+            print(f"{name}: not finished")
+            continue
+        runs = []
+        for d in dirs:
+            result = evaluate(d)
+            result["td_loss_at_5000"] = last_logged(d, "train/loss_qvalue", 5000)
+            result["td_loss_last"] = last_logged(d, "train/loss_qvalue")
+            runs.append(result)
+        errors[name] = float(np.mean([x["foot_error_cm"] for x in runs]))
+        rows[name] = runs
+        for seed, x in zip(r["seeds"], runs, strict=True):
+            print(
+                f"{name} seed {seed}: foot error {x['foot_error_cm']:.2f} cm, return "
+                f"{x['return']:.0f}, TD loss {x['td_loss_at_5000']:.3g} at 5,000 / "
+                f"{x['td_loss_last']:.3g} at {x['env_steps']}"
+            )
+    if errors:
+        best = min(errors, key=errors.get)
+        repaired = all(x["foot_error_cm"] <= design.TARGET_CM for x in rows[best])
+        print(f"rule: {best} ({errors[best]:.2f} cm mean); repairs demorl: {repaired}")
+        print(json.dumps({"runs": rows, "best": best, "repaired": repaired, **provenance()}))
+
+
 def plot_curves(runs: dict, path: Path, c: dict) -> None:
     import matplotlib
 
@@ -333,6 +388,8 @@ def main() -> None:
     p_rep = sub.add_parser("report")
     p_rep.add_argument("--root", default="runs/leg2r")
     p_rep.add_argument("--out", default="benchmarks/results/leg2r_v1")
+    for name in ("repair", "repair-report"):
+        sub.add_parser(name).add_argument("--root", default="runs/leg2r_repair")
     args = parser.parse_args()
     if args.command == "pd":
         rows = pd_table()
@@ -340,9 +397,9 @@ def main() -> None:
             print(r)
         print(json.dumps({"pd": rows, **provenance()}))
     else:
-        {"diagnose": diagnose, "choose": choose, "compare": compare, "report": report}[
-            args.command
-        ](args)
+        commands = {"diagnose": diagnose, "choose": choose, "compare": compare, "report": report}
+        commands |= {"repair": repair, "repair-report": repair_report}
+        commands[args.command](args)
 
 
 if __name__ == "__main__":
