@@ -149,7 +149,7 @@ COMPARISON = {
 #: of 5 seeds at 10,000 interactions.
 
 
-# --- demorl's repair on the leg, written at 14:25 UTC on 2026-12-25 before any of its runs ----
+# --- demorl's repair on the leg, written at 14:10 UTC on 2026-12-25 before any of its runs ----
 # The comparison's demorl critics diverged on every seed (TD loss 0.07 at 1,000 interactions,
 # ~1e10 at 10,000; the plans' model score with the critic's terminal value 1 -> 1.8e6 as the
 # horizon grew 5 -> 15) while its imagined rewards were 0.0004-0.018 a step (real: ~0.9) and
