@@ -63,7 +63,7 @@ def test_tiny_run_produces_curve_checkpoint_and_logs(tmp_path, preset):
         improvement = scalars(run_dir, "planner/improvement")
         assert improvement and all(v == v for _, v in improvement)  # not NaN
         assert scalars(run_dir, "planner/d_mpc_size")[-1][1] > 0
-        assert set(ckpt["model_based"]) == {"world_model", "trainer", "d_mpc"}
+        assert set(ckpt["model_based"]) == {"world_model", "trainer", "d_mpc", "collector"}
         assert ckpt["model_based"]["d_mpc"]["length"] > 0
 
 

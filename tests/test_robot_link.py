@@ -209,8 +209,9 @@ def test_torchrl_gymenv_over_the_link_crosses_episode_boundaries(server):
 
 def test_a_v1_link_episode_runs_at_the_policy_rate_with_leg2r_v1_specs():
     """Leg2RLink-v1 (``task=leg2r_link``): the server's 500 Hz torque loop sends a state every
-    5 ticks, so an episode steps at 100 Hz in the robot's time (the path's phase advances
-    10 ms per step, whatever the load) and in wall time, with Leg2R-v1's specs."""
+    5 ticks on a fixed grid, so an episode steps at 100 Hz in the robot's time (the path's
+    phase advances 10 ms per step, or whole periods more where a loaded client missed a
+    window, each counted by the server) and in wall time, with Leg2R-v1's specs."""
     from torchrl.envs import GymEnv
 
     steps = 150
@@ -243,18 +244,24 @@ def test_a_v1_link_episode_runs_at_the_policy_rate_with_leg2r_v1_specs():
     in_process.close()
     assert rollout.batch_size == torch.Size([steps])
     assert bool(rollout["next", "truncated"][-1]) and not rollout["next", "done"][:-1].any()
-    # the robot's clock: the phase (sin, cos: the last two entries) advances one policy period
+    # the robot's clock: the phase (sin, cos: the last two entries) advances whole policy
+    # periods on the server's fixed grid, never a stretched step; a step whose command missed
+    # its window (a loaded machine) comes back one grid state later, counted by the server
     obs = torch.cat([rollout["observation"][:1], rollout["next", "observation"]]).double()
     phase = torch.atan2(obs[:, 16], obs[:, 17])
-    advance = torch.remainder(phase.diff(), 2 * torch.pi)
-    torch.testing.assert_close(advance, torch.full_like(advance, 2 * torch.pi * 0.01 / 0.5),
-                               atol=1e-4, rtol=0)  # fmt: skip
+    periods = torch.remainder(phase.diff(), 2 * torch.pi) / (2 * torch.pi * 0.01 / 0.5)
+    torch.testing.assert_close(periods, periods.round(), atol=1e-3, rtol=0)
+    extra = periods.round().long() - 1
+    assert (extra >= 0).all() and (extra == 0).float().mean() > 0.5, extra
+    assert int(extra.sum()) <= final["missed_windows"], (int(extra.sum()), final)
     # the wall clock: never faster than the robot's 100 Hz; a loaded 2-core machine slows it
     assert steps * 0.01 * 0.9 < elapsed < steps * 0.01 * 4, elapsed
     assert robot_stats["states"] >= steps and final["ticks"] >= 5 * final["states"] - 5
-    # the PD reference tracks through the link as in the simulator (0.22 cm there)
+    # the PD reference tracks through the link (0.22 cm in the simulator, 0.23 cm through the
+    # link on a quiet machine; 1.2 cm measured beside four learning runs on 2 cores, where its
+    # commands come late; zero torque: 10.2 cm)
     error = rollout["next", "observation"][20:, 4:6] - rollout["next", "observation"][20:, 8:10]
-    assert float(error.norm(dim=-1).mean()) < 0.01
+    assert float(error.norm(dim=-1).mean()) < 0.02
     latency = link_env.latency_stats()
     assert latency["count"] >= steps and latency["p50_ms"] < 12.0, latency  # + check_env_specs
 
