@@ -175,3 +175,24 @@ REPAIR = {
 #: (<= TARGET_CM) on both seeds, and only then does a 5-seed comparison against sac run on it.
 #: Reported beside each run's last logged TD loss (``train/loss_qvalue``), to say whether the
 #: divergence stopped.
+
+
+# --- The repair's stage 2, written at 15:08 UTC, stage 1's real_half runs done and its
+# real_half_target runs at ~2,000 of 10,000 -----------------------------------------------
+# real_half did not stop the divergence: TD loss 0.22 / 0.17 at 2,000 interactions, 2.6e3 /
+# 1.4e3 at 7,000, 5.6e6 / 1.3e7 at 9,500 (seeds 100 / 101); eval returns 10-66 of ~970. Its
+# final D_MPC (seed 100, 7,500 transitions) against D_ENV, read from the checkpoint: imagined
+# states leave the real data's support (joint velocities up to 175 rad/s, real |max| 62; the
+# foot 1.26 m below the hip where the leg reaches 0.30; the phase's (sin, cos) of norm 0.80-2.39,
+# always 1 for real) and their reward labels reach -0.62, where the real reward is >= 0. Long
+# model rollouts (the horizon 5 -> 14 over the run) compound the model's error, and SAC
+# bootstraps from those states. Two answers of the field, each built: store only each plan's
+# first step (``store_steps=1``: the imagined next state is one model step from a real state,
+# as in MBPO's one-step rollouts, while the action is still the plan's), or MOPO's pessimistic
+# labels (the elite mean, reward minus label_penalty x the elites' disagreement, lambda 1 as in
+# MOPO), which price exactly the states the ensemble has not seen. Each on top of stage 1's
+# rule choice; it runs only if that choice does not repair demorl; the same rule and seeds.
+REPAIR_STAGE2 = {
+    "one_step": ["preset.store_steps=1"],
+    "pessimistic": ["preset.labels=pessimistic", "preset.label_penalty=1.0"],
+}
