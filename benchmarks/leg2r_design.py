@@ -177,8 +177,8 @@ REPAIR = {
 #: divergence stopped.
 
 
-# --- The repair's stage 2, written at 15:08 UTC, stage 1's real_half runs done and its
-# real_half_target runs at ~2,000 of 10,000 -----------------------------------------------
+# --- The repair's stage 2, written at 15:02 UTC, stage 1's real_half runs done and its
+# real_half_target runs at ~1,000 of 10,000 -----------------------------------------------
 # real_half did not stop the divergence: TD loss 0.22 / 0.17 at 2,000 interactions, 2.6e3 /
 # 1.4e3 at 7,000, 5.6e6 / 1.3e7 at 9,500 (seeds 100 / 101); eval returns 10-66 of ~970. Its
 # final D_MPC (seed 100, 7,500 transitions) against D_ENV, read from the checkpoint: imagined
