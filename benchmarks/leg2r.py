@@ -6,6 +6,7 @@
     python benchmarks/leg2r.py compare --root runs/leg2r           # COMPARISON's runs
     python benchmarks/leg2r.py report --root runs/leg2r --out benchmarks/results/leg2r_v1
     python benchmarks/leg2r.py repair --root runs/leg2r_repair     # REPAIR's demorl variants
+    python benchmarks/leg2r.py repair --root runs/leg2r_repair --stage 2   # if none repairs
     python benchmarks/leg2r.py repair-report --root runs/leg2r_repair
 
 Everything decided before the runs is in ``benchmarks/leg2r_design.py``. Runs go through
@@ -295,10 +296,21 @@ def report(args: argparse.Namespace) -> None:
 # --- demorl's repair on the leg --------------------------------------------------------------
 
 
+def repair_variants(root: Path, stage: int) -> dict[str, list[str]]:
+    """The repair's variants of ``stage``: stage 1's ``REPAIR["variants"]``; stage 2's
+    ``REPAIR_STAGE2`` each on top of stage 1's rule choice (named ``<choice>+<variant>``)."""
+    if stage == 1:
+        return design.REPAIR["variants"]
+    choice = repair_rule(root, design.REPAIR["variants"])["best"]
+    base = design.REPAIR["variants"][choice]
+    return {f"{choice}+{name}": [*base, *extra] for name, extra in design.REPAIR_STAGE2.items()}
+
+
 def repair(args: argparse.Namespace) -> None:
-    """REPAIR's variants, one multirun each over its seeds, into ``<root>/<variant>/seed<s>``."""
+    """The stage's variants, one multirun each over REPAIR's seeds, into
+    ``<root>/<variant>/seed<s>``."""
     r = design.REPAIR
-    for name, overrides in r["variants"].items():
+    for name, overrides in repair_variants(Path(args.root), args.stage).items():
         recipe_sweep(
             args.root,
             seeds=r["seeds"],
@@ -314,12 +326,13 @@ def last_logged(run_dir: Path, name: str, at: int | None = None) -> float | None
     return rows[-1][1] if rows else None
 
 
-def repair_report(args: argparse.Namespace) -> None:
-    """REPAIR's rule on the finished runs: per variant and seed the final foot error, the
-    return and the TD loss at 5,000 and at the end; then the rule's choice."""
-    r, root = design.REPAIR, Path(args.root)
+def repair_rule(root: Path, variants) -> dict:
+    """REPAIR's rule on the finished runs of ``variants``: per variant and seed the final foot
+    error, the return and the TD loss at 5,000 and at the end; the best variant and whether it
+    repairs demorl (tracks on every seed)."""
+    r = design.REPAIR
     errors, rows = {}, {}
-    for name in r["variants"]:
+    for name in variants:
         dirs = [root / name / f"seed{s}" for s in r["seeds"]]
         if not all((d / "checkpoint.pt").exists() for d in dirs):
             print(f"{name}: not finished")
@@ -338,11 +351,20 @@ def repair_report(args: argparse.Namespace) -> None:
                 f"{x['return']:.0f}, TD loss {x['td_loss_at_5000']:.3g} at 5,000 / "
                 f"{x['td_loss_last']:.3g} at {x['env_steps']}"
             )
-    if errors:
-        best = min(errors, key=errors.get)
-        repaired = all(x["foot_error_cm"] <= design.TARGET_CM for x in rows[best])
+    best = min(errors, key=errors.get) if errors else None
+    repaired = best is not None and all(x["foot_error_cm"] <= design.TARGET_CM for x in rows[best])
+    if best is not None:
         print(f"rule: {best} ({errors[best]:.2f} cm mean); repairs demorl: {repaired}")
-        print(json.dumps({"runs": rows, "best": best, "repaired": repaired, **provenance()}))
+    return {"runs": rows, "best": best, "repaired": repaired}
+
+
+def repair_report(args: argparse.Namespace) -> None:
+    """The rule's reading of stage 1, and of stage 2 where its runs exist; one JSON line."""
+    root = Path(args.root)
+    result = {"stage1": repair_rule(root, design.REPAIR["variants"])}
+    if result["stage1"]["best"] is not None and not result["stage1"]["repaired"]:
+        result["stage2"] = repair_rule(root, repair_variants(root, 2))
+    print(json.dumps({**result, **provenance()}))
 
 
 def plot_curves(runs: dict, path: Path, c: dict) -> None:
@@ -390,6 +412,7 @@ def main() -> None:
     p_rep.add_argument("--out", default="benchmarks/results/leg2r_v1")
     for name in ("repair", "repair-report"):
         sub.add_parser(name).add_argument("--root", default="runs/leg2r_repair")
+    sub.choices["repair"].add_argument("--stage", type=int, choices=(1, 2), default=1)
     args = parser.parse_args()
     if args.command == "pd":
         rows = pd_table()
