@@ -278,12 +278,21 @@ def report(args: argparse.Namespace) -> None:
                 f"- {name}, {what}: {st['mean']:+.2f} [{st['low']:+.2f}, {st['high']:+.2f}] "
                 f"(n = {st['n']})"
             )
+    correlations = shift_tilt_correlations(runs)
+    lines += [
+        "",
+        "The policy's shifts against the torso's tilt (slopes set, every step, Pearson r):",
+        "",
+    ]
+    lines += [f"- seed {s}: X shift ~ pitch {c['x_pitch']:+.2f}, Y shift ~ roll {c['y_roll']:+.2f}"
+              for s, c in correlations.items()]  # fmt: skip
     (out / "table.md").write_text("\n".join(lines) + "\n")
     plot_curves(root, runs, out / "learning_curves.png")
     plot_shifts(runs, out / "shifts_vs_tilt.png")
     print("\n".join(lines))
     print(json.dumps({"per_seed": per_seed, "generator": gen, "paired": paired,
-                      "target_met_seeds": met, **provenance()}))  # fmt: skip
+                      "target_met_seeds": met, "shift_tilt_r": correlations,
+                      **provenance()}))  # fmt: skip
 
 
 def plot_curves(root: Path, runs: dict, path: Path) -> None:
@@ -298,13 +307,40 @@ def plot_curves(root: Path, runs: dict, path: Path) -> None:
     for seed in runs:
         curve = read_curve(root / f"seed{seed}", "eval/return")
         ax.plot(*zip(*curve), marker="o", alpha=0.8, label=f"seed {seed}")
-    ax.axhline(np.mean(generator), color="k", ls="--", lw=0.8, label="generator alone")
+    ax.axhline(np.mean(generator), color="k", ls="--", lw=0.8, label="generator alone (flat)")
     ax.axhline(design.TARGET_RATIO * np.mean(generator), color="k", ls=":", lw=0.8, label="1.3x")
-    ax.set(xlabel="interactions", ylabel="eval return (3 episodes)", title="QuadrupedTG, sac")
+    ax.set(
+        xlabel="interactions",
+        ylabel="eval return (3 episodes, training terrain)",
+        title="QuadrupedTG, sac",
+    )
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def leg_shifts(result: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A scored run's ``slopes`` trace: torso pitch, roll, and the X and Y shift actions
+    (mean over the four legs), one entry per step."""
+    from torchrl_demorl.robots.quadruped import QUADRUPED_OBS_LAYOUT
+
+    roll, pitch = QUADRUPED_OBS_LAYOUT.index("roll"), QUADRUPED_OBS_LAYOUT.index("pitch")
+    obs = np.asarray(result["slopes"]["trace"]["observation"])
+    act = np.asarray(result["slopes"]["trace"]["action"])
+    return obs[:, pitch], obs[:, roll], act[:, 0::4].mean(1), act[:, 1::4].mean(1)
+
+
+def shift_tilt_correlations(runs: dict) -> dict:
+    """Per seed, Pearson's r of the X shift with pitch and of the Y shift with roll."""
+    out = {}
+    for seed, result in runs.items():
+        pitch, roll, x_shift, y_shift = leg_shifts(result)
+        out[seed] = {
+            "x_pitch": float(np.corrcoef(pitch, x_shift)[0, 1]),
+            "y_roll": float(np.corrcoef(roll, y_shift)[0, 1]),
+        }
+    return out
 
 
 def plot_shifts(runs: dict, path: Path) -> None:
@@ -315,16 +351,11 @@ def plot_shifts(runs: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchrl_demorl.robots.quadruped import QUADRUPED_OBS_LAYOUT
-
-    roll, pitch = QUADRUPED_OBS_LAYOUT.index("roll"), QUADRUPED_OBS_LAYOUT.index("pitch")
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for seed, r in runs.items():
-        obs = np.asarray(r["slopes"]["trace"]["observation"])
-        act = np.asarray(r["slopes"]["trace"]["action"])
-        x_shift, y_shift = act[:, 0::4].mean(1), act[:, 1::4].mean(1)
-        axes[0].scatter(obs[:, pitch], x_shift, s=1, alpha=0.3, label=f"seed {seed}")
-        axes[1].scatter(obs[:, roll], y_shift, s=1, alpha=0.3, label=f"seed {seed}")
+        pitch, roll, x_shift, y_shift = leg_shifts(r)
+        axes[0].scatter(pitch, x_shift, s=1, alpha=0.3, label=f"seed {seed}")
+        axes[1].scatter(roll, y_shift, s=1, alpha=0.3, label=f"seed {seed}")
     axes[0].set(xlabel="torso pitch (rad)", ylabel="X shift (action, mean over legs)")
     axes[1].set(xlabel="torso roll (rad)", ylabel="Y shift (action, mean over legs)")
     axes[0].legend(markerscale=8, fontsize=7)

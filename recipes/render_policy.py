@@ -14,6 +14,7 @@ from the observations. Prints the episode's return and mean per-step reward.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 
@@ -28,13 +29,19 @@ from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
 
-def play(cfg, actor, *, every: int, seed: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """One deterministic episode; frames every ``every`` steps, all observations, rewards."""
+def play(
+    cfg, actor, *, every: int, seed: int, env_kwargs: dict | None = None
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """One deterministic episode; frames every ``every`` steps, all observations, rewards.
+
+    ``env_kwargs`` update the run's own (``task.env_kwargs``): e.g. a policy trained on
+    slopes shown on flat ground.
+    """
     env = gym.make(
         cfg.task.env_id,
         render_mode="rgb_array",
         max_episode_steps=cfg.task.max_episode_steps,
-        **dict(cfg.task.get("env_kwargs", {}) or {}),
+        **{**dict(cfg.task.get("env_kwargs", {}) or {}), **(env_kwargs or {})},
     )
     obs, _ = env.reset(seed=seed)
     frames, observations, rewards = [env.render()], [obs], []
@@ -98,6 +105,17 @@ def save_tracking_error(observations: np.ndarray, rate: float, title: str, path:
     plt.close(fig)
 
 
+def json_object(text: str) -> dict:
+    """``--env-kwargs``: a JSON object, or one clear error."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"not JSON ({err}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"a JSON object {{key: value}} is needed; got {text!r}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run_dir", type=Path)
@@ -105,9 +123,17 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=10, help="render every N env steps")
     parser.add_argument("--strip", type=int, default=6, help="frames in the PNG strip")
     parser.add_argument("--seed", type=int, default=12345)
+    parser.add_argument(
+        "--env-kwargs",
+        type=json_object,
+        default={},
+        help='JSON object updating the run\'s env kwargs, e.g. \'{"terrain": "flat"}\'',
+    )
     args = parser.parse_args()
     actor, cfg, ckpt = load_trained_actor(args.run_dir)
-    frames, observations, rewards = play(cfg, actor, every=args.every, seed=args.seed)
+    frames, observations, rewards = play(
+        cfg, actor, every=args.every, seed=args.seed, env_kwargs=args.env_kwargs
+    )
     out = args.out or args.run_dir
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{cfg.task.name}_{cfg.preset.name}"

@@ -150,6 +150,16 @@ def test_render_policy_writes_gif_strip_and_foot_path(tmp_path):
     names = ("leg2r_sac.gif", "leg2r_sac_strip.png", "leg2r_sac_foot_path.png")
     for name in (*names, "leg2r_sac_tracking_error.png"):
         assert (run_dir / name).stat().st_size > 1000
+    # --env-kwargs updates the run's env: the episode starts at a random phase of the path
+    # (the task's own start is phase 0), so it is another episode with another return
+    shown = run("recipes/render_policy.py", str(run_dir), "--every", "50", "--strip", "2",
+                "--env-kwargs", '{"initial_phase": "random"}', "-o", str(tmp_path / "other"))  # fmt: skip
+    assert shown.stdout.split("over")[0] != proc.stdout.split("over")[0]  # another return
+    bad = subprocess.run(
+        [sys.executable, "recipes/render_policy.py", str(run_dir), "--env-kwargs", "[1]"],
+        capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "a JSON object {key: value} is needed" in bad.stderr
 
 
 def test_sweep_through_submitit_launcher(tmp_path):
