@@ -7,7 +7,7 @@
     python benchmarks/leg2r.py report --root runs/leg2r --out benchmarks/results/leg2r_v1
     python benchmarks/leg2r.py repair --root runs/leg2r_repair     # REPAIR's demorl variants
     python benchmarks/leg2r.py repair --root runs/leg2r_repair --stage 2   # if none repairs
-    python benchmarks/leg2r.py repair-report --root runs/leg2r_repair
+    python benchmarks/leg2r.py repair-report --root runs/leg2r_repair --out benchmarks/results/leg2r_v1
 
 Everything decided before the runs is in ``benchmarks/leg2r_design.py``. Runs go through
 ``recipes/demorl.py`` (Hydra multirun, joblib, two side by side, one thread each,
@@ -296,12 +296,13 @@ def report(args: argparse.Namespace) -> None:
 # --- demorl's repair on the leg --------------------------------------------------------------
 
 
-def repair_variants(root: Path, stage: int) -> dict[str, list[str]]:
+def repair_variants(root: Path, stage: int, choice: str | None = None) -> dict[str, list[str]]:
     """The repair's variants of ``stage``: stage 1's ``REPAIR["variants"]``; stage 2's
-    ``REPAIR_STAGE2`` each on top of stage 1's rule choice (named ``<choice>+<variant>``)."""
+    ``REPAIR_STAGE2`` each on top of stage 1's rule ``choice`` (read from its runs if not
+    given), named ``<choice>+<variant>``."""
     if stage == 1:
         return design.REPAIR["variants"]
-    choice = repair_rule(root, design.REPAIR["variants"])["best"]
+    choice = choice or repair_rule(root, design.REPAIR["variants"])["best"]
     base = design.REPAIR["variants"][choice]
     return {f"{choice}+{name}": [*base, *extra] for name, extra in design.REPAIR_STAGE2.items()}
 
@@ -326,6 +327,14 @@ def last_logged(run_dir: Path, name: str, at: int | None = None) -> float | None
     return rows[-1][1] if rows else None
 
 
+def _env_steps(run_dir: Path) -> int:
+    """Interactions in the run's checkpoint (0 without one)."""
+    path = run_dir / "checkpoint.pt"
+    if not path.exists():
+        return 0
+    return int(torch.load(path, weights_only=False, map_location="cpu")["progress"]["env_steps"])
+
+
 def repair_rule(root: Path, variants) -> dict:
     """REPAIR's rule on the finished runs of ``variants``: per variant and seed the final foot
     error, the return and the TD loss at 5,000 and at the end; the best variant and whether it
@@ -334,8 +343,9 @@ def repair_rule(root: Path, variants) -> dict:
     errors, rows = {}, {}
     for name in variants:
         dirs = [root / name / f"seed{s}" for s in r["seeds"]]
-        if not all((d / "checkpoint.pt").exists() for d in dirs):
-            print(f"{name}: not finished")
+        progress = [_env_steps(d) for d in dirs]
+        if min(progress) < r["total_steps"]:  # a checkpoint mid-run is not the final actor
+            print(f"{name}: not finished ({progress} of {r['total_steps']} interactions)")
             continue
         runs = []
         for d in dirs:
@@ -359,12 +369,57 @@ def repair_rule(root: Path, variants) -> dict:
 
 
 def repair_report(args: argparse.Namespace) -> None:
-    """The rule's reading of stage 1, and of stage 2 where its runs exist; one JSON line."""
+    """The rule's reading of stage 1, and of stage 2 where its runs exist; with ``--out``, the
+    curves of every finished variant (``repair.png``) and the figures (``repair.json``); one
+    JSON line."""
     root = Path(args.root)
     result = {"stage1": repair_rule(root, design.REPAIR["variants"])}
+    variants = list(design.REPAIR["variants"])
     if result["stage1"]["best"] is not None and not result["stage1"]["repaired"]:
-        result["stage2"] = repair_rule(root, repair_variants(root, 2))
-    print(json.dumps({**result, **provenance()}))
+        stage2 = repair_variants(root, 2, result["stage1"]["best"])
+        result["stage2"] = repair_rule(root, stage2)
+        variants += list(stage2)
+    line = json.dumps({**result, **provenance()})
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_repair(root, variants, out / "repair.png")
+        (out / "repair.json").write_text(line + "\n")
+    print(line)
+
+
+def plot_repair(root: Path, variants: list[str], path: Path) -> None:
+    """Eval return, foot error and TD loss against interactions: one colour per variant, one
+    line per seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for k, name in enumerate(variants):
+        for seed in design.REPAIR["seeds"]:
+            run_dir = root / name / f"seed{seed}"
+            label = name if seed == design.REPAIR["seeds"][0] else None
+            style = {"color": f"C{k}", "alpha": 0.8, "label": label}
+            for ax, scalar, scale in (
+                (axes[0], "eval/return", 1.0),
+                (axes[1], "eval/tracking_error", 100.0),
+                (axes[2], "train/loss_qvalue", 1.0),
+            ):
+                curve = read_curve(run_dir, scalar)
+                if curve:
+                    steps, values = zip(*curve)
+                    ax.plot(steps, np.asarray(values) * scale, **style)
+    axes[1].axhline(design.TARGET_CM, color="k", ls=":", lw=0.8, label="target")
+    axes[0].set(xlabel="interactions", ylabel="eval return (of ~1,000)")
+    axes[1].set(xlabel="interactions", ylabel="foot error (cm)", yscale="log")
+    axes[2].set(xlabel="interactions", ylabel="SAC TD loss", yscale="log")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"demorl's repair on Leg2R-v1 (seeds {design.REPAIR['seeds']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def plot_curves(runs: dict, path: Path, c: dict) -> None:
@@ -413,6 +468,7 @@ def main() -> None:
     for name in ("repair", "repair-report"):
         sub.add_parser(name).add_argument("--root", default="runs/leg2r_repair")
     sub.choices["repair"].add_argument("--stage", type=int, choices=(1, 2), default=1)
+    sub.choices["repair-report"].add_argument("--out", default=None, help="figures' folder")
     args = parser.parse_args()
     if args.command == "pd":
         rows = pd_table()
