@@ -27,7 +27,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check torchrl_demorl recipes tests benchmarks notebooks
 	$(VENV)/bin/ruff format --check torchrl_demorl recipes tests benchmarks notebooks
-	WANDB_MODE=offline OMP_NUM_THREADS=1 $(PY) -m pytest -n auto
+	WANDB_MODE=offline OMP_NUM_THREADS=1 $(PY) -m pytest -n auto --durations=20
 
 test-slow: $(STAMP)
 	WANDB_MODE=offline $(PY) -m pytest -m slow
