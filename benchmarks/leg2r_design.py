@@ -196,3 +196,14 @@ REPAIR_STAGE2 = {
     "one_step": ["preset.store_steps=1"],
     "pessimistic": ["preset.labels=pessimistic", "preset.label_penalty=1.0"],
 }
+
+
+# --- The repair's stage 3, written at 16:27 UTC on 2026-12-25 before its runs --------------
+# Stage 2's rule choice, real_half+one_step, ended at 1.82 / 1.81 cm with its error still
+# falling and its TD loss bounded (0.04-0.11). The paper's leg budget is 20,000 interactions:
+# the same two runs resumed from their 10,000-interaction checkpoints to 20,000
+# (``task.total_steps`` is a budget key; D_MPC's size and both schedules are those of a
+# 20,000-interaction run, since the horizon reaches 15 and the start states their cap of 250
+# by epoch 10). The same rule: it repairs demorl if it tracks (<= TARGET_CM) on both seeds at
+# 20,000; it is scored beside the 10,000-interaction figures.
+REPAIR_STAGE3 = {"variant": "real_half+one_step", "total_steps": 20_000}
