@@ -198,7 +198,7 @@ REPAIR_STAGE2 = {
 }
 
 
-# --- The repair's stage 3, written at 16:27 UTC on 2026-12-25 before its runs --------------
+# --- The repair's stage 3, written at 16:25 UTC on 2026-12-25 before its runs --------------
 # Stage 2's rule choice, real_half+one_step, ended at 1.82 / 1.81 cm with its error still
 # falling and its TD loss bounded (0.04-0.11). The paper's leg budget is 20,000 interactions:
 # the same two runs resumed from their 10,000-interaction checkpoints to 20,000
