@@ -7,6 +7,7 @@
     python benchmarks/leg2r.py report --root runs/leg2r --out benchmarks/results/leg2r_v1
     python benchmarks/leg2r.py repair --root runs/leg2r_repair     # REPAIR's demorl variants
     python benchmarks/leg2r.py repair --root runs/leg2r_repair --stage 2   # if none repairs
+    python benchmarks/leg2r.py repair --root runs/leg2r_repair --stage 3   # stage 2's to 20k
     python benchmarks/leg2r.py repair-report --root runs/leg2r_repair --out benchmarks/results/leg2r_v1
 
 Everything decided before the runs is in ``benchmarks/leg2r_design.py``. Runs go through
@@ -309,8 +310,12 @@ def repair_variants(root: Path, stage: int, choice: str | None = None) -> dict[s
 
 def repair(args: argparse.Namespace) -> None:
     """The stage's variants, one multirun each over REPAIR's seeds, into
-    ``<root>/<variant>/seed<s>``."""
+    ``<root>/<variant>/seed<s>``; stage 3 copies stage 2's choice to ``<root>/stage3`` and
+    resumes it to ``REPAIR_STAGE3["total_steps"]``."""
     r = design.REPAIR
+    if args.stage == 3:
+        repair_stage3(Path(args.root))
+        return
     for name, overrides in repair_variants(Path(args.root), args.stage).items():
         recipe_sweep(
             args.root,
@@ -319,6 +324,30 @@ def repair(args: argparse.Namespace) -> None:
                        *overrides],
             sub=name,
         )  # fmt: skip
+
+
+def stage2_overrides() -> list[str]:
+    """The recipe overrides of ``REPAIR_STAGE3["variant"]`` (``<stage 1 choice>+<stage 2>``)."""
+    first, _, second = design.REPAIR_STAGE3["variant"].partition("+")
+    return [*design.REPAIR["variants"][first], *design.REPAIR_STAGE2[second]]
+
+
+def repair_stage3(root: Path) -> None:
+    """Stage 2's choice, copied from its finished runs and resumed to the stage's budget."""
+    import shutil
+
+    r, s3 = design.REPAIR, design.REPAIR_STAGE3
+    for seed in r["seeds"]:
+        source, target = root / s3["variant"] / f"seed{seed}", root / "stage3" / f"seed{seed}"
+        if not target.exists():
+            shutil.copytree(source, target, ignore=shutil.ignore_patterns("tracking.json"))
+    recipe_sweep(
+        str(root),
+        seeds=r["seeds"],
+        overrides=[f"preset={r['preset']}", "task=leg2r", f"task.total_steps={s3['total_steps']}",
+                   *stage2_overrides()],
+        sub="stage3",
+    )  # fmt: skip
 
 
 def last_logged(run_dir: Path, name: str, at: int | None = None) -> float | None:
@@ -379,6 +408,16 @@ def repair_report(args: argparse.Namespace) -> None:
         stage2 = repair_variants(root, 2, result["stage1"]["best"])
         result["stage2"] = repair_rule(root, stage2)
         variants += list(stage2)
+    stage3 = [root / "stage3" / f"seed{seed}" for seed in design.REPAIR["seeds"]]
+    if all(_env_steps(d) >= design.REPAIR_STAGE3["total_steps"] for d in stage3):
+        runs = [evaluate(d) for d in stage3]
+        repaired = all(x["foot_error_cm"] <= design.TARGET_CM for x in runs)
+        for seed, x in zip(design.REPAIR["seeds"], runs, strict=True):
+            print(f"stage 3 seed {seed}: foot error {x['foot_error_cm']:.2f} cm, return "
+                  f"{x['return']:.0f} at {x['env_steps']}")  # fmt: skip
+        print(f"stage 3: repairs demorl: {repaired}")
+        result["stage3"] = {"runs": runs, "repaired": repaired}
+        variants.append("stage3")
     line = json.dumps({**result, **provenance()})
     if args.out:
         out = Path(args.out)
@@ -467,7 +506,7 @@ def main() -> None:
     p_rep.add_argument("--out", default="benchmarks/results/leg2r_v1")
     for name in ("repair", "repair-report"):
         sub.add_parser(name).add_argument("--root", default="runs/leg2r_repair")
-    sub.choices["repair"].add_argument("--stage", type=int, choices=(1, 2), default=1)
+    sub.choices["repair"].add_argument("--stage", type=int, choices=(1, 2, 3), default=1)
     sub.choices["repair-report"].add_argument("--out", default=None, help="figures' folder")
     args = parser.parse_args()
     if args.command == "pd":
