@@ -439,7 +439,11 @@ def plot_repair(root: Path, variants: list[str], path: Path) -> None:
     for k, name in enumerate(variants):
         for seed in design.REPAIR["seeds"]:
             run_dir = root / name / f"seed{seed}"
-            label = name if seed == design.REPAIR["seeds"][0] else None
+            shown = name
+            if name == "stage3":
+                s3 = design.REPAIR_STAGE3
+                shown = f"{s3['variant']} to {s3['total_steps']:,}"
+            label = shown if seed == design.REPAIR["seeds"][0] else None
             style = {"color": f"C{k}", "alpha": 0.8, "label": label}
             for ax, scalar, scale in (
                 (axes[0], "eval/return", 1.0),
@@ -454,6 +458,8 @@ def plot_repair(root: Path, variants: list[str], path: Path) -> None:
     axes[0].set(xlabel="interactions", ylabel="eval return (of ~1,000)")
     axes[1].set(xlabel="interactions", ylabel="foot error (cm)", yscale="log")
     axes[2].set(xlabel="interactions", ylabel="SAC TD loss", yscale="log")
+    for ax in axes:
+        ax.xaxis.set_major_locator(plt.MaxNLocator(5))
     axes[0].legend(fontsize=7)
     fig.suptitle(f"demorl's repair on Leg2R-v1 (seeds {design.REPAIR['seeds']})")
     fig.tight_layout()
