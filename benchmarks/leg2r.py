@@ -312,42 +312,37 @@ def repair(args: argparse.Namespace) -> None:
     """The stage's variants, one multirun each over REPAIR's seeds, into
     ``<root>/<variant>/seed<s>``; stage 3 copies stage 2's choice to ``<root>/stage3`` and
     resumes it to ``REPAIR_STAGE3["total_steps"]``."""
-    r = design.REPAIR
+    root, r = Path(args.root), design.REPAIR
     if args.stage == 3:
-        repair_stage3(Path(args.root))
+        repair_stage3(root)
         return
-    for name, overrides in repair_variants(Path(args.root), args.stage).items():
-        recipe_sweep(
-            args.root,
-            seeds=r["seeds"],
-            overrides=[f"preset={r['preset']}", "task=leg2r", f"task.total_steps={r['total_steps']}",
-                       *overrides],
-            sub=name,
-        )  # fmt: skip
+    for name, overrides in repair_variants(root, args.stage).items():
+        sweep_variant(root, name, r["total_steps"], overrides)
 
 
-def stage2_overrides() -> list[str]:
-    """The recipe overrides of ``REPAIR_STAGE3["variant"]`` (``<stage 1 choice>+<stage 2>``)."""
-    first, _, second = design.REPAIR_STAGE3["variant"].partition("+")
-    return [*design.REPAIR["variants"][first], *design.REPAIR_STAGE2[second]]
+def sweep_variant(root: Path, sub: str, total_steps: int, overrides: list[str]) -> None:
+    """One ``demorl`` multirun over REPAIR's seeds on the leg, into ``<root>/<sub>/seed<s>``."""
+    r = design.REPAIR
+    recipe_sweep(
+        str(root),
+        seeds=r["seeds"],
+        overrides=[f"preset={r['preset']}", "task=leg2r", f"task.total_steps={total_steps}",
+                   *overrides],
+        sub=sub,
+    )  # fmt: skip
 
 
 def repair_stage3(root: Path) -> None:
     """Stage 2's choice, copied from its finished runs and resumed to the stage's budget."""
     import shutil
 
-    r, s3 = design.REPAIR, design.REPAIR_STAGE3
-    for seed in r["seeds"]:
+    s3 = design.REPAIR_STAGE3
+    first = s3["variant"].partition("+")[0]  # stage 1's choice, under stage 2's
+    for seed in design.REPAIR["seeds"]:
         source, target = root / s3["variant"] / f"seed{seed}", root / "stage3" / f"seed{seed}"
         if not target.exists():
             shutil.copytree(source, target, ignore=shutil.ignore_patterns("tracking.json"))
-    recipe_sweep(
-        str(root),
-        seeds=r["seeds"],
-        overrides=[f"preset={r['preset']}", "task=leg2r", f"task.total_steps={s3['total_steps']}",
-                   *stage2_overrides()],
-        sub="stage3",
-    )  # fmt: skip
+    sweep_variant(root, "stage3", s3["total_steps"], repair_variants(root, 2, first)[s3["variant"]])
 
 
 def last_logged(run_dir: Path, name: str, at: int | None = None) -> float | None:
@@ -364,17 +359,18 @@ def _env_steps(run_dir: Path) -> int:
     return int(torch.load(path, weights_only=False, map_location="cpu")["progress"]["env_steps"])
 
 
-def repair_rule(root: Path, variants) -> dict:
-    """REPAIR's rule on the finished runs of ``variants``: per variant and seed the final foot
-    error, the return and the TD loss at 5,000 and at the end; the best variant and whether it
-    repairs demorl (tracks on every seed)."""
+def repair_rule(root: Path, variants, *, total_steps: int | None = None) -> dict:
+    """REPAIR's rule on the runs of ``variants`` finished at ``total_steps`` (REPAIR's by
+    default): per variant and seed the final foot error, the return and the TD loss at 5,000
+    and at the end; the best variant and whether it repairs demorl (tracks on every seed)."""
     r = design.REPAIR
+    total_steps = total_steps or r["total_steps"]
     errors, rows = {}, {}
     for name in variants:
         dirs = [root / name / f"seed{s}" for s in r["seeds"]]
         progress = [_env_steps(d) for d in dirs]
-        if min(progress) < r["total_steps"]:  # a checkpoint mid-run is not the final actor
-            print(f"{name}: not finished ({progress} of {r['total_steps']} interactions)")
+        if min(progress) < total_steps:  # a checkpoint mid-run is not the final actor
+            print(f"{name}: not finished ({progress} of {total_steps} interactions)")
             continue
         runs = []
         for d in dirs:
@@ -408,15 +404,10 @@ def repair_report(args: argparse.Namespace) -> None:
         stage2 = repair_variants(root, 2, result["stage1"]["best"])
         result["stage2"] = repair_rule(root, stage2)
         variants += list(stage2)
-    stage3 = [root / "stage3" / f"seed{seed}" for seed in design.REPAIR["seeds"]]
-    if all(_env_steps(d) >= design.REPAIR_STAGE3["total_steps"] for d in stage3):
-        runs = [evaluate(d) for d in stage3]
-        repaired = all(x["foot_error_cm"] <= design.TARGET_CM for x in runs)
-        for seed, x in zip(design.REPAIR["seeds"], runs, strict=True):
-            print(f"stage 3 seed {seed}: foot error {x['foot_error_cm']:.2f} cm, return "
-                  f"{x['return']:.0f} at {x['env_steps']}")  # fmt: skip
-        print(f"stage 3: repairs demorl: {repaired}")
-        result["stage3"] = {"runs": runs, "repaired": repaired}
+    if (root / "stage3").exists():
+        result["stage3"] = repair_rule(
+            root, ["stage3"], total_steps=design.REPAIR_STAGE3["total_steps"]
+        )
         variants.append("stage3")
     line = json.dumps({**result, **provenance()})
     if args.out:
